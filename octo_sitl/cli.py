@@ -1,0 +1,268 @@
+"""`octo-sitl` command line: `fly` (the paper's experiment in process) and the PX4 bridge
+commands. Bad options or files give one error line and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from octo_sitl import __version__
+from octo_sitl.errors import ConfigError
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports an error as one line (`octo-sitl fly: error: ...`), exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _positive(kind: type = float):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+        return v
+
+    return parse
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return v
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def _add_fly(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "fly",
+        help="fly the paper's scenario in process and write log, metrics and figures",
+        description="Fly a scenario (the paper's -Z, X, Y, -X, Z flight by default) with the "
+                    "fuzzy gain-scheduled PIV cascade, in process, and write runs/<time>/ with "
+                    "log.csv, metrics.json and the paper's figures.",
+    )
+    p.add_argument("--airframe", metavar="FILE",
+                   help="airframe YAML (default: airframe/octo_mini.yaml)")
+    p.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the paper's)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<timestamp>)")
+    p.add_argument("--steps", action="store_true",
+                   help="step references instead of smooth quintic transitions")
+    p.add_argument("--disturbance", choices=("command", "body", "off"),
+                   help="roll disturbance placement (default: the scenario's, 'command' for "
+                        "the paper as Fig. 15a shows; 'body' as Eq. 4 is written)")
+    p.add_argument("--amplitude", type=_finite, metavar="NM",
+                   help="disturbance peak a, N m (paper: 4)")
+    p.add_argument("--fixed-gains", action="store_true",
+                   help="fixed PIV gains from the airframe instead of fuzzy scheduling")
+    p.add_argument("--control-rate", type=_positive(), default=10_000.0, metavar="HZ",
+                   help="controller rate (default 10000; the paper's gains need ~10 kHz)")
+    p.add_argument("--physics-rate", type=_positive(), metavar="HZ",
+                   help="physics rate, a multiple of the control rate (default: the control "
+                        "rate, at least 1000 Hz)")
+    p.add_argument("--log-rate", type=_positive(), default=1000.0, metavar="HZ",
+                   help="log rows per second (default 1000)")
+    p.add_argument("--schedule-rate", type=_positive(), metavar="HZ",
+                   help="fuzzy scheduling rate (default: the log rate)")
+    p.add_argument("--tilt-limit", type=_positive(), metavar="DEG",
+                   help="bound on the roll and pitch references (default: airframe, 20)")
+    p.add_argument("--motor-lag", type=_nonneg, metavar="S",
+                   help="first-order motor time constant, s (default: airframe, 0 = ideal)")
+    p.add_argument("--wind", type=_finite, nargs=3, metavar=("N", "E", "D"),
+                   help="constant wind force, N, NED")
+    p.add_argument("--duration", type=_positive(), metavar="S",
+                   help="flight duration, s (default: the scenario's, 30)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="random seed, recorded in metrics.json (the in-process loop feeds back "
+                        "the true state and draws no random numbers)")
+    p.add_argument("--printed-eq26", action="store_true",
+                   help="use the paper's printed Eq. (26) signs (diverges in NED; SPEC §4)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=_cmd_fly)
+
+
+def _run_dir(out: str | None) -> Path:
+    if out:
+        path = Path(out)
+    else:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        path = Path("runs") / stamp
+        n = 1
+        while path.exists():
+            path = Path("runs") / f"{stamp}-{n}"
+            n += 1
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot create the run folder: {e.strerror}") from None
+    return path
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    # Imported here so that `octo-sitl --help` stays fast.
+    from octo_sitl.control.stability import stability_warnings
+    from octo_sitl.progress import Progress
+    from octo_sitl.report.figures import write_figures
+    from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
+    from octo_sitl.report.table import format_comparison, paper_comparison
+    from octo_sitl.scenario import load_scenario
+    from octo_sitl.sim.loop import FlightConfig, fly
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    airframe = load_airframe(args.airframe)
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if args.steps:
+        changes["profile"] = "step"
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    dist = scenario.disturbance
+    if args.disturbance is not None or args.amplitude is not None:
+        from dataclasses import replace
+
+        dist = replace(dist, **({"placement": args.disturbance} if args.disturbance else {}),
+                       **({"amplitude": args.amplitude} if args.amplitude is not None else {}))
+        changes["disturbance"] = dist
+    if changes:
+        scenario = scenario.with_options(**changes)
+
+    control_rate = args.control_rate
+    physics_rate = args.physics_rate or control_rate * max(1, math.ceil(1000.0 / control_rate))
+    log_rate = min(args.log_rate, control_rate)
+    config = FlightConfig(
+        control_rate=control_rate,
+        physics_rate=physics_rate,
+        log_rate=log_rate,
+        schedule_rate=args.schedule_rate or log_rate,
+        fuzzy=not args.fixed_gains,
+        tilt_max=math.radians(args.tilt_limit) if args.tilt_limit else None,
+        motor_time_constant=args.motor_lag,
+        wind_force=tuple(args.wind) if args.wind else (0.0, 0.0, 0.0),
+        printed_eq26=args.printed_eq26,
+    )
+    config.ratios()  # validate before creating anything
+    out = _run_dir(args.out)
+    for w in stability_warnings(airframe, control_rate, config.fuzzy):
+        print(f"warning: {w}", file=sys.stderr)
+
+    print(f"octo-sitl {__version__}: flying '{scenario.name}' ({scenario.duration:g} s, "
+          f"{scenario.profile} references, disturbance {dist.placement}"
+          f"{'' if dist.placement == 'off' else f' {dist.amplitude:g} N m'}, "
+          f"{'fixed gains' if args.fixed_gains else 'fuzzy gains'}, control {control_rate:g} Hz, "
+          f"physics {physics_rate:g} Hz) -> {out}")
+    progress = Progress("flying")
+    try:
+        result = fly(airframe, scenario, config, progress=progress)
+    finally:
+        progress.close()
+
+    outcome = FlightOutcome(
+        crashed=result.crash_time is not None,
+        crash_time=result.crash_time,
+        crash_reason=result.crash_reason,
+        flipped=result.flip_time is not None,
+        flip_time=result.flip_time,
+    )
+    result.log.write_csv(out / "log.csv")
+    metrics = compute_metrics(
+        result.log, scenario,
+        rotor_speed_min=airframe.rotor_speed_min, rotor_speed_max=airframe.rotor_speed_max,
+        mass=airframe.mass, gravity=airframe.gravity,
+        thrust_coefficient=airframe.thrust_coefficient, outcome=outcome,
+    )
+    metrics["run"] = {
+        "airframe": airframe.source,
+        "scenario": scenario.name,
+        "profile": scenario.profile,
+        "duration_s": scenario.duration,
+        "disturbance_placement": dist.placement,
+        "disturbance_amplitude_N_m": dist.amplitude,
+        "gains": "fixed" if args.fixed_gains else "fuzzy",
+        "control_rate_hz": control_rate,
+        "physics_rate_hz": physics_rate,
+        "log_rate_hz": log_rate,
+        "schedule_rate_hz": config.schedule_rate,
+        "tilt_limit_deg": math.degrees(config.tilt_max or airframe.tilt_max),
+        "motor_time_constant_s": (airframe.motor_time_constant if args.motor_lag is None
+                                  else args.motor_lag),
+        "wind_force_N": list(config.wind_force),
+        "printed_eq26": args.printed_eq26,
+        "seed": args.seed,
+        "control_steps": result.control_steps,
+        "rotor_saturated_step_fraction": result.saturated_fraction,
+        "wall_time_s": result.wall_time,
+        "stability_warnings": stability_warnings(airframe, control_rate, config.fuzzy),
+    }
+    write_metrics(metrics, out / "metrics.json")
+    figures = [] if args.no_figures else write_figures(
+        result.log, scenario, out, rotor_speed_min=airframe.rotor_speed_min,
+        rotor_speed_max=airframe.rotor_speed_max, outcome=outcome)
+
+    print(format_comparison(paper_comparison(metrics)))
+    rmse = metrics.get("rmse_m", {})
+    print("position RMSE: " + ", ".join(
+        f"{a} {rmse[a] * 100:.2f} cm" if rmse.get(a) is not None else f"{a} n/a" for a in "xyz"))
+    print(f"rotors saturated {result.saturated_fraction * 100:.2f} % of the time; "
+          f"max tilt {metrics.get('max_tilt_deg') or float('nan'):.1f} deg")
+    if outcome.flipped:
+        print(f"FLIPPED at t = {outcome.flip_time:.3f} s")
+    if outcome.crashed:
+        print(f"CRASHED at t = {outcome.crash_time:.3f} s: {outcome.crash_reason}")
+    print(f"simulated {result.log['t'][-1] if len(result.log) else 0:.2f} s in "
+          f"{result.wall_time:.2f} s; wrote log.csv, metrics.json and {len(figures)} figures "
+          f"to {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="octo-sitl", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"octo-sitl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    _add_fly(sub)
+    import importlib.util
+
+    if importlib.util.find_spec("octo_sitl.cli_px4") is not None:
+        from octo_sitl import cli_px4
+
+        cli_px4.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `octo-sitl` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as e:
+        print(f"octo-sitl {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"octo-sitl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,250 @@
+"""The paper's flight controller (Sec. 3, SPEC §4), compiled: navigation PIV -> tilt limit ->
+attitude PIV -> altitude thrust compensation -> Moore-Penrose allocation -> rotor limits.
+
+One `control_step` serves every consumer (the in-process flight loop, the fake autopilot,
+the companion). Frames: world NED, body FRD; SI units.
+
+Measurement `meas` (12): x, y, z, vx, vy, vz (NED), phi, theta, psi (ZYX), p, q, r (body).
+Reference `ref` (7): x, y, z, psi, vx, vy, vz.
+Integrators `integ` (6) and gains `gains` (6, 3) use the fuzzy system order
+(x, y, z, roll, pitch, yaw) and (kp, kv, ki).
+Outputs: `gamma` (4) = (f_T, tau_phi, tau_theta, tau_psi) fed to allocation, `w_cmd` (8)
+rotor speed commands (rad/s), `aux` (4) = (phi_d, theta_d after the tilt limit, commanded
+disturbance torque, number of rotors at a limit).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from octo_sitl.control.fuzzy import schedule
+from octo_sitl.physics import dynamics as dyn
+from octo_sitl.scenario import Disturbance
+from octo_sitl.vehicle.airframe import Airframe
+from octo_sitl.vehicle.geometry import allocation, effectiveness
+
+# Flat controller parameter array layout.
+C_MASS = 0  # kg
+C_G = 1  # m/s^2
+C_FZ_LO = 2  # N, Table 7
+C_FZ_HI = 3
+C_TAU_LO = 4  # N m, Table 7
+C_TAU_HI = 5
+C_TILT_MAX = 6  # rad
+C_MIN_COS = 7  # lower bound of cos(phi) cos(theta)
+C_U_MIN = 8  # (rad/s)^2, Eq. (28)
+C_U_MAX = 9
+C_FUZZY = 10  # 1: fuzzy gain scheduling, 0: fixed gains
+C_DIST_CMD = 11  # 1: disturbance added to the commanded roll torque (Fig. 15a)
+C_DIST_A = 12  # N m
+C_DIST_B = 13  # s
+C_DIST_C = 14  # s
+C_NAV_SIGN = 15  # +1: Eq. (26) corrected for NED (SPEC §4); -1: as printed (diverges)
+N_CPARAMS = 16
+
+# Indices into integ / gains (fuzzy system order).
+AX_X, AX_Y, AX_Z, AX_ROLL, AX_PITCH, AX_YAW = 0, 1, 2, 3, 4, 5
+KP, KV, KI = 0, 1, 2
+
+A_PHI_D, A_THETA_D, A_DIST_CMD, A_N_SAT = 0, 1, 2, 3
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """Arrays for the compiled controller, built from an Airframe."""
+
+    params: np.ndarray  # (N_CPARAMS,)
+    pinv: np.ndarray  # (8, 4) Moore-Penrose inverse of C_A (Eq. 10)
+    fuzzy_inputs: np.ndarray  # (6, 2, 3, 4)
+    fuzzy_outputs: np.ndarray  # (6, 3, 3, 4)
+    fuzzy_rules: np.ndarray  # (3, 3)
+    fuzzy_input_max: np.ndarray  # (6, 2)
+    fixed_gains: np.ndarray  # (6, 3)
+
+    @classmethod
+    def build(
+        cls,
+        airframe: Airframe,
+        *,
+        fuzzy: bool = True,
+        tilt_max: float | None = None,
+        disturbance: Disturbance | None = None,
+        printed_eq26: bool = False,
+    ) -> ControllerModel:
+        """Controller for `airframe`; the disturbance enters here only when placed in the
+        command. `printed_eq26` selects the paper's printed (inverted) Eq. (26) signs."""
+        c = np.zeros(N_CPARAMS)
+        c[C_MASS] = airframe.mass
+        c[C_G] = airframe.gravity
+        c[C_FZ_LO], c[C_FZ_HI] = airframe.force_z_limit
+        c[C_TAU_LO], c[C_TAU_HI] = airframe.torque_limit
+        tilt = airframe.tilt_max if tilt_max is None else tilt_max
+        if not (0.0 < tilt < math.pi / 2):
+            raise ValueError(f"tilt limit must be in (0, 90) deg, got {math.degrees(tilt):g}")
+        c[C_TILT_MAX] = tilt
+        c[C_MIN_COS] = airframe.min_cos_tilt
+        c[C_U_MIN] = airframe.rotor_speed_min**2
+        c[C_U_MAX] = airframe.rotor_speed_max**2
+        c[C_FUZZY] = 1.0 if fuzzy else 0.0
+        d = disturbance or Disturbance(placement="off")
+        c[C_DIST_CMD] = 1.0 if d.placement == "command" else 0.0
+        c[C_DIST_A], c[C_DIST_B], c[C_DIST_C] = d.amplitude, d.peak_time, d.width
+        c[C_NAV_SIGN] = -1.0 if printed_eq26 else 1.0
+        f = airframe.fuzzy
+        return cls(
+            params=c,
+            pinv=np.ascontiguousarray(allocation(effectiveness(airframe))),
+            fuzzy_inputs=np.ascontiguousarray(f.inputs),
+            fuzzy_outputs=np.ascontiguousarray(f.outputs),
+            fuzzy_rules=np.ascontiguousarray(f.rules),
+            fuzzy_input_max=np.ascontiguousarray(f.input_max),
+            fixed_gains=np.ascontiguousarray(airframe.fixed_gains, dtype=np.float64),
+        )
+
+    def initial_gains(self) -> np.ndarray:
+        """Gains before the first scheduling: the fixed set (replaced at once when fuzzy)."""
+        return self.fixed_gains.copy()
+
+
+@nb.njit(**_JIT)
+def _sat(v: float, lo: float, hi: float) -> float:
+    """Sat() of Eq. (16), (20), (28)."""
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@nb.njit(**_JIT)
+def _wrap_pi(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+@nb.njit(**_JIT)
+def _schedule_axis(i, e, de, fz_in, fz_out, rules, in_max, gains):
+    schedule(fz_in[i], fz_out[i], rules, in_max[i], abs(e), abs(de), gains[i])
+
+
+@nb.njit(**_JIT)
+def _frozen(saturated: bool, error: float, output: float) -> bool:
+    """Conditional-integration anti-windup: hold the integrator while the output is saturated
+    and the error would push it further into saturation."""
+    return saturated and error * output > 0.0
+
+
+@nb.njit(**_JIT)
+def control_step(t, meas, ref, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, in_max,
+                 integ, gains, gamma, w_cmd, aux):
+    """One controller period of dt seconds at time t (see the module docstring for arrays).
+
+    When `do_schedule` and fuzzy scheduling is on, the six Mamdani systems re-schedule the
+    gains from this step's errors before they are used.
+    """
+    x, y, z = meas[0], meas[1], meas[2]
+    vx, vy, vz = meas[3], meas[4], meas[5]
+    phi, theta, psi = meas[6], meas[7], meas[8]
+    p, q, r = meas[9], meas[10], meas[11]
+    fuzzy = do_schedule and cp[C_FUZZY] != 0.0
+
+    # Navigation PIV, Eq. (24)-(25), and altitude PIV, Eq. (15).
+    ex, ey, ez = ref[0] - x, ref[1] - y, ref[2] - z
+    evx, evy, evz = ref[4] - vx, ref[5] - vy, ref[6] - vz
+    if fuzzy:
+        _schedule_axis(AX_X, ex, evx, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_Y, ey, evy, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_Z, ez, evz, fz_in, fz_out, rules, in_max, gains)
+    fx = gains[AX_X, KP] * ex + gains[AX_X, KV] * evx + gains[AX_X, KI] * integ[AX_X]
+    fy = gains[AX_Y, KP] * ey + gains[AX_Y, KV] * evy + gains[AX_Y, KI] * integ[AX_Y]
+    fz = gains[AX_Z, KP] * ez + gains[AX_Z, KV] * evz + gains[AX_Z, KI] * integ[AX_Z]
+
+    # Eq. (26) with the NED-corrected signs (SPEC §4 erratum), then the tilt limit.
+    sg = cp[C_NAV_SIGN]
+    s_psi, c_psi = math.sin(psi), math.cos(psi)
+    phi_d_raw = sg * (-fx * s_psi + fy * c_psi)
+    theta_d_raw = sg * (-fx * c_psi - fy * s_psi)
+    tilt = cp[C_TILT_MAX]
+    phi_d = _sat(phi_d_raw, -tilt, tilt)
+    theta_d = _sat(theta_d_raw, -tilt, tilt)
+    tilt_limited = phi_d != phi_d_raw or theta_d != theta_d_raw
+
+    # Eq. (16)-(18): saturated altitude force and the tilt-compensated thrust.
+    fz_sat = _sat(fz, cp[C_FZ_LO], cp[C_FZ_HI])
+    cc = max(math.cos(phi) * math.cos(theta), cp[C_MIN_COS])
+    f_t = max((cp[C_MASS] * cp[C_G] - fz_sat) / cc, 0.0)
+
+    # Attitude PIV, Eq. (19)-(23), Omega_d = 0.
+    e_phi = phi_d - phi
+    e_theta = theta_d - theta
+    e_psi = _wrap_pi(ref[3] - psi)
+    if fuzzy:
+        _schedule_axis(AX_ROLL, e_phi, -p, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_PITCH, e_theta, -q, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_YAW, e_psi, -r, fz_in, fz_out, rules, in_max, gains)
+    t_lo, t_hi = cp[C_TAU_LO], cp[C_TAU_HI]
+    tau_phi = (gains[AX_ROLL, KP] * e_phi - gains[AX_ROLL, KV] * p
+               + gains[AX_ROLL, KI] * integ[AX_ROLL])
+    tau_theta = (gains[AX_PITCH, KP] * e_theta - gains[AX_PITCH, KV] * q
+                 + gains[AX_PITCH, KI] * integ[AX_PITCH])
+    tau_psi = (gains[AX_YAW, KP] * e_psi - gains[AX_YAW, KV] * r
+               + gains[AX_YAW, KI] * integ[AX_YAW])
+    tau_phi_sat = _sat(tau_phi, t_lo, t_hi)
+    tau_theta_sat = _sat(tau_theta, t_lo, t_hi)
+    tau_psi_sat = _sat(tau_psi, t_lo, t_hi)
+
+    # The roll disturbance placed in the command (Fig. 15a).
+    dist = 0.0
+    if cp[C_DIST_CMD] != 0.0:
+        dc = t - cp[C_DIST_B]
+        dist = cp[C_DIST_A] * math.exp(-dc * dc / (2.0 * cp[C_DIST_C] * cp[C_DIST_C]))
+    gamma[0] = f_t
+    gamma[1] = _sat(tau_phi_sat + dist, t_lo, t_hi)
+    gamma[2] = tau_theta_sat
+    gamma[3] = tau_psi_sat
+
+    # Allocation U = pinv(C_A) Gamma (Eq. 10-11) and the rotor limits (Eq. 28).
+    u_lo, u_hi = cp[C_U_MIN], cp[C_U_MAX]
+    n_sat = 0
+    for k in range(8):
+        u = (pinv[k, 0] * gamma[0] + pinv[k, 1] * gamma[1] + pinv[k, 2] * gamma[2]
+             + pinv[k, 3] * gamma[3])
+        if u <= u_lo:
+            u = u_lo
+            n_sat += 1
+        elif u >= u_hi:
+            u = u_hi
+            n_sat += 1
+        w_cmd[k] = math.sqrt(u)
+    rotors_sat = n_sat > 0
+
+    # Integrators (forward Euler) with anti-windup.
+    if not _frozen(tilt_limited, ex, fx):
+        integ[AX_X] += ex * dt
+    if not _frozen(tilt_limited, ey, fy):
+        integ[AX_Y] += ey * dt
+    if not (_frozen(fz_sat != fz, ez, fz) or _frozen(rotors_sat, ez, fz)):
+        integ[AX_Z] += ez * dt
+    if not (_frozen(tau_phi_sat != tau_phi or rotors_sat, e_phi, tau_phi)):
+        integ[AX_ROLL] += e_phi * dt
+    if not (_frozen(tau_theta_sat != tau_theta or rotors_sat, e_theta, tau_theta)):
+        integ[AX_PITCH] += e_theta * dt
+    if not (_frozen(tau_psi_sat != tau_psi or rotors_sat, e_psi, tau_psi)):
+        integ[AX_YAW] += e_psi * dt
+
+    aux[A_PHI_D] = phi_d
+    aux[A_THETA_D] = theta_d
+    aux[A_DIST_CMD] = dist
+    aux[A_N_SAT] = n_sat
+
+
+@nb.njit(**_JIT)
+def measurement_from_state(s, meas):
+    """meas (12) from a dynamics state vector (truth: the in-process loop's sensor)."""
+    for i in range(6):
+        meas[i] = s[dyn.POS + i]
+    meas[6], meas[7], meas[8] = dyn.euler_from_quat(s[dyn.QUAT : dyn.QUAT + 4])
+    for i in range(3):
+        meas[9 + i] = s[dyn.OMEGA + i]

@@ -1,0 +1,154 @@
+"""The plant: an airframe's rigid body, motors and ground, stepped from Python.
+
+`PhysicsModel` packs an Airframe into the flat arrays the compiled kernels take; `Plant` is
+the object the PX4 bridge and the tests drive (one call per actuator message), and the
+in-process flight loop runs the same kernels compiled together with the controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from octo_sitl.physics import dynamics as dyn
+from octo_sitl.scenario import Disturbance
+from octo_sitl.vehicle.airframe import Airframe
+from octo_sitl.vehicle.geometry import effectiveness
+
+
+@dataclass(frozen=True)
+class PhysicsModel:
+    """Arrays for the compiled dynamics (SI, body FRD, world NED)."""
+
+    params: np.ndarray  # (N_PARAMS,) indexed by dynamics.P_*
+    inertia: np.ndarray  # J, (3, 3)
+    inertia_inv: np.ndarray  # J^-1, (3, 3)
+    torque_map: np.ndarray  # rows 2..4 of C_A: (tau_phi, tau_theta, tau_psi) = M u, (3, 8)
+
+    @classmethod
+    def build(
+        cls,
+        airframe: Airframe,
+        *,
+        motor_time_constant: float | None = None,
+        wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        disturbance: Disturbance | None = None,
+    ) -> PhysicsModel:
+        """Model of `airframe`; the disturbance acts here only when placed in the body."""
+        p = np.zeros(dyn.N_PARAMS)
+        p[dyn.P_MASS] = airframe.mass
+        p[dyn.P_G] = airframe.gravity
+        p[dyn.P_CT] = airframe.thrust_coefficient
+        tau_m = airframe.motor_time_constant if motor_time_constant is None else motor_time_constant
+        if not (tau_m >= 0.0 and math.isfinite(tau_m)):
+            raise ValueError(f"motor time constant must be >= 0 s, got {tau_m}")
+        p[dyn.P_MOTOR_TAU] = tau_m
+        if not all(math.isfinite(f) for f in wind_force):
+            raise ValueError(f"wind force must be finite, got {wind_force}")
+        p[dyn.P_WIND : dyn.P_WIND + 3] = wind_force
+        d = disturbance or Disturbance(placement="off")
+        p[dyn.P_DIST_A] = d.amplitude
+        p[dyn.P_DIST_B] = d.peak_time
+        p[dyn.P_DIST_C] = d.width
+        p[dyn.P_DIST_BODY] = 1.0 if d.placement == "body" else 0.0
+        p[dyn.P_CRASH_SPEED] = airframe.crash_speed
+        p[dyn.P_CRASH_COS_TILT] = math.cos(airframe.crash_tilt)
+        inertia = np.ascontiguousarray(airframe.inertia, dtype=np.float64)
+        return cls(
+            params=p,
+            inertia=inertia,
+            inertia_inv=np.linalg.inv(inertia),
+            torque_map=np.ascontiguousarray(effectiveness(airframe)[1:4]),
+        )
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """A snapshot of the vehicle, SI: NED position/velocity, body rates, ZYX Euler angles."""
+
+    t: float  # s
+    position: np.ndarray  # (3,) m, NED
+    velocity: np.ndarray  # (3,) m/s, NED
+    quaternion: np.ndarray  # (4,) (w, x, y, z), body -> NED
+    euler: np.ndarray  # (3,) phi, theta, psi, rad
+    body_rates: np.ndarray  # (3,) p, q, r, rad/s, FRD
+    rotor_speed: np.ndarray  # (8,) rad/s
+    specific_force: np.ndarray  # (3,) m/s^2, FRD (what an accelerometer measures)
+    on_ground: bool
+
+
+def initial_state(position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  yaw: float = 0.0) -> np.ndarray:
+    """State at rest, level, at `position` (NED, m) with heading `yaw` (rad)."""
+    s = np.zeros(dyn.N_STATE)
+    s[dyn.POS : dyn.POS + 3] = position
+    dyn.quat_from_euler(0.0, 0.0, yaw, s[dyn.QUAT : dyn.QUAT + 4])
+    return s
+
+
+class Plant:
+    """The octorotor stepped in fixed physics steps with rotor speeds held over each call."""
+
+    def __init__(self, airframe: Airframe, model: PhysicsModel, *, physics_rate: float = 1000.0,
+                 state: np.ndarray | None = None) -> None:
+        if not (physics_rate > 0 and math.isfinite(physics_rate)):
+            raise ValueError(f"physics rate must be > 0 Hz, got {physics_rate}")
+        self.airframe = airframe
+        self.model = model
+        self.physics_dt = 1.0 / physics_rate
+        self._initial = initial_state() if state is None else np.array(state, dtype=np.float64)
+        self._work = np.zeros((6, dyn.N_STATE))
+        self._u_mean = np.zeros(dyn.N_ROTORS)
+        self._u_sum = np.zeros(dyn.N_ROTORS)
+        self._acc = np.zeros(6)
+        self._f = np.zeros(3)
+        self.crashed = False
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial state at t = 0."""
+        self.s = self._initial.copy()
+        self.t = 0.0
+        self.crashed = False
+
+    def step(self, rotor_speed_cmd: np.ndarray, duration: float) -> int:
+        """Advance `duration` s in whole physics steps holding the commands (rad/s, clipped to
+        the airframe's limits; NaN -> minimum). Returns the last dynamics STEP_* code
+        (STEP_CRASH sticks until reset)."""
+        lo, hi = self.airframe.rotor_speed_min, self.airframe.rotor_speed_max
+        w = np.asarray(rotor_speed_cmd, dtype=np.float64)
+        if w.shape != (dyn.N_ROTORS,):
+            raise ValueError(f"expected {dyn.N_ROTORS} rotor speeds, got shape {w.shape}")
+        # Non-finite commands never reach the integrator: NaN -> minimum, +-inf -> the limit.
+        w = np.clip(np.nan_to_num(w, nan=lo, posinf=hi, neginf=lo), lo, hi)
+        n = max(1, round(duration / self.physics_dt))
+        m = self.model
+        self._u_sum[:] = 0.0
+        code = dyn.physics_steps(self.t, self.s, w, duration / n, n, m.params, m.inertia,
+                                 m.inertia_inv, m.torque_map, self._work, self._u_mean,
+                                 self._u_sum)
+        self.t += duration
+        if code == dyn.STEP_CRASH:
+            self.crashed = True
+        return dyn.STEP_CRASH if self.crashed else code
+
+    def snapshot(self) -> VehicleState:
+        """The current state as a VehicleState."""
+        s = self.s
+        m = self.model
+        dyn.specific_force(self.t, s, m.params, m.inertia, m.inertia_inv, m.torque_map,
+                           self._acc, self._f)
+        q = s[dyn.QUAT : dyn.QUAT + 4].copy()
+        return VehicleState(
+            t=self.t,
+            position=s[dyn.POS : dyn.POS + 3].copy(),
+            velocity=s[dyn.VEL : dyn.VEL + 3].copy(),
+            quaternion=q,
+            euler=np.array(dyn.euler_from_quat(q)),
+            body_rates=s[dyn.OMEGA : dyn.OMEGA + 3].copy(),
+            rotor_speed=s[dyn.ROTOR : dyn.ROTOR + 8].copy(),
+            specific_force=self._f.copy(),
+            on_ground=bool(s[dyn.POS + 2] >= 0.0 and np.all(s[dyn.VEL : dyn.VEL + 3] == 0.0)),
+        )

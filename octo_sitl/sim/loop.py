@@ -1,0 +1,227 @@
+"""The in-process closed loop: references -> controller -> physics, logged per SPEC §11.
+
+The compiled `fly_rows` composes the same kernels the plant and the autopilot use
+(`control_step`, `physics_steps`, `reference_at`); Python drives it in chunks so that a
+progress line can be shown and a crash ends the run cleanly.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from octo_sitl.control import cascade as ctl
+from octo_sitl.errors import ConfigError
+from octo_sitl.log import EXTRA_COLUMNS, LOG_COLUMNS, FlightLog
+from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics.plant import PhysicsModel, initial_state
+from octo_sitl.scenario import Scenario
+from octo_sitl.sim.references import N_REF, reference_at
+from octo_sitl.vehicle.airframe import Airframe
+
+COLUMNS = LOG_COLUMNS + EXTRA_COLUMNS
+_IX = {name: i for i, name in enumerate(COLUMNS)}
+L_T, L_POS, L_VEL, L_EULER, L_RATES = _IX["t"], _IX["x"], _IX["vx"], _IX["phi"], _IX["p"]
+L_REF, L_PSI_REF, L_PHI_REF, L_THETA_REF = _IX["x_ref"], _IX["psi_ref"], _IX["phi_ref"], \
+    _IX["theta_ref"]
+L_GAMMA, L_W, L_DIST, L_GAINS = _IX["thrust"], _IX["w1"], _IX["dist_phi"], _IX["kp_x"]
+L_DIST_CMD, L_VREF, L_SAT = _IX["dist_phi_cmd"], _IX["vx_ref"], _IX["saturated"]
+N_COLUMNS = len(COLUMNS)
+
+# events array
+E_FLIP, E_CRASH, E_SAT_STEPS, E_STEPS = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Rates and options of an in-process flight. Defaults reproduce the paper (SPEC §4, §6)."""
+
+    control_rate: float = 10_000.0  # Hz; the paper's gains need about 10 kHz
+    physics_rate: float = 10_000.0  # Hz; an integer multiple of control_rate
+    log_rate: float = 1_000.0  # Hz; control_rate must be a multiple of it
+    schedule_rate: float = 1_000.0  # Hz of fuzzy gain scheduling; a multiple of log_rate
+    fuzzy: bool = True  # False: the airframe's fixed gains
+    tilt_max: float | None = None  # rad; None: the airframe's
+    motor_time_constant: float | None = None  # s; None: the airframe's (0 for the paper)
+    wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED
+    printed_eq26: bool = False  # True: the paper's printed (inverted) Eq. (26) signs
+
+    def ratios(self) -> tuple[int, int, int]:
+        """(physics steps per control step, control steps per log row, control steps per
+        scheduling); a clear ConfigError when the rates do not nest."""
+        for name in ("control_rate", "physics_rate", "log_rate", "schedule_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name.replace('_', '-')} must be a positive number, got {v}")
+
+        def ratio(a: float, b: float, what: str) -> int:
+            n = round(a / b)
+            if n < 1 or abs(n * b - a) > 1e-9 * a:
+                raise ConfigError(what)
+            return n
+
+        phys = ratio(self.physics_rate, self.control_rate,
+                     f"physics rate ({self.physics_rate:g} Hz) must be an integer multiple of "
+                     f"the control rate ({self.control_rate:g} Hz)")
+        per_row = ratio(self.control_rate, self.log_rate,
+                        f"control rate ({self.control_rate:g} Hz) must be an integer multiple "
+                        f"of the log rate ({self.log_rate:g} Hz)")
+        sched = ratio(self.control_rate, self.schedule_rate,
+                      f"control rate ({self.control_rate:g} Hz) must be an integer multiple of "
+                      f"the schedule rate ({self.schedule_rate:g} Hz)")
+        if per_row % sched:
+            raise ConfigError(f"schedule rate ({self.schedule_rate:g} Hz) must be an integer "
+                              f"multiple of the log rate ({self.log_rate:g} Hz)")
+        return phys, per_row, sched
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    """What a flight produced: the log and what happened."""
+
+    log: FlightLog
+    flip_time: float | None  # s, first time the body z axis pointed up
+    crash_time: float | None  # s, ground impact too fast or too tilted
+    crash_reason: str
+    saturated_fraction: float  # fraction of control steps with any rotor at a limit
+    control_steps: int
+    wall_time: float  # s
+
+
+@nb.njit(cache=True, nogil=True)
+def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
+             s, pp, inertia, inertia_inv, torque_map,
+             cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
+             r_axis, r_t0, r_delta, r_base, r_duration, log, events):
+    """Fly log rows row0 .. row0 + n_rows - 1 (control step step0 at the first); returns the
+    number of rows written (fewer after a crash)."""
+    meas = np.zeros(12)
+    ref = np.zeros(N_REF)
+    gamma = np.zeros(4)
+    w_cmd = np.zeros(8)
+    aux = np.zeros(4)
+    work = np.zeros((6, dyn.N_STATE))
+    u_mean = np.zeros(8)
+    u_sum = np.zeros(8)
+    g_sum = np.zeros(4)
+    dt_p = dt_c / phys_per_ctrl
+    body_dist = pp[dyn.P_DIST_BODY] != 0.0
+    for i in range(n_rows):
+        row = row0 + i
+        u_sum[:] = 0.0
+        g_sum[:] = 0.0
+        n_sat_max = 0.0
+        done = per_row
+        for j in range(per_row):
+            k = step0 + i * per_row + j
+            t = k * dt_c
+            ctl.measurement_from_state(s, meas)
+            reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
+            ctl.control_step(t, meas, ref, dt_c, k % sched_every == 0, cp, pinv, fz_in, fz_out,
+                             rules, in_max, integ, gains, gamma, w_cmd, aux)
+            if j == 0:
+                log[row, L_T] = t
+                for a in range(3):
+                    log[row, L_POS + a] = meas[a]
+                    log[row, L_VEL + a] = meas[3 + a]
+                    log[row, L_EULER + a] = meas[6 + a]
+                    log[row, L_RATES + a] = meas[9 + a]
+                    log[row, L_REF + a] = ref[a]
+                    log[row, L_VREF + a] = ref[4 + a]
+                log[row, L_PSI_REF] = ref[3]
+                log[row, L_PHI_REF] = aux[ctl.A_PHI_D]
+                log[row, L_THETA_REF] = aux[ctl.A_THETA_D]
+                log[row, L_DIST] = dyn.disturbance_torque(t, pp) if body_dist else 0.0
+                log[row, L_DIST_CMD] = aux[ctl.A_DIST_CMD]
+                for a in range(6):
+                    for g in range(3):
+                        log[row, L_GAINS + 3 * a + g] = gains[a, g]
+            for a in range(4):
+                g_sum[a] += gamma[a]
+            n_sat = aux[ctl.A_N_SAT]
+            if n_sat > n_sat_max:
+                n_sat_max = n_sat
+            if n_sat > 0:
+                events[E_SAT_STEPS] += 1.0
+            events[E_STEPS] += 1.0
+            code = dyn.physics_steps(t, s, w_cmd, dt_p, phys_per_ctrl, pp, inertia, inertia_inv,
+                                     torque_map, work, u_mean, u_sum)
+            qx, qy = s[dyn.QUAT + 1], s[dyn.QUAT + 2]
+            if math.isnan(events[E_FLIP]) and 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0:
+                events[E_FLIP] = t + dt_c
+            if code == dyn.STEP_CRASH:
+                events[E_CRASH] = t + dt_c
+                done = j + 1
+                break
+        for a in range(4):
+            log[row, L_GAMMA + a] = g_sum[a] / done
+        for m in range(8):
+            log[row, L_W + m] = math.sqrt(u_sum[m] / (done * phys_per_ctrl))
+        log[row, L_SAT] = n_sat_max
+        if not math.isnan(events[E_CRASH]):
+            return i + 1
+    return n_rows
+
+
+def fly(
+    airframe: Airframe,
+    scenario: Scenario,
+    config: FlightConfig | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    chunk_seconds: float = 0.5,
+) -> FlightResult:
+    """Fly `scenario` with `airframe` in process; `progress(t, duration)` is called per chunk."""
+    config = config or FlightConfig()
+    phys_per_ctrl, per_row, sched_every = config.ratios()
+    dt_c = 1.0 / config.control_rate
+    pm = PhysicsModel.build(airframe, motor_time_constant=config.motor_time_constant,
+                            wind_force=config.wind_force, disturbance=scenario.disturbance)
+    cm = ctl.ControllerModel.build(airframe, fuzzy=config.fuzzy, tilt_max=config.tilt_max,
+                                   disturbance=scenario.disturbance,
+                                   printed_eq26=config.printed_eq26)
+    s = initial_state((scenario.initial["x"], scenario.initial["y"], 0.0),
+                      yaw=scenario.initial["psi"])
+    integ = np.zeros(6)
+    gains = cm.initial_gains()
+    r_axis, r_t0, r_delta, r_base = scenario.change_arrays()
+    n_rows = int(round(scenario.duration * config.log_rate))
+    log = np.full((n_rows, N_COLUMNS), np.nan)
+    events = np.array([np.nan, np.nan, 0.0, 0.0])
+    chunk = max(1, int(round(chunk_seconds * config.log_rate)))
+    start = time.perf_counter()
+    row = 0
+    while row < n_rows:
+        n = min(chunk, n_rows - row)
+        done = fly_rows(row * per_row, row, n, per_row, phys_per_ctrl, sched_every, dt_c,
+                        s, pm.params, pm.inertia, pm.inertia_inv, pm.torque_map,
+                        cm.params, cm.pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules,
+                        cm.fuzzy_input_max, integ, gains,
+                        r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
+                        log, events)
+        row += done
+        if progress is not None:
+            progress(row / config.log_rate, scenario.duration)
+        if done < n:
+            break
+    wall = time.perf_counter() - start
+    crash_t = None if math.isnan(events[E_CRASH]) else float(events[E_CRASH])
+    flip_t = None if math.isnan(events[E_FLIP]) else float(events[E_FLIP])
+    reason = ""
+    if crash_t is not None:
+        reason = ("hit the ground upside down or tilted" if flip_t is not None
+                  else "hit the ground too fast or too tilted")
+    steps = int(events[E_STEPS])
+    return FlightResult(
+        log=FlightLog(COLUMNS, log[:row]),
+        flip_time=flip_t,
+        crash_time=crash_t,
+        crash_reason=reason,
+        saturated_fraction=events[E_SAT_STEPS] / steps if steps else 0.0,
+        control_steps=steps,
+        wall_time=wall,
+    )
