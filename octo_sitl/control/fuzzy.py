@@ -1,0 +1,529 @@
+"""Mamdani fuzzy gain scheduling of the PIV gains (paper Sec. 4, Eq. 29, Tables 1-5; SPEC §5).
+
+Six systems, one per controlled axis, in the log's gain order `SYSTEMS` = x, y, z, roll, pitch,
+yaw (SPEC §11: x, y, z, phi, theta, psi). Each maps two crisp inputs, |error| and |rate error| of
+its axis (SI units: m and m/s, or rad and rad/s), to three gains kp, kv, ki. Every input and
+output has three trapezoidal terms Z, SP, BP given as [a, b, c, d]: membership rises from a to b,
+is 1 on [b, c] and falls from c to d (a triangle has b == c; a == b is a left shoulder whose
+membership is 1 at x = a, c == d a right shoulder).
+
+Inference (SPEC §5): AND = min, implication = min (the consequent term is clipped at the rule
+strength), aggregation = max over the nine rules of Table 1, defuzzification = centroid over the
+output universe [0, max of its terms]. The aggregated membership is piecewise linear, so the
+centroid is integrated exactly between its breakpoints; nothing is sampled.
+
+The kernels `schedule` and `schedule_all` are numba-jitted and take only arrays, so that a jitted
+controller loop can call them; `FuzzyTables.evaluate` / `evaluate_all` are Python conveniences
+over the same kernels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from numbers import Real
+from typing import Any
+
+import numba
+import numpy as np
+
+from octo_sitl.errors import ConfigError
+
+# Gain order of the log (SPEC §11): x, y, z, phi, theta, psi.
+SYSTEMS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+INPUTS: tuple[str, ...] = ("error", "rate_error")
+OUTPUTS: tuple[str, ...] = ("kp", "kv", "ki")
+TERMS: tuple[str, ...] = ("Z", "SP", "BP")  # Eq. (29): zero, small positive, big positive
+
+# Breakpoints of one aggregated output: 0 and the universe max, 4 vertices per term, the two
+# sloped edges of each term against each of the 3 clip levels, and 4 edge-edge crossings for
+# each of the 3 pairs of terms: at most 2 + 12 + 18 + 12 = 44.
+_MAX_BREAKPOINTS = 48
+
+
+# --------------------------------------------------------------------------------------------
+# numba kernels
+# --------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, inline="always")
+def _trap(x: float, a: float, b: float, c: float, d: float) -> float:
+    """Membership of x in the trapezoid [a, b, c, d] (Eq. 29); shoulders give 1 at a / d."""
+    if b <= x <= c:
+        return 1.0
+    if x <= a or x >= d:
+        return 0.0
+    if x < b:
+        return (x - a) / (b - a)
+    return (d - x) / (d - c)
+
+
+@numba.njit(cache=True, inline="always")
+def _membership(x: float, p: np.ndarray, k: int) -> float:
+    """Membership of x in term k of p (terms x [a, b, c, d])."""
+    return _trap(x, p[k, 0], p[k, 1], p[k, 2], p[k, 3])
+
+
+@numba.njit(cache=True, inline="always")
+def _crisp_input(value: float, vmax: float) -> float:
+    """|value| clipped to the input universe [0, vmax]; NaN is treated as vmax (the BP side).
+
+    NaN goes to the big-error side on purpose: an unknown error is scheduled like a large one
+    instead of poisoning the gains with NaN.
+    """
+    v = abs(value)
+    if not v <= vmax:  # also true for NaN
+        return vmax
+    return v
+
+
+@numba.njit(cache=True)
+def _firing(
+    inputs_s: np.ndarray,
+    rules: np.ndarray,
+    input_max_s: np.ndarray,
+    error_abs: float,
+    rate_error_abs: float,
+    w: np.ndarray,
+) -> None:
+    """Firing strength of each output term: w[k] = max over rules (i, j) -> k of min(mu_i, mu_j).
+
+    Table 1 rules, AND = min, and max-aggregation of rules sharing a consequent (SPEC §5).
+    The strengths are the same for kp, kv and ki.
+    """
+    e = _crisp_input(error_abs, input_max_s[0])
+    r = _crisp_input(rate_error_abs, input_max_s[1])
+    for k in range(3):
+        w[k] = 0.0
+    for i in range(3):
+        mu_e = _membership(e, inputs_s[0], i)
+        for j in range(3):
+            s = min(mu_e, _membership(r, inputs_s[1], j))
+            k = rules[i, j]
+            if s > w[k]:
+                w[k] = s
+
+
+@numba.njit(cache=True, inline="always")
+def _aggregate(terms: np.ndarray, w: np.ndarray, x: float) -> float:
+    """Aggregated output membership at x: max over terms of min(w[k], mu_k(x))."""
+    m = 0.0
+    for k in range(3):
+        if w[k] > 0.0:
+            v = min(w[k], _membership(x, terms, k))
+            if v > m:
+                m = v
+    return m
+
+
+@numba.njit(cache=True, inline="always")
+def _push(bp: np.ndarray, n: int, x: float, umax: float) -> int:
+    """Append breakpoint x (clipped into [0, umax]) to bp[:n]; return the new count."""
+    if x != x:  # NaN: ignore
+        return n
+    if x < 0.0:
+        x = 0.0
+    elif x > umax:
+        x = umax
+    bp[n] = x
+    return n + 1
+
+
+@numba.njit(cache=True)
+def _clipped_centroid(terms: np.ndarray, w: np.ndarray, bp: np.ndarray) -> tuple[float, float]:
+    """Exact (area, first moment) of the aggregated output max_k min(w[k], mu_k(x)) on [0, max].
+
+    `terms` (3, 4) are the output terms, `w` (3,) the clip levels, `bp` a scratch buffer of at
+    least _MAX_BREAKPOINTS floats. Between consecutive breakpoints (term vertices, each sloped
+    edge at each clip level, crossings of sloped edges of different terms) the membership is
+    linear; it is sampled at 1/3 and 2/3 of each piece (never on a possibly vertical edge) and
+    integrated in closed form.
+    """
+    umax = 0.0
+    for k in range(3):
+        if terms[k, 3] > umax:
+            umax = terms[k, 3]
+    n = 0
+    n = _push(bp, n, 0.0, umax)
+    n = _push(bp, n, umax, umax)
+    for k in range(3):
+        if w[k] <= 0.0:
+            continue
+        a = terms[k, 0]
+        b = terms[k, 1]
+        c = terms[k, 2]
+        d = terms[k, 3]
+        for q in range(4):
+            n = _push(bp, n, terms[k, q], umax)
+        for m in range(3):
+            lvl = w[m]
+            if lvl <= 0.0 or lvl >= 1.0 or lvl > w[k]:
+                continue  # at level 0 / 1: vertices; above w[k]: this clipped term never gets there
+            if b > a:
+                n = _push(bp, n, a + lvl * (b - a), umax)
+            if d > c:
+                n = _push(bp, n, d - lvl * (d - c), umax)
+    # Crossings of sloped edges of different terms. Edge: y = s (x - x0), x0 where y = 0.
+    for k in range(3):
+        if w[k] <= 0.0:
+            continue
+        for m in range(k + 1, 3):
+            if w[m] <= 0.0:
+                continue
+            for ek in range(2):
+                if ek == 0:
+                    if not terms[k, 1] > terms[k, 0]:
+                        continue
+                    s1 = 1.0 / (terms[k, 1] - terms[k, 0])
+                    x1 = terms[k, 0]
+                else:
+                    if not terms[k, 3] > terms[k, 2]:
+                        continue
+                    s1 = -1.0 / (terms[k, 3] - terms[k, 2])
+                    x1 = terms[k, 3]
+                for em in range(2):
+                    if em == 0:
+                        if not terms[m, 1] > terms[m, 0]:
+                            continue
+                        s2 = 1.0 / (terms[m, 1] - terms[m, 0])
+                        x2 = terms[m, 0]
+                    else:
+                        if not terms[m, 3] > terms[m, 2]:
+                            continue
+                        s2 = -1.0 / (terms[m, 3] - terms[m, 2])
+                        x2 = terms[m, 3]
+                    if s1 == s2:
+                        continue  # parallel edges: no single crossing
+                    xc = (s1 * x1 - s2 * x2) / (s1 - s2)
+                    yc = s1 * (xc - x1)
+                    # Only a crossing below both clip levels is a kink of the aggregate.
+                    if 0.0 <= xc <= umax and 0.0 < yc < min(w[k], w[m]):
+                        n = _push(bp, n, xc, umax)
+    # Insertion sort: n <= 44 and nearly sorted per term; cheaper than a general sort here.
+    for i in range(1, n):
+        v = bp[i]
+        j = i - 1
+        while j >= 0 and bp[j] > v:
+            bp[j + 1] = bp[j]
+            j -= 1
+        bp[j + 1] = v
+    area = 0.0
+    moment = 0.0
+    for i in range(n - 1):
+        xa = bp[i]
+        xb = bp[i + 1]
+        h = xb - xa
+        if h <= 0.0:
+            continue
+        m13 = _aggregate(terms, w, xa + h / 3.0)
+        m23 = _aggregate(terms, w, xa + 2.0 * h / 3.0)
+        if m13 == 0.0 and m23 == 0.0:
+            continue
+        # Linear on the open piece: extrapolate the end values from the interior samples.
+        m0 = 2.0 * m13 - m23
+        m1 = 2.0 * m23 - m13
+        area += 0.5 * h * (m0 + m1)
+        moment += h / 6.0 * (m0 * (2.0 * xa + xb) + m1 * (xa + 2.0 * xb))
+    return area, moment
+
+
+@numba.njit(cache=True)
+def _defuzz(terms: np.ndarray, w: np.ndarray, bp: np.ndarray) -> float:
+    """Centroid of the clipped, max-aggregated output terms (exact).
+
+    Fallback when no rule fires (all w == 0; impossible with tables accepted by `parse_fuzzy`):
+    the centroid of the whole, unclipped Z term (index 0), i.e. the low-gain end; if that has
+    no area either, the middle of its support.
+    """
+    area, moment = _clipped_centroid(terms, w, bp)
+    if area > 0.0:
+        return moment / area
+    w_z = np.zeros(3)
+    w_z[0] = 1.0
+    area, moment = _clipped_centroid(terms, w_z, bp)
+    if area > 0.0:
+        return moment / area
+    return 0.5 * (terms[0, 0] + terms[0, 3])
+
+
+@numba.njit(cache=True)
+def schedule(
+    inputs_s: np.ndarray,
+    outputs_s: np.ndarray,
+    rules: np.ndarray,
+    input_max_s: np.ndarray,
+    error_abs: float,
+    rate_error_abs: float,
+    out: np.ndarray,
+) -> None:
+    """Schedule one system's gains: writes (kp, kv, ki) into `out` (3,).
+
+    `inputs_s` (2, 3, 4): input [error, rate_error] x term [Z, SP, BP] x point [a, b, c, d];
+    `outputs_s` (3, 3, 4): output [kp, kv, ki] x term x point; `rules` (3, 3) int: output term
+    index for error term i and rate-error term j (Table 1); `input_max_s` (2,) input universe
+    maxima. The inputs are |error| and |rate error| in the axis' SI units; their absolute value
+    is taken and clipped into [0, max], and NaN is treated as max (the BP side).
+    """
+    scratch = np.empty(3 + _MAX_BREAKPOINTS)
+    w = scratch[:3]
+    bp = scratch[3:]
+    _firing(inputs_s, rules, input_max_s, error_abs, rate_error_abs, w)
+    for o in range(3):
+        out[o] = _defuzz(outputs_s[o], w, bp)
+
+
+@numba.njit(cache=True)
+def schedule_all(
+    inputs: np.ndarray,
+    outputs: np.ndarray,
+    rules: np.ndarray,
+    input_max: np.ndarray,
+    errors_abs: np.ndarray,
+    rate_errors_abs: np.ndarray,
+    gains: np.ndarray,
+) -> None:
+    """Schedule all six systems (order `SYSTEMS`): writes gains[s] = (kp, kv, ki), (6, 3).
+
+    `inputs` (6, 2, 3, 4), `outputs` (6, 3, 3, 4), `rules` (3, 3), `input_max` (6, 2),
+    `errors_abs` and `rate_errors_abs` (6,) in the axes' SI units (see `schedule`).
+    """
+    for s in range(inputs.shape[0]):
+        schedule(
+            inputs[s], outputs[s], rules, input_max[s], errors_abs[s], rate_errors_abs[s], gains[s]
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class FuzzyTables:
+    """The six Mamdani systems as arrays (Tables 1-5), ready for the numba kernels.
+
+    inputs (6, 2, 3, 4): system x input [error, rate_error] x term [Z, SP, BP] x [a, b, c, d];
+    outputs (6, 3, 3, 4): system x output [kp, kv, ki] x term x point; rules (3, 3) int64 term
+    indices (Table 1); input_max (6, 2) and output_max (6, 3) the universe maxima. Systems are in
+    the order `SYSTEMS`. The arrays are read-only.
+    """
+
+    inputs: np.ndarray
+    outputs: np.ndarray
+    rules: np.ndarray
+    input_max: np.ndarray
+    output_max: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name, shape, dtype in (
+            ("inputs", (6, 2, 3, 4), np.float64),
+            ("outputs", (6, 3, 3, 4), np.float64),
+            ("rules", (3, 3), np.int64),
+            ("input_max", (6, 2), np.float64),
+            ("output_max", (6, 3), np.float64),
+        ):
+            a = np.asarray(getattr(self, name), dtype=dtype)
+            if a.shape != shape:
+                raise ValueError(f"FuzzyTables.{name}: shape {a.shape}, expected {shape}")
+            object.__setattr__(self, name, _readonly(a.copy()))
+
+    @staticmethod
+    def system_index(system: str | int) -> int:
+        """Index of a system given by name (`SYSTEMS`) or index."""
+        if isinstance(system, str):
+            try:
+                return SYSTEMS.index(system)
+            except ValueError:
+                raise KeyError(f"unknown fuzzy system {system!r}; one of {SYSTEMS}") from None
+        s = int(system)
+        if not 0 <= s < len(SYSTEMS):
+            raise IndexError(f"fuzzy system index {s} out of range 0..{len(SYSTEMS) - 1}")
+        return s
+
+    def evaluate(
+        self, system: str | int, error: float, rate_error: float
+    ) -> tuple[float, float, float]:
+        """(kp, kv, ki) of one system for an error and a rate error (sign ignored, SI units)."""
+        s = self.system_index(system)
+        out = np.empty(3)
+        schedule(
+            self.inputs[s], self.outputs[s], self.rules, self.input_max[s],
+            float(error), float(rate_error), out,
+        )
+        return float(out[0]), float(out[1]), float(out[2])
+
+    def evaluate_all(self, errors: np.ndarray, rate_errors: np.ndarray) -> np.ndarray:
+        """Gains (6, 3) [kp, kv, ki] of all systems for errors and rate errors (6,) each."""
+        e = np.ascontiguousarray(errors, dtype=np.float64)
+        r = np.ascontiguousarray(rate_errors, dtype=np.float64)
+        if e.shape != (6,) or r.shape != (6,):
+            raise ValueError(f"expected errors and rate errors of shape (6,), got {e.shape}, "
+                             f"{r.shape}")
+        gains = np.empty((6, 3))
+        schedule_all(self.inputs, self.outputs, self.rules, self.input_max, e, r, gains)
+        return gains
+
+
+# --------------------------------------------------------------------------------------------
+# Parsing and validation
+# --------------------------------------------------------------------------------------------
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def _parse_term(where: str, key: str, value: Any, is_input: bool) -> np.ndarray:
+    """Validate one term [a, b, c, d] at `key`; return it as float64 (4,)."""
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{where}: {key}: expected a list of 4 numbers [a, b, c, d], "
+                          f"got {value!r}")
+    if len(value) != 4:
+        raise ConfigError(f"{where}: {key}: expected 4 points [a, b, c, d] (a triangle repeats "
+                          f"its peak), got {len(value)}: {list(value)}")
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, Real):
+            raise ConfigError(f"{where}: {key}: points must be numbers, got {list(value)}")
+        if not math.isfinite(float(v)):
+            raise ConfigError(f"{where}: {key}: points must be finite, got {list(value)}")
+    p = np.array([float(v) for v in value])
+    if np.any(p < 0.0):
+        raise ConfigError(f"{where}: {key}: points must be >= 0 (the inputs are absolute "
+                          f"values, the gains positive), got {list(value)}")
+    if np.any(np.diff(p) < 0.0):
+        raise ConfigError(f"{where}: {key}: points must be non-decreasing, got {list(value)}")
+    if p[0] == p[3]:
+        if not is_input:
+            raise ConfigError(f"{where}: {key}: term has zero width (a == d), so no area for "
+                              f"the centroid, got {list(value)}")
+        if p[0] != 0.0:
+            raise ConfigError(f"{where}: {key}: degenerate term of zero width (a == d) away "
+                              f"from 0, got {list(value)}")
+    return p
+
+
+def _check_coverage(where: str, key: str, terms: np.ndarray, vmax: float) -> None:
+    """Raise if some x in [0, vmax] has membership 0 in every term (no rule would fire there).
+
+    The max of the memberships is linear between consecutive vertices and >= 0, so it vanishes
+    somewhere iff it vanishes at a vertex or at the midpoint between two consecutive vertices.
+    """
+    if vmax <= 0.0:
+        raise ConfigError(f"{where}: {key}: the input universe [0, max of its terms] has zero "
+                          f"width")
+    verts = np.union1d(np.clip(terms.ravel(), 0.0, vmax), [0.0, vmax])
+    mids = 0.5 * (verts[:-1] + verts[1:])
+    cand = np.empty(2 * verts.size - 1)
+    cand[0::2] = verts
+    cand[1::2] = mids
+    zero = [max(_trap.py_func(float(x), *terms[t]) for t in range(3)) == 0.0 for x in cand]
+    if not any(zero):
+        return
+    # Report the first maximal gap; odd candidates are midpoints, so their gap ends are open.
+    i0 = zero.index(True)
+    i1 = i0
+    while i1 + 1 < len(cand) and zero[i1 + 1]:
+        i1 += 1
+    lo, lo_open = (cand[i0], False) if i0 % 2 == 0 else (cand[i0 - 1], True)
+    hi, hi_open = (cand[i1], False) if i1 % 2 == 0 else (cand[i1 + 1], True)
+    if lo == hi:
+        at = f"at x = {_fmt(lo)}"
+    else:
+        at = f"on {'(' if lo_open else '['}{_fmt(lo)}, {_fmt(hi)}{')' if hi_open else ']'}"
+    raise ConfigError(f"{where}: {key}: the terms leave a gap in the universe [0, {_fmt(vmax)}]: "
+                      f"every term is 0 {at}, so no rule would fire there")
+
+
+def _mapping(where: str, key: str, value: Any) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where}: {key}: expected a mapping, got {value!r}")
+    return value
+
+
+def _check_keys(where: str, key: str, m: Mapping[str, Any], expected: tuple[str, ...]) -> None:
+    missing = [k for k in expected if k not in m]
+    if missing:
+        raise ConfigError(f"{where}: {key}: missing {', '.join(missing)} "
+                          f"(expected {', '.join(expected)})")
+    unknown = [str(k) for k in m if k not in expected]
+    if unknown:
+        raise ConfigError(f"{where}: {key}: unknown key(s) {', '.join(unknown)} "
+                          f"(expected {', '.join(expected)})")
+
+
+def parse_fuzzy(section: dict, where: str) -> FuzzyTables:
+    """Validate the `fuzzy` section of an airframe file and build the tables.
+
+    `section` is the mapping under `fuzzy:` (keys `terms`, optional, must be [Z, SP, BP];
+    `rules`, 3x3 term names, Table 1; `systems`, one mapping per name in `SYSTEMS`, each with
+    `error`, `rate_error`, `kp`, `kv`, `ki` mapping term -> [a, b, c, d]). `where` names the
+    file in messages. Raises ConfigError naming the key path on any invalid entry.
+    """
+    sec = _mapping(where, "fuzzy", section)
+    allowed = ("terms", "rules", "systems")
+    unknown = [str(k) for k in sec if k not in allowed]
+    if unknown:
+        raise ConfigError(f"{where}: fuzzy: unknown key(s) {', '.join(unknown)} "
+                          f"(expected {', '.join(allowed)})")
+
+    if "terms" in sec:
+        terms = sec["terms"]
+        if not isinstance(terms, (list, tuple)) or [str(t) for t in terms] != list(TERMS):
+            raise ConfigError(f"{where}: fuzzy.terms: must be [{', '.join(TERMS)}] (Eq. 29), "
+                              f"got {terms!r}")
+
+    # Table 1 rules.
+    if "rules" not in sec:
+        raise ConfigError(f"{where}: fuzzy.rules: missing (3x3 list of term names, Table 1)")
+    rules_in = sec["rules"]
+    if (not isinstance(rules_in, (list, tuple)) or len(rules_in) != 3
+            or any(not isinstance(row, (list, tuple)) or len(row) != 3 for row in rules_in)):
+        raise ConfigError(f"{where}: fuzzy.rules: expected 3 rows of 3 term names "
+                          f"(error term x rate-error term, Table 1), got {rules_in!r}")
+    rules = np.zeros((3, 3), dtype=np.int64)
+    for i, row in enumerate(rules_in):
+        for j, name in enumerate(row):
+            if not isinstance(name, str) or name not in TERMS:
+                raise ConfigError(f"{where}: fuzzy.rules[{i}][{j}]: unknown term {name!r} "
+                                  f"(expected one of {', '.join(TERMS)})")
+            rules[i, j] = TERMS.index(name)
+
+    if "systems" not in sec:
+        raise ConfigError(f"{where}: fuzzy.systems: missing (expected {', '.join(SYSTEMS)})")
+    systems = _mapping(where, "fuzzy.systems", sec["systems"])
+    _check_keys(where, "fuzzy.systems", systems, SYSTEMS)
+
+    inputs = np.zeros((6, 2, 3, 4))
+    outputs = np.zeros((6, 3, 3, 4))
+    for s, sname in enumerate(SYSTEMS):
+        skey = f"fuzzy.systems.{sname}"
+        sysmap = _mapping(where, skey, systems[sname])
+        _check_keys(where, skey, sysmap, INPUTS + OUTPUTS)
+        for v, vname in enumerate(INPUTS + OUTPUTS):
+            vkey = f"{skey}.{vname}"
+            vmap = _mapping(where, vkey, sysmap[vname])
+            _check_keys(where, vkey, vmap, TERMS)
+            is_input = v < len(INPUTS)
+            for t, tname in enumerate(TERMS):
+                p = _parse_term(where, f"{vkey}.{tname}", vmap[tname], is_input)
+                if is_input:
+                    inputs[s, v, t] = p
+                else:
+                    outputs[s, v - len(INPUTS), t] = p
+        for v, vname in enumerate(INPUTS):
+            _check_coverage(where, f"{skey}.{vname}", inputs[s, v], float(inputs[s, v].max()))
+
+    return FuzzyTables(
+        inputs=inputs,
+        outputs=outputs,
+        rules=rules,
+        input_max=inputs.max(axis=(2, 3)),
+        output_max=outputs.max(axis=(2, 3)),
+    )
