@@ -22,6 +22,7 @@ import numba as nb
 import numpy as np
 
 from octo_sitl.control.fuzzy import schedule
+from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
@@ -86,7 +87,7 @@ class ControllerModel:
         c[C_TAU_LO], c[C_TAU_HI] = airframe.torque_limit
         tilt = airframe.tilt_max if tilt_max is None else tilt_max
         if not (0.0 < tilt < math.pi / 2):
-            raise ValueError(f"tilt limit must be in (0, 90) deg, got {math.degrees(tilt):g}")
+            raise ConfigError(f"tilt limit must be in (0, 90) deg, got {math.degrees(tilt):g}")
         c[C_TILT_MAX] = tilt
         c[C_MIN_COS] = airframe.min_cos_tilt
         c[C_U_MIN] = airframe.rotor_speed_min**2

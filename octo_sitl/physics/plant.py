@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
@@ -43,10 +44,10 @@ class PhysicsModel:
         p[dyn.P_CT] = airframe.thrust_coefficient
         tau_m = airframe.motor_time_constant if motor_time_constant is None else motor_time_constant
         if not (tau_m >= 0.0 and math.isfinite(tau_m)):
-            raise ValueError(f"motor time constant must be >= 0 s, got {tau_m}")
+            raise ConfigError(f"motor time constant must be >= 0 s, got {tau_m}")
         p[dyn.P_MOTOR_TAU] = tau_m
         if not all(math.isfinite(f) for f in wind_force):
-            raise ValueError(f"wind force must be finite, got {wind_force}")
+            raise ConfigError(f"wind force must be finite, got {wind_force}")
         p[dyn.P_WIND : dyn.P_WIND + 3] = wind_force
         d = disturbance or Disturbance(placement="off")
         p[dyn.P_DIST_A] = d.amplitude

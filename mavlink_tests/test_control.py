@@ -1,0 +1,124 @@
+"""The cascade: saturations, anti-windup, Eq. (26) signs, fixed gains, loop-rate check."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from octo_sitl.control import cascade as ctl
+from octo_sitl.control.stability import stability_warnings, velocity_loop_margins
+from octo_sitl.scenario import Disturbance, ReferenceChange, Scenario
+from octo_sitl.sim.loop import FlightConfig, fly
+
+
+def _run(cm, meas, ref, steps, dt=1e-4, integ=None, gains=None):
+    integ = np.zeros(6) if integ is None else integ
+    gains = cm.initial_gains() if gains is None else gains
+    gamma, w, aux = np.zeros(4), np.zeros(8), np.zeros(4)
+    for k in range(steps):
+        ctl.control_step(k * dt, meas, ref, dt, True, cm.params, cm.pinv, cm.fuzzy_inputs,
+                         cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ, gains,
+                         gamma, w, aux)
+    return integ, gains, gamma, w, aux
+
+
+def test_saturations_bound_every_output(airframe):
+    cm = ctl.ControllerModel.build(airframe)
+    meas = np.zeros(12)
+    meas[6:9] = (0.9, -0.8, 2.5)  # large attitude errors
+    meas[9:12] = (5.0, -4.0, 3.0)
+    ref = np.array([50.0, -40.0, -30.0, 0.0, 0.0, 0.0, 0.0])  # far away
+    _, _, gamma, w, aux = _run(cm, meas, ref, 10)
+    lo, hi = airframe.torque_limit
+    assert np.all(gamma[1:] >= lo) and np.all(gamma[1:] <= hi)
+    assert abs(aux[ctl.A_PHI_D]) == pytest.approx(airframe.tilt_max)
+    assert abs(aux[ctl.A_THETA_D]) == pytest.approx(airframe.tilt_max)
+    assert np.all(w >= airframe.rotor_speed_min - 1e-9)
+    assert np.all(w <= airframe.rotor_speed_max + 1e-9)
+    assert aux[ctl.A_N_SAT] > 0
+    # F_zd is saturated at Table 7's bound: f_T = (m g - F_z,min) / cos(phi) cos(theta).
+    f_max = (airframe.mass * 9.81 - airframe.force_z_limit[0]) / (math.cos(0.9) * math.cos(0.8))
+    assert gamma[0] == pytest.approx(f_max, rel=1e-9)
+
+
+def test_anti_windup_holds_integrators_in_saturation(airframe):
+    cm = ctl.ControllerModel.build(airframe, fuzzy=False)
+    ref = np.zeros(7)
+    ref[2] = -1.0
+    # Saturating case: a huge roll error; the torque and the rotors saturate.
+    meas = np.zeros(12)
+    meas[6] = 1.2
+    integ, *_ = _run(cm, meas, ref, 1000)
+    assert integ[ctl.AX_ROLL] == 0.0
+    # The same axis with a small error integrates e * t.
+    meas[6] = 0.001
+    meas[2] = -1.0
+    integ, *_ = _run(cm, meas, ref, 1000)
+    assert integ[ctl.AX_ROLL] == pytest.approx(-0.001 * 0.1, rel=1e-9)
+    # The navigation integrators stop while the tilt limit is active.
+    meas[:] = 0.0
+    meas[2] = -1.0
+    ref[0] = 30.0
+    integ, *_ = _run(cm, meas, ref, 1000)
+    assert integ[ctl.AX_X] == 0.0
+
+
+def test_yaw_error_is_wrapped(airframe):
+    cm = ctl.ControllerModel.build(airframe, fuzzy=False)
+    meas = np.zeros(12)
+    meas[2] = -1.0
+    meas[8] = math.radians(179.0)
+    ref = np.zeros(7)
+    ref[2] = -1.0
+    ref[3] = math.radians(-179.0)  # 2 deg away, not 358
+    _, _, gamma, _, _ = _run(cm, meas, ref, 1)
+    kp = airframe.fixed_gains[ctl.AX_YAW, ctl.KP]
+    assert gamma[3] == pytest.approx(kp * math.radians(2.0), rel=1e-6)
+
+
+def _x_step(duration=10.0):
+    return Scenario(name="x step", duration=duration,
+                    initial={"x": 0.0, "y": 0.0, "z": 0.0, "psi": 0.0},
+                    changes=(ReferenceChange(0.0, "z", -1.0), ReferenceChange(3.0, "x", 1.0)),
+                    profile="smooth", transition_time=2.0,
+                    disturbance=Disturbance(placement="off"))
+
+
+def test_printed_eq26_diverges_corrected_tracks(airframe):
+    good = fly(airframe, _x_step(), FlightConfig()).log
+    bad = fly(airframe, _x_step(), FlightConfig(printed_eq26=True))
+    assert abs(good["x"][-1] - 1.0) < 0.01
+    assert np.max(np.abs(good["y"])) < 0.01
+    # Printed signs: x runs away from the reference (or the vehicle crashes).
+    assert bad.crash_time is not None or np.max(np.abs(bad.log["x"])) > 5.0
+
+
+def test_fixed_gains_are_constant(airframe):
+    log = fly(airframe, _x_step(8.0), FlightConfig(fuzzy=False)).log
+    for i, axis in enumerate(("x", "y", "z", "phi", "theta", "psi")):
+        for j, k in enumerate(("kp", "kv", "ki")):
+            assert np.all(log[f"{k}_{axis}"] == airframe.fixed_gains[i, j])
+    assert abs(log["x"][-1] - 1.0) < 0.05
+
+
+def test_tilt_limit_option_bounds_the_references(airframe):
+    tilt = math.radians(5.0)
+    log = fly(airframe, _x_step(6.0), FlightConfig(tilt_max=tilt)).log
+    assert np.max(np.abs(log["theta_ref"])) <= tilt + 1e-12
+    assert np.max(np.abs(log["theta_ref"])) == pytest.approx(tilt)
+
+
+def test_stability_check_flags_the_paper_gains_below_10khz(airframe):
+    assert stability_warnings(airframe, 10_000.0, fuzzy=True) == []
+    warnings = stability_warnings(airframe, 1_000.0, fuzzy=True)
+    assert any(w.startswith("yaw:") for w in warnings)
+    yaw = {m.axis: m for m in velocity_loop_margins(airframe, 1000.0, True)}["yaw"]
+    assert yaw.ratio == pytest.approx(135.0 / 0.0079 / 1000.0)
+
+
+def test_paper_gains_chatter_at_1khz(airframe):
+    """SPEC §4 measured: at 1 kHz the paper's yaw loop chatters the rotors between limits."""
+    res = fly(airframe, _x_step(4.0), FlightConfig(control_rate=1000.0, physics_rate=10_000.0))
+    assert res.saturated_fraction > 0.2 or res.crash_time is not None
