@@ -81,8 +81,8 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--physics-rate", type=_positive(), metavar="HZ",
                    help="physics rate, a multiple of the control rate (default: the control "
                         "rate, at least 1000 Hz)")
-    p.add_argument("--log-rate", type=_positive(), default=1000.0, metavar="HZ",
-                   help="log rows per second (default 1000)")
+    p.add_argument("--log-rate", type=_positive(), metavar="HZ",
+                   help="log rows per second (default 1000, or the control rate if lower)")
     p.add_argument("--schedule-rate", type=_positive(), metavar="HZ",
                    help="fuzzy scheduling rate (default: the log rate)")
     p.add_argument("--tilt-limit", type=_positive(), metavar="DEG",
@@ -149,7 +149,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
     control_rate = args.control_rate
     physics_rate = args.physics_rate or control_rate * max(1, math.ceil(1000.0 / control_rate))
-    log_rate = min(args.log_rate, control_rate)
+    log_rate = args.log_rate or min(1000.0, control_rate)
     config = FlightConfig(
         control_rate=control_rate,
         physics_rate=physics_rate,

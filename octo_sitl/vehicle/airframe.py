@@ -104,6 +104,9 @@ class _Reader:
 
 def load_airframe(path: str | Path | None = None) -> Airframe:
     """Load and validate an airframe YAML (the repository's octo_mini when `path` is None)."""
+    if path is None and not DEFAULT_AIRFRAME.is_file():
+        raise ConfigError(f"the default airframe {DEFAULT_AIRFRAME} is missing (install from a "
+                          "checkout with `pip install -e .`, or pass --airframe FILE)")
     path = Path(path) if path is not None else DEFAULT_AIRFRAME
     where = str(path)
     try:
