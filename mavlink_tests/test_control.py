@@ -14,7 +14,7 @@ from octo_sitl.sim.loop import FlightConfig, fly
 
 
 def _run(cm, meas, ref, steps, dt=1e-4, integ=None, gains=None):
-    integ = np.zeros(6) if integ is None else integ
+    integ = np.zeros(ctl.N_INTEG) if integ is None else integ
     gains = cm.initial_gains() if gains is None else gains
     gamma, w, aux = np.zeros(4), np.zeros(8), np.zeros(4)
     for k in range(steps):
@@ -122,3 +122,26 @@ def test_paper_gains_chatter_at_1khz(airframe):
     """SPEC §4 measured: at 1 kHz the paper's yaw loop chatters the rotors between limits."""
     res = fly(airframe, _x_step(4.0), FlightConfig(control_rate=1000.0, physics_rate=10_000.0))
     assert res.saturated_fraction > 0.2 or res.crash_time is not None
+
+
+def test_attitude_layer_alone_tracks_a_rate_setpoint(airframe):
+    """The inner layer on its own (the companion's `attitude` level): a body-rate setpoint
+    gives tau = kv (Omega_d - Omega) and never touches the integrators."""
+    cm = ctl.ControllerModel.build(airframe, fuzzy=False)
+    meas = np.zeros(12)
+    att_sp = np.zeros(ctl.N_ATT_SP)
+    att_sp[ctl.AS_THRUST] = airframe.mass * 9.81
+    att_sp[ctl.AS_P:ctl.AS_R + 1] = (0.1, -0.05, 0.02)
+    att_sp[ctl.AS_RATES_ONLY] = 1.0
+    integ, gains = np.zeros(ctl.N_INTEG), cm.initial_gains()
+    gamma, w, aux = np.zeros(4), np.zeros(8), np.zeros(4)
+    ctl.attitude_control(0.0, meas, att_sp, 1e-3, True, cm.params, cm.pinv, cm.fuzzy_inputs,
+                         cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ, gains,
+                         gamma, w, aux)
+    kv = airframe.fixed_gains[[ctl.AX_ROLL, ctl.AX_PITCH, ctl.AX_YAW], ctl.KV]
+    np.testing.assert_allclose(gamma[1:], kv * np.array([0.1, -0.05, 0.02]), rtol=1e-12)
+    assert gamma[0] == pytest.approx(airframe.mass * 9.81)
+    assert np.all(integ[:6] == 0.0)
+    # The commanded rotor speeds realise Gamma exactly (no rotor at a limit).
+    from octo_sitl.vehicle.geometry import effectiveness
+    np.testing.assert_allclose(effectiveness(airframe) @ w**2, gamma, rtol=1e-9)

@@ -6,8 +6,10 @@ the companion). Frames: world NED, body FRD; SI units.
 
 Measurement `meas` (12): x, y, z, vx, vy, vz (NED), phi, theta, psi (ZYX), p, q, r (body).
 Reference `ref` (7): x, y, z, psi, vx, vy, vz.
-Integrators `integ` (6) and gains `gains` (6, 3) use the fuzzy system order
-(x, y, z, roll, pitch, yaw) and (kp, kv, ki).
+Integrators `integ` (N_INTEG: six integrals, then the last rotor-saturation count) and gains
+`gains` (6, 3) use the fuzzy system order (x, y, z, roll, pitch, yaw) and (kp, kv, ki).
+The two layers can run separately: `position_control` -> attitude setpoint ->
+`attitude_control` (the companion's `attitude` output level splits there).
 Outputs: `gamma` (4) = (f_T, tau_phi, tau_theta, tau_psi) fed to allocation, `w_cmd` (8)
 rotor speed commands (rad/s), `aux` (4) = (phi_d, theta_d after the tilt limit, commanded
 disturbance torque, number of rotors at a limit).
@@ -52,6 +54,16 @@ AX_X, AX_Y, AX_Z, AX_ROLL, AX_PITCH, AX_YAW = 0, 1, 2, 3, 4, 5
 KP, KV, KI = 0, 1, 2
 
 A_PHI_D, A_THETA_D, A_DIST_CMD, A_N_SAT = 0, 1, 2, 3
+
+# Controller state `integ` (N_INTEG): the six integrals, then the number of rotors at a limit
+# in the last allocation (for anti-windup of the outer layer).
+I_ROTOR_SAT = 6
+N_INTEG = 7
+
+# Attitude setpoint `att_sp` (N_ATT_SP) between the layers: phi_d, theta_d, psi_d (rad),
+# f_T (N), body-rate setpoint p_d, q_d, r_d (rad/s), rates-only flag.
+AS_PHI, AS_THETA, AS_PSI, AS_THRUST, AS_P, AS_Q, AS_R, AS_RATES_ONLY = range(8)
+N_ATT_SP = 8
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -138,17 +150,14 @@ def _frozen(saturated: bool, error: float, output: float) -> bool:
 
 
 @nb.njit(**_JIT)
-def control_step(t, meas, ref, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, in_max,
-                 integ, gains, gamma, w_cmd, aux):
-    """One controller period of dt seconds at time t (see the module docstring for arrays).
-
-    When `do_schedule` and fuzzy scheduling is on, the six Mamdani systems re-schedule the
-    gains from this step's errors before they are used.
-    """
+def position_control(meas, ref, dt, do_schedule, cp, fz_in, fz_out, rules, in_max, integ, gains,
+                     att_sp):
+    """Outer layer: navigation PIV (Eq. 24-26) and altitude PIV with thrust compensation
+    (Eq. 15-18) -> attitude setpoint `att_sp` (phi_d, theta_d after the tilt limit, psi_d,
+    f_T, zero rate feedforward). Updates the x, y, z integrators."""
     x, y, z = meas[0], meas[1], meas[2]
     vx, vy, vz = meas[3], meas[4], meas[5]
     phi, theta, psi = meas[6], meas[7], meas[8]
-    p, q, r = meas[9], meas[10], meas[11]
     fuzzy = do_schedule and cp[C_FUZZY] != 0.0
 
     # Navigation PIV, Eq. (24)-(25), and altitude PIV, Eq. (15).
@@ -177,36 +186,29 @@ def control_step(t, meas, ref, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, 
     cc = max(math.cos(phi) * math.cos(theta), cp[C_MIN_COS])
     f_t = max((cp[C_MASS] * cp[C_G] - fz_sat) / cc, 0.0)
 
-    # Attitude PIV, Eq. (19)-(23), Omega_d = 0.
-    e_phi = phi_d - phi
-    e_theta = theta_d - theta
-    e_psi = _wrap_pi(ref[3] - psi)
-    if fuzzy:
-        _schedule_axis(AX_ROLL, e_phi, -p, fz_in, fz_out, rules, in_max, gains)
-        _schedule_axis(AX_PITCH, e_theta, -q, fz_in, fz_out, rules, in_max, gains)
-        _schedule_axis(AX_YAW, e_psi, -r, fz_in, fz_out, rules, in_max, gains)
-    t_lo, t_hi = cp[C_TAU_LO], cp[C_TAU_HI]
-    tau_phi = (gains[AX_ROLL, KP] * e_phi - gains[AX_ROLL, KV] * p
-               + gains[AX_ROLL, KI] * integ[AX_ROLL])
-    tau_theta = (gains[AX_PITCH, KP] * e_theta - gains[AX_PITCH, KV] * q
-                 + gains[AX_PITCH, KI] * integ[AX_PITCH])
-    tau_psi = (gains[AX_YAW, KP] * e_psi - gains[AX_YAW, KV] * r
-               + gains[AX_YAW, KI] * integ[AX_YAW])
-    tau_phi_sat = _sat(tau_phi, t_lo, t_hi)
-    tau_theta_sat = _sat(tau_theta, t_lo, t_hi)
-    tau_psi_sat = _sat(tau_psi, t_lo, t_hi)
+    # Integrators (forward Euler) with anti-windup; rotor saturation from the last allocation.
+    rotors_sat = integ[I_ROTOR_SAT] > 0.0
+    if not _frozen(tilt_limited, ex, fx):
+        integ[AX_X] += ex * dt
+    if not _frozen(tilt_limited, ey, fy):
+        integ[AX_Y] += ey * dt
+    if not (_frozen(fz_sat != fz, ez, fz) or _frozen(rotors_sat, ez, fz)):
+        integ[AX_Z] += ez * dt
 
-    # The roll disturbance placed in the command (Fig. 15a).
-    dist = 0.0
-    if cp[C_DIST_CMD] != 0.0:
-        dc = t - cp[C_DIST_B]
-        dist = cp[C_DIST_A] * math.exp(-dc * dc / (2.0 * cp[C_DIST_C] * cp[C_DIST_C]))
-    gamma[0] = f_t
-    gamma[1] = _sat(tau_phi_sat + dist, t_lo, t_hi)
-    gamma[2] = tau_theta_sat
-    gamma[3] = tau_psi_sat
+    att_sp[AS_PHI] = phi_d
+    att_sp[AS_THETA] = theta_d
+    att_sp[AS_PSI] = ref[3]
+    att_sp[AS_THRUST] = f_t
+    att_sp[AS_P] = 0.0
+    att_sp[AS_Q] = 0.0
+    att_sp[AS_R] = 0.0
+    att_sp[AS_RATES_ONLY] = 0.0
 
-    # Allocation U = pinv(C_A) Gamma (Eq. 10-11) and the rotor limits (Eq. 28).
+
+@nb.njit(**_JIT)
+def allocate(gamma, cp, pinv, w_cmd):
+    """U = pinv(C_A) Gamma (Eq. 10-11), clipped to the rotor limits (Eq. 28); w_cmd = sqrt(U)
+    in rad/s. Returns the number of rotors at a limit."""
     u_lo, u_hi = cp[C_U_MIN], cp[C_U_MAX]
     n_sat = 0
     for k in range(8):
@@ -219,26 +221,82 @@ def control_step(t, meas, ref, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, 
             u = u_hi
             n_sat += 1
         w_cmd[k] = math.sqrt(u)
+    return n_sat
+
+
+@nb.njit(**_JIT)
+def attitude_control(t, meas, att_sp, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, in_max,
+                     integ, gains, gamma, w_cmd, aux):
+    """Inner layer: attitude PIV (Eq. 19-23) on `att_sp` -> Gamma -> allocation.
+
+    With att_sp[AS_RATES_ONLY] set, only the velocity term acts: tau = kv (Omega_d - Omega)
+    (a body-rate setpoint); otherwise tau = kp eta~ + kv (Omega_d - Omega) + ki int(eta~).
+    """
+    phi, theta, psi = meas[6], meas[7], meas[8]
+    ep, eq, er = att_sp[AS_P] - meas[9], att_sp[AS_Q] - meas[10], att_sp[AS_R] - meas[11]
+    fuzzy = do_schedule and cp[C_FUZZY] != 0.0
+    rates_only = att_sp[AS_RATES_ONLY] != 0.0
+    if rates_only:
+        e_phi = e_theta = e_psi = 0.0
+    else:
+        e_phi = att_sp[AS_PHI] - phi
+        e_theta = att_sp[AS_THETA] - theta
+        e_psi = _wrap_pi(att_sp[AS_PSI] - psi)
+    if fuzzy:
+        _schedule_axis(AX_ROLL, e_phi, ep, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_PITCH, e_theta, eq, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_YAW, e_psi, er, fz_in, fz_out, rules, in_max, gains)
+    ki_on = 0.0 if rates_only else 1.0
+    t_lo, t_hi = cp[C_TAU_LO], cp[C_TAU_HI]
+    tau_phi = (gains[AX_ROLL, KP] * e_phi + gains[AX_ROLL, KV] * ep
+               + ki_on * gains[AX_ROLL, KI] * integ[AX_ROLL])
+    tau_theta = (gains[AX_PITCH, KP] * e_theta + gains[AX_PITCH, KV] * eq
+                 + ki_on * gains[AX_PITCH, KI] * integ[AX_PITCH])
+    tau_psi = (gains[AX_YAW, KP] * e_psi + gains[AX_YAW, KV] * er
+               + ki_on * gains[AX_YAW, KI] * integ[AX_YAW])
+    tau_phi_sat = _sat(tau_phi, t_lo, t_hi)
+    tau_theta_sat = _sat(tau_theta, t_lo, t_hi)
+    tau_psi_sat = _sat(tau_psi, t_lo, t_hi)
+
+    # The roll disturbance placed in the command (Fig. 15a).
+    dist = 0.0
+    if cp[C_DIST_CMD] != 0.0:
+        dc = t - cp[C_DIST_B]
+        dist = cp[C_DIST_A] * math.exp(-dc * dc / (2.0 * cp[C_DIST_C] * cp[C_DIST_C]))
+    gamma[0] = att_sp[AS_THRUST]
+    gamma[1] = _sat(tau_phi_sat + dist, t_lo, t_hi)
+    gamma[2] = tau_theta_sat
+    gamma[3] = tau_psi_sat
+    n_sat = allocate(gamma, cp, pinv, w_cmd)
     rotors_sat = n_sat > 0
 
-    # Integrators (forward Euler) with anti-windup.
-    if not _frozen(tilt_limited, ex, fx):
-        integ[AX_X] += ex * dt
-    if not _frozen(tilt_limited, ey, fy):
-        integ[AX_Y] += ey * dt
-    if not (_frozen(fz_sat != fz, ez, fz) or _frozen(rotors_sat, ez, fz)):
-        integ[AX_Z] += ez * dt
     if not (_frozen(tau_phi_sat != tau_phi or rotors_sat, e_phi, tau_phi)):
         integ[AX_ROLL] += e_phi * dt
     if not (_frozen(tau_theta_sat != tau_theta or rotors_sat, e_theta, tau_theta)):
         integ[AX_PITCH] += e_theta * dt
     if not (_frozen(tau_psi_sat != tau_psi or rotors_sat, e_psi, tau_psi)):
         integ[AX_YAW] += e_psi * dt
+    integ[I_ROTOR_SAT] = n_sat
 
-    aux[A_PHI_D] = phi_d
-    aux[A_THETA_D] = theta_d
+    aux[A_PHI_D] = att_sp[AS_PHI]
+    aux[A_THETA_D] = att_sp[AS_THETA]
     aux[A_DIST_CMD] = dist
     aux[A_N_SAT] = n_sat
+
+
+@nb.njit(**_JIT)
+def control_step(t, meas, ref, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, in_max,
+                 integ, gains, gamma, w_cmd, aux):
+    """One controller period of dt seconds at time t: both layers (see the module docstring).
+
+    When `do_schedule` and fuzzy scheduling is on, the six Mamdani systems re-schedule the
+    gains from this step's errors before they are used.
+    """
+    att_sp = np.empty(N_ATT_SP)
+    position_control(meas, ref, dt, do_schedule, cp, fz_in, fz_out, rules, in_max, integ, gains,
+                     att_sp)
+    attitude_control(t, meas, att_sp, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, in_max,
+                     integ, gains, gamma, w_cmd, aux)
 
 
 @nb.njit(**_JIT)

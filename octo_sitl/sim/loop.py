@@ -102,6 +102,7 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     number of rows written (fewer after a crash)."""
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
+    att_sp = np.zeros(ctl.N_ATT_SP)
     gamma = np.zeros(4)
     w_cmd = np.zeros(8)
     aux = np.zeros(4)
@@ -122,8 +123,11 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             t = k * dt_c
             ctl.measurement_from_state(s, meas)
             reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
-            ctl.control_step(t, meas, ref, dt_c, k % sched_every == 0, cp, pinv, fz_in, fz_out,
-                             rules, in_max, integ, gains, gamma, w_cmd, aux)
+            sched = k % sched_every == 0
+            ctl.position_control(meas, ref, dt_c, sched, cp, fz_in, fz_out, rules, in_max, integ,
+                                 gains, att_sp)
+            ctl.attitude_control(t, meas, att_sp, dt_c, sched, cp, pinv, fz_in, fz_out, rules,
+                                 in_max, integ, gains, gamma, w_cmd, aux)
             if j == 0:
                 log[row, L_T] = t
                 for a in range(3):
@@ -186,7 +190,7 @@ def fly(
                                    printed_eq26=config.printed_eq26)
     s = initial_state((scenario.initial["x"], scenario.initial["y"], 0.0),
                       yaw=scenario.initial["psi"])
-    integ = np.zeros(6)
+    integ = np.zeros(ctl.N_INTEG)
     gains = cm.initial_gains()
     r_axis, r_t0, r_delta, r_base = scenario.change_arrays()
     n_rows = int(round(scenario.duration * config.log_rate))
