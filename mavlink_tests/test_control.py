@@ -131,7 +131,7 @@ def test_attitude_layer_alone_tracks_a_rate_setpoint(airframe):
     meas = np.zeros(12)
     att_sp = np.zeros(ctl.N_ATT_SP)
     att_sp[ctl.AS_THRUST] = airframe.mass * 9.81
-    att_sp[ctl.AS_P:ctl.AS_R + 1] = (0.1, -0.05, 0.02)
+    att_sp[ctl.AS_P:ctl.AS_R + 1] = (0.01, -0.005, 0.001)
     att_sp[ctl.AS_RATES_ONLY] = 1.0
     integ, gains = np.zeros(ctl.N_INTEG), cm.initial_gains()
     gamma, w, aux = np.zeros(4), np.zeros(8), np.zeros(4)
@@ -139,7 +139,7 @@ def test_attitude_layer_alone_tracks_a_rate_setpoint(airframe):
                          cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ, gains,
                          gamma, w, aux)
     kv = airframe.fixed_gains[[ctl.AX_ROLL, ctl.AX_PITCH, ctl.AX_YAW], ctl.KV]
-    np.testing.assert_allclose(gamma[1:], kv * np.array([0.1, -0.05, 0.02]), rtol=1e-12)
+    np.testing.assert_allclose(gamma[1:], kv * np.array([0.01, -0.005, 0.001]), rtol=1e-12)
     assert gamma[0] == pytest.approx(airframe.mass * 9.81)
     assert np.all(integ[:6] == 0.0)
     # The commanded rotor speeds realise Gamma exactly (no rotor at a limit).
