@@ -36,5 +36,6 @@ def test_progress_waits_for_its_delay():
     p = Progress("flying", stream=out, delay=3600.0)
     p(1.0, 30.0)
     assert out.getvalue() == ""
-    p(30.0, 30.0)  # the final update always shows
-    assert "30.00/30.00" in out.getvalue()
+    p(30.0, 30.0)  # a run shorter than the delay shows nothing at all
+    p.close()
+    assert out.getvalue() == ""

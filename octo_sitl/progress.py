@@ -11,7 +11,7 @@ class Progress:
     """Shows `label  12.5/30.0 s sim  [#####.....]  4.1x real time` once a run has taken
     longer than `delay` seconds of wall time, on a TTY only."""
 
-    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 1.0,
+    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 2.0,
                  enabled: bool | None = None) -> None:
         self.label = label
         self.stream = stream or sys.stderr
@@ -24,7 +24,7 @@ class Progress:
         if not self.enabled:
             return
         elapsed = time.perf_counter() - self.start
-        if elapsed < self.delay and t < duration:
+        if elapsed < self.delay:
             return
         width = 30
         frac = min(1.0, t / duration) if duration > 0 else 1.0
