@@ -93,3 +93,23 @@ def test_unwritable_run_folder(tmp_path):
     blocker.write_text("")
     res = run_cli("fly", "--out", str(blocker / "run"), timeout=120)
     assert res.returncode == 2 and "cannot create the run folder" in res.stderr
+
+
+def test_250hz_with_motor_lag_selects_the_gain_set(tmp_path):
+    out = tmp_path / "r250"
+    res = run_cli("fly", "--control-rate", "250", "--motor-lag", "0.02", "--no-figures",
+                  "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "px4_250hz" in res.stderr and "unstable at 250 Hz" in res.stderr
+    metrics = strict_json(out / "metrics.json")
+    assert metrics["run"]["gain_set"] == "px4_250hz"
+    assert metrics["run"]["control_rate_hz"] == 250
+    assert all(metrics["rmse_m"][a] <= 0.05 for a in "xyz")
+    assert metrics["rotor_saturated_fraction"] < 0.01
+    assert not metrics["outcome"]["crashed"]
+
+
+def test_unknown_gain_set(tmp_path):
+    res = run_cli("fly", "--gain-set", "nope", "--out", str(tmp_path / "x"), timeout=120)
+    assert res.returncode == 2
+    assert "unknown gain set 'nope'" in res.stderr and "px4_250hz" in res.stderr

@@ -76,6 +76,10 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
                    help="disturbance peak a, N m (paper: 4)")
     p.add_argument("--fixed-gains", action="store_true",
                    help="fixed PIV gains from the airframe instead of fuzzy scheduling")
+    p.add_argument("--gain-set", metavar="NAME",
+                   help="gain set from the airframe's gain_sets ('paper' for Tables 2-5 as "
+                        "printed); default: the paper's where its loops are stable at the "
+                        "control rate, else the set designed for that rate (e.g. px4_250hz)")
     p.add_argument("--control-rate", type=_positive(), default=10_000.0, metavar="HZ",
                    help="controller rate (default 10000; the paper's gains need ~10 kHz)")
     p.add_argument("--physics-rate", type=_positive(), metavar="HZ",
@@ -121,6 +125,7 @@ def _run_dir(out: str | None) -> Path:
 
 def _cmd_fly(args: argparse.Namespace) -> int:
     # Imported here so that `octo-sitl --help` stays fast.
+    from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.progress import Progress
     from octo_sitl.report.figures import write_figures
@@ -162,14 +167,18 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         printed_eq26=args.printed_eq26,
     )
     config.ratios()  # validate before creating anything
+    motor_lag = airframe.motor_time_constant if args.motor_lag is None else args.motor_lag
+    gain_set, airframe, gain_notes = select_gain_set(airframe, control_rate, motor_lag,
+                                                     args.gain_set, fuzzy=config.fuzzy)
     out = _run_dir(args.out)
-    for w in stability_warnings(airframe, control_rate, config.fuzzy):
-        print(f"warning: {w}", file=sys.stderr)
+    for w in gain_notes:
+        print(f"octo-sitl fly: {w}", file=sys.stderr)
 
     print(f"octo-sitl {__version__}: flying '{scenario.name}' ({scenario.duration:g} s, "
           f"{scenario.profile} references, disturbance {dist.placement}"
           f"{'' if dist.placement == 'off' else f' {dist.amplitude:g} N m'}, "
-          f"{'fixed gains' if args.fixed_gains else 'fuzzy gains'}, control {control_rate:g} Hz, "
+          f"{'fixed' if args.fixed_gains else 'fuzzy'} gains '{gain_set}', "
+          f"control {control_rate:g} Hz, "
           f"physics {physics_rate:g} Hz) -> {out}")
     progress = Progress("flying")
     try:
@@ -199,13 +208,14 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         "disturbance_placement": dist.placement,
         "disturbance_amplitude_N_m": dist.amplitude,
         "gains": "fixed" if args.fixed_gains else "fuzzy",
+        "gain_set": gain_set,
+        "gain_set_notes": gain_notes,
         "control_rate_hz": control_rate,
         "physics_rate_hz": physics_rate,
         "log_rate_hz": log_rate,
         "schedule_rate_hz": config.schedule_rate,
         "tilt_limit_deg": math.degrees(config.tilt_max or airframe.tilt_max),
-        "motor_time_constant_s": (airframe.motor_time_constant if args.motor_lag is None
-                                  else args.motor_lag),
+        "motor_time_constant_s": motor_lag,
         "wind_force_N": list(config.wind_force),
         "printed_eq26": args.printed_eq26,
         "seed": args.seed,

@@ -31,3 +31,9 @@ def allocation(c_a: np.ndarray) -> np.ndarray:
     The printed Eq. (12)/(27) is not this matrix (SPEC §2 erratum): it doubles roll and pitch.
     """
     return c_a.T @ np.linalg.inv(c_a @ c_a.T)
+
+
+def collective_thrust_max(airframe: Airframe) -> float:
+    """f_T with every rotor at its maximum speed, N: the thrust that a normalised collective
+    thrust of 1 means in SET_ATTITUDE_TARGET (thrust_N = thrust_norm * this)."""
+    return len(airframe.rotor_spin) * airframe.thrust_coefficient * airframe.rotor_speed_max**2

@@ -1,0 +1,212 @@
+"""Gain sets for real loop rates (docs/gain_sets.md): the 250 Hz set flies the paper's scenario,
+the paper's tables do not, and the YAML section is validated."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from octo_sitl.control.fuzzy import SYSTEMS
+from octo_sitl.control.gain_sets import (
+    PAPER,
+    GainSet,
+    apply_gain_set,
+    load_gain_sets,
+    select_gain_set,
+)
+from octo_sitl.control.stability import velocity_loop_margins
+from octo_sitl.errors import ConfigError
+from octo_sitl.scenario import load_scenario
+from octo_sitl.sim.loop import FlightConfig, FlightResult, fly
+from octo_sitl.vehicle.airframe import Airframe
+
+SET = "px4_250hz"
+RATE = 250.0  # Hz
+LAG = 0.02  # s
+
+
+def _config() -> FlightConfig:
+    """250 Hz control, physics at 1 kHz, log and scheduling at the control rate, 20 ms lag."""
+    return FlightConfig(control_rate=RATE, physics_rate=1000.0, log_rate=RATE,
+                        schedule_rate=RATE, motor_time_constant=LAG)
+
+
+def _rmse(result: FlightResult, axis: str) -> float:
+    err = result.log[axis] - result.log[f"{axis}_ref"]
+    return math.sqrt(float(np.mean(err**2)))
+
+
+@pytest.fixture(scope="module")
+def gain_set_flight(airframe: Airframe) -> FlightResult:
+    name, flown, _ = select_gain_set(airframe, RATE, LAG, None)
+    assert name == SET
+    return fly(flown, load_scenario(), _config())
+
+
+def _with_sets(airframe: Airframe, sets) -> Airframe:
+    doc = dict(airframe.document)
+    doc["gain_sets"] = sets
+    return replace(airframe, document=doc)
+
+
+def _set_doc(**scale_overrides) -> dict:
+    scale = {s: {"kp": 1.0, "kv": 1.0, "ki": 1.0} for s in SYSTEMS}
+    scale.update(scale_overrides)
+    return {"description": "t", "control_rate_hz": 250, "motor_time_constant_s": 0.02,
+            "scale": scale}
+
+
+# --------------------------------------------------------------------------------------------
+# Flights
+# --------------------------------------------------------------------------------------------
+
+
+def test_gain_set_flies_the_paper_scenario_at_250_hz(gain_set_flight):
+    r = gain_set_flight
+    assert r.crash_time is None and r.flip_time is None
+    assert r.log["t"][-1] == pytest.approx(30.0 - 1.0 / RATE)
+    for axis in "xyz":
+        assert _rmse(r, axis) <= 0.05, axis
+    assert r.saturated_fraction < 0.01
+    # The 4 N m disturbance really was in the commanded roll torque at 9 s.
+    i = int(round(9.0 * RATE))
+    assert r.log["dist_phi_cmd"][i] == pytest.approx(4.0, rel=1e-9)
+    near = np.abs(r.log["t"] - 9.0) <= 3.0
+    assert np.max(np.abs(r.log["y"] - r.log["y_ref"])[near]) < 0.05
+
+
+def test_paper_gains_at_250_hz_are_far_worse(airframe, gain_set_flight):
+    name, flown, notes = select_gain_set(airframe, RATE, LAG, PAPER)
+    assert name == PAPER and flown is airframe
+    assert any("unstable" in n and "yaw" in n for n in notes)
+    r = fly(airframe, load_scenario(), _config())
+    failed = r.crash_time is not None or r.flip_time is not None
+    worst = max(_rmse(r, a) for a in "xyz")
+    assert failed or (r.saturated_fraction > 0.3 and worst > 0.2)
+    assert r.saturated_fraction > 30 * max(gain_set_flight.saturated_fraction, 0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# Selection
+# --------------------------------------------------------------------------------------------
+
+
+def test_select_picks_the_set_at_250_hz_and_keeps_the_paper_at_10_khz(airframe):
+    name, flown, notes = select_gain_set(airframe, 250.0, 0.02, None)
+    assert name == SET and flown is not airframe
+    assert all(m.stable for m in velocity_loop_margins(flown, 250.0, fuzzy=True))
+    assert any("paper's gains are unstable" in n for n in notes)
+    assert not any(n.startswith("warning") for n in notes)
+    name, flown, notes = select_gain_set(airframe, 10_000.0, 0.0, None)
+    assert name == PAPER and flown is airframe and notes == []
+    # Faster than designed keeps the set (its margins only grow).
+    assert select_gain_set(airframe, 1000.0, 0.02, None)[0] == SET
+
+
+def test_select_below_every_set_warns_with_the_axis_and_rate(airframe):
+    name, flown, notes = select_gain_set(airframe, 100.0, 0.02, None)
+    assert name == PAPER and flown is airframe
+    text = " ".join(notes)
+    assert text.startswith("warning") and "yaw kv T / J" in text and "8,544 Hz" in text
+
+
+def test_select_requested(airframe):
+    name, flown, notes = select_gain_set(airframe, 10_000.0, 0.0, SET)
+    assert name == SET
+    assert any("motor lag" in n for n in notes)  # designed for 20 ms, flown with ideal motors
+    with pytest.raises(ConfigError, match=r"unknown gain set 'nope' \(choices: paper, px4_250hz\)"):
+        select_gain_set(airframe, 250.0, 0.02, "nope")
+    # A requested set flown below its stability limit is returned with a warning.
+    name, _, notes = select_gain_set(airframe, 50.0, 0.02, SET)
+    assert name == SET and any(n.startswith("warning") and "roll" in n for n in notes)
+
+
+# --------------------------------------------------------------------------------------------
+# apply_gain_set
+# --------------------------------------------------------------------------------------------
+
+
+def test_apply_scales_outputs_not_inputs(airframe):
+    gs = load_gain_sets(airframe)[SET]
+    flown = apply_gain_set(airframe, gs)
+    f0, f1 = airframe.fuzzy, flown.fuzzy
+    np.testing.assert_array_equal(f1.inputs, f0.inputs)
+    np.testing.assert_array_equal(f1.input_max, f0.input_max)
+    np.testing.assert_array_equal(f1.rules, f0.rules)
+    np.testing.assert_allclose(f1.outputs, f0.outputs * gs.scale[:, :, None, None], rtol=1e-15)
+    np.testing.assert_allclose(f1.output_max, f0.output_max * gs.scale, rtol=1e-15)
+    np.testing.assert_allclose(flown.fixed_gains, airframe.fixed_gains * gs.scale, rtol=1e-15)
+    assert flown.mass == airframe.mass and flown.tilt_max == airframe.tilt_max
+    # The centroid scales with its universe: every scheduled gain scales by exactly the factor.
+    for s, system in enumerate(SYSTEMS):
+        for e, de in ((0.0, 0.0), (0.12, 0.1), (10.0, 10.0)):
+            np.testing.assert_allclose(f1.evaluate(system, e, de),
+                                       np.array(f0.evaluate(system, e, de)) * gs.scale[s],
+                                       rtol=1e-12)
+    # The airframe it came from is untouched.
+    assert f0.outputs[3, 0, 2, 3] == 324.0
+
+
+def test_apply_uses_the_set_tilt_limit(airframe):
+    gs = GainSet("t", "", 250.0, 0.02, np.ones((6, 3)), tilt_max=math.radians(30.0))
+    assert apply_gain_set(airframe, gs).tilt_max == pytest.approx(math.radians(30.0))
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+
+def test_shipped_set(airframe):
+    sets = load_gain_sets(airframe)
+    assert list(sets) == [SET]
+    gs = sets[SET]
+    assert gs.control_rate == 250.0 and gs.motor_time_constant == 0.02 and gs.description
+    assert gs.scale.shape == (6, 3) and np.all(gs.scale > 0)
+    assert load_gain_sets(replace(airframe, document={})) == {}
+
+
+@pytest.mark.parametrize(
+    ("sets", "key"),
+    [
+        ({"a": _set_doc(rol={"kp": 1.0, "kv": 1.0, "ki": 1.0})}, "gain_sets.a.scale: unknown "
+                                                                 "system(s) rol"),
+        ({"a": _set_doc(roll={"kp": 0.0, "kv": 1.0, "ki": 1.0})}, "gain_sets.a.scale.roll.kp "
+                                                                  "must be > 0"),
+        ({"a": _set_doc(yaw={"kp": 1.0, "kv": -2.0, "ki": 1.0})}, "gain_sets.a.scale.yaw.kv"),
+        ({"a": _set_doc(z={"kp": 1.0, "kv": 1.0, "ki": math.nan})}, "gain_sets.a.scale.z.ki "
+                                                                    "must be a finite number"),
+        ({"a": _set_doc(x={"kp": math.inf, "kv": 1.0, "ki": 1.0})}, "gain_sets.a.scale.x.kp"),
+        ({"a": _set_doc(x={"kp": "big", "kv": 1.0, "ki": 1.0})}, "gain_sets.a.scale.x.kp"),
+        ({"a": _set_doc(x={"kp": 1.0, "kv": 1.0})}, "missing key gain_sets.a.scale.x.ki"),
+        ({"a": _set_doc(x={"kp": 1.0, "kv": 1.0, "ki": 1.0, "kd": 1.0})},
+         "gain_sets.a.scale.x: unknown output(s) kd"),
+        ({"a": {**_set_doc(), "control_rate_hz": 0}}, "gain_sets.a.control_rate_hz must be > 0"),
+        ({"a": {**_set_doc(), "motor_time_constant_s": -1}},
+         "gain_sets.a.motor_time_constant_s must be >= 0"),
+        ({"a": {**_set_doc(), "tilt_max_deg": 95}}, "gain_sets.a.tilt_max_deg must be < 90"),
+        ({"a": {**_set_doc(), "gains": 1}}, "gain_sets.a: unknown key(s) gains"),
+        ({"a": {k: v for k, v in _set_doc().items() if k != "control_rate_hz"}},
+         "missing key gain_sets.a.control_rate_hz"),
+        ({"paper": _set_doc()}, "gain_sets.paper: the name is reserved"),
+        ({"a": [1, 2]}, "gain_sets.a must be a mapping"),
+        ([1, 2], "gain_sets must be a mapping"),
+    ],
+)
+def test_validation_names_the_file_and_key(airframe, sets, key):
+    bad = _with_sets(airframe, sets)
+    with pytest.raises(ConfigError) as info:
+        load_gain_sets(bad)
+    msg = str(info.value)
+    assert msg.startswith(f"{airframe.source}: ")
+    assert key in msg
+
+
+def test_missing_system_is_an_error(airframe):
+    doc = _set_doc()
+    del doc["scale"]["pitch"]
+    with pytest.raises(ConfigError, match=r"missing key gain_sets\.a\.scale\.pitch"):
+        load_gain_sets(_with_sets(airframe, {"a": doc}))
