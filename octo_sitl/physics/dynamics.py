@@ -268,3 +268,14 @@ def physics_steps(t, s, w_cmd, dt, n, p, inertia, inertia_inv, torque_map, work,
             return STEP_CRASH
         code = c
     return code
+
+
+@nb.njit(**_JIT)
+def sanitize_commands(w_in, lo, hi, w_out):
+    """Rotor speed commands clipped to [lo, hi] rad/s; NaN -> lo (a stopped motor), +-inf to
+    the nearer limit. Non-finite values never reach the integrator."""
+    for k in range(N_ROTORS):
+        v = w_in[k]
+        if v != v:
+            v = lo
+        w_out[k] = lo if v < lo else (hi if v > hi else v)

@@ -103,6 +103,8 @@ class Plant:
         self._work = np.zeros((6, dyn.N_STATE))
         self._u_mean = np.zeros(dyn.N_ROTORS)
         self._u_sum = np.zeros(dyn.N_ROTORS)
+        self._w_cmd = np.zeros(dyn.N_ROTORS)
+        self._n_last = 1
         self._acc = np.zeros(6)
         self._f = np.zeros(3)
         self.crashed = False
@@ -118,22 +120,32 @@ class Plant:
         """Advance `duration` s in whole physics steps holding the commands (rad/s, clipped to
         the airframe's limits; NaN -> minimum). Returns the last dynamics STEP_* code
         (STEP_CRASH sticks until reset)."""
-        lo, hi = self.airframe.rotor_speed_min, self.airframe.rotor_speed_max
         w = np.asarray(rotor_speed_cmd, dtype=np.float64)
         if w.shape != (dyn.N_ROTORS,):
             raise ValueError(f"expected {dyn.N_ROTORS} rotor speeds, got shape {w.shape}")
-        # Non-finite commands never reach the integrator: NaN -> minimum, +-inf -> the limit.
-        w = np.clip(np.nan_to_num(w, nan=lo, posinf=hi, neginf=lo), lo, hi)
+        dyn.sanitize_commands(w, self.airframe.rotor_speed_min, self.airframe.rotor_speed_max,
+                              self._w_cmd)
         n = max(1, round(duration / self.physics_dt))
+        self._n_last = n
         m = self.model
         self._u_sum[:] = 0.0
-        code = dyn.physics_steps(self.t, self.s, w, duration / n, n, m.params, m.inertia,
-                                 m.inertia_inv, m.torque_map, self._work, self._u_mean,
-                                 self._u_sum)
+        code = dyn.physics_steps(self.t, self.s, self._w_cmd, duration / n, n, m.params,
+                                 m.inertia, m.inertia_inv, m.torque_map, self._work,
+                                 self._u_mean, self._u_sum)
         self.t += duration
         if code == dyn.STEP_CRASH:
             self.crashed = True
         return dyn.STEP_CRASH if self.crashed else code
+
+    @property
+    def mean_u(self) -> np.ndarray:
+        """Mean omega_k^2 per rotor over the last `step` call, (rad/s)^2 (exact for forces)."""
+        return self._u_sum / self._n_last
+
+    @property
+    def rotor_command(self) -> np.ndarray:
+        """The rotor speed commands of the last `step` call after clipping, rad/s."""
+        return self._w_cmd
 
     def snapshot(self) -> VehicleState:
         """The current state as a VehicleState."""

@@ -1,0 +1,283 @@
+"""`octo-sitl px4 --px4-build PATH`: the plant and a stock PX4 SITL build, started together.
+
+PX4's posix startup (etc/init.d-posix/rcS) finds airframes only in its own
+`etc/init.d-posix/airframes` (SPEC §10), so each run gets a fresh directory:
+
+    <run>/etc/          overlay of the build's etc: symlinks to every entry, except
+                        init.d-posix/ (a real directory of symlinks) whose airframes/ also holds
+                        our generated airframe (+ .post); the build itself is never modified
+    <run>/rootfs/       PX4's working directory (parameters, ulogs): fresh, so no stale params
+    <run>/px4.log       PX4's console
+    <run>/log.csv, events.log   the plant's logs
+
+PX4 is started as `bin/px4 -d -i N -w <run>/rootfs <run>/etc` with PX4_SYS_AUTOSTART=<ID>,
+in its own process group; stopping sends SIGINT (PX4 shuts down cleanly), then SIGTERM, then
+SIGKILL to that group only.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+from octo_sitl.errors import ConfigError
+from octo_sitl.px4.airframe_files import Px4Ids, airframe_files
+from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
+
+# Environment variables that would make PX4 start another simulator or look elsewhere.
+_CLEARED_ENV_PREFIXES = ("PX4_SIM_MODEL", "PX4_SIMULATOR", "PX4_GZ_", "PX4_SIM_HOSTNAME",
+                         "PX4_SIM_HOST_ADDR", "PX4_SIM_SPEED_FACTOR")
+
+
+@dataclass(frozen=True)
+class Px4Build:
+    """A PX4 posix SITL build directory (e.g. PX4-Autopilot/build/px4_sitl_default)."""
+
+    root: Path
+    binary: Path  # bin/px4
+    etc: Path  # etc/ with init.d-posix/rcS and init.d-posix/airframes
+
+    @classmethod
+    def find(cls, path: str | Path) -> Px4Build:
+        """The build at `path`, or at `path/build/px4_sitl_default` for a PX4 source tree."""
+        p = Path(path).expanduser()
+        candidates = [p, p / "build" / "px4_sitl_default"]
+        for root in candidates:
+            binary, etc = root / "bin" / "px4", root / "etc"
+            if binary.is_file() and (etc / "init.d-posix" / "rcS").is_file():
+                if not os.access(binary, os.X_OK):
+                    raise ConfigError(f"--px4-build: {binary} is not executable")
+                if not (etc / "init.d-posix" / "airframes").is_dir():
+                    raise ConfigError(f"--px4-build: {etc / 'init.d-posix' / 'airframes'} is "
+                                      f"missing (not a posix SITL build?)")
+                return cls(root.resolve(), binary.resolve(), etc.resolve())
+        raise ConfigError(f"--px4-build: {p} is not a PX4 SITL build (expected bin/px4 and "
+                          f"etc/init.d-posix/rcS there or in build/px4_sitl_default; build one "
+                          f"with `make px4_sitl_default`)")
+
+
+def make_overlay(build_etc: Path, files: dict[str, str], dest: Path) -> list[str]:
+    """Create `dest` (an etc/ overlay of `build_etc` plus our init.d-posix files).
+
+    Returns the names of build airframes hidden because they use one of our IDs."""
+    if dest.exists():
+        raise ConfigError(f"overlay directory {dest} already exists")
+    ours = {rel.split("/", 1)[1]: text for rel, text in files.items()
+            if rel.startswith("init.d-posix/")}
+    our_airframes = {rel.rsplit("/", 1)[1] for rel in ours if rel.startswith("airframes/")}
+    our_ids = {name.split("_", 1)[0] for name in our_airframes}
+    dest.mkdir(parents=True)
+    for entry in sorted(build_etc.iterdir()):
+        if entry.name != "init.d-posix":
+            (dest / entry.name).symlink_to(entry)
+    posix_src, posix = build_etc / "init.d-posix", dest / "init.d-posix"
+    posix.mkdir()
+    for entry in sorted(posix_src.iterdir()):
+        if entry.name != "airframes":
+            (posix / entry.name).symlink_to(entry)
+    airframes = posix / "airframes"
+    airframes.mkdir()
+    hidden = []
+    for entry in sorted((posix_src / "airframes").iterdir()):
+        if entry.name.split("_", 1)[0] in our_ids:
+            hidden.append(entry.name)
+            continue
+        (airframes / entry.name).symlink_to(entry)
+    for rel, text in ours.items():
+        path = posix / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        path.chmod(0o755)
+    return hidden
+
+
+def px4_argv(build: Px4Build, instance: int, workdir: Path, etc: Path) -> list[str]:
+    """PX4's command line: daemon mode (no pxh shell), instance, working dir, etc dir."""
+    return [str(build.binary), "-d", "-i", str(instance), "-w", str(workdir), str(etc)]
+
+
+def px4_environment(base: dict[str, str], autostart: int, speed: float) -> dict[str, str]:
+    """PX4's environment: PX4_SYS_AUTOSTART set; other simulator selections removed;
+    PX4_SIM_SPEED_FACTOR = speed when paced faster or slower than real time (PX4 then scales
+    its link-loss timeouts, which run in sim time)."""
+    env = {k: v for k, v in base.items() if not k.startswith(_CLEARED_ENV_PREFIXES)}
+    env["PX4_SYS_AUTOSTART"] = str(autostart)
+    env.setdefault("HEADLESS", "1")
+    if speed > 0 and speed != 1.0:
+        env["PX4_SIM_SPEED_FACTOR"] = f"{speed:g}"
+    return env
+
+
+def default_run_dir(root: Path = Path("runs")) -> Path:
+    """runs/px4-YYYYmmdd-HHMMSS[-n] (fresh)."""
+    base = root / datetime.now().strftime("px4-%Y%m%d-%H%M%S")
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = Path(f"{base}-{n}")
+    return path
+
+
+class Px4Launcher:
+    """Runs the plant (thread) and PX4 (child process) until either ends or `stop()`."""
+
+    def __init__(self, build: Px4Build, airframe: Any, plant_config: PlantConfig, *,
+                 instance: int = 0, run_dir: Path | None = None, console: TextIO | None = None,
+                 events: EventLog | None = None, echo_events: bool = True,
+                 stop_timeout: float = 10.0, exit_grace: float = 5.0) -> None:
+        if not 0 <= instance <= 255:
+            raise ConfigError(f"--instance must be in [0, 255], got {instance}")
+        self.build = build
+        self.airframe = airframe
+        self.instance = instance
+        self.run_dir = run_dir or default_run_dir()
+        if self.run_dir.exists() and any(self.run_dir.iterdir()):
+            raise ConfigError(f"--run-dir {self.run_dir} is not empty (each run needs a "
+                              f"fresh directory)")
+        self.ids = Px4Ids.from_airframe(airframe)
+        plant_config.port = 4560 + instance
+        plant_config.log_dir = self.run_dir
+        plant_config.once = True
+        self.plant_config = plant_config
+        self.console = console
+        self._events = events
+        self.echo_events = echo_events
+        self.stop_timeout = stop_timeout
+        self.exit_grace = exit_grace  # s PX4 may take to exit after it closed the link
+        self._stop = threading.Event()
+        self.proc: subprocess.Popen | None = None
+        self.runner: PlantRunner | None = None
+        self.returncode: int | None = None
+
+    def stop(self) -> None:
+        """Ask `run` to stop both (thread-safe)."""
+        self._stop.set()
+
+    def prepare(self) -> tuple[Path, Path]:
+        """Create the run directory and overlay; returns (etc overlay, rootfs)."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        etc = self.run_dir / "etc"
+        hidden = make_overlay(self.build.etc, airframe_files(self.airframe), etc)
+        rootfs = self.run_dir / "rootfs"
+        rootfs.mkdir()
+        if hidden and self._events is not None:
+            self._events.emit("warning", f"build airframes {hidden} use our airframe ID; "
+                                         f"hidden in this run's overlay")
+        return etc, rootfs
+
+    def run(self) -> int:
+        """Start plant and PX4, wait, stop both; returns PX4's exit code (0 when we stopped
+        it on request)."""
+        etc, rootfs = self.prepare()
+        own_events = self._events is None
+        events = self._events or EventLog(self.run_dir / "events.log",
+                                          echo=sys.stderr if self.echo_events else None)
+        self._events = events
+        try:
+            self.runner = runner = PlantRunner(self.airframe, self.plant_config, events)
+            runner.open()
+        except BaseException:
+            if own_events:
+                events.close()
+                self._events = None
+            raise
+        plant_exit: list[int] = []
+        plant_thread = threading.Thread(target=lambda: plant_exit.append(runner.serve()),
+                                        name="octo-sitl-plant", daemon=True)
+        plant_thread.start()
+        argv = px4_argv(self.build, self.instance, rootfs, etc)
+        env = px4_environment(dict(os.environ), self.ids.sitl_autostart,
+                              self.plant_config.speed)
+        log_path = self.run_dir / "px4.log"
+        events.emit("px4", f"starting PX4: PX4_SYS_AUTOSTART={self.ids.sitl_autostart} "
+                           f"{' '.join(argv)} (console -> {log_path})")
+        try:
+            self.proc = proc = subprocess.Popen(
+                argv, cwd=rootfs, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, start_new_session=True)
+        except OSError as e:
+            runner.stop()
+            plant_thread.join(10.0)
+            if own_events:
+                events.close()
+                self._events = None
+            raise ConfigError(f"--px4-build: cannot start {self.build.binary}: "
+                              f"{e.strerror or e}") from None
+        forward = threading.Thread(target=self._forward, args=(proc, log_path), daemon=True)
+        forward.start()
+        requested = False
+        try:
+            while True:
+                if self._stop.wait(0.1):
+                    requested = True
+                    break
+                if proc.poll() is not None:
+                    break
+                if not plant_thread.is_alive():  # PX4 closed the link: let it exit itself
+                    try:
+                        proc.wait(self.exit_grace)
+                    except subprocess.TimeoutExpired:
+                        requested = True  # a PX4 without its simulator is of no use
+                    break
+        except KeyboardInterrupt:
+            requested = True
+        finally:
+            code = self._stop_px4(proc)
+            runner.stop()
+            plant_thread.join(10.0)
+            forward.join(5.0)
+            tail = ""
+            if code != 0 and not requested and log_path.is_file():
+                lines = log_path.read_text(errors="replace").strip().splitlines()[-5:]
+                tail = "; last console lines: " + " | ".join(lines) if lines else ""
+            events.emit("px4", f"PX4 exited with code {code}; logs in {self.run_dir}{tail}")
+            if own_events:
+                events.close()
+                self._events = None
+        self.returncode = code
+        if plant_exit and plant_exit[0] != 0:
+            return plant_exit[0]
+        return 0 if requested else code
+
+    def _stop_px4(self, proc: subprocess.Popen) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL to PX4's own process group."""
+        if proc.poll() is not None:
+            return proc.returncode
+        for sig, wait in ((signal.SIGINT, self.stop_timeout), (signal.SIGTERM, 5.0),
+                          (signal.SIGKILL, 5.0)):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                return proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        return proc.wait()
+
+    def _forward(self, proc: subprocess.Popen, log_path: Path) -> None:
+        """Copy PX4's console to px4.log (and to `console` when given)."""
+        assert proc.stdout is not None
+        with open(log_path, "wb") as f:
+            for line in iter(proc.stdout.readline, b""):
+                f.write(line)
+                f.flush()
+                if self.console is not None:
+                    self.console.write(line.decode(errors="replace"))
+                    self.console.flush()
+        proc.stdout.close()
+
+
+def install_sigterm_as_interrupt() -> None:
+    """SIGTERM -> KeyboardInterrupt in the main thread (so `run` stops both cleanly)."""
+    if threading.current_thread() is threading.main_thread():
+        def _raise(signum, frame):  # noqa: ARG001
+            raise KeyboardInterrupt
+        signal.signal(signal.SIGTERM, _raise)

@@ -1,0 +1,125 @@
+"""Benchmark `octo-sitl plant`: lockstep steps per second against a null autopilot.
+
+The null autopilot runs in another process (so the two sides use both cores, as PX4 and the
+plant do): it decodes every HIL_SENSOR with pymavlink and answers at once with a pymavlink-
+encoded HIL_ACTUATOR_CONTROLS carrying the hover command. The plant runs in this process with
+its real code path (PlantRunner: sensors with noise, physics substeps, MAVLink encode/decode,
+HIL_GPS at 10 Hz, HIL_STATE_QUATERNION every 5 ms). Prints steps/s.
+
+    .venv/bin/python tools/bench_plant.py [--steps 20000] [--log] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import socket
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def null_autopilot(port: int, hover: float, ready) -> None:
+    """Connect, PX4 handshake, then answer every HIL_SENSOR at once until the plant closes.
+
+    It finds HIL_SENSOR frames by MAVLink 2 framing (length byte, message id), reads their
+    time_usec and answers with a FastPacker-encoded HIL_ACTUATOR_CONTROLS (byte-identical to
+    pymavlink's), so that the plant, not this stand-in for PX4, is what is measured."""
+    os.environ.setdefault("MAVLINK20", "1")
+    import struct
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from octo_sitl.mavlink.simulator_link import FastPacker
+
+    actuator = FastPacker(mavlink.MAVLink_hil_actuator_controls_message)
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    time_usec = struct.Struct("<Q")
+    sock = socket.create_connection(("127.0.0.1", port), timeout=30)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    sock.sendall(mavlink.MAVLink_heartbeat_message(0, 12, 0, 0, 0, 3).pack(enc))
+    sock.sendall(mavlink.MAVLink_command_long_message(
+        0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115, 5000, 0, 0, 0, 0, 0).pack(enc))
+    controls = [hover] * 8 + [0.0] * 8
+    ready.set()
+    buf = b""
+    while True:
+        try:
+            data = sock.recv(65536)
+        except OSError:
+            break
+        if not data:
+            break
+        buf += data
+        pos = 0
+        while len(buf) - pos >= 12:
+            if buf[pos] != 253:  # COMMAND_ACK and our messages are all MAVLink 2
+                pos += 1
+                continue
+            end = pos + 12 + buf[pos + 1]
+            if end > len(buf):
+                break
+            if buf[pos + 7] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR and buf[pos + 8] == 0:
+                payload = buf[pos + 10:end - 2] + bytes(8)
+                t = time_usec.unpack_from(payload)[0]  # PX4 would send t - first t
+                out = actuator.pack(enc, (t, controls, 129, 1))
+                try:
+                    sock.sendall(out)
+                except OSError:
+                    return
+            pos = end
+        buf = buf[pos:]
+    sock.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000, help="lockstep steps (4 ms each)")
+    ap.add_argument("--log", action="store_true", help="also write log.csv (every step)")
+    ap.add_argument("--no-noise", action="store_true")
+    ap.add_argument("--profile", action="store_true", help="cProfile the plant side")
+    args = ap.parse_args(argv)
+
+    from octo_sitl.actuators import ActuatorMap
+    from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    af = load_airframe()
+    hover = ActuatorMap.from_airframe(af).control(af.hover_rotor_speed)
+    tmp = tempfile.TemporaryDirectory()
+    cfg = PlantConfig(port=0, once=True, duration=args.steps * 0.004, noise=not args.no_noise,
+                      boot_wait=10.0, log_dir=Path(tmp.name) if args.log else None)
+    runner = PlantRunner(af, cfg, EventLog(None, echo=None))
+    port = runner.open()
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    proc = ctx.Process(target=null_autopilot, args=(port, hover, ready), daemon=True)
+    proc.start()
+    if args.profile:
+        import cProfile
+        import pstats
+
+        prof = cProfile.Profile()
+        prof.enable()
+        runner.serve()
+        prof.disable()
+        pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+    else:
+        runner.serve()
+    proc.join(30)
+    if proc.is_alive():
+        proc.terminate()
+    tmp.cleanup()
+    res = runner.sessions[0]
+    rate = res.steps / res.wall_time
+    print(f"{res.steps} lockstep steps in {res.wall_time:.2f} s wall: {rate:,.0f} steps/s "
+          f"({rate * 0.004:.1f}x real time at 250 Hz; log {'on' if args.log else 'off'}, "
+          f"noise {'off' if args.no_noise else 'on'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
