@@ -128,9 +128,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.progress import Progress
-    from octo_sitl.report.figures import write_figures
-    from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
-    from octo_sitl.report.table import format_comparison, paper_comparison
+    from octo_sitl.report.metrics import FlightOutcome
+    from octo_sitl.report.run_folder import print_summary, write_run_folder
     from octo_sitl.scenario import load_scenario
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.vehicle.airframe import load_airframe
@@ -193,14 +192,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         flipped=result.flip_time is not None,
         flip_time=result.flip_time,
     )
-    result.log.write_csv(out / "log.csv")
-    metrics = compute_metrics(
-        result.log, scenario,
-        rotor_speed_min=airframe.rotor_speed_min, rotor_speed_max=airframe.rotor_speed_max,
-        mass=airframe.mass, gravity=airframe.gravity,
-        thrust_coefficient=airframe.thrust_coefficient, outcome=outcome,
-    )
-    metrics["run"] = {
+    run = {
         "airframe": airframe.source,
         "scenario": scenario.name,
         "profile": scenario.profile,
@@ -224,24 +216,11 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         "wall_time_s": result.wall_time,
         "stability_warnings": stability_warnings(airframe, control_rate, config.fuzzy),
     }
-    write_metrics(metrics, out / "metrics.json")
-    figures = [] if args.no_figures else write_figures(
-        result.log, scenario, out, rotor_speed_min=airframe.rotor_speed_min,
-        rotor_speed_max=airframe.rotor_speed_max, outcome=outcome)
-
-    print(format_comparison(paper_comparison(metrics)))
-    rmse = metrics.get("rmse_m", {})
-    print("position RMSE: " + ", ".join(
-        f"{a} {rmse[a] * 100:.2f} cm" if rmse.get(a) is not None else f"{a} n/a" for a in "xyz"))
-    print(f"rotors saturated {result.saturated_fraction * 100:.2f} % of the time; "
-          f"max tilt {metrics.get('max_tilt_deg') or float('nan'):.1f} deg")
-    if outcome.flipped:
-        print(f"FLIPPED at t = {outcome.flip_time:.3f} s")
-    if outcome.crashed:
-        print(f"CRASHED at t = {outcome.crash_time:.3f} s: {outcome.crash_reason}")
-    print(f"simulated {result.log['t'][-1] if len(result.log) else 0:.2f} s in "
-          f"{result.wall_time:.2f} s; wrote log.csv, metrics.json and {len(figures)} figures "
-          f"to {out}")
+    metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
+                                        figures=not args.no_figures)
+    print_summary(metrics, outcome, saturated_fraction=result.saturated_fraction,
+                  simulated=result.log["t"][-1] if len(result.log) else 0.0,
+                  wall_time=result.wall_time, n_figures=len(figures), out=out)
     return 0
 
 

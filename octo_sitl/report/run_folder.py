@@ -1,0 +1,50 @@
+"""Write a run folder (log.csv, metrics.json, figures) and print its summary: one function for
+every command that flies (`fly`, `companion`, `stack`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from octo_sitl.log import FlightLog
+from octo_sitl.report.figures import write_figures
+from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
+from octo_sitl.report.table import format_comparison, paper_comparison
+from octo_sitl.scenario import Scenario
+from octo_sitl.vehicle.airframe import Airframe
+
+
+def write_run_folder(out: Path, log: FlightLog, scenario: Scenario, airframe: Airframe,
+                     outcome: FlightOutcome, run: dict[str, Any], *,
+                     figures: bool = True) -> tuple[dict, list[Path]]:
+    """log.csv, metrics.json (with `run` under the key "run") and the figures in `out`."""
+    log.write_csv(out / "log.csv")
+    metrics = compute_metrics(
+        log, scenario,
+        rotor_speed_min=airframe.rotor_speed_min, rotor_speed_max=airframe.rotor_speed_max,
+        mass=airframe.mass, gravity=airframe.gravity,
+        thrust_coefficient=airframe.thrust_coefficient, outcome=outcome,
+    )
+    metrics["run"] = run
+    write_metrics(metrics, out / "metrics.json")
+    paths = write_figures(log, scenario, out, rotor_speed_min=airframe.rotor_speed_min,
+                          rotor_speed_max=airframe.rotor_speed_max,
+                          outcome=outcome) if figures else []
+    return metrics, paths
+
+
+def print_summary(metrics: dict, outcome: FlightOutcome, *, saturated_fraction: float,
+                  simulated: float, wall_time: float, n_figures: int, out: Path) -> None:
+    """The measured-vs-paper table and the flight's headline figures."""
+    print(format_comparison(paper_comparison(metrics)))
+    rmse = metrics.get("rmse_m", {})
+    print("position RMSE: " + ", ".join(
+        f"{a} {rmse[a] * 100:.2f} cm" if rmse.get(a) is not None else f"{a} n/a" for a in "xyz"))
+    print(f"rotors saturated {saturated_fraction * 100:.2f} % of the time; "
+          f"max tilt {metrics.get('max_tilt_deg') or float('nan'):.1f} deg")
+    if outcome.flipped:
+        print(f"FLIPPED at t = {outcome.flip_time:.3f} s")
+    if outcome.crashed:
+        print(f"CRASHED at t = {outcome.crash_time:.3f} s: {outcome.crash_reason}")
+    print(f"simulated {simulated:.2f} s in {wall_time:.2f} s; wrote log.csv, metrics.json and "
+          f"{n_figures} figures to {out}")
