@@ -1,5 +1,5 @@
-"""`octo-sitl` command line: `fly` (the paper's experiment in process) and the PX4 bridge
-commands. Bad options or files give one error line and exit code 2."""
+"""`octo-sitl`: fly the paper's octorotor in process, as a PX4 simulator, or on a loopback
+stack. Bad options or files give one error line and exit code 2."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from octo_sitl import __version__
+from octo_sitl import __version__, cli_px4, cli_stack
 from octo_sitl.errors import ConfigError
 
 EXIT_USAGE = 2
@@ -225,17 +225,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="octo-sitl", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="octo-sitl", description=" ".join(__doc__.split()))
     parser.add_argument("--version", action="version", version=f"octo-sitl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     _add_fly(sub)
-    import importlib.util
-
-    if importlib.util.find_spec("octo_sitl.cli_px4") is not None:
-        from octo_sitl import cli_px4
-
-        cli_px4.register(sub)
+    cli_px4.register(sub)
+    cli_stack.register(sub)
     return parser
 
 
