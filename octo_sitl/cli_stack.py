@@ -8,7 +8,6 @@ ConfigError for bad input (one line, exit 2).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
 import signal
 import socket
@@ -24,19 +23,14 @@ EXIT_LINK = 3  # the autopilot or a peer did not answer
 
 
 def parse_signing_key(text: str | None) -> bytes | None:
-    """A MAVLink 2 signing key: 64 hex digits as is, anything else hashed with SHA-256 (so a
-    passphrase works); None when not given."""
+    """The --signing-key option (64 hex digits, or a passphrase hashed with SHA-256)."""
     if text is None:
         return None
-    t = text.strip()
-    if not t:
+    if not text.strip():
         raise ConfigError("--signing-key must not be empty")
-    if len(t) == 64:
-        try:
-            return bytes.fromhex(t)
-        except ValueError:
-            pass
-    return hashlib.sha256(t.encode()).digest()
+    from octo_sitl.mavlink.gcs_endpoint import signing_key_from_text
+
+    return signing_key_from_text(text)
 
 
 def _free_port(kind: int) -> int:
@@ -69,6 +63,8 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         param_file=Path(args.params) if args.params else None,
         gcs_port=args.gcs_port,
         api_port=args.api_port,
+        gcs_local_port=args.gcs_local_port,
+        api_local_port=args.api_local_port,
         gcs_host=args.host,
         signing_key=parse_signing_key(args.signing_key),
         deterministic=args.deterministic,
@@ -201,7 +197,10 @@ def cmd_stack(args: argparse.Namespace) -> int:
     if args.no_noise:
         plant.append("--no-noise")
     autopilot = ["autopilot", "--plant-port", str(plant_port), "--gcs-port", str(gcs_port),
-                 "--api-port", str(api_port), "--params", str(out / "autopilot" / "params.json"),
+                 "--api-port", str(api_port),
+                 "--gcs-local-port", str(_free_port(socket.SOCK_DGRAM)),
+                 "--api-local-port", str(_free_port(socket.SOCK_DGRAM)),
+                 "--params", str(out / "autopilot" / "params.json"),
                  "--log-dir", str(out / "autopilot"), "--quiet", *common, *key]
     if not args.realtime:
         autopilot.append("--deterministic")
@@ -337,6 +336,10 @@ def register(subparsers) -> None:
                    help="address the GCS/API links send to and bind (default 127.0.0.1)")
     a.add_argument("--gcs-port", type=int, default=14550, metavar="P", help="GCS UDP port")
     a.add_argument("--api-port", type=int, default=14540, metavar="P", help="API UDP port")
+    a.add_argument("--gcs-local-port", type=int, default=18570, metavar="P",
+                   help="our UDP port of the GCS link (default 18570, as PX4 SITL)")
+    a.add_argument("--api-local-port", type=int, default=14580, metavar="P",
+                   help="our UDP port of the API link (default 14580, as PX4 SITL)")
     a.add_argument("--airframe", metavar="FILE", help="airframe YAML")
     a.add_argument("--params", metavar="FILE", help="parameter file (persisted on change)")
     a.add_argument("--signing-key", metavar="KEY",

@@ -51,6 +51,8 @@ from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import collective_thrust_max
 
 OUTPUTS = ("actuators", "attitude")
+# ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT, BATTERY_STATUS: not used.
+UNUSED_STREAMS = (31, 33, 74, 24, 147)
 MAV_RESULT_ACCEPTED = 0
 
 
@@ -113,6 +115,8 @@ def fly_companion(
          f"(autopilot type {hb.autopilot}, vehicle type {hb.type})")
     for msg_id in (32, 30):  # LOCAL_POSITION_NED, ATTITUDE
         client.set_message_interval(msg_id, config.telemetry_interval_us)
+    for msg_id in UNUSED_STREAMS:  # fewer messages to decode on both sides of the link
+        client.set_message_interval(msg_id, -1)
     client.wait_for(lambda m: m.get_type() == "HOME_POSITION"
                     or (m.get_type() == "SYS_STATUS"
                         and m.onboard_control_sensors_health & (1 << 28)),

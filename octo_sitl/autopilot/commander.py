@@ -1,0 +1,917 @@
+"""The fake autopilot's commander: arming, flight modes, missions, offboard, failsafes, and the
+smooth references they fly. No MAVLink, no control law: it decides *what* to fly each step.
+
+Arming (pre-arm checks; MAV_CMD_COMPONENT_ARM_DISARM param2 21196 = force bypasses them all):
+healthy gyro, accelerometer, magnetometer and barometer, a good 3D GPS fix, home set, landed,
+and a mode that can arm (not Land or Return; Offboard only with a setpoint stream; Mission
+only with a mission). Disarming in the air needs force. Auto-disarm: COM_DISARM_LAND s after
+a landing, COM_DISARM_PRFLT s after arming without taking off (PX4's parameters).
+
+Modes (PX4 custom_mode values, `FlightMode`):
+- AUTO.TAKEOFF: climb at MPC_TKO_SPEED to MIS_TAKEOFF_ALT (or the command's altitude) above
+  home over the take-off point, then AUTO.LOITER there.
+- AUTO.LOITER (Hold): hold the braking point (or the point a manoeuvre ended at); on the
+  ground: stay landed, motors idle.
+- AUTO.LAND: hold horizontally and descend at MPC_Z_VEL_MAX_DN, at MPC_LAND_SPEED below
+  MPC_LAND_ALT2 above home; the land detector then idles the motors and auto-disarms.
+- AUTO.RTL: climb to RTL_RETURN_ALT above home (or keep a higher altitude), fly home, land.
+  (PX4's RTL_DESCEND_ALT / cone / RTL_MIN_DIST refinements are not modelled.)
+- AUTO.MISSION: NAV_WAYPOINT (param1 hold s, param2 acceptance radius, 0: NAV_ACC_RAD; param4
+  yaw deg, NaN: keep), NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_LAND,
+  NAV_RETURN_TO_LAUNCH; other commands are skipped with a notice. An item is reached within
+  its acceptance radius horizontally and NAV_MC_ALT_RAD vertically (after its hold time); the
+  core then emits MissionReached and advances. Started on the ground without a take-off item,
+  the vehicle first climbs vertically to the first item's altitude (at least MIS_TAKEOFF_ALT).
+  After the last item: Hold (or landed, if it landed).
+- OFFBOARD (as PX4): entering needs a setpoint stream of > 2 Hz over the last second (sim
+  time); after COM_OF_LOSS_T s (sim time) without a setpoint the COM_OBL_RC_ACT action runs
+  (PX4's values: 0 Position, 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate,
+  7 Disarm; without RC the fake autopilot maps 0-2 to Hold; 6 and 7 stop the motors; our
+  default is 4, Land) with a STATUSTEXT. Position setpoints: position only -> smoothed toward
+  it like an auto target; velocity only -> the reference velocity follows it (acceleration
+  limited) and the reference position integrates it; position and velocity -> tracked as given
+  (a trajectory from the companion). Attitude and actuator setpoints bypass the references.
+- MANUAL, STABILIZED, ALTCTL, POSCTL: the fake autopilot has no RC, so these behave as Hold.
+- Failsafe: losing the position estimate (no good GPS fix for 1 s) in flight switches to
+  AUTO.LAND (the horizontal estimate then dead-reckons; the barometer keeps the height).
+  Low battery only warns (PX4's COM_LOW_BAT_ACT default).
+
+References (`traj_step`, compiled): toward a target the reference velocity is limited by
+MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP / MPC_Z_VEL_MAX_DN and a braking curve, its acceleration by
+MPC_ACC_HOR / MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX and its jerk by MPC_JERK_AUTO; yaw slews at
+MPC_YAWRAUTO_MAX. The cascade gets the reference position and velocity, and the reference
+acceleration as feedforward.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from octo_sitl.autopilot.estimator import Estimator
+from octo_sitl.autopilot.flight_control import FlightControl, quaternion_to_euler
+from octo_sitl.autopilot.interface import (
+    ActuatorSetpoint,
+    AttitudeSetpoint,
+    CommandResult,
+    FlightMode,
+    LandedState,
+    MissionItem,
+    MissionReached,
+    OffboardSetpoint,
+    ParamStore,
+    PositionSetpoint,
+    StatusText,
+)
+
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
+
+# MAV_CMD used in missions
+NAV_WAYPOINT = 16
+NAV_LOITER_UNLIM = 17
+NAV_LOITER_TIME = 19
+NAV_RETURN_TO_LAUNCH = 20
+NAV_LAND = 21
+NAV_TAKEOFF = 22
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND,
+                NAV_TAKEOFF)
+
+# MAV_FRAME
+FRAME_GLOBAL = (0, 5)  # altitude AMSL
+FRAME_GLOBAL_RELATIVE = (3, 6, 10, 11)  # altitude above home (terrain frames treated alike)
+FRAME_LOCAL_NED = (1, 7)  # x, y in m * 1e4 (MISSION_ITEM_INT), z down
+FRAME_MISSION = 2
+
+# COM_OBL_RC_ACT
+OBL_POSITION, OBL_ALTITUDE, OBL_STABILIZED, OBL_RETURN, OBL_LAND, OBL_HOLD = range(6)
+OBL_TERMINATE, OBL_DISARM = 6, 7
+OBL_NAMES = ("Position (no RC: Hold)", "Altitude (no RC: Hold)", "Stabilized (no RC: Hold)",
+             "Return", "Land", "Hold", "Terminate", "Disarm")
+
+MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
+                 FlightMode.AUTO_READY)
+POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
+                  FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, *MODES_AS_HOLD)
+
+# Land detector (PX4 land_detector analogues)
+LAND_TRIGGER_TIME = 1.0  # s (LNDMC_TRIG_TIME)
+LAND_VZ_MAX = 0.25  # m/s
+LAND_VXY_MAX = 0.5  # m/s
+LAND_THRUST_FRACTION = 0.8  # of hover thrust
+LIFTOFF_HEIGHT = 0.25  # m above the landing point
+LAND_LEAD = 0.5  # m: the descending reference stays at most this far below the estimate
+ARRIVAL_SPACING_US = 50_000  # offboard arrivals kept for the stream-rate check
+
+# trajectory modes
+T_GOTO, T_VELOCITY, T_TRACK, T_DESCEND = 0, 1, 2, 3
+# trajectory state r: position (3), velocity (3), acceleration (3), yaw
+R_P, R_V, R_A, R_PSI = 0, 3, 6, 9
+N_R = 10
+# limits
+L_VXY, L_VUP, L_VDN, L_AXY, L_AUP, L_ADN, L_JERK, L_YAWRATE = range(8)
+N_L = 8
+K_POS = 1.0  # 1/s, position gain of the reference near its target
+K_VEL = 3.0  # 1/s, velocity gain of the reference
+BRAKE = 0.8  # fraction of the acceleration limit used by the braking curve
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@nb.njit(**_JIT)
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@nb.njit(**_JIT)
+def _brake_speed(d: float, v: float, a_now: float, a: float, jerk: float) -> float:
+    """The speed toward a target d m away from which the reference still stops there: the
+    braking curve sqrt(2 A d'), A = BRAKE a, where d' = d less the extra distance that turning
+    the acceleration from a_now (toward the target) to -A at the jerk limit costs at speed v,
+    and the velocity loop's lag v / K_VEL; linear (K_POS d) near the target."""
+    A = BRAKE * a
+    a0 = max(a_now, 0.0)
+    t1 = (a0 + A) / jerk  # time to reach full braking
+    d1 = v * t1 + 0.5 * a0 * t1 * t1 - jerk * t1 * t1 * t1 / 6.0
+    v1 = max(v + a0 * t1 - 0.5 * jerk * t1 * t1, 0.0)
+    extra = d1 + v1 * v1 / (2.0 * A) - v * v / (2.0 * A) + v / K_VEL
+    de = max(d - max(extra, 0.0), 0.0)
+    return min(math.sqrt(2.0 * A * de), K_POS * d)
+
+
+@nb.njit(**_JIT)
+def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
+    """Advance the reference `r` by dt toward target position `tp` (T_GOTO), velocity `tv`
+    (T_VELOCITY; T_DESCEND: horizontal go-to, vertical velocity tv[2]) or take them as given
+    (T_TRACK). `z_floor`: the reference z is kept <= it (NaN: no bound). Writes the cascade
+    reference `ref` (x, y, z, psi, vx, vy, vz) and the acceleration feedforward `acc`."""
+    if mode == T_TRACK:
+        for i in range(3):
+            nv = tv[i]
+            r[R_A + i] = (nv - r[R_V + i]) / dt if dt > 0.0 else 0.0
+            r[R_A + i] = _clamp(r[R_A + i], -5.0, 5.0)
+            r[R_P + i] = tp[i]
+            r[R_V + i] = nv
+    else:
+        # desired velocity
+        vd = np.zeros(3)
+        if mode == T_VELOCITY:
+            vd[0], vd[1] = tv[0], tv[1]
+            h = math.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
+            if h > lim[L_VXY]:
+                vd[0] *= lim[L_VXY] / h
+                vd[1] *= lim[L_VXY] / h
+            vd[2] = _clamp(tv[2], -lim[L_VUP], lim[L_VDN])
+        else:
+            dn, de = tp[0] - r[R_P], tp[1] - r[R_P + 1]
+            d = math.sqrt(dn * dn + de * de)
+            if d > 1e-9:
+                a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
+                s = min(lim[L_VXY], _brake_speed(d, math.hypot(r[R_V], r[R_V + 1]), a_now,
+                                                 lim[L_AXY], lim[L_JERK]))
+                vd[0], vd[1] = dn / d * s, de / d * s
+            if mode == T_DESCEND:
+                vd[2] = _clamp(tv[2], -lim[L_VUP], lim[L_VDN])
+            else:
+                dz = tp[2] - r[R_P + 2]
+                a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]  # decelerating a climb: down
+                a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
+                s = _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake, lim[L_JERK])
+                vd[2] = _clamp(s if dz > 0.0 else -s, -lim[L_VUP], lim[L_VDN])
+        # desired acceleration, limited, then jerk-limited
+        an = K_VEL * (vd[0] - r[R_V])
+        ae = K_VEL * (vd[1] - r[R_V + 1])
+        h = math.sqrt(an * an + ae * ae)
+        if h > lim[L_AXY]:
+            an *= lim[L_AXY] / h
+            ae *= lim[L_AXY] / h
+        ad = _clamp(K_VEL * (vd[2] - r[R_V + 2]), -lim[L_AUP], lim[L_ADN])
+        dj = lim[L_JERK] * dt
+        r[R_A] += _clamp(an - r[R_A], -dj, dj)
+        r[R_A + 1] += _clamp(ae - r[R_A + 1], -dj, dj)
+        r[R_A + 2] += _clamp(ad - r[R_A + 2], -dj, dj)
+        for i in range(3):
+            r[R_P + i] += r[R_V + i] * dt + 0.5 * r[R_A + i] * dt * dt
+            r[R_V + i] += r[R_A + i] * dt
+    if z_floor == z_floor and r[R_P + 2] > z_floor:
+        r[R_P + 2] = z_floor
+    # yaw slew
+    e = tpsi - r[R_PSI]
+    e = math.pi - (math.pi - e) % (2.0 * math.pi)
+    step = lim[L_YAWRATE] * dt
+    r[R_PSI] += _clamp(e, -step, step)
+    r[R_PSI] = math.pi - (math.pi - r[R_PSI]) % (2.0 * math.pi)
+    ref[0], ref[1], ref[2] = r[R_P], r[R_P + 1], r[R_P + 2]
+    ref[3] = r[R_PSI]
+    ref[4], ref[5], ref[6] = r[R_V], r[R_V + 1], r[R_V + 2]
+    acc[0], acc[1], acc[2] = r[R_A], r[R_A + 1], r[R_A + 2]
+
+
+@dataclass
+class NavTarget:
+    """Where a mission item wants the vehicle (local NED from home) and how to accept it."""
+
+    seq: int
+    command: int
+    position: tuple[float, float, float] | None  # m, None: no position (RTL)
+    radius: float  # m
+    hold: float  # s
+    yaw: float | None  # rad
+
+
+class Commander:
+    """Arming, modes, missions, offboard and failsafes; `update` once per control step."""
+
+    def __init__(self, params: ParamStore, estimator: Estimator, fc: FlightControl,
+                 emit: Callable[[StatusText | MissionReached], None]) -> None:
+        self.p = params
+        self.est = estimator
+        self.fc = fc
+        self.emit = emit
+        self.hover_thrust = fc.hover_thrust
+        self.r = np.zeros(N_R)
+        self.lim = np.zeros(N_L)
+        self.tp = np.zeros(3)
+        self.tv = np.zeros(3)
+        self.tpsi = 0.0
+        self.tmode = T_GOTO
+        self.z_floor = math.nan
+        self.refresh_params()
+        self.armed = False
+        self.mode = FlightMode.AUTO_LOITER
+        self.landed = True
+        self.has_flown = False
+        self.landed_since_us = 0
+        self.armed_since_us = 0
+        self.ground_z = 0.0
+        self._land_timer = 0.0
+        self._kind_prev = FlightControl.OFF
+        self.now_us = 0
+        self.phase = ""  # sub-state of the mode (takeoff/climb/return/land/...)
+        self.mission_items: list[MissionItem] = []
+        self.mission_current = -1
+        self._nav: NavTarget | None = None
+        self._reached_since_us: int | None = None
+        self._mission_takeoff = False
+        self._arrivals: deque[int] = deque(maxlen=64)  # setpoint arrivals, >= 50 ms apart
+        self._last_arrival_us = -(10**12)
+        self.offboard_sp: OffboardSetpoint | None = None
+        self.offboard_att: tuple | None = None  # (euler | None, rates | None, thrust N)
+        self.last_setpoint_stamp_usec = -1
+        self.takeoff_altitude: float | None = None
+        self._low_battery_warned = False
+
+    # -- parameters
+
+    def refresh_params(self) -> None:
+        """Read the limits from the parameters (after any change)."""
+        g = self.p.get
+        lim = self.lim
+        lim[L_VXY] = g("MPC_XY_VEL_MAX")
+        lim[L_VUP] = g("MPC_Z_VEL_MAX_UP")
+        lim[L_VDN] = g("MPC_Z_VEL_MAX_DN")
+        lim[L_AXY] = g("MPC_ACC_HOR")
+        lim[L_AUP] = g("MPC_ACC_UP_MAX")
+        lim[L_ADN] = g("MPC_ACC_DOWN_MAX")
+        lim[L_JERK] = g("MPC_JERK_AUTO")
+        lim[L_YAWRATE] = math.radians(g("MPC_YAWRAUTO_MAX"))
+        self.of_loss_t = g("COM_OF_LOSS_T")
+        self.obl_action = int(g("COM_OBL_RC_ACT"))
+        self.disarm_land = g("COM_DISARM_LAND")
+        self.disarm_preflight = g("COM_DISARM_PRFLT")
+        self.takeoff_alt = g("MIS_TAKEOFF_ALT")
+        self.takeoff_speed = g("MPC_TKO_SPEED")
+        self.land_speed = g("MPC_LAND_SPEED")
+        self.land_alt2 = g("MPC_LAND_ALT2")
+        self.acc_rad = g("NAV_ACC_RAD")
+        self.alt_rad = g("NAV_MC_ALT_RAD")
+        self.rtl_alt = g("RTL_RETURN_ALT")
+
+    # -- checks
+
+    def prearm_failure(self) -> str:
+        """Why arming would be denied now ("" when armable)."""
+        h = self.est.health(self.now_us)
+        for name, ok in (("gyro", h.gyro), ("accelerometer", h.accel), ("magnetometer", h.mag),
+                         ("barometer", h.baro)):
+            if not ok:
+                return f"{name} not healthy"
+        g = self.est.last_gps
+        if g is None or g.fix_type < 3:
+            return "no 3D GPS fix"
+        if not h.gps:
+            return (f"GPS quality insufficient ({g.satellites} satellites, eph {g.eph:.1f} m, "
+                    f"epv {g.epv:.1f} m)")
+        if self.est.home is None:
+            return "home position not set"
+        if not self.landed:
+            return "vehicle not landed"
+        if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
+            return f"not armable in {self.mode.name}"
+        if self.mode == FlightMode.OFFBOARD and not self.offboard_stream_ok():
+            return "no offboard setpoint stream"
+        if self.mode == FlightMode.AUTO_MISSION and not self.mission_items:
+            return "no mission"
+        return ""
+
+    def offboard_stream_ok(self) -> bool:
+        """Setpoints at > 2 Hz over the last second of sim time (no gap above 0.5 s)."""
+        now = self.now_us
+        start = now - 1_000_000
+        times = [t for t in self._arrivals if t > start]
+        if len(times) < 3:
+            return False
+        prev = start
+        for t in times:
+            if t - prev > 500_000:
+                return False
+            prev = t
+        return now - self._last_arrival_us <= 500_000
+
+    def _position_ok(self) -> bool:
+        return self.est.position_valid
+
+    # -- commands
+
+    def arm(self, force: bool) -> tuple[CommandResult, str]:
+        if self.armed:
+            return CommandResult.ACCEPTED, ""
+        if not force:
+            why = self.prearm_failure()
+            if why:
+                return CommandResult.DENIED, f"Arming denied: {why}"
+        self.armed = True
+        self.has_flown = False
+        self.armed_since_us = self.now_us
+        self.fc.reset()
+        self.emit(StatusText(SEV_INFO, "Armed" + (" (forced)" if force else "")))
+        if self.mode == FlightMode.AUTO_TAKEOFF:
+            self._start_takeoff(self.takeoff_altitude)
+        elif self.mode == FlightMode.AUTO_MISSION:
+            self._start_mission()
+        return CommandResult.ACCEPTED, ""
+
+    def disarm(self, force: bool, why: str = "") -> tuple[CommandResult, str]:
+        if not self.armed:
+            return CommandResult.ACCEPTED, ""
+        if not self.landed and not force:
+            return CommandResult.DENIED, "Disarming denied: not landed"
+        self.armed = False
+        self.emit(StatusText(SEV_INFO if self.landed else SEV_CRITICAL,
+                             "Disarmed" + (f" ({why})" if why else "")))
+        return CommandResult.ACCEPTED, ""
+
+    def set_mode(self, custom_mode: int) -> tuple[CommandResult, str]:
+        try:
+            mode = FlightMode(int(custom_mode))
+        except ValueError:
+            return CommandResult.UNSUPPORTED, f"Mode {custom_mode} not supported"
+        if mode == self.mode and mode != FlightMode.AUTO_MISSION:
+            return CommandResult.ACCEPTED, ""
+        if mode in POSITION_MODES and not self._position_ok():
+            return CommandResult.DENIED, f"Mode {mode.name} denied: no valid position estimate"
+        if mode == FlightMode.OFFBOARD:
+            if not self.offboard_stream_ok():
+                return CommandResult.DENIED, ("Offboard denied: no setpoint stream (> 2 Hz over "
+                                              "the last second needed)")
+            if isinstance(self.offboard_sp, PositionSetpoint) and not self._position_ok():
+                return CommandResult.DENIED, "Offboard denied: no valid position estimate"
+            self._enter(FlightMode.OFFBOARD)
+            return CommandResult.ACCEPTED, ""
+        if mode == FlightMode.AUTO_MISSION:
+            if not self.mission_items:
+                return CommandResult.DENIED, "Mission denied: no mission"
+            self._enter(mode)
+            if self.armed:
+                self._start_mission()
+            return CommandResult.ACCEPTED, ""
+        if mode == FlightMode.AUTO_TAKEOFF:
+            self.takeoff_altitude = None
+            self._enter(mode)
+            if self.armed:
+                self._start_takeoff(None)
+            return CommandResult.ACCEPTED, ""
+        self._enter(mode)
+        return CommandResult.ACCEPTED, ""
+
+    def takeoff(self, altitude: float | None) -> tuple[CommandResult, str]:
+        if altitude is not None and not (math.isfinite(altitude) and 0.5 <= altitude <= 500.0):
+            return CommandResult.DENIED, f"Takeoff denied: altitude {altitude} m not in [0.5, 500]"
+        if not self._position_ok():
+            return CommandResult.DENIED, "Takeoff denied: no valid position estimate"
+        self.takeoff_altitude = altitude
+        self._enter(FlightMode.AUTO_TAKEOFF)
+        if self.armed:
+            self._start_takeoff(altitude)
+        return CommandResult.ACCEPTED, ""
+
+    def land(self) -> tuple[CommandResult, str]:
+        if not self._position_ok():
+            return CommandResult.DENIED, "Land denied: no valid position estimate"
+        self._enter(FlightMode.AUTO_LAND)
+        return CommandResult.ACCEPTED, ""
+
+    def return_to_launch(self) -> tuple[CommandResult, str]:
+        if not self._position_ok() or self.est.home is None:
+            return CommandResult.DENIED, "Return denied: no home or position estimate"
+        self._enter(FlightMode.AUTO_RTL)
+        return CommandResult.ACCEPTED, ""
+
+    def set_mission(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
+        for i, it in enumerate(items):
+            if it.seq != i:
+                return CommandResult.DENIED, f"Mission rejected: item {i} has seq {it.seq}"
+            if it.command in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_LAND,
+                              NAV_TAKEOFF):
+                if it.frame not in (*FRAME_GLOBAL, *FRAME_GLOBAL_RELATIVE, *FRAME_LOCAL_NED):
+                    return CommandResult.DENIED, (f"Mission rejected: item {i}: frame "
+                                                  f"{it.frame} not supported")
+                if not math.isfinite(it.z):
+                    return CommandResult.DENIED, f"Mission rejected: item {i}: altitude NaN"
+        self.mission_items = list(items)
+        self.mission_current = 0 if items else -1
+        self._nav = None
+        if self.mode == FlightMode.AUTO_MISSION:
+            if items and self.armed:
+                self._start_mission()
+            elif not items:
+                self._enter(FlightMode.AUTO_LOITER)
+        return CommandResult.ACCEPTED, ""
+
+    def set_current_mission_item(self, seq: int) -> tuple[CommandResult, str]:
+        if not 0 <= seq < len(self.mission_items):
+            return CommandResult.DENIED, f"Mission item {seq} does not exist"
+        self.mission_current = seq
+        self._nav = None
+        if self.mode == FlightMode.AUTO_MISSION and self.armed:
+            self._load_item()
+        return CommandResult.ACCEPTED, ""
+
+    def start_mission(self) -> tuple[CommandResult, str]:
+        if not self.mission_items:
+            return CommandResult.DENIED, "Mission denied: no mission"
+        if not self._position_ok():
+            return CommandResult.DENIED, "Mission denied: no valid position estimate"
+        if self.mission_current < 0 or self.mission_current >= len(self.mission_items):
+            self.mission_current = 0
+        self._enter(FlightMode.AUTO_MISSION)
+        if self.armed:
+            self._start_mission()
+        return CommandResult.ACCEPTED, ""
+
+    def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
+        """Store the latest setpoint (non-finite components dropped) and its arrival time."""
+        if isinstance(sp, PositionSetpoint):
+            pos = sp.position if sp.position and all(map(math.isfinite, sp.position)) else None
+            vel = sp.velocity if sp.velocity and all(map(math.isfinite, sp.velocity)) else None
+            yaw = sp.yaw if sp.yaw is not None and math.isfinite(sp.yaw) else None
+            if pos is None and vel is None and yaw is None:
+                return
+            sp = PositionSetpoint(sp.time_usec, pos, vel, yaw)
+        elif isinstance(sp, AttitudeSetpoint):
+            euler = None
+            if sp.quaternion is not None:
+                try:
+                    euler = quaternion_to_euler(sp.quaternion)
+                except ValueError:
+                    euler = None
+            rates = (sp.body_rates if sp.body_rates is not None
+                     and all(map(math.isfinite, sp.body_rates)) else None)
+            if euler is None and rates is None:
+                return
+            self.offboard_att = (euler, rates, self.fc.thrust_from_normalised(sp.thrust))
+        elif not isinstance(sp, ActuatorSetpoint):
+            return
+        if self.mode == FlightMode.OFFBOARD and \
+                isinstance(self.offboard_sp, PositionSetpoint) != isinstance(sp, PositionSetpoint):
+            self._kind_prev = -1  # re-initialise the reference on the next position step
+        self.offboard_sp = sp
+        now = self.now_us
+        self._last_arrival_us = now
+        if not self._arrivals or now - self._arrivals[-1] >= ARRIVAL_SPACING_US:
+            self._arrivals.append(now)  # decimated: enough to judge a > 2 Hz stream
+        if sp.time_usec > self.last_setpoint_stamp_usec:
+            self.last_setpoint_stamp_usec = sp.time_usec
+
+    # -- mode entry
+
+    def _enter(self, mode: FlightMode) -> None:
+        """Switch mode and set up its navigation from the current reference."""
+        self.mode = mode
+        self.phase = ""
+        if self._kind_prev != FlightControl.POSITION and self.armed and not self.landed:
+            self._reference_from_estimate()  # the reference was not being flown
+        if mode in MODES_AS_HOLD or mode == FlightMode.AUTO_LOITER:
+            self._hold_here()
+        elif mode == FlightMode.AUTO_LAND:
+            self.phase = "land"
+            self._land_here()
+        elif mode == FlightMode.AUTO_RTL:
+            self.phase = "climb"
+            self._rtl_climb()
+        elif mode == FlightMode.OFFBOARD:
+            self._kind_prev = -1
+
+    def _hold_here(self) -> None:
+        """Target = the braking point of the reference (the estimate when not flying)."""
+        r = self.r
+        if self.landed or not self.armed:
+            self._reference_from_estimate()
+        for i in range(3):
+            v = r[R_V + i]
+            a = self.lim[L_AXY] if i < 2 else (self.lim[L_ADN] if v > 0 else self.lim[L_AUP])
+            self.tp[i] = r[R_P + i] + v * abs(v) / (2.0 * BRAKE * max(a, 0.1))
+        self.tpsi = r[R_PSI]
+        self.tmode = T_GOTO
+        self.z_floor = math.nan
+
+    def _land_here(self) -> None:
+        r = self.r
+        if self.landed or not self.armed:
+            self._reference_from_estimate()
+        self.tp[0], self.tp[1] = r[R_P], r[R_P + 1]
+        self.tpsi = r[R_PSI]
+        self.tmode = T_DESCEND
+
+    def _rtl_climb(self) -> None:
+        r = self.r
+        if self.landed or not self.armed:
+            self._reference_from_estimate()
+        self.tp[0], self.tp[1] = r[R_P], r[R_P + 1]
+        self.tp[2] = min(self.est.position[2], -self.rtl_alt)
+        self.tmode = T_GOTO
+        self.z_floor = math.nan
+
+    def _start_takeoff(self, altitude: float | None) -> None:
+        alt = self.takeoff_alt if altitude is None else altitude
+        self._reference_from_estimate()
+        p = self.est.position
+        self.tp[0], self.tp[1] = p[0], p[1]
+        self.tp[2] = -alt
+        self.tpsi = self.r[R_PSI]
+        self.tmode = T_GOTO
+        self.z_floor = math.nan
+        self.phase = "takeoff"
+
+    def _start_mission(self) -> None:
+        if self.mission_current < 0 or self.mission_current >= len(self.mission_items):
+            self.mission_current = 0
+        self._mission_takeoff = False
+        self._load_item()
+
+    def _reference_from_estimate(self) -> None:
+        """Restart the reference at the estimate (at rest when landed)."""
+        r = self.r
+        p, v = self.est.position, self.est.velocity
+        still = self.landed or not self.armed
+        for i in range(3):
+            r[R_P + i] = p[i]
+            r[R_V + i] = 0.0 if still else v[i]
+            r[R_A + i] = 0.0
+        r[R_PSI] = self.est.euler[2]
+
+    # -- missions
+
+    def _item_target(self, it: MissionItem) -> NavTarget:
+        """The local target of a mission item (lat/lon 0 = here, as PX4 for takeoff/land)."""
+        here = self.est.position
+        pos: tuple[float, float, float] | None = None
+        if it.command != NAV_RETURN_TO_LAUNCH:
+            if it.frame in FRAME_LOCAL_NED:
+                n, e, d = it.x * 1e-4, it.y * 1e-4, it.z
+            else:
+                proj = self.est.projection
+                assert proj is not None and self.est.home is not None
+                if it.x == 0 and it.y == 0:
+                    n, e = here[0], here[1]
+                else:
+                    n, e, _ = proj.to_ned(it.x * 1e-7, it.y * 1e-7, self.est.home.altitude_m)
+                if it.frame in FRAME_GLOBAL:
+                    d = -(it.z - self.est.home.altitude_m)
+                else:
+                    d = -it.z
+            pos = (n, e, d)
+        radius = it.param2 if (it.command == NAV_WAYPOINT and it.param2 > 0) else self.acc_rad
+        hold = it.param1 if it.command in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
+        yaw = math.radians(it.param4) if math.isfinite(it.param4) else None
+        return NavTarget(it.seq, it.command, pos, radius, max(0.0, hold), yaw)
+
+    def _load_item(self) -> None:
+        """Skip non-navigation items, then fly to the current one (mission complete at the end)."""
+        items = self.mission_items
+        while 0 <= self.mission_current < len(items) and \
+                items[self.mission_current].command not in NAV_COMMANDS:
+            it = items[self.mission_current]
+            self.emit(StatusText(SEV_NOTICE, f"Mission item {it.seq}: command {it.command} not "
+                                             f"supported, skipped"))
+            self.mission_current += 1
+        if self.mission_current >= len(items):
+            self._mission_done()
+            return
+        nav = self._item_target(items[self.mission_current])
+        self._nav = nav
+        self._reached_since_us = None
+        if nav.yaw is not None:
+            self.tpsi = nav.yaw
+        if nav.command == NAV_RETURN_TO_LAUNCH:
+            self.phase = "climb"
+            self._rtl_climb()
+            return
+        if self.landed:
+            self._reference_from_estimate()
+            self.tpsi = self.r[R_PSI] if nav.yaw is None else nav.yaw
+        assert nav.position is not None
+        if nav.command == NAV_LAND:
+            self.phase = "approach"
+            self.tp[0], self.tp[1] = nav.position[0], nav.position[1]
+            self.tp[2] = self.r[R_P + 2]
+            self.tmode = T_GOTO
+            return
+        if self.landed and nav.command != NAV_TAKEOFF:
+            # climb vertically first
+            self._mission_takeoff = True
+            self.phase = "takeoff"
+            self.tp[0], self.tp[1] = self.r[R_P], self.r[R_P + 1]
+            self.tp[2] = min(nav.position[2], -self.takeoff_alt)
+            self.tmode = T_GOTO
+            return
+        if nav.command == NAV_TAKEOFF:
+            self.tp[0], self.tp[1] = self.r[R_P], self.r[R_P + 1]
+            self.tp[2] = nav.position[2]
+            self.phase = "takeoff"
+        else:
+            self.tp[:] = nav.position
+            self.phase = "waypoint"
+        self.tmode = T_GOTO
+        self.z_floor = math.nan
+
+    def _mission_done(self) -> None:
+        self._nav = None
+        self.mission_current = len(self.mission_items) - 1 if self.mission_items else -1
+        self.emit(StatusText(SEV_INFO, "Mission finished"))
+        if self.landed or self.phase == "land":
+            return
+        self.mode = FlightMode.AUTO_LOITER
+        self.phase = ""
+        self.tmode = T_GOTO  # hold the last target
+
+    def _mission_step(self) -> None:
+        nav = self._nav
+        if nav is None:
+            return
+        if self._mission_takeoff:
+            if self._at(self.tp, 0.5, self.alt_rad):
+                self._mission_takeoff = False
+                self._load_item()
+            return
+        if nav.command == NAV_RETURN_TO_LAUNCH:
+            self._rtl_step()
+            if self.landed and self.phase == "landed":
+                self._reached(nav)
+            return
+        if nav.command == NAV_LAND:
+            if self.phase == "approach" and self._at(self.tp, nav.radius, 1e9):
+                self.phase = "land"
+                self.tmode = T_DESCEND
+            if self.phase == "landed":
+                self._reached(nav)
+            return
+        assert nav.position is not None
+        if not self._at(self.tp, nav.radius, self.alt_rad):
+            self._reached_since_us = None
+            return
+        if self._reached_since_us is None:
+            self._reached_since_us = self.now_us
+        if nav.command == NAV_LOITER_UNLIM:
+            return
+        if (self.now_us - self._reached_since_us) * 1e-6 >= nav.hold:
+            self._reached(nav)
+
+    def _reached(self, nav: NavTarget) -> None:
+        self.emit(MissionReached(nav.seq))
+        self.mission_current += 1
+        self._load_item()
+
+    def _at(self, target: np.ndarray, radius: float, alt_radius: float) -> bool:
+        """The estimate is within `radius` (horizontal) and `alt_radius` of target."""
+        p = self.est.position
+        dn, de = target[0] - p[0], target[1] - p[1]
+        return dn * dn + de * de <= radius * radius and abs(target[2] - p[2]) <= alt_radius
+
+    # -- RTL
+
+    def _rtl_step(self) -> None:
+        if self.phase == "climb":
+            if self.r[R_P + 2] <= self.tp[2] + 0.05 and self._at(self.tp, 1e9, self.alt_rad):
+                self.phase = "return"
+                self.tp[0], self.tp[1] = 0.0, 0.0
+        elif self.phase == "return":
+            if self._at(self.tp, self.acc_rad, self.alt_rad) and \
+                    math.hypot(self.r[R_V], self.r[R_V + 1]) < 0.2:
+                self.phase = "land"
+                self.tmode = T_DESCEND
+
+    # -- per step
+
+    def update(self, now_us: int, dt: float) -> int:
+        """Advance one control step; returns the FlightControl output kind and leaves the
+        reference in fc.ref / fc.acc for POSITION."""
+        self.now_us = now_us
+        if self.armed and self.mode == FlightMode.OFFBOARD:
+            self._offboard_loss()
+        if not self.armed:
+            self._land_detect(dt, FlightControl.OFF)
+            self._kind_prev = FlightControl.OFF
+            return FlightControl.OFF
+        kind = self._navigate(dt)
+        if kind == FlightControl.POSITION and not self.landed and not self.est.position_valid \
+                and self.mode != FlightMode.AUTO_LAND:
+            self.emit(StatusText(SEV_CRITICAL, "No position estimate (GPS lost): landing"))
+            self._enter(FlightMode.AUTO_LAND)
+        self._land_detect(dt, kind)
+        self._auto_disarm()
+        if not self.armed:
+            kind = FlightControl.OFF
+        self._kind_prev = kind
+        return kind
+
+    def _wants_air(self) -> bool:
+        """On the ground: does the mode want to take off?"""
+        m = self.mode
+        if m == FlightMode.AUTO_TAKEOFF:
+            return self.phase == "takeoff"
+        if m == FlightMode.AUTO_MISSION:
+            return self._nav is not None and self.phase in ("takeoff", "waypoint", "approach")
+        if m == FlightMode.OFFBOARD:
+            sp = self.offboard_sp
+            if isinstance(sp, PositionSetpoint):
+                if sp.position is not None:
+                    return sp.position[2] < self.est.position[2] - LIFTOFF_HEIGHT
+                return sp.velocity is not None and sp.velocity[2] < -0.1
+            return sp is not None
+        return False
+
+    def _navigate(self, dt: float) -> int:
+        m = self.mode
+        if m == FlightMode.OFFBOARD:
+            sp = self.offboard_sp
+            if isinstance(sp, AttitudeSetpoint):
+                return FlightControl.ATTITUDE
+            if isinstance(sp, ActuatorSetpoint):
+                return FlightControl.ACTUATORS
+        if self.landed and not self._wants_air():
+            return FlightControl.IDLE
+        if self._kind_prev != FlightControl.POSITION:
+            self._reference_from_estimate()
+            if self._kind_prev == FlightControl.IDLE or self.landed:
+                self.fc.reset()
+            if m == FlightMode.OFFBOARD:
+                self.tpsi = self.r[R_PSI]
+        if m == FlightMode.AUTO_TAKEOFF:
+            if self.phase == "takeoff" and self._at(self.tp, 1e9, 0.1) and \
+                    abs(self.r[R_P + 2] - self.tp[2]) < 0.01:
+                self.mode = FlightMode.AUTO_LOITER  # hold the take-off target
+                self.phase = ""
+                self.emit(StatusText(SEV_INFO, "Takeoff complete"))
+        elif m == FlightMode.AUTO_MISSION:
+            self._mission_step()
+        elif m == FlightMode.AUTO_RTL:
+            self._rtl_step()
+        elif m == FlightMode.OFFBOARD:
+            self._offboard_position()
+        # vertical speed limits of the phase
+        lim = self.lim
+        vup, vdn = lim[L_VUP], lim[L_VDN]
+        if self.phase == "takeoff":
+            lim[L_VUP] = min(vup, self.takeoff_speed)
+        descending = self.tmode == T_DESCEND
+        if descending:
+            height = -self.est.position[2]
+            self.tv[2] = self.land_speed if height < self.land_alt2 else vdn
+            self.z_floor = self.est.position[2] + LAND_LEAD
+        elif self.mode != FlightMode.OFFBOARD:
+            self.z_floor = math.nan
+        traj_step(self.r, self.tmode, self.tp, self.tv, self.tpsi, lim, dt, self.z_floor,
+                  self.fc.ref, self.fc.acc)
+        lim[L_VUP], lim[L_VDN] = vup, vdn
+        return FlightControl.POSITION
+
+    # -- offboard
+
+    def _offboard_position(self) -> None:
+        sp = self.offboard_sp
+        if not isinstance(sp, PositionSetpoint):
+            return
+        if sp.yaw is not None:
+            self.tpsi = sp.yaw
+        if sp.position is not None and sp.velocity is not None:
+            self.tmode = T_TRACK
+            self.tp[:] = sp.position
+            self.tv[:] = sp.velocity
+            if sp.yaw is not None:
+                self.r[R_PSI] = sp.yaw
+        elif sp.position is not None:
+            self.tmode = T_GOTO
+            self.tp[:] = sp.position
+        elif sp.velocity is not None:
+            self.tmode = T_VELOCITY
+            self.tv[:] = sp.velocity
+        # on the ground, never push the reference into it
+        self.z_floor = self.ground_z + 0.05 if self.landed else math.nan
+
+    def _offboard_loss(self) -> None:
+        last = self._last_arrival_us if self._arrivals else None
+        if last is not None and (self.now_us - last) * 1e-6 <= self.of_loss_t:
+            return
+        act = self.obl_action if 0 <= self.obl_action < len(OBL_NAMES) else OBL_LAND
+        lost = (self.now_us - last) * 1e-6 if last is not None else math.inf
+        self.emit(StatusText(SEV_CRITICAL if act >= OBL_TERMINATE else SEV_WARNING,
+                             f"Offboard setpoints lost ({lost:.1f} s > COM_OF_LOSS_T "
+                             f"{self.of_loss_t:g} s): {OBL_NAMES[act]}"))
+        self._kind_prev = -1 if not isinstance(self.offboard_sp, PositionSetpoint) \
+            else self._kind_prev
+        if act in (OBL_TERMINATE, OBL_DISARM):
+            self.disarm(True, "offboard loss: " + OBL_NAMES[act].lower())
+            self.mode = FlightMode.AUTO_LOITER
+        elif act == OBL_RETURN and self.est.home is not None:
+            self._enter_after_offboard(FlightMode.AUTO_RTL)
+        elif act == OBL_LAND:
+            self._enter_after_offboard(FlightMode.AUTO_LAND)
+        else:
+            self._enter_after_offboard(FlightMode.AUTO_LOITER)
+
+    def _enter_after_offboard(self, mode: FlightMode) -> None:
+        if not isinstance(self.offboard_sp, PositionSetpoint):
+            self._reference_from_estimate()  # the reference was not driven
+        self._enter(mode)
+
+    # -- land detector and auto-disarm
+
+    def _land_detect(self, dt: float, kind: int) -> None:
+        v = self.est.velocity
+        vz, vh = abs(v[2]), math.hypot(v[0], v[1])
+        z = self.est.position[2]
+        if not self.armed:
+            if not self.landed:
+                quiet = vz < LAND_VZ_MAX and vh < LAND_VXY_MAX
+                self._land_timer = self._land_timer + dt if quiet else 0.0
+                if self._land_timer >= 0.5:
+                    self._set_landed(True, z)
+            return
+        if self.landed:
+            if kind in (FlightControl.POSITION, FlightControl.ATTITUDE, FlightControl.ACTUATORS) \
+                    and (z < self.ground_z - LIFTOFF_HEIGHT or v[2] < -LAND_VZ_MAX):
+                self._set_landed(False, z)
+            return
+        thrust = self.fc.commanded_thrust
+        low = thrust < LAND_THRUST_FRACTION * self.hover_thrust
+        if not self.est.position_valid:
+            vh = 0.0  # dead-reckoned horizontal velocity says nothing about ground contact
+        quiet = vz < LAND_VZ_MAX and vh < LAND_VXY_MAX and low
+        self._land_timer = self._land_timer + dt if quiet else 0.0
+        if self._land_timer >= LAND_TRIGGER_TIME:
+            self._set_landed(True, z)
+
+    def _set_landed(self, landed: bool, z: float) -> None:
+        self.landed = landed
+        self._land_timer = 0.0
+        if landed:
+            self.ground_z = z
+            self.landed_since_us = self.now_us
+            if self.armed:
+                self.emit(StatusText(SEV_INFO, "Landing detected"))
+            if self.phase in ("land", "approach"):
+                self.phase = "landed"
+            if self.mode == FlightMode.AUTO_MISSION and self._nav is not None:
+                self._mission_step()
+        else:
+            self.has_flown = True
+            self.emit(StatusText(SEV_INFO, "Takeoff detected"))
+
+    def _auto_disarm(self) -> None:
+        if not (self.armed and self.landed):
+            return
+        now = self.now_us
+        if self.has_flown:
+            t = self.disarm_land
+            if t > 0 and (now - self.landed_since_us) * 1e-6 >= t:
+                self.disarm(False, "auto-disarm after landing")
+        else:
+            t = self.disarm_preflight
+            if t > 0 and not self._wants_air() and (now - self.armed_since_us) * 1e-6 >= t:
+                self.disarm(False, f"no takeoff within COM_DISARM_PRFLT {t:g} s")
+
+    def landed_state(self) -> LandedState:
+        """MAV_LANDED_STATE of now."""
+        if self.landed:
+            return LandedState.ON_GROUND
+        if self.mode == FlightMode.AUTO_TAKEOFF or self.phase == "takeoff":
+            return LandedState.TAKEOFF
+        if self.tmode == T_DESCEND and self.phase in ("land", "landed"):
+            return LandedState.LANDING
+        return LandedState.IN_AIR

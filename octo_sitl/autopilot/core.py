@@ -1,0 +1,475 @@
+"""`AutopilotCore`: the fake autopilot's vehicle core (estimator + commander + flight control),
+implementing the `VehicleCore` seam for the MAVLink endpoints. No sockets here.
+
+`step(sample, gps)` runs once per HIL_SENSOR (250 Hz, sim time = sample.time_usec) and
+returns the motor controls for HIL_ACTUATOR_CONTROLS (controls[0..7], or 16 when the actuator
+map uses channels above 7). Commands (arm, set_mode, ...) are plain calls; events
+(StatusText, MissionReached) queue up for `drain_events`. Parameters live in `params` (a
+`ParamStore`); a change takes effect at the next step, in flight too.
+
+Battery (a documented model, not the paper's): a 4S LiPo of BAT1_CAPACITY mAh. Electrical
+power = 5 W of avionics + sum over rotors of f_k^1.5 / sqrt(2 rho A) / (FM eta), momentum
+theory with rho = 1.225 kg/m^3, A = pi R^2 for R = d sin(22.5 deg) (the largest propeller that
+fits between neighbouring arms, 44 mm), figure of merit FM = 0.6 and motor/ESC efficiency
+eta = 0.8 (octo_mini hovers at about 440 W). The pack's open-circuit voltage follows a
+typical LiPo curve of the state of charge (4.2 V/cell full, 3.3 V/cell empty) minus
+I BAT1_R_INTERNAL; remaining = 1 - energy drawn / nominal energy (3.7 V/cell x capacity).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from octo_sitl.actuators import ActuatorMap
+from octo_sitl.autopilot.commander import SEV_INFO, SEV_WARNING, Commander
+from octo_sitl.autopilot.estimator import Estimator
+from octo_sitl.autopilot.flight_control import FlightControl
+from octo_sitl.autopilot.interface import (
+    PARAM_INT32,
+    CommandResult,
+    MissionItem,
+    MissionReached,
+    OffboardSetpoint,
+    ParamStore,
+    StatusText,
+    VehicleStatus,
+)
+from octo_sitl.control.fuzzy import SYSTEMS
+from octo_sitl.control.gain_sets import PAPER, load_gain_sets, select_gain_set
+from octo_sitl.physics.sensors import GpsSample, SensorConfig, SensorSample
+from octo_sitl.vehicle.airframe import Airframe, load_airframe
+
+CONTROL_RATE = 250.0  # Hz, one step per HIL_SENSOR
+# per-axis gain scale parameters: name prefix -> systems (SYSTEMS indices)
+SCALE_GROUPS = {"XY": (0, 1), "Z": (2,), "RP": (3, 4), "YAW": (5,)}
+# Defaults other than 1: the gain set's x/y kp (a ~6 rad/s position loop, designed on truth)
+# turns the GPS noise of the estimate into ~0.8 deg of attitude jitter; half of it keeps the
+# tracking (with the acceleration feedforward) and halves the jitter.
+DEFAULT_SCALES = {"XY_KP": 0.5}
+
+
+@dataclass
+class LiveParams(ParamStore):
+    """A ParamStore that counts its changes, so that the core re-reads it only when needed."""
+
+    revision: int = 0
+
+    def set(self, name: str, value: float):  # type: ignore[override]
+        p = super().set(name, value)
+        self.revision += 1
+        return p
+
+    def load(self) -> list[str]:
+        w = super().load()
+        self.revision += 1
+        return w
+
+
+_OCV = ((0.0, 3.30), (0.05, 3.60), (0.10, 3.69), (0.20, 3.73), (0.50, 3.82), (0.80, 3.98),
+        (0.90, 4.08), (1.00, 4.20))  # state of charge -> V per cell
+
+
+def _ocv(soc: float) -> float:
+    s = min(1.0, max(0.0, soc))
+    for (s0, v0), (s1, v1) in zip(_OCV, _OCV[1:], strict=False):
+        if s <= s1:
+            return v0 + (v1 - v0) * (s - s0) / (s1 - s0)
+    return _OCV[-1][1]
+
+
+@dataclass
+class Battery:
+    """4S LiPo energy model (see the module docstring). SI: J, W, V, A."""
+
+    cells: int = 4
+    capacity_mah: float = 5000.0
+    r_internal: float = 0.02  # ohm, pack
+    rotor_radius: float = 0.044  # m
+    figure_of_merit: float = 0.6
+    efficiency: float = 0.8
+    avionics_w: float = 5.0
+    used_j: float = 0.0
+    voltage: float = field(default=16.8)
+    current: float = 0.0
+
+    @property
+    def nominal_j(self) -> float:
+        return self.capacity_mah * 1e-3 * 3600.0 * 3.7 * self.cells
+
+    @property
+    def remaining(self) -> float:
+        return min(1.0, max(0.0, 1.0 - self.used_j / self.nominal_j))
+
+    def power(self, thrust_1p5_sum: float) -> float:
+        """Electrical power (W) for sum over rotors of f_k^1.5 (N^1.5)."""
+        area = math.pi * self.rotor_radius ** 2
+        induced = thrust_1p5_sum / math.sqrt(2.0 * 1.225 * area)
+        return self.avionics_w + induced / (self.figure_of_merit * self.efficiency)
+
+    def draw(self, thrust_1p5_sum: float, dt: float) -> None:
+        """Draw the power of `thrust_1p5_sum` for dt s; update voltage and current."""
+        p = self.power(thrust_1p5_sum)
+        self.used_j += p * dt
+        ocv = self.cells * _ocv(self.remaining)
+        i = p / max(ocv, 1.0)
+        self.current = i
+        self.voltage = max(0.0, ocv - i * self.r_internal)
+
+
+class AutopilotCore:
+    """The vehicle core behind the MAVLink endpoints (implements `VehicleCore`)."""
+
+    def __init__(self, airframe: Airframe | None = None, *, param_file: Path | None = None,
+                 control_rate: float = CONTROL_RATE) -> None:
+        self.airframe = airframe or load_airframe()
+        self.control_rate = control_rate
+        self.amap = ActuatorMap.from_airframe(self.airframe)
+        self._events: deque[StatusText | MissionReached] = deque(maxlen=1000)
+        self.event_hook: Callable[[StatusText | MissionReached], None] | None = None
+        self.gain_set_names = ["auto", PAPER, *load_gain_sets(self.airframe)]
+        auto_name, auto_af, _ = select_gain_set(self.airframe, control_rate,
+                                                self.amap.motor_time_constant)
+        self.params = LiveParams(path=param_file)
+        self._define_params(math.degrees(auto_af.tilt_max))
+        warnings = self.params.load()
+        for w in warnings:
+            self.emit(StatusText(SEV_WARNING, w))
+        self.estimator = Estimator(gps_delay=self.params.get("EKF2_GPS_DELAY") * 1e-3)
+        self.fc = FlightControl(auto_af, self.amap)
+        self.battery = Battery()
+        self.commander = Commander(self.params, self.estimator, self.fc, self.emit)
+        self._applied: tuple | None = None
+        self.gain_set = auto_name
+        self._apply_params()
+        self._controls: tuple[float, ...] = self.fc.off()
+        self._last_t: int | None = None
+        self._dt = 0.004  # s, the period of the last step (set by estimate)
+        self._status: VehicleStatus | None = None
+        self._battery_acc = 0.0
+        self._battery_n = 0
+        self._battery_warned = 0
+        self.steps = 0
+        self._warm_up()
+
+    # -- parameters
+
+    def _define_params(self, tilt_deg: float) -> None:
+        d = self.params.define
+        i = PARAM_INT32
+        d("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0,
+          description="take-off altitude above home, m")
+        d("MPC_TKO_SPEED", 1.5, minimum=0.2, maximum=5.0, description="take-off climb rate, m/s")
+        d("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0,
+          description="offboard setpoint loss timeout, s (sim time)")
+        d("COM_OBL_RC_ACT", 4, kind=i, minimum=0, maximum=7,
+          description="offboard loss action: 0 Position, 1 Altitude, 2 Stabilized (no RC: "
+          "Hold), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm")
+        d("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0,
+          description="auto-disarm after landing, s (<= 0: off)")
+        d("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=60.0,
+          description="auto-disarm when not taking off after arming, s (<= 0: off)")
+        d("NAV_ACC_RAD", 1.0, minimum=0.05, maximum=200.0,
+          description="mission acceptance radius, m (PX4 default 10 m: too coarse here)")
+        d("NAV_MC_ALT_RAD", 0.8, minimum=0.05, maximum=10.0,
+          description="mission altitude acceptance, m")
+        d("MPC_XY_VEL_MAX", 5.0, minimum=0.1, maximum=20.0,
+          description="horizontal speed limit of the references, m/s (PX4 12)")
+        d("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.1, maximum=8.0, description="climb rate limit, m/s")
+        d("MPC_Z_VEL_MAX_DN", 1.5, minimum=0.1, maximum=4.0,
+          description="descent rate limit, m/s")
+        d("MPC_ACC_HOR", 2.0, minimum=0.2, maximum=10.0,
+          description="horizontal acceleration limit of the references, m/s^2 (PX4 3)")
+        d("MPC_ACC_UP_MAX", 4.0, minimum=0.2, maximum=10.0,
+          description="upward acceleration limit, m/s^2")
+        d("MPC_ACC_DOWN_MAX", 3.0, minimum=0.2, maximum=10.0,
+          description="downward acceleration limit, m/s^2")
+        d("MPC_JERK_AUTO", 4.0, minimum=0.5, maximum=80.0,
+          description="jerk limit of the references, m/s^3")
+        d("MPC_YAWRAUTO_MAX", 45.0, minimum=5.0, maximum=360.0,
+          description="yaw rate limit of the references, deg/s")
+        d("MPC_LAND_SPEED", 0.7, minimum=0.1, maximum=2.0,
+          description="final descent rate when landing, m/s")
+        d("MPC_LAND_ALT2", 5.0, minimum=0.0, maximum=100.0,
+          description="height above home below which landing descends at MPC_LAND_SPEED, m")
+        d("RTL_RETURN_ALT", 60.0, minimum=0.0, maximum=500.0,
+          description="return altitude above home, m")
+        gps_delay_ms = SensorConfig.from_airframe(self.airframe).gps_delay * 1e3
+        d("EKF2_GPS_DELAY", gps_delay_ms, minimum=0.0, maximum=500.0,
+          description="GPS measurement delay, ms (default: the airframe's sensors.gps.delay_s)")
+        d("OCT_GAIN_SET", 0, kind=i, minimum=0, maximum=len(self.gain_set_names) - 1,
+          description="gain set: " + ", ".join(f"{k} {n}" for k, n in
+                                               enumerate(self.gain_set_names))
+          + " (auto: chosen for the 250 Hz loop and the motor lag)")
+        d("OCT_FUZZY", 1, kind=i, minimum=0, maximum=1,
+          description="1: fuzzy gain scheduling, 0: the fixed gains of the set")
+        d("OCT_TILT_MAX", tilt_deg, minimum=1.0, maximum=60.0,
+          description="tilt limit of the cascade, deg")
+        d("OCT_ACC_FF", 1.0, minimum=0.0, maximum=1.5,
+          description="weight of the reference acceleration feedforward")
+        for group in SCALE_GROUPS:
+            for k in ("KP", "KV", "KI"):
+                d(f"OCT_{group}_{k}", DEFAULT_SCALES.get(f"{group}_{k}", 1.0), minimum=0.0,
+                  maximum=10.0,
+                  description=f"factor on the scheduled {k.lower()} of the {group.lower()} axes")
+        d("BAT1_N_CELLS", 4, kind=i, minimum=1, maximum=14, description="battery cells (LiPo)")
+        d("BAT1_CAPACITY", 5000.0, minimum=100.0, maximum=100000.0,
+          description="battery capacity, mAh")
+        d("BAT1_R_INTERNAL", 0.02, minimum=0.0, maximum=1.0,
+          description="battery internal resistance, ohm")
+
+    def _apply_params(self) -> None:
+        """Push the parameters into the parts (called when any changed)."""
+        g = self.params.get
+        self._rev = self.params.revision
+        self.commander.refresh_params()
+        self.estimator.gps_delay = g("EKF2_GPS_DELAY") * 1e-3
+        self.fc.feedforward = g("OCT_ACC_FF")
+        b = self.battery
+        b.cells, b.capacity_mah, b.r_internal = (int(g("BAT1_N_CELLS")), g("BAT1_CAPACITY"),
+                                                 g("BAT1_R_INTERNAL"))
+        scales = np.ones((len(SYSTEMS), 3))
+        for group, systems in SCALE_GROUPS.items():
+            for j, k in enumerate(("KP", "KV", "KI")):
+                for s in systems:
+                    scales[s, j] = g(f"OCT_{group}_{k}")
+        key = (int(g("OCT_GAIN_SET")), int(g("OCT_FUZZY")), g("OCT_TILT_MAX"),
+               tuple(scales.ravel()))
+        if key == self._applied:
+            return
+        index = key[0]
+        requested = None if index == 0 else self.gain_set_names[index]
+        name, af, notes = select_gain_set(self.airframe, self.control_rate,
+                                          self.amap.motor_time_constant, requested,
+                                          fuzzy=bool(key[1]))
+        self.fc.configure(af, tilt_max=math.radians(key[2]), fuzzy=bool(key[1]), scales=scales)
+        if self._applied is None or key[:2] != self._applied[:2]:
+            self.gain_set = name
+            self.emit(StatusText(SEV_INFO, f"Gain set {name} ({'fuzzy' if key[1] else 'fixed'})"))
+            for n in notes:
+                if n.startswith("warning"):
+                    self.emit(StatusText(SEV_WARNING, n[:200]))
+        self._applied = key
+
+    def _warm_up(self) -> None:
+        """Run the compiled kernels once (numba loads or compiles them) on scratch state."""
+        fc = self.fc
+        meas = np.zeros(12)
+        fc.position(0.0, meas, 0.004)
+        fc.attitude(0.0, meas, 0.004, (0.0, 0.0, 0.0), None, 1.0)
+        fc.attitude(0.0, meas, 0.004, None, (0.0, 0.0, 0.0), 1.0)
+        fc.actuators((0.0,) * 8)
+        fc.reset()
+        fc.off()
+        from octo_sitl.autopilot import estimator as E
+        from octo_sitl.autopilot.commander import traj_step
+        x = np.zeros(E.N_X)
+        x[E.X_Q] = 1.0
+        hist = np.full((E.HIST, E.N_H), -1.0)
+        E.imu_step(x, hist, 0, 0.0, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 2e-5, 0.0, 4e-5, True, 488.0,
+                   0.02, 0.004, self.estimator.k, np.zeros(12))
+        E.gps_step(x, hist, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.estimator._gps_gains, 0.1)
+        E.align(x, 0.0, 0.0, -9.8, 2e-5, 0.0, 4e-5, 0.0, False)
+        r = np.zeros(10)
+        traj_step(r, 0, np.zeros(3), np.zeros(3), 0.0, self.commander.lim, 0.004, math.nan,
+                  np.zeros(7), np.zeros(3))
+
+    def reset_vehicle(self) -> None:
+        """A new simulator connection: forget the estimate, disarm, land; keep parameters and
+        the mission."""
+        self.estimator.reset()
+        c = self.commander
+        items, current = c.mission_items, c.mission_current
+        self.commander = Commander(self.params, self.estimator, self.fc, self.emit)
+        self.commander.mission_items, self.commander.mission_current = items, current
+        self.fc.reset()
+        self.fc.off()
+        self._last_t = None
+        self._status = None
+        self._controls = self.fc.off()
+
+    # -- events
+
+    def emit(self, event: StatusText | MissionReached) -> None:
+        """Queue an event for the endpoints (and pass it to `event_hook`, e.g. a log)."""
+        self._events.append(event)
+        if self.event_hook is not None:
+            self.event_hook(event)
+
+    def drain_events(self) -> list[StatusText | MissionReached]:
+        out = list(self._events)
+        self._events.clear()
+        return out
+
+    # -- the control step
+
+    def step(self, sample: SensorSample, gps: GpsSample | None = None) -> tuple[float, ...]:
+        """One control step at sample.time_usec: estimate, decide, control. Returns the motor
+        controls (a repeated or older sample returns the last controls unchanged)."""
+        if self.estimate(sample, gps):
+            return self.control()
+        return self._controls
+
+    def estimate(self, sample: SensorSample, gps: GpsSample | None = None) -> bool:
+        """First half of a step: the estimator takes the sample (the published status now
+        describes time sample.time_usec). False for a repeated or older sample."""
+        t = sample.time_usec
+        last = self._last_t
+        if last is not None and t <= last:
+            return False
+        self._dt = 1.0 / self.control_rate if last is None else min((t - last) * 1e-6, 0.02)
+        self._last_t = t
+        if self.params.revision != self._rev:
+            self._apply_params()
+        self.estimator.update(sample, gps)
+        self._status = None
+        return True
+
+    def control(self) -> tuple[float, ...]:
+        """Second half of a step: the commander decides and flight control answers with the
+        motor controls for the sample `estimate` took (setpoints received in between count)."""
+        t, dt = self._last_t, self._dt
+        est = self.estimator
+        cmd = self.commander
+        kind = cmd.update(t, dt)
+        fc = self.fc
+        ts = t * 1e-6
+        if kind == FlightControl.POSITION:
+            out = fc.position(ts, est.meas, dt)
+        elif kind == FlightControl.ATTITUDE and cmd.offboard_att is not None:
+            e, r, th = cmd.offboard_att
+            out = fc.attitude(ts, est.meas, dt, e, r, th)
+        elif kind == FlightControl.ACTUATORS:
+            out = fc.actuators(cmd.offboard_sp.motors)  # type: ignore[union-attr]
+        elif kind == FlightControl.IDLE:
+            out = fc.idle()
+        else:
+            out = fc.off()
+        self._controls = out
+        self.steps += 1
+        self._status = None
+        # battery, integrated over 25 steps (10 Hz)
+        if cmd.armed:
+            w = fc.w_cmd
+            self._battery_acc += float(np.dot(w, w * w)) * dt
+        self._battery_n += 1
+        if self._battery_n >= 25:
+            self._battery_update()
+        return out
+
+    def _battery_update(self) -> None:
+        b = self.battery
+        span = self._battery_n / self.control_rate
+        ct = self.fc.thrust_coefficient
+        mean = self._battery_acc / span * ct ** 1.5  # sum f^1.5, N^1.5
+        b.draw(mean, span)
+        self._battery_acc = 0.0
+        self._battery_n = 0
+        for level, text, sev in ((0.2, "Low battery", SEV_WARNING),
+                                 (0.1, "Critical battery: land now", 2)):
+            if b.remaining < level and self._battery_warned < (1 if level == 0.2 else 2):
+                self._battery_warned = 1 if level == 0.2 else 2
+                self.emit(StatusText(sev, f"{text} ({b.remaining * 100:.0f} % remaining)"))
+
+    # -- VehicleCore
+
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def last_setpoint_stamp_usec(self) -> int:
+        """The newest time_usec stamp of the offboard setpoints received (-1: none)."""
+        return self.commander.last_setpoint_stamp_usec
+
+    @property
+    def offboard_streaming(self) -> bool:
+        """Offboard setpoints arrive at > 2 Hz (sim time)."""
+        return self.commander.offboard_stream_ok()
+
+    def status(self) -> VehicleStatus:
+        if self._status is not None:
+            return self._status
+        est, cmd = self.estimator, self.commander
+        t = self._last_t or 0
+        h = est.health(t)
+        why = cmd.prearm_failure()
+        lat, lon, alt = est.geodetic()
+        home = est.home
+        g = est.last_gps
+        nan = math.nan
+        self._status = VehicleStatus(
+            time_usec=t,
+            armed=cmd.armed,
+            mode=cmd.mode,
+            landed_state=cmd.landed_state(),
+            position=est.position,
+            velocity=est.velocity,
+            attitude=est.euler,
+            quaternion=est.quaternion,
+            body_rates=est.body_rates,
+            latitude_deg=lat,
+            longitude_deg=lon,
+            altitude_amsl_m=alt,
+            home=None if home is None else (home.latitude_deg, home.longitude_deg,
+                                            home.altitude_m),
+            gps_fix_type=0 if g is None else g.fix_type,
+            gps_satellites=0 if g is None else g.satellites,
+            gps_eph_m=nan if g is None else g.eph,
+            gps_epv_m=nan if g is None else g.epv,
+            gps_latitude_deg=nan if g is None else g.latitude_deg,
+            gps_longitude_deg=nan if g is None else g.longitude_deg,
+            gps_altitude_m=nan if g is None else g.altitude_m,
+            gps_velocity=(nan, nan, nan) if g is None else g.velocity,
+            sensors_healthy={"gyro": h.gyro, "accel": h.accel, "mag": h.mag, "baro": h.baro,
+                             "gps": h.gps},
+            armable=why == "",
+            prearm_failure=why,
+            battery_voltage=self.battery.voltage,
+            battery_remaining=self.battery.remaining,
+            mission_current=cmd.mission_current,
+            mission_count=len(cmd.mission_items),
+        )
+        return self._status
+
+    def _done(self, res: tuple[CommandResult, str]) -> tuple[CommandResult, str]:
+        self._status = None
+        return res
+
+    def arm(self, force: bool = False) -> tuple[CommandResult, str]:
+        return self._done(self.commander.arm(force))
+
+    def disarm(self, force: bool = False) -> tuple[CommandResult, str]:
+        return self._done(self.commander.disarm(force, "forced" if force else ""))
+
+    def set_mode(self, custom_mode: int) -> tuple[CommandResult, str]:
+        return self._done(self.commander.set_mode(custom_mode))
+
+    def takeoff(self, altitude_m: float | None = None) -> tuple[CommandResult, str]:
+        return self._done(self.commander.takeoff(altitude_m))
+
+    def land(self) -> tuple[CommandResult, str]:
+        return self._done(self.commander.land())
+
+    def return_to_launch(self) -> tuple[CommandResult, str]:
+        return self._done(self.commander.return_to_launch())
+
+    def set_mission(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
+        return self._done(self.commander.set_mission(items))
+
+    def mission(self) -> list[MissionItem]:
+        return list(self.commander.mission_items)
+
+    def set_current_mission_item(self, seq: int) -> tuple[CommandResult, str]:
+        return self._done(self.commander.set_current_mission_item(seq))
+
+    def start_mission(self) -> tuple[CommandResult, str]:
+        return self._done(self.commander.start_mission())
+
+    def offboard_setpoint(self, setpoint: OffboardSetpoint) -> None:
+        self.commander.offboard_setpoint(setpoint)

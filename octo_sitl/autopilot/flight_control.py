@@ -1,0 +1,261 @@
+"""Setpoints -> octo-sitl's fuzzy-PIV cascade -> rotor speeds -> normalised motor controls.
+
+Four output levels (SI inside, NED / FRD):
+- position: reference position, velocity and acceleration (NED) and yaw -> both cascade layers
+  (`position_control` then `attitude_control`). The acceleration enters as feedforward between
+  the layers (beyond the paper, as PX4's position controller does; weight OCT_ACC_FF):
+  tilt += (-a_N cos psi - a_E sin psi, -a_N sin psi + a_E cos psi) / g for (theta, phi) (the
+  NED-corrected Eq. 26 applied to a / g), thrust += -m a_D / (cos phi cos theta); the tilt
+  limit is applied again after it.
+- attitude: Euler angles (or body rates, rates-only) and collective thrust in N -> attitude
+  layer only. SET_ATTITUDE_TARGET's normalised thrust maps linearly to the collective thrust
+  of the rotors: thrust_N = thrust * 8 c_T omega_max^2 (`collective_thrust_max`, 51.0 N for
+  octo_mini, so hover, 17.4 N, is at thrust 0.34); the allocation then respects the rotor
+  limits, so thrust 1 with a torque demand is clipped per rotor.
+- actuators: eight motor controls passed through (clamped to [0, 1], NaN -> 0).
+- idle (armed on the ground): every motor at control 0 = the minimum rotor speed.
+Disarmed: all zero (the plant holds its rotors stopped/at minimum).
+
+Rotor speeds become controls with the inverse of the airframe's actuator map
+(`ActuatorMap.control`: linear_speed u = (omega - omega_min) / (omega_max - omega_min), or
+linear_thrust on omega^2), placed at the controls index `channels[k]` of rotor m(k+1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from octo_sitl.actuators import ActuatorMap
+from octo_sitl.control import cascade as ctl
+from octo_sitl.vehicle.airframe import Airframe
+from octo_sitl.vehicle.geometry import collective_thrust_max
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+# map parameters: kind (0 linear_speed, 1 linear_thrust), omega_min, omega_max (rad/s)
+M_KIND, M_LO, M_HI = 0, 1, 2
+
+
+@nb.njit(**_JIT)
+def _controls(w_cmd, amap, out):
+    """Inverse actuator map: rotor speed commands (rad/s) -> controls in [0, 1]."""
+    lo, hi = amap[M_LO], amap[M_HI]
+    for k in range(8):
+        w = w_cmd[k]
+        if amap[M_KIND] == 0.0:
+            u = (w - lo) / (hi - lo)
+        else:
+            u = (w * w - lo * lo) / (hi * hi - lo * lo)
+        if not (u > 0.0):  # also NaN
+            u = 0.0
+        elif u > 1.0:
+            u = 1.0
+        out[k] = u
+
+
+@nb.njit(**_JIT)
+def position_step(t, meas, ref, acc, ff, dt, cp, pinv, fz_in, fz_out, rules, in_max, integ,
+                  gains, att_sp, gamma, w_cmd, aux, amap, out):
+    """Both layers with acceleration feedforward `acc` (NED m/s^2, weight ff) -> controls."""
+    ctl.position_control(meas, ref, dt, True, cp, fz_in, fz_out, rules, in_max, integ, gains,
+                         att_sp)
+    if ff != 0.0:
+        psi = meas[8]
+        g = cp[ctl.C_G]
+        s, c = math.sin(psi), math.cos(psi)
+        an, ae, ad = ff * acc[0], ff * acc[1], ff * acc[2]
+        tilt = cp[ctl.C_TILT_MAX]
+        th = att_sp[ctl.AS_THETA] + (-an * c - ae * s) / g
+        ph = att_sp[ctl.AS_PHI] + (-an * s + ae * c) / g
+        att_sp[ctl.AS_THETA] = min(tilt, max(-tilt, th))
+        att_sp[ctl.AS_PHI] = min(tilt, max(-tilt, ph))
+        cc = max(math.cos(meas[6]) * math.cos(meas[7]), cp[ctl.C_MIN_COS])
+        att_sp[ctl.AS_THRUST] = max(0.0, att_sp[ctl.AS_THRUST] - cp[ctl.C_MASS] * ad / cc)
+    ctl.attitude_control(t, meas, att_sp, dt, True, cp, pinv, fz_in, fz_out, rules, in_max,
+                         integ, gains, gamma, w_cmd, aux)
+    _controls(w_cmd, amap, out)
+
+
+@nb.njit(**_JIT)
+def attitude_step(t, meas, att_sp, dt, cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
+                  gamma, w_cmd, aux, amap, out):
+    """Attitude layer only on `att_sp` (cascade layout) -> controls."""
+    ctl.attitude_control(t, meas, att_sp, dt, True, cp, pinv, fz_in, fz_out, rules, in_max,
+                         integ, gains, gamma, w_cmd, aux)
+    _controls(w_cmd, amap, out)
+
+
+@nb.njit(**_JIT)
+def _direct(motors, amap, w_cmd, out):
+    """Motor controls passed through (clamped, NaN -> 0); w_cmd = the speeds they command."""
+    lo, hi = amap[M_LO], amap[M_HI]
+    for k in range(8):
+        u = motors[k]
+        if not (u > 0.0):
+            u = 0.0
+        elif u > 1.0:
+            u = 1.0
+        out[k] = u
+        if amap[M_KIND] == 0.0:
+            w_cmd[k] = lo + u * (hi - lo)
+        else:
+            w_cmd[k] = math.sqrt(lo * lo + u * (hi * hi - lo * lo))
+
+
+def quaternion_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """ZYX Euler angles (rad) of a body -> NED quaternion (w, x, y, z); normalised first."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError(f"quaternion {q} has no direction")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    phi = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z))))
+    psi = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    return phi, theta, psi
+
+
+class FlightControl:
+    """The cascade with its state, and the output mapping; one call per control step."""
+
+    IDLE, POSITION, ATTITUDE, ACTUATORS, OFF = range(5)
+
+    def __init__(self, airframe: Airframe, amap: ActuatorMap, *, tilt_max: float | None = None,
+                 fuzzy: bool = True, scales: np.ndarray | None = None) -> None:
+        self.amap = amap
+        self.thrust_max = collective_thrust_max(airframe)  # N at normalised thrust 1
+        self.mass = airframe.mass
+        self.hover_thrust = airframe.hover_thrust  # N
+        self.thrust_coefficient = airframe.thrust_coefficient
+        self._amap = np.array([0.0 if amap.kind == "linear_speed" else 1.0, amap.speed_min,
+                               amap.speed_max])
+        self._channels = amap.channels
+        self._width = 8 if max(amap.channels) < 8 else 16
+        self.integ = np.zeros(ctl.N_INTEG)
+        self.att_sp = np.zeros(ctl.N_ATT_SP)
+        self.gamma = np.zeros(4)
+        self.w_cmd = np.zeros(8)
+        self.aux = np.zeros(4)
+        self.out = np.zeros(8)
+        self.ref = np.zeros(7)
+        self.acc = np.zeros(3)
+        self._motors = np.zeros(8)
+        self.feedforward = 1.0
+        self.configure(airframe, tilt_max=tilt_max, fuzzy=fuzzy, scales=scales)
+        self.reset()
+
+    def configure(self, airframe: Airframe, *, tilt_max: float | None = None,
+                  fuzzy: bool = True, scales: np.ndarray | None = None) -> None:
+        """(Re)build the controller arrays: `airframe` with its gain set applied, tilt limit
+        (rad), fuzzy or fixed gains, `scales` (6, 3) extra factors on kp, kv, ki per system.
+        The integrators and scheduled gains are kept (a change in flight is bumpless in the
+        states, not in the gains)."""
+        model = ctl.ControllerModel.build(airframe, fuzzy=fuzzy, tilt_max=tilt_max)
+        s = np.ones((6, 3)) if scales is None else np.asarray(scales, dtype=np.float64)
+        self.model = model
+        self._fz_out = np.ascontiguousarray(model.fuzzy_outputs * s[:, :, None, None])
+        self._fixed = np.ascontiguousarray(model.fixed_gains * s)
+        if not hasattr(self, "gains"):
+            self.gains = self._fixed.copy()
+        elif not fuzzy:
+            self.gains[:] = self._fixed
+
+    def reset(self) -> None:
+        """Zero the integrators and the commands (on the ground, at arming)."""
+        self.integ[:] = 0.0
+        self.gamma[:] = 0.0
+        self.w_cmd[:] = 0.0
+        self.out[:] = 0.0
+        self.gains[:] = self._fixed
+
+    # -- outputs
+
+    def _pack(self) -> tuple[float, ...]:
+        o = self.out.tolist()
+        if self._width == 8 and self._channels == (0, 1, 2, 3, 4, 5, 6, 7):
+            return tuple(o)
+        c = [0.0] * self._width
+        for k, ch in enumerate(self._channels):
+            c[ch] = o[k]
+        return tuple(c)
+
+    def off(self) -> tuple[float, ...]:
+        """Disarmed: every control 0, no thrust."""
+        self.out[:] = 0.0
+        self.w_cmd[:] = 0.0
+        self.gamma[:] = 0.0
+        return (0.0,) * self._width
+
+    def idle(self) -> tuple[float, ...]:
+        """Armed on the ground: motors at control 0 (minimum speed); integrators held at 0."""
+        self.integ[:] = 0.0
+        self.out[:] = 0.0
+        self.w_cmd[:] = self.amap.speed_min
+        self.gamma[:] = 0.0
+        self.gamma[0] = 8 * self.thrust_coefficient * self.amap.speed_min ** 2
+        return (0.0,) * self._width
+
+    def position(self, t: float, meas: np.ndarray, dt: float) -> tuple[float, ...]:
+        """Track `self.ref` (x, y, z, psi, vx, vy, vz) with feedforward `self.acc`."""
+        m = self.model
+        position_step(t, meas, self.ref, self.acc, self.feedforward, dt, m.params, m.pinv,
+                      m.fuzzy_inputs, self._fz_out, m.fuzzy_rules, m.fuzzy_input_max,
+                      self.integ, self.gains, self.att_sp, self.gamma, self.w_cmd, self.aux,
+                      self._amap, self.out)
+        return self._pack()
+
+    def attitude(self, t: float, meas: np.ndarray, dt: float,
+                 euler: tuple[float, float, float] | None,
+                 rates: tuple[float, float, float] | None, thrust_n: float) -> tuple[float, ...]:
+        """Attitude layer: Euler angles (rad; None: rates only) with body-rate setpoint or
+        feedforward (rad/s; None: zero) and collective thrust (N)."""
+        a = self.att_sp
+        if euler is None:
+            a[ctl.AS_PHI] = a[ctl.AS_THETA] = 0.0
+            a[ctl.AS_PSI] = meas[8]
+            a[ctl.AS_RATES_ONLY] = 1.0
+        else:
+            tilt = self.model.params[ctl.C_TILT_MAX]
+            a[ctl.AS_PHI] = min(tilt, max(-tilt, euler[0]))
+            a[ctl.AS_THETA] = min(tilt, max(-tilt, euler[1]))
+            a[ctl.AS_PSI] = euler[2]
+            a[ctl.AS_RATES_ONLY] = 0.0
+        if rates is None:
+            a[ctl.AS_P] = a[ctl.AS_Q] = a[ctl.AS_R] = 0.0
+        else:
+            a[ctl.AS_P], a[ctl.AS_Q], a[ctl.AS_R] = rates
+        a[ctl.AS_THRUST] = max(0.0, thrust_n)
+        m = self.model
+        attitude_step(t, meas, a, dt, m.params, m.pinv, m.fuzzy_inputs, self._fz_out,
+                      m.fuzzy_rules, m.fuzzy_input_max, self.integ, self.gains, self.gamma,
+                      self.w_cmd, self.aux, self._amap, self.out)
+        return self._pack()
+
+    def actuators(self, motors: tuple[float, ...]) -> tuple[float, ...]:
+        """Motors 1..8 directly (clamped to [0, 1], NaN -> 0, missing -> 0)."""
+        mo = self._motors
+        for k in range(8):
+            mo[k] = float(motors[k]) if k < len(motors) else 0.0
+        _direct(mo, self._amap, self.w_cmd, self.out)
+        w2 = self.w_cmd * self.w_cmd
+        self.gamma[0] = self.thrust_coefficient * float(w2.sum())
+        return self._pack()
+
+    def thrust_from_normalised(self, thrust: float) -> float:
+        """SET_ATTITUDE_TARGET thrust in [0, 1] -> collective thrust, N (NaN -> 0)."""
+        if not thrust == thrust:
+            return 0.0
+        return min(1.0, max(0.0, thrust)) * self.thrust_max
+
+    @property
+    def commanded_thrust(self) -> float:
+        """Collective thrust of the last command (N)."""
+        return float(self.gamma[0])
+
+    @property
+    def rotor_thrusts(self) -> np.ndarray:
+        """Thrust of each rotor at the last command, N."""
+        return self.thrust_coefficient * self.w_cmd * self.w_cmd

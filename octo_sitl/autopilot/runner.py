@@ -1,0 +1,392 @@
+"""`octo-sitl autopilot`: the fake PX4's main loop (SPEC §7-§9).
+
+    connect to the plant (TCP, retrying) -> HEARTBEAT + SET_MESSAGE_INTERVAL(115)
+    per HIL_SENSOR(t): core.step -> HIL_ACTUATOR_CONTROLS(t) -> endpoints.service(t)
+
+The endpoints object (the GCS/API MAVLink endpoints, `octo_sitl.mavlink.gcs_endpoint.
+GcsEndpoints`, or anything with `.sockets()`, `.service(time_usec)`, `.close()`) is serviced
+once per step, after the answer, so the plant never waits on the ground station.
+
+Deterministic mode (`deterministic=True`): after servicing at step t, while the vehicle is in
+OFFBOARD (or armed with an offboard stream), keep servicing the endpoints (select on their
+sockets) until the core holds a setpoint stamped >= t - `sync_lag_steps` steps, or
+`sync_timeout` s of wall time passed; then it stops waiting until the companion sends again,
+and the normal sim-time loss handling (COM_OF_LOSS_T) runs at full speed. A
+companion that answers every telemetry sample then produces identical runs: the answer to the
+telemetry of step t is applied at step t + 1. The default lag is 0 because `GcsEndpoints`
+stamps a setpoint with the sim time of the servicing that received it: with a lag of one step
+the answer received at step t - 1 would already satisfy the wait at step t, and the answer to
+step t would land at t + 1 or t + 2 depending on wall-clock timing. A lag of 1 suits
+endpoints that pass on a companion's stamp of a one-step-old sample.
+
+SIGINT/SIGTERM (when run in the main thread) stop the loop; sockets are closed and the logs
+flushed. Exit codes: 0 stopped or the simulator left (on_drop="exit"), 2 never connected.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Protocol, TextIO
+
+from octo_sitl.autopilot.core import AutopilotCore
+from octo_sitl.autopilot.flight_control import quaternion_to_euler
+from octo_sitl.autopilot.interface import FlightMode, MissionReached, StatusText
+from octo_sitl.mavlink.autopilot_link import PX4_SIM_PORT, AutopilotLink, LinkClosed, SimStep
+from octo_sitl.vehicle.airframe import load_airframe
+
+EXIT_OK = 0
+EXIT_NO_SIMULATOR = 2
+STEP_US = 4000
+
+
+class Endpoints(Protocol):
+    """What the runner needs of the GCS/API endpoints."""
+
+    def sockets(self) -> list: ...
+
+    def service(self, time_usec: int) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class AutopilotConfig:
+    """Options of `octo-sitl autopilot` (wall-clock durations in s)."""
+
+    host: str = "127.0.0.1"
+    port: int = PX4_SIM_PORT  # simulator TCP port (4560 + instance)
+    airframe: Path | None = None  # None: the repository's octo_mini
+    param_file: Path | None = None  # parameters persisted here (None: not persisted)
+    gcs_port: int = 14550
+    api_port: int = 14540
+    gcs_local_port: int = 18570  # our end of the GCS link (PX4 SITL's)
+    api_local_port: int = 14580  # our end of the API link (PX4 SITL's)
+    gcs_host: str = "127.0.0.1"
+    signing_key: bytes | None = None
+    endpoints: bool = True  # create the GCS/API endpoints (False: none)
+    deterministic: bool = False
+    sync_timeout: float = 1.0  # wall s to wait for the companion's setpoint per step
+    sync_lag_steps: int = 0  # deterministic mode waits for a setpoint stamped >= t - lag
+    connect_timeout: float | None = None  # None: retry forever (as PX4)
+    on_drop: str = "exit"  # exit | reconnect
+    stall_timeout: float = 10.0  # wall s without HIL_SENSOR before a warning
+    log_dir: Path | None = None  # events.log and estimate.csv (None: no files)
+    estimate_log_rate: float = 50.0  # Hz of estimate.csv rows
+    quiet: bool = False  # no events on stderr
+
+    def validate(self) -> None:
+        from octo_sitl.errors import ConfigError
+        if self.on_drop not in ("exit", "reconnect"):
+            raise ConfigError(f"--on-drop must be exit or reconnect, got {self.on_drop!r}")
+        if not 0 <= self.port <= 65535:
+            raise ConfigError(f"port must be in [0, 65535], got {self.port}")
+        if not self.sync_timeout > 0:
+            raise ConfigError(f"--sync-timeout must be > 0 s, got {self.sync_timeout}")
+
+
+class EventLog:
+    """Operator events to stderr and events.log (flushed per line)."""
+
+    def __init__(self, path: Path | None, echo: TextIO | None) -> None:
+        self._f = open(path, "a", buffering=1) if path else None  # noqa: SIM115
+        self._echo = echo
+        self.lines: list[str] = []
+
+    def __call__(self, text: str, sim_time: float | None = None) -> None:
+        sim = f" sim={sim_time:.3f}s" if sim_time is not None else ""
+        line = f"{datetime.now().isoformat(timespec='milliseconds')}{sim} {text}"
+        self.lines.append(line)
+        if len(self.lines) > 10000:
+            del self.lines[:5000]
+        if self._f:
+            self._f.write(line + "\n")
+        if self._echo:
+            print(line, file=self._echo, flush=True)
+
+    def close(self) -> None:
+        if self._f:
+            self._f.close()
+            self._f = None
+
+
+class EstimateLog:
+    """estimate.csv: the estimate against HIL_STATE_QUATERNION truth, for accuracy checks;
+    one row per `every` steps with truth. Truth north/east are projected around the
+    estimator's home (so they include the GPS error at home), truth down is from the
+    barometer's reference altitude (the take-off point)."""
+
+    COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
+               "x_true", "y_true", "z_true", "vx_true", "vy_true", "vz_true", "phi_true",
+               "theta_true", "psi_true", "armed", "mode")
+
+    def __init__(self, path: Path, every: int) -> None:
+        self._f = open(path, "w")  # noqa: SIM115
+        self._f.write(",".join(self.COLUMNS) + "\n")
+        self.every = max(1, every)
+        self._n = 0
+        self._rows: list[str] = []
+
+    def add(self, core: AutopilotCore, truth: Any) -> None:
+        self._n += 1
+        if truth is None or self._n < self.every:
+            return
+        self._n = 0
+        est = core.estimator
+        proj = est.projection
+        if proj is None:
+            return
+        tn, te, _ = proj.to_ned(truth.latitude_deg, truth.longitude_deg, truth.altitude_m)
+        td = est.baro_reference - truth.altitude_m
+        te_ = quaternion_to_euler(truth.quaternion)
+        row = (truth.time_usec * 1e-6, *est.position, *est.velocity, *est.euler, tn, te, td,
+               *truth.velocity, *te_, int(core.armed), int(core.commander.mode))
+        self._rows.append(",".join(f"{v:.9g}" for v in row))
+        if len(self._rows) >= 500:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rows:
+            self._f.write("\n".join(self._rows) + "\n")
+            self._rows.clear()
+            self._f.flush()
+
+    def close(self) -> None:
+        self.flush()
+        self._f.close()
+
+
+class AutopilotRunner:
+    """The lockstep loop around an AutopilotCore; `serve()` runs it, tests may `step()`."""
+
+    def __init__(self, config: AutopilotConfig | None = None, *, core: AutopilotCore | None = None,
+                 endpoints: Endpoints | None | Callable[[AutopilotCore], Endpoints] = None,
+                 echo: TextIO | None = sys.stderr) -> None:
+        self.config = c = config or AutopilotConfig()
+        c.validate()
+        if c.log_dir is not None:
+            c.log_dir.mkdir(parents=True, exist_ok=True)
+        self.log = EventLog(c.log_dir / "events.log" if c.log_dir else None,
+                            None if c.quiet else echo)
+        if core is None:
+            af = load_airframe(c.airframe)
+            core = AutopilotCore(af, param_file=c.param_file)
+        self.core = core
+        self.on_event: Callable[[StatusText | MissionReached], None] | None = None
+        self.time_usec = 0
+        core.event_hook = self._event
+        try:
+            self.endpoints = endpoints(core) if callable(endpoints) else endpoints
+        except OSError as e:
+            from octo_sitl.errors import ConfigError
+            raise ConfigError(f"cannot open the MAVLink endpoints: {e} (another autopilot "
+                              f"running? choose other ports or --instance)") from None
+        self.link = AutopilotLink(c.host, c.port)
+        self.est_log = (EstimateLog(c.log_dir / "estimate.csv",
+                                    round(250.0 / max(c.estimate_log_rate, 1e-3)))
+                        if c.log_dir else None)
+        self._stop = threading.Event()
+        self.truth = None  # the latest HIL_STATE_QUATERNION (ground truth)
+        self.time_usec = 0
+        self.steps = 0
+        self.sync_timeouts = 0
+        self.connections = 0
+        self._sync_suspended: int | None = None  # stamp at the last sync timeout
+
+    # -- lifecycle
+
+    def stop(self) -> None:
+        """Ask the loop to return (thread- and signal-safe)."""
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def connect(self, timeout: float | None = None) -> bool:
+        """Connect to the plant (retrying) and send PX4's opening messages."""
+        c = self.config
+        self.log(f"connecting to the simulator at TCP {c.host}:{c.port}")
+        if not self.link.connect(timeout, should_stop=self._stop.is_set):
+            return False
+        self.link.handshake()
+        self.connections += 1
+        self.log(f"connected to the simulator (connection {self.connections}); gain set "
+                 f"{self.core.gain_set}")
+        return True
+
+    def close(self) -> None:
+        """Close the link and the endpoints, flush the logs."""
+        self.link.close()
+        if self.endpoints is not None:
+            try:
+                self.endpoints.close()
+            except Exception as e:  # noqa: BLE001 - shutting down anyway
+                self.log(f"closing the endpoints failed: {e}")
+            self.endpoints = None
+        if self.est_log is not None:
+            self.est_log.close()
+            self.est_log = None
+        self.log("autopilot stopped")
+        self.log.close()
+
+    # -- one step
+
+    def step(self, timeout: float = 10.0) -> SimStep | None:
+        """Wait for one HIL_SENSOR, run the core, answer, service the endpoints. None when
+        nothing arrived within `timeout` wall s. LinkClosed when the plant left."""
+        s = self.link.next_step(timeout)
+        if s is None:
+            return None
+        core = self.core
+        t = s.sensor.time_usec
+        self.time_usec = t
+        ep = self.endpoints
+        if ep is not None and self.config.deterministic:
+            # Telemetry of t out, the companion's answer to it in, then the motors: the
+            # setpoint computed from the state at t acts on [t, t + 4 ms], as in `fly`.
+            fresh = core.estimate(s.sensor, s.gps)
+            ep.service(t)
+            self._sync(t)
+            controls = core.control() if fresh else core.step(s.sensor, s.gps)
+            self.link.send_controls(t, controls, core.armed)
+        else:
+            controls = core.step(s.sensor, s.gps)
+            self.link.send_controls(t, controls, core.armed)
+            if ep is not None:
+                ep.service(t)
+            else:
+                core.drain_events()  # nobody else reads them (they were logged)
+        self.steps += 1
+        if s.truth is not None:
+            self.truth = s.truth
+        if self.est_log is not None:
+            self.est_log.add(core, s.truth)
+        return s
+
+    def _event(self, e: StatusText | MissionReached) -> None:
+        """Every core event goes to the log (and `on_event`); endpoints still get them."""
+        if self.on_event is not None:
+            self.on_event(e)
+        sim = self.time_usec * 1e-6
+        if isinstance(e, StatusText):
+            self.log(f"[{e.severity}] {e.text}", sim)
+        else:
+            self.log(f"mission item {e.seq} reached", sim)
+
+    def _sync(self, t: int) -> None:
+        """Deterministic mode: wait (bounded) for the companion's setpoint for step t."""
+        core = self.core
+        cmd = core.commander
+        if not (cmd.mode == FlightMode.OFFBOARD and cmd.armed
+                or cmd.armed and core.offboard_streaming):
+            return
+        want = t - self.config.sync_lag_steps * STEP_US
+        stamp = core.last_setpoint_stamp_usec
+        if stamp >= want:
+            return
+        if self._sync_suspended is not None:
+            if stamp <= self._sync_suspended:
+                return  # the companion went quiet: no waiting until it sends again
+            self._sync_suspended = None
+        ep = self.endpoints
+        assert ep is not None
+        deadline = time.monotonic() + self.config.sync_timeout
+        while core.last_setpoint_stamp_usec < want:
+            left = deadline - time.monotonic()
+            if left <= 0 or self._stop.is_set():
+                self.sync_timeouts += 1
+                self._sync_suspended = core.last_setpoint_stamp_usec
+                self.log(f"deterministic mode: no setpoint stamped >= {want} us within "
+                         f"{self.config.sync_timeout:g} s wall; not waiting again until the "
+                         f"companion sends (sim-time loss handling applies)", t * 1e-6)
+                return
+            socks = ep.sockets()
+            if socks:
+                select.select(socks, [], [], min(left, 0.05))
+            else:
+                time.sleep(min(left, 0.001))
+            ep.service(t)
+
+    # -- the loop
+
+    def serve(self) -> int:
+        """Connect and run until stopped (or the plant leaves, with on_drop="exit")."""
+        c = self.config
+        try:
+            while not self._stop.is_set():
+                if not self.connect(c.connect_timeout):
+                    if self._stop.is_set():
+                        return EXIT_OK
+                    self.log(f"no simulator at TCP {c.host}:{c.port} within "
+                             f"{c.connect_timeout} s")
+                    return EXIT_NO_SIMULATOR
+                waited = 0.0
+                while not self._stop.is_set():
+                    try:
+                        s = self.step(timeout=0.5)
+                    except LinkClosed as e:
+                        self.log(f"simulator link lost: {e} (after {self.steps} steps, sim t = "
+                                 f"{self.time_usec * 1e-6:.3f} s)", self.time_usec * 1e-6)
+                        break
+                    if s is None:
+                        waited += 0.5
+                        if waited >= c.stall_timeout and math.isfinite(c.stall_timeout):
+                            self.log(f"no HIL_SENSOR for {waited:.0f} s (wall); still waiting",
+                                     self.time_usec * 1e-6)
+                            waited = -math.inf
+                        if self.endpoints is not None:
+                            self.endpoints.service(self.time_usec)
+                    else:
+                        waited = 0.0
+                else:
+                    return EXIT_OK
+                self.link.close()
+                if c.on_drop == "exit":
+                    return EXIT_OK
+                self.core.reset_vehicle()
+                self.log("vehicle state reset; reconnecting")
+            return EXIT_OK
+        finally:
+            self.close()
+
+
+def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "default",
+                  core: AutopilotCore | None = None) -> int:
+    """Run the fake autopilot until SIGINT/SIGTERM (or the plant leaves). `endpoints`:
+    "default" creates `GcsEndpoints` (when `config.endpoints` and the module exists), None
+    runs without, or pass an object / factory(core)."""
+    c = config or AutopilotConfig()
+    if endpoints == "default":
+        endpoints = _default_endpoints(c) if c.endpoints else None
+    runner = AutopilotRunner(c, core=core, endpoints=endpoints)
+    if threading.current_thread() is threading.main_thread():
+        def _on_signal(signum, frame):  # noqa: ARG001
+            runner.log(f"signal {signal.Signals(signum).name}: stopping")
+            runner.stop()
+        old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return runner.serve()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    return runner.serve()
+
+
+def _default_endpoints(c: AutopilotConfig):
+    """A factory for the GCS/API endpoints."""
+    from octo_sitl.mavlink.gcs_endpoint import GcsEndpoints
+
+    def make(core: AutopilotCore):
+        return GcsEndpoints(core, gcs_port=c.gcs_port, api_port=c.api_port, host=c.gcs_host,
+                            gcs_local_port=c.gcs_local_port, api_local_port=c.api_local_port,
+                            signing_key=c.signing_key)
+    return make

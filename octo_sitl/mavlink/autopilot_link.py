@@ -1,0 +1,347 @@
+"""The PX4 side of the simulator protocol (SPEC §7): a TCP client to the plant. Protocol only.
+
+As PX4's simulator_mavlink: connect to 127.0.0.1:4560 (+instance), retrying until the
+simulator listens; send one HEARTBEAT and one COMMAND_LONG SET_MESSAGE_INTERVAL(115
+HIL_STATE_QUATERNION, 5000 us); then, for every HIL_SENSOR received, send exactly one
+HIL_ACTUATOR_CONTROLS (controls[0..7] motors in [0, 1], mode 129 armed / 1 disarmed, flags
+bit 0 = lockstep, time_usec = that HIL_SENSOR's time).
+
+Received messages become typed samples, in SI (the units change here and only here): HIL_SENSOR
+-> `SensorSample` (accel m/s^2 FRD, gyro rad/s, mag gauss -> T, abs_pressure hPa -> Pa,
+pressure_alt m, temperature degC -> K; mag/baro "updated" from fields_updated), HIL_GPS ->
+`GpsSample` (degE7 -> deg, mm -> m, eph/epv cm -> m, cm/s -> m/s), HIL_STATE_QUATERNION ->
+`StateSample` (ground truth: logged, never estimated from). Each HIL_SENSOR closes a `SimStep`
+with the GPS fix and truth that preceded it.
+
+Robustness: the parser resynchronises on garbage and bad CRCs (counted, skipped): a bad frame
+is re-parsed from its second byte, so that a forged length cannot swallow the real frames
+inside it, and a frame that stays incomplete for `resync_after` s loses its first byte; reads
+are bounded. A closed or reset connection raises
+`LinkClosed` (the runner then exits or reconnects, per its option).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from octo_sitl.mavlink.simulator_link import (  # noqa: E402
+    FIELDS_BARO,
+    FIELDS_MAG,
+    MSG_ID_HIL_STATE_QUATERNION,
+    PX4_SIM_PORT,
+    LinkClosed,
+    StateSample,
+)
+from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
+
+GAUSS_PER_TESLA = 1.0e4
+STATE_INTERVAL_US = 5000  # PX4 asks for HIL_STATE_QUATERNION every 5 ms
+MODE_ARMED = 129  # MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+MODE_DISARMED = 1
+FLAG_LOCKSTEP = 1
+_RECV_SIZE = 65536
+_G_MG = 9.80665e-3  # m/s^2 per mG
+
+__all__ = ["AutopilotLink", "LinkClosed", "LinkStats", "SimStep", "PX4_SIM_PORT"]
+
+
+@dataclass
+class LinkStats:
+    """Counters of one connection."""
+
+    bytes_received: int = 0
+    bytes_sent: int = 0
+    sensors: int = 0  # HIL_SENSOR received
+    gps: int = 0
+    states: int = 0
+    answers: int = 0  # HIL_ACTUATOR_CONTROLS sent
+    bad_frames: int = 0  # bad CRC / undecodable
+    resyncs: int = 0
+    other: dict[str, int] = field(default_factory=dict)  # other valid messages by name
+
+
+@dataclass(frozen=True, slots=True)
+class SimStep:
+    """One lockstep step as received: the HIL_SENSOR sample and what preceded it."""
+
+    sensor: SensorSample
+    gps: GpsSample | None  # the latest HIL_GPS since the previous step
+    truth: StateSample | None  # the latest HIL_STATE_QUATERNION since the previous step
+    sensor_id: int = 0
+
+
+def sensor_sample(m: mavlink.MAVLink_hil_sensor_message) -> SensorSample:
+    """HIL_SENSOR -> SensorSample (SI)."""
+    f = int(m.fields_updated)
+    k = 1.0 / GAUSS_PER_TESLA
+    return SensorSample(
+        int(m.time_usec), (float(m.xacc), float(m.yacc), float(m.zacc)),
+        (float(m.xgyro), float(m.ygyro), float(m.zgyro)),
+        (float(m.xmag) * k, float(m.ymag) * k, float(m.zmag) * k),
+        float(m.abs_pressure) * 100.0, float(m.pressure_alt), float(m.temperature) + 273.15,
+        bool(f & FIELDS_MAG), bool(f & FIELDS_BARO))
+
+
+def gps_sample(m: mavlink.MAVLink_hil_gps_message) -> GpsSample:
+    """HIL_GPS -> GpsSample (SI); unknown accuracies (65535) become inf."""
+    eph = float("inf") if m.eph == 65535 else m.eph * 0.01
+    epv = float("inf") if m.epv == 65535 else m.epv * 0.01
+    sats = 0 if m.satellites_visible == 255 else int(m.satellites_visible)
+    return GpsSample(int(m.time_usec), m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
+                     (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01), eph, epv, int(m.fix_type), sats)
+
+
+def state_sample(m: mavlink.MAVLink_hil_state_quaternion_message) -> StateSample:
+    """HIL_STATE_QUATERNION -> StateSample (SI; ground truth)."""
+    q = tuple(float(v) for v in m.attitude_quaternion)
+    return StateSample(
+        int(m.time_usec), (q[0], q[1], q[2], q[3]),
+        (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed)),
+        m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01),
+        (m.xacc * _G_MG, m.yacc * _G_MG, m.zacc * _G_MG), m.true_airspeed * 0.01)
+
+
+class AutopilotLink:
+    """The autopilot's TCP connection to the simulator."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = PX4_SIM_PORT, *,
+                 system_id: int = 1, component_id: int = 1, resync_after: float = 0.1) -> None:
+        self.host = host
+        self.port = port
+        self.resync_after = resync_after
+        self._enc = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._sock: socket.socket | None = None
+        self.stats = LinkStats()
+        self.closed = True
+
+    # -- connection
+
+    def connect(self, timeout: float | None = None, retry: float = 0.2,
+                should_stop=None) -> bool:
+        """Connect, retrying every `retry` s until the simulator listens (forever when
+        `timeout` is None, as PX4). False on timeout or when `should_stop()` turns true."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if should_stop is not None and should_stop():
+                return False
+            try:
+                sock = socket.create_connection((self.host, self.port), timeout=1.0)
+            except OSError:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return False
+                time.sleep(retry)
+                continue
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.setblocking(False)
+            self._sock = sock
+            self._poll = select.poll()
+            self._poll.register(sock.fileno(), select.POLLIN)
+            self._new_parser()
+            self._pending: deque = deque()
+            self._gps: GpsSample | None = None
+            self._truth: StateSample | None = None
+            self._partial_since: float | None = None
+            self.stats = LinkStats()
+            self.closed = False
+            return True
+
+    def handshake(self, state_interval_us: int = STATE_INTERVAL_US) -> None:
+        """PX4's opening: one HEARTBEAT, one SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION)."""
+        hb = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+        cmd = mavlink.MAVLink_command_long_message(
+            0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MSG_ID_HIL_STATE_QUATERNION,
+            float(state_interval_us), 0, 0, 0, 0, 0)
+        self._send(self._pack(hb) + self._pack(cmd))
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        if self._sock is not None:
+            try:
+                self._poll.unregister(self._sock.fileno())
+            except (KeyError, ValueError, OSError):
+                pass
+            self._sock.close()
+            self._sock = None
+        self.closed = True
+
+    def fileno(self) -> int:
+        return -1 if self._sock is None else self._sock.fileno()
+
+    # -- sending
+
+    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self._enc)
+        self._enc.seq = (self._enc.seq + 1) & 0xFF
+        return buf
+
+    def send_controls(self, time_usec: int, controls: tuple[float, ...], armed: bool) -> None:
+        """The HIL_ACTUATOR_CONTROLS answering the HIL_SENSOR of `time_usec`."""
+        c = list(controls[:16])
+        if len(c) < 16:
+            c += [0.0] * (16 - len(c))
+        msg = mavlink.MAVLink_hil_actuator_controls_message(
+            time_usec, c, MODE_ARMED if armed else MODE_DISARMED, FLAG_LOCKSTEP)
+        self._send(self._pack(msg))
+        self.stats.answers += 1
+
+    def _send(self, data: bytes, timeout: float = 5.0) -> None:
+        if self._sock is None:
+            raise LinkClosed("not connected")
+        view = memoryview(data)
+        deadline = None
+        while view:
+            try:
+                n = self._sock.send(view)
+                view = view[n:]
+                self.stats.bytes_sent += n
+            except (BlockingIOError, InterruptedError):
+                now = time.monotonic()
+                deadline = deadline or now + timeout
+                if now >= deadline:
+                    self.close()
+                    raise LinkClosed(f"simulator stopped reading for {timeout:.1f} s") from None
+                select.select([], [self._sock], [], min(0.05, deadline - now))
+            except OSError as e:
+                self.close()
+                raise LinkClosed(_describe(e)) from None
+
+    # -- receiving
+
+    def _new_parser(self) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+
+    def next_step(self, timeout: float) -> SimStep | None:
+        """The next HIL_SENSOR (with the GPS fix and truth received before it); None after
+        `timeout` s (wall). LinkClosed when the simulator is gone."""
+        if self._pending:
+            return self._pending.popleft()
+        if self._sock is None:
+            raise LinkClosed("not connected")
+        deadline = time.monotonic() + timeout
+        while True:
+            wait = max(0.0, deadline - time.monotonic())
+            partial = self._mav.buf_len() > 0
+            if partial:
+                wait = min(wait, self.resync_after)
+            ready = self._poll.poll(wait * 1000.0)
+            if ready:
+                self._read()
+                if self._pending:
+                    return self._pending.popleft()
+            elif partial:
+                now = time.monotonic()
+                if self._partial_since is None:
+                    self._partial_since = now
+                elif now - self._partial_since >= self.resync_after:
+                    self._partial_since = None
+                    self._resync()
+                    if self._pending:
+                        return self._pending.popleft()
+            if time.monotonic() >= deadline:
+                return None
+
+    def _read(self) -> None:
+        assert self._sock is not None
+        try:
+            data = self._sock.recv(_RECV_SIZE)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as e:
+            self.close()
+            raise LinkClosed(_describe(e)) from None
+        if not data:
+            self.close()
+            raise LinkClosed("the simulator closed the connection")
+        self.stats.bytes_received += len(data)
+        self._partial_since = None
+        self._feed(data)
+
+    def _feed(self, data: bytes) -> None:
+        mav = self._mav
+        chunk = data
+        while True:
+            try:
+                m = mav.parse_char(chunk)
+            except Exception:  # noqa: BLE001 - a parser error must not stop the autopilot
+                self.stats.bad_frames += 1
+                rest = bytes(mav.buf[mav.buf_index + 1:])
+                self._new_parser()
+                mav = self._mav
+                chunk = rest
+                continue
+            chunk = b""
+            if m is None:
+                break
+            if m.get_msgId() == mavlink.MAVLINK_MSG_ID_BAD_DATA:
+                # a bad frame (CRC, forged length) may hold real frames: re-parse all of it
+                # but its first byte
+                self.stats.bad_frames += 1
+                bad = bytes(getattr(m, "data", b"") or b"")
+                rest = bad[1:] + bytes(mav.buf[mav.buf_index:])
+                self._new_parser()
+                mav = self._mav
+                chunk = rest
+                if not chunk:
+                    break
+                continue
+            self._message(m)
+        if mav.buf_index > 65536:
+            mav.buf = mav.buf[mav.buf_index:]
+            mav.buf_index = 0
+
+    def _resync(self) -> None:
+        """Drop the first byte of a frame that stayed incomplete."""
+        self.stats.resyncs += 1
+        mav = self._mav
+        rest = bytes(mav.buf[mav.buf_index + 1:])
+        self._new_parser()
+        if rest:
+            self._feed(rest)
+
+    def _message(self, m: mavlink.MAVLink_message) -> None:
+        st = self.stats
+        mid = m.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+            try:
+                s = sensor_sample(m)
+            except (TypeError, ValueError, OverflowError):
+                st.bad_frames += 1
+                return
+            st.sensors += 1
+            self._pending.append(SimStep(s, self._gps, self._truth, int(m.id)))
+            self._gps = None
+            self._truth = None
+        elif mid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
+            try:
+                self._gps = gps_sample(m)
+                st.gps += 1
+            except (TypeError, ValueError, OverflowError):
+                st.bad_frames += 1
+        elif mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            try:
+                self._truth = state_sample(m)
+                st.states += 1
+            except (TypeError, ValueError, OverflowError):
+                st.bad_frames += 1
+        elif mid in (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN):
+            st.bad_frames += 1
+        else:
+            name = m.get_type()
+            st.other[name] = st.other.get(name, 0) + 1
+
+
+def _describe(e: OSError) -> str:
+    if e.errno in (errno.ECONNRESET, errno.EPIPE):
+        return "connection reset by the simulator"
+    return f"socket error: {e.strerror or e}"
