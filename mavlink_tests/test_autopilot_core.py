@@ -569,12 +569,15 @@ class _UdpEndpoints:
             self._sent = time_usec
             self.sock.sendto(struct.pack("<q", time_usec), self.peer)
 
+    def heartbeat_now(self) -> None:
+        """Nothing to announce on this bare link."""
+
     def close(self) -> None:
         self.sock.close()
 
 
 def _companion(port: int, stop) -> None:
-    """Answers every sim time it is told with a setpoint on a circle (from 4 s of sim time)."""
+    """Answers every sim time it is told with a setpoint: hold, then a circle from 4 s."""
     import socket
     import struct
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -586,10 +589,9 @@ def _companion(port: int, stop) -> None:
         except TimeoutError:
             continue
         t = struct.unpack("<q", data)[0]
-        if t >= 4_000_000:
-            a = 0.5 * (t * 1e-6 - 4.0)
-            s.sendto(struct.pack("<q3d", t, 2.0 * math.sin(a), 2.0 - 2.0 * math.cos(a), -3.0),
-                     ("127.0.0.1", port))
+        a = 0.5 * max(0.0, t * 1e-6 - 4.0)  # hold, then a circle from 4 s of sim time
+        s.sendto(struct.pack("<q3d", t, 2.0 * math.sin(a), 2.0 - 2.0 * math.cos(a), -3.0),
+                 ("127.0.0.1", port))
     s.close()
 
 

@@ -152,6 +152,26 @@ def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe):
         assert metrics["rmse_m"][axis] <= 0.05
 
 
+def test_deterministic_stack_runs_are_identical(tmp_path):
+    """Same seed (sensor noise on), two runs: identical logs, however the processes are
+    scheduled; another seed gives another flight."""
+    logs = []
+    for name, seed in (("a", "3"), ("b", "3"), ("c", "4")):
+        out = tmp_path / name
+        res = run_stack(out, "--seed", seed, "--duration", "6")
+        assert res.returncode == 0, res.stdout + res.stderr
+        logs.append(((out / "log.csv").read_bytes(), (out / "companion" / "log.csv").read_bytes(),
+                     FlightLog.read_csv(out / "plant" / "log.csv")))
+    (merged_a, comp_a, plant_a), (merged_b, comp_b, plant_b), (merged_c, _, _) = logs
+    assert merged_a == merged_b and comp_a == comp_b
+    assert merged_a != merged_c
+    # The plant's own log too, up to the end of the flight (after it the companion is gone
+    # and the autopilot runs on for as long as the stack takes to stop it).
+    n = min(len(plant_a), len(plant_b), 6 * 250)
+    assert n >= 6 * 250
+    np.testing.assert_array_equal(plant_a.data[:n], plant_b.data[:n])
+
+
 # -- offboard loss: the companion is killed mid-flight ---------------------------------------
 
 

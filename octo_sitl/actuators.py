@@ -97,6 +97,14 @@ class ActuatorMap:
             return (speed - lo) / (hi - lo)
         return (speed * speed - lo * lo) / (hi * hi - lo * lo)
 
+    def controls(self, speeds: np.ndarray) -> list[float]:
+        """`control` of each speed, vectorised (element-wise, so the same doubles)."""
+        s = np.asarray(speeds, dtype=np.float64)
+        lo, hi = self.speed_min, self.speed_max
+        if self.kind == "linear_speed":
+            return ((s - lo) / (hi - lo)).tolist()
+        return ((s * s - lo * lo) / (hi * hi - lo * lo)).tolist()
+
     def relative_thrust(self, u: np.ndarray | float) -> np.ndarray:
         """Rotor thrust at control u over thrust at u = 1 (thrust ~ omega^2)."""
         u = np.asarray(u, dtype=np.float64)

@@ -142,6 +142,7 @@ def _plant_config(args: argparse.Namespace):
 
 def cmd_plant(args: argparse.Namespace) -> int:
     """`octo-sitl plant`."""
+    from octo_sitl.cli_stack import settle_for_loop
     from octo_sitl.px4.launcher import install_sigterm_as_interrupt
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
 
@@ -159,6 +160,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
             print(f"octo-sitl plant: listening on {cfg.host}:{runner.port}, logs in {log_dir}; "
                   f"start PX4 with PX4_SYS_AUTOSTART=<ID> (see docs/px4.md); Ctrl-C stops",
                   file=sys.stderr)
+        settle_for_loop()
         return runner.serve()
     except KeyboardInterrupt:
         events.emit("stopped", "interrupted")

@@ -8,6 +8,7 @@ ConfigError for bad input (one line, exit 2).
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import socket
@@ -20,6 +21,20 @@ from pathlib import Path
 from octo_sitl.errors import ConfigError
 
 EXIT_LINK = 3  # the autopilot or a peer did not answer
+CPU_ENV = "OCTO_SITL_CPU"  # set by `stack` for its children: the CPU of the lockstep loop
+
+
+def settle_for_loop() -> None:
+    """Called by plant, autopilot and companion once started, before their step loop: the
+    start-up objects (imports, compiled kernels) out of the collector's way, and, under
+    `stack`, onto its chosen CPU (start-up itself ran on all CPUs)."""
+    gc.freeze()
+    cpu = os.environ.get(CPU_ENV)
+    if cpu:
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+        except (AttributeError, OSError, ValueError):
+            pass
 
 
 def parse_signing_key(text: str | None) -> bytes | None:
@@ -72,6 +87,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         log_dir=Path(args.log_dir) if args.log_dir else None,
         quiet=args.quiet,
     )
+    settle_for_loop()
     return int(run_autopilot(config) or 0)
 
 
@@ -117,6 +133,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
                              heartbeat_timeout=args.timeout)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
+    settle_for_loop()
     wall0 = time.perf_counter()
     try:
         result = fly_companion(client, airframe, scenario, config, progress=progress,
@@ -152,14 +169,73 @@ class _Proc:
     log: Path
 
 
-def _spawn(name: str, argv: list[str], out: Path) -> _Proc:
+def _spawn(name: str, argv: list[str], out: Path, env: dict[str, str] | None = None) -> _Proc:
     log = out / f"{name}.out"
     f = open(log, "w")  # noqa: SIM115 - kept open for the child's lifetime
-    popen = subprocess.Popen([sys.executable, "-m", "octo_sitl.cli", *argv], stdout=f,
+    profile = os.environ.get("OCTO_SITL_PROFILE_DIR")  # tools/bench_stack.py --profile
+    prefix = ["-m", "cProfile", "-o", str(Path(profile) / f"{name}.prof")] if profile else []
+    popen = subprocess.Popen([sys.executable, *prefix, "-m", "octo_sitl.cli", *argv], stdout=f,
                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             start_new_session=True)
+                             start_new_session=True, env=env)
     f.close()
     return _Proc(name, popen, log)
+
+
+def _parse_cpu(text: str | None, realtime: bool) -> int | None:
+    """The --cpu option: a CPU number, "auto" (deterministic mode: the quietest CPU this
+    process may use; real time: none) or "none"."""
+    if text is None or text == "auto":
+        return None if realtime else _quiet_cpu()
+    if text == "none":
+        return None
+    try:
+        cpu = int(text)
+    except ValueError:
+        raise ConfigError(f"--cpu must be a CPU number, auto or none, got {text!r}") from None
+    allowed = _allowed_cpus()
+    if allowed is not None and cpu not in allowed:
+        raise ConfigError(f"--cpu {cpu}: not one of this process's CPUs "
+                          f"({', '.join(map(str, sorted(allowed)))})")
+    return cpu
+
+
+def _allowed_cpus() -> set[int] | None:
+    try:
+        return set(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return None
+
+
+def _quiet_cpu(sample_s: float = 0.1, min_idle: float = 0.5) -> int | None:
+    """The allowed CPU that was idle the most over `sample_s` (/proc/stat), if idle at least
+    `min_idle` of the time (on a busy machine the scheduler's freedom is worth more); None
+    also where affinity cannot be set (one CPU, not Linux)."""
+    allowed = _allowed_cpus()
+    if not allowed or len(allowed) < 2:
+        return None
+
+    def ticks() -> dict[int, tuple[int, int]]:
+        out = {}
+        try:
+            with open("/proc/stat") as f:
+                for line in f:
+                    name, *vals = line.split()
+                    if name.startswith("cpu") and name != "cpu":
+                        v = [int(x) for x in vals[:8]]
+                        out[int(name[3:])] = (v[3] + v[4], sum(v))  # idle + iowait, all
+        except (OSError, ValueError, IndexError):
+            return {}
+        return out
+
+    a = ticks()
+    time.sleep(sample_s)
+    b = ticks()
+    idle = {c: (b[c][0] - a[c][0]) / max(1, b[c][1] - a[c][1])
+            for c in sorted(allowed) if c in a and c in b}
+    if not idle:
+        return max(allowed)
+    best = max(idle, key=lambda c: idle[c])
+    return best if idle[best] >= min_idle else None
 
 
 def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
@@ -182,6 +258,7 @@ def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
 
 
 def cmd_stack(args: argparse.Namespace) -> int:
+    cpu = _parse_cpu(args.cpu, args.realtime)
     out = _run_dir(args.out, "stack")
     plant_port = _free_port(socket.SOCK_STREAM)
     api_port = args.api_port or _free_port(socket.SOCK_DGRAM)
@@ -218,10 +295,19 @@ def cmd_stack(args: argparse.Namespace) -> int:
         companion.append("--fixed-gains")
 
     print(f"octo-sitl stack: plant tcp:{plant_port}, autopilot GCS udp:{gcs_port} "
-          f"API udp:{api_port}, {'real time' if args.realtime else 'deterministic lockstep'}, "
-          f"companion output {args.output} -> {out}", flush=True)
-    procs = [_spawn("plant", plant, out), _spawn("autopilot", autopilot, out),
-             _spawn("companion", companion, out)]
+          f"API udp:{api_port}, {'real time' if args.realtime else 'deterministic lockstep'}"
+          f"{'' if cpu is None else f' on CPU {cpu}'}, companion output {args.output} -> {out}",
+          flush=True)
+    # The lockstep chain is serial (plant -> autopilot -> companion -> autopilot -> plant,
+    # one process at a time), so one CPU for all three costs no parallelism and saves the
+    # wake-up of an idle CPU at every hand-over (tens of us in a VM). Each child moves to it
+    # once started (settle_for_loop).
+    env = dict(os.environ)
+    env.pop(CPU_ENV, None)
+    if cpu is not None:
+        env[CPU_ENV] = str(cpu)
+    procs = [_spawn("plant", plant, out, env), _spawn("autopilot", autopilot, out, env),
+             _spawn("companion", companion, out, env)]
     wall0 = time.perf_counter()
     code = 0
     try:
@@ -231,6 +317,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
                 code = comp
                 break
             dead = [p for p in procs[:2] if p.popen.poll() is not None]
+            # both gone (the plant leaves cleanly when the autopilot drops): name the one
+            # that failed
+            dead.sort(key=lambda p: p.popen.returncode == 0)
             if dead:
                 print(f"octo-sitl stack: {dead[0].name} exited with code "
                       f"{dead[0].popen.returncode} (see {dead[0].log}); stopping the others",
@@ -382,5 +471,9 @@ def register(subparsers) -> None:
     s.add_argument("--api-port", type=int, metavar="P", help="API UDP port")
     s.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing on the links")
     s.add_argument("--out", metavar="DIR", help="run folder (default runs/stack-<time>)")
+    s.add_argument("--cpu", metavar="N|auto|none",
+                   help="run the three processes' loops on CPU N (default auto: in lockstep "
+                   "the quietest CPU if it is mostly idle, as the chain is serial; none: let "
+                   "the OS place them)")
     _flight_options(s)
     s.set_defaults(func=cmd_stack)

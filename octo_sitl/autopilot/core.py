@@ -38,6 +38,7 @@ from octo_sitl.autopilot.interface import (
     OffboardSetpoint,
     ParamStore,
     StatusText,
+    VehicleKinematics,
     VehicleStatus,
 )
 from octo_sitl.control.fuzzy import SYSTEMS
@@ -391,6 +392,17 @@ class AutopilotCore:
     def offboard_streaming(self) -> bool:
         """Offboard setpoints arrive at > 2 Hz (sim time)."""
         return self.commander.offboard_stream_ok()
+
+    def kinematics(self) -> VehicleKinematics:
+        """What `status()` says of time, estimate and mission item, without the rest (for the
+        telemetry streamed every step)."""
+        s = self._status
+        if s is not None:
+            return VehicleKinematics(s.time_usec, s.position, s.velocity, s.attitude,
+                                     s.quaternion, s.body_rates, s.mission_current)
+        pos, vel, euler, q, rates = self.estimator.kinematic_state()
+        return VehicleKinematics(self._last_t or 0, pos, vel, euler, q, rates,
+                                 self.commander.mission_current)
 
     def status(self) -> VehicleStatus:
         if self._status is not None:

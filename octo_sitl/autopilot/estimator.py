@@ -573,6 +573,13 @@ class Estimator:
     def body_rates(self) -> tuple[float, float, float]:
         return (float(self.x[X_W]), float(self.x[X_W + 1]), float(self.x[X_W + 2]))
 
+    def kinematic_state(self) -> tuple[tuple[float, ...], ...]:
+        """(position, velocity, euler, quaternion, body_rates) as the properties give them,
+        read in one go."""
+        x = self.x.tolist()
+        return (tuple(x[X_P:X_P + 3]), tuple(x[X_V:X_V + 3]), tuple(x[X_EUL:X_EUL + 3]),
+                tuple(x[X_Q:X_Q + 4]), tuple(x[X_W:X_W + 3]))
+
     @property
     def gyro_bias(self) -> tuple[float, float, float]:
         return (float(self.x[X_BG]), float(self.x[X_BG + 1]), float(self.x[X_BG + 2]))

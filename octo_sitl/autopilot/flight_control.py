@@ -237,8 +237,11 @@ class FlightControl:
     def actuators(self, motors: tuple[float, ...]) -> tuple[float, ...]:
         """Motors 1..8 directly (clamped to [0, 1], NaN -> 0, missing -> 0)."""
         mo = self._motors
-        for k in range(8):
-            mo[k] = float(motors[k]) if k < len(motors) else 0.0
+        if len(motors) == 8:
+            mo[:] = motors  # (float64 of each, as float() below)
+        else:
+            for k in range(8):
+                mo[k] = float(motors[k]) if k < len(motors) else 0.0
         _direct(mo, self._amap, self.w_cmd, self.out)
         w2 = self.w_cmd * self.w_cmd
         self.gamma[0] = self.thrust_coefficient * float(w2.sum())

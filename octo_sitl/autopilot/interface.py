@@ -14,7 +14,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 # -- modes (PX4 custom_mode = main << 16 | sub << 24, SPEC §9) ---------------------------------
 
@@ -93,6 +93,19 @@ class VehicleStatus:
     battery_remaining: float  # 0..1
     mission_current: int  # seq of the active item, -1 when none
     mission_count: int
+
+
+class VehicleKinematics(NamedTuple):
+    """The subset of `VehicleStatus` the high-rate telemetry streams need (the same values);
+    a core may offer it as `kinematics()`, much cheaper than the full status per step."""
+
+    time_usec: int
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    attitude: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    body_rates: tuple[float, float, float]
+    mission_current: int
 
 
 @dataclass(frozen=True)

@@ -4,20 +4,23 @@
     per HIL_SENSOR(t): core.step -> HIL_ACTUATOR_CONTROLS(t) -> endpoints.service(t)
 
 The endpoints object (the GCS/API MAVLink endpoints, `octo_sitl.mavlink.gcs_endpoint.
-GcsEndpoints`, or anything with `.sockets()`, `.service(time_usec)`, `.close()`) is serviced
-once per step, after the answer, so the plant never waits on the ground station.
+GcsEndpoints`, or anything with `.sockets()`, `.service(time_usec)`, `.heartbeat_now()`,
+`.close()`) is serviced once per step, after the answer, so the plant never waits on the
+ground station.
 
-Deterministic mode (`deterministic=True`): after servicing at step t, while the vehicle is in
-OFFBOARD (or armed with an offboard stream), keep servicing the endpoints (select on their
-sockets) until the core holds a setpoint stamped >= t - `sync_lag_steps` steps, or
-`sync_timeout` s of wall time passed; then it stops waiting until the companion sends again,
-and the normal sim-time loss handling (COM_OF_LOSS_T) runs at full speed. A
-companion that answers every telemetry sample then produces identical runs: the answer to the
-telemetry of step t is applied at step t + 1. The default lag is 0 because `GcsEndpoints`
-stamps a setpoint with the sim time of the servicing that received it: with a lag of one step
-the answer received at step t - 1 would already satisfy the wait at step t, and the answer to
-step t would land at t + 1 or t + 2 depending on wall-clock timing. A lag of 1 suits
-endpoints that pass on a companion's stamp of a one-step-old sample.
+Deterministic mode (`deterministic=True`, for a companion tied to sim time):
+
+    per HIL_SENSOR(t): core.estimate -> endpoints.service(t) (telemetry of t out)
+        -> wait for the companion's setpoint stamped >= t - `sync_lag_steps` steps
+        -> core.control -> HIL_ACTUATOR_CONTROLS(t)
+
+so a setpoint computed from the state at t acts on [t, t + 4 ms], as in `octo-sitl fly`.
+Sim time is held at the first step until the companion's first setpoint (its commands are
+answered and the heartbeat repeated meanwhile, bounded by `first_sync_timeout`); from then
+on every step waits (bounded by `sync_timeout` wall s; after a timeout it stops waiting
+until the companion sends again, and the normal sim-time loss handling, COM_OF_LOSS_T, runs
+at full speed). A companion that answers every telemetry sample exactly once then produces
+identical runs whatever the wall-clock timing.
 
 SIGINT/SIGTERM (when run in the main thread) stop the loop; sockets are closed and the logs
 flushed. Exit codes: 0 stopped or the simulator left (on_drop="exit"), 2 never connected.
@@ -39,7 +42,7 @@ from typing import Any, Protocol, TextIO
 
 from octo_sitl.autopilot.core import AutopilotCore
 from octo_sitl.autopilot.flight_control import quaternion_to_euler
-from octo_sitl.autopilot.interface import FlightMode, MissionReached, StatusText
+from octo_sitl.autopilot.interface import MissionReached, StatusText
 from octo_sitl.mavlink.autopilot_link import PX4_SIM_PORT, AutopilotLink, LinkClosed, SimStep
 from octo_sitl.vehicle.airframe import load_airframe
 
@@ -54,6 +57,8 @@ class Endpoints(Protocol):
     def sockets(self) -> list: ...
 
     def service(self, time_usec: int) -> None: ...
+
+    def heartbeat_now(self) -> None: ...
 
     def close(self) -> None: ...
 
@@ -74,8 +79,9 @@ class AutopilotConfig:
     signing_key: bytes | None = None
     endpoints: bool = True  # create the GCS/API endpoints (False: none)
     deterministic: bool = False
-    sync_timeout: float = 1.0  # wall s to wait for the companion's setpoint per step
+    sync_timeout: float = 5.0  # wall s to wait for the companion's setpoint per step
     sync_lag_steps: int = 0  # deterministic mode waits for a setpoint stamped >= t - lag
+    first_sync_timeout: float = 120.0  # wall s to wait for the companion's first setpoint
     connect_timeout: float | None = None  # None: retry forever (as PX4)
     on_drop: str = "exit"  # exit | reconnect
     stall_timeout: float = 10.0  # wall s without HIL_SENSOR before a warning
@@ -131,6 +137,7 @@ class EstimateLog:
     def __init__(self, path: Path, every: int) -> None:
         self._f = open(path, "w")  # noqa: SIM115
         self._f.write(",".join(self.COLUMNS) + "\n")
+        self._fmt = ",".join(["%.9g"] * len(self.COLUMNS))  # = f"{v:.9g}" for each value
         self.every = max(1, every)
         self._n = 0
         self._rows: list[str] = []
@@ -149,7 +156,7 @@ class EstimateLog:
         te_ = quaternion_to_euler(truth.quaternion)
         row = (truth.time_usec * 1e-6, *est.position, *est.velocity, *est.euler, tn, te, td,
                *truth.velocity, *te_, int(core.armed), int(core.commander.mode))
-        self._rows.append(",".join(f"{v:.9g}" for v in row))
+        self._rows.append(self._fmt % row)
         if len(self._rows) >= 500:
             self.flush()
 
@@ -285,9 +292,11 @@ class AutopilotRunner:
     def _sync(self, t: int) -> None:
         """Deterministic mode: wait (bounded) for the companion's setpoint for step t."""
         core = self.core
-        cmd = core.commander
-        if not (cmd.mode == FlightMode.OFFBOARD and cmd.armed
-                or cmd.armed and core.offboard_streaming):
+        if core.last_setpoint_stamp_usec < 0:
+            # Not on the very first step: until the plant has our first answer it runs its
+            # boot phase (sensors paced by the wall clock), after it strict lockstep.
+            if self._sync_suspended is None and self.steps > 0:
+                self._wait_for_companion(t)
             return
         want = t - self.config.sync_lag_steps * STEP_US
         stamp = core.last_setpoint_stamp_usec
@@ -314,6 +323,30 @@ class AutopilotRunner:
                 select.select(socks, [], [], min(left, 0.05))
             else:
                 time.sleep(min(left, 0.001))
+            ep.service(t)
+
+    def _wait_for_companion(self, t: int) -> None:
+        """Deterministic mode before the first setpoint: hold sim time at t until the
+        companion's first setpoint (bounded by `first_sync_timeout` wall s), answering its
+        commands and repeating the heartbeat so that it finds us whenever it starts."""
+        ep = self.endpoints
+        assert ep is not None
+        core = self.core
+        deadline = time.monotonic() + self.config.first_sync_timeout
+        next_beat = 0.0
+        while core.last_setpoint_stamp_usec < 0:
+            now = time.monotonic()
+            if now > deadline or self._stop.is_set():
+                self.log(f"deterministic mode: no companion setpoint within "
+                         f"{self.config.first_sync_timeout:g} s wall; running on", t * 1e-6)
+                self._sync_suspended = -1
+                return
+            if now >= next_beat:
+                ep.heartbeat_now()
+                next_beat = now + 0.5
+            socks = ep.sockets()
+            if socks:
+                select.select(socks, [], [], min(0.05, deadline - now))
             ep.service(t)
 
     # -- the loop

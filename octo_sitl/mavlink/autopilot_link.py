@@ -38,6 +38,8 @@ from octo_sitl.mavlink.simulator_link import (  # noqa: E402
     FIELDS_MAG,
     MSG_ID_HIL_STATE_QUATERNION,
     PX4_SIM_PORT,
+    FastDecoder,
+    FastPacker,
     LinkClosed,
     StateSample,
 )
@@ -50,6 +52,10 @@ MODE_DISARMED = 1
 FLAG_LOCKSTEP = 1
 _RECV_SIZE = 65536
 _G_MG = 9.80665e-3  # m/s^2 per mG
+# the lockstep messages through simulator_link's fast codec (equal to pymavlink's; tested)
+_SIM_DECODER = FastDecoder([mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,
+                            mavlink.MAVLink_hil_state_quaternion_message])
+_CONTROLS = FastPacker(mavlink.MAVLink_hil_actuator_controls_message)
 
 __all__ = ["AutopilotLink", "LinkClosed", "LinkStats", "SimStep", "PX4_SIM_PORT"]
 
@@ -189,9 +195,8 @@ class AutopilotLink:
         c = list(controls[:16])
         if len(c) < 16:
             c += [0.0] * (16 - len(c))
-        msg = mavlink.MAVLink_hil_actuator_controls_message(
-            time_usec, c, MODE_ARMED if armed else MODE_DISARMED, FLAG_LOCKSTEP)
-        self._send(self._pack(msg))
+        self._send(_CONTROLS.pack(self._enc, (time_usec, c, MODE_ARMED if armed else
+                                              MODE_DISARMED, FLAG_LOCKSTEP)))
         self.stats.answers += 1
 
     def _send(self, data: bytes, timeout: float = 5.0) -> None:
@@ -269,6 +274,15 @@ class AutopilotLink:
 
     def _feed(self, data: bytes) -> None:
         mav = self._mav
+        if mav.buf_len() == 0:  # the lockstep messages directly, the rest through pymavlink
+            fast: list = []
+            pos = _SIM_DECODER.leading(data, fast)
+            for msg_id, _, _, _, record in fast:
+                self._message(record, msg_id)
+            if pos:
+                data = data[pos:]
+                if not data:
+                    return
         chunk = data
         while True:
             try:
@@ -309,9 +323,11 @@ class AutopilotLink:
         if rest:
             self._feed(rest)
 
-    def _message(self, m: mavlink.MAVLink_message) -> None:
+    def _message(self, m, mid: int | None = None) -> None:
+        """One message: a pymavlink message, or a fast decoder's record with its id."""
         st = self.stats
-        mid = m.get_msgId()
+        if mid is None:
+            mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
             try:
                 s = sensor_sample(m)

@@ -45,6 +45,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import operator
 import os
 import select
 import socket
@@ -71,8 +72,10 @@ from octo_sitl.autopilot.interface import (  # noqa: E402
     PositionSetpoint,
     StatusText,
     VehicleCore,
+    VehicleKinematics,
     VehicleStatus,
 )
+from octo_sitl.mavlink.simulator_link import FastPacker, FastUnpacker  # noqa: E402
 
 try:  # pymavlink's own CRC uses fastcrc when installed; call it directly (no object per CRC)
     from fastcrc import crc16 as _fastcrc16
@@ -145,6 +148,7 @@ ONBOARD_RATES: dict[int, float] = {
     MISSION_CURRENT: 1.0,
 }
 STREAMABLE = frozenset(NORMAL_RATES)
+_KINEMATIC_STREAMS = frozenset({ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED})
 REQUESTABLE = STREAMABLE | {AUTOPILOT_VERSION, PROTOCOL_VERSION}
 ALLOWED_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
@@ -216,6 +220,20 @@ _PARAM_RAW = {  # MAV_PARAM_TYPE -> struct decoding the PARAM_SET value bytes (b
     4: struct.Struct("<h"), 5: struct.Struct("<I"), 6: _INT32, 9: _FLOAT,
 }
 _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
+# simulator_link's fast codec (byte-identical to pymavlink's pack and equal to its decode;
+# mavlink_tests/test_fast_mavlink.py) for the messages of every step: the streams (classes
+# without array fields, so that every error is pymavlink's) and the offboard setpoints.
+_FAST_PACK = {cls: (FastPacker(cls), operator.attrgetter(*cls.fieldnames)) for cls in (
+    mavlink.MAVLink_attitude_message, mavlink.MAVLink_local_position_ned_message,
+    mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_sys_status_message,
+    mavlink.MAVLink_extended_sys_state_message, mavlink.MAVLink_heartbeat_message,
+    mavlink.MAVLink_vfr_hud_message, mavlink.MAVLink_gps_raw_int_message,
+    mavlink.MAVLink_mission_current_message, mavlink.MAVLink_command_ack_message)
+    if not any(cls.array_lengths)}
+_FAST_DECODE = {cls.id: FastUnpacker(cls) for cls in (
+    mavlink.MAVLink_set_actuator_control_target_message,
+    mavlink.MAVLink_set_attitude_target_message,
+    mavlink.MAVLink_set_position_target_local_ned_message)}
 
 
 def signing_key_from_text(text: str) -> bytes:
@@ -320,6 +338,7 @@ class _Link:
                                    f"{e.strerror}") from None
         sock.setblocking(False)
         self.sock = sock
+        self.fd = sock.fileno()
         self.meminfo = sys.platform.startswith("linux")
         try:  # numeric once: sendto would resolve a name on every datagram
             remote = (socket.gethostbyname(remote[0]), remote[1])
@@ -466,6 +485,8 @@ class GcsEndpoints:
         self._now = 0
         self._wall = time.monotonic()
         self._status: VehicleStatus | None = None
+        self._kin: VehicleKinematics | VehicleStatus | None = None
+        self._core_kinematics = getattr(core, "kinematics", None)  # optional, cheaper
         self._last_peer_check = self._wall
         self._upload: _Upload | None = None
         self._download: _Download | None = None
@@ -571,16 +592,19 @@ class GcsEndpoints:
                 lk.reschedule(now)
         self._now = now
         self._wall = wall = time.monotonic()
-        self._status = None
+        self._status = self._kin = None
         if self._key is not None:
             clock = _signing_now()
             for lk in self._links:
                 if lk.mav.signing.timestamp < clock:
                     lk.mav.signing.timestamp = clock
                 lk.sign_clock = max(clock, lk.mav.signing.timestamp)
-        if self._poll.poll(0):
+        ready = self._poll.poll(0)
+        if ready:
+            fds = [fd for fd, _ in ready]
             for lk in self._links:
-                self._receive(lk)
+                if lk.fd in fds:  # (a link without input would only see EAGAIN)
+                    self._receive(lk)
         events = self.core.drain_events()
         if events:
             self._handle_events(events)
@@ -590,7 +614,7 @@ class GcsEndpoints:
             self._mission_timeouts()
         links = self._links
         if now >= links[0].next_due or now >= links[1].next_due:
-            cur = self._vehicle().mission_current
+            cur = self._kinematic().mission_current
             if cur != self._last_current:  # MISSION_CURRENT on every change, as PX4
                 self._last_current = cur
                 self._emit_mission_current_all()
@@ -706,8 +730,10 @@ class GcsEndpoints:
                 elif not self._check_signature(lk, frame, hdr):
                     st.bad_signature += 1
                     continue
+            fast = _FAST_DECODE.get(msgid) if b == 0xFD else None
             try:
-                m = lk.decoder.decode(bytearray(frame))
+                m = (fast.message(frame) if fast is not None
+                     else lk.decoder.decode(bytearray(frame)))
             except Exception:  # noqa: BLE001 - a malformed payload must not stop the sim
                 st.bad_frames += 1
                 continue
@@ -796,12 +822,16 @@ class GcsEndpoints:
     def _emit(self, lk: _Link, msg: mavlink.MAVLink_message) -> None:
         """Append one message to the link's batch."""
         mav = lk.mav
+        fast = _FAST_PACK.get(type(msg))
         try:
-            buf = msg.pack(mav)
+            if fast is not None:
+                buf = fast[0].pack(mav, fast[1](msg))  # seq += 1 there
+            else:
+                buf = msg.pack(mav)
+                mav.seq = (mav.seq + 1) & 0xFF
         except (struct.error, OverflowError, TypeError, ValueError):
             lk.stats.tx_errors += 1
             return
-        mav.seq = (mav.seq + 1) & 0xFF
         self._append(lk, buf)
 
     def _emit_raw(self, lk: _Link, msg: mavlink.MAVLink_message, crc_extra: int,
@@ -842,9 +872,18 @@ class GcsEndpoints:
             s = self._status = self.core.status()
         return s
 
+    def _kinematic(self) -> VehicleKinematics | VehicleStatus:
+        """Time, estimate and mission item as the status has them: the status when fetched
+        already in this service(), else the core's `kinematics()` (if it has one)."""
+        k = self._status or self._kin
+        if k is None:
+            f = self._core_kinematics
+            k = self._kin = f() if f is not None else self._vehicle()
+        return k
+
     def _send_streams(self, lk: _Link) -> None:
         now = self._now
-        s = self._vehicle()
+        s = None
         nxt = now + 3_600_000_000
         due = lk.due
         for mid, interval in lk.interval.items():
@@ -852,7 +891,12 @@ class GcsEndpoints:
                 continue
             d = due[mid]
             if d <= now:
-                msg = self._builders[mid](s)
+                if mid in _KINEMATIC_STREAMS:
+                    msg = self._builders[mid](self._kinematic())
+                else:
+                    if s is None:
+                        s = self._vehicle()
+                    msg = self._builders[mid](s)
                 if msg is not None:
                     self._emit(lk, msg)
                     if (mid == MISSION_CURRENT and lk.reached_resends > 0
@@ -879,6 +923,16 @@ class GcsEndpoints:
             for lk in self._links:
                 lk.stats.dropped += 1
         self._texts.append((max(0, min(7, int(severity))), str(text)))
+
+    def heartbeat_now(self) -> None:
+        """Send a HEARTBEAT on both links at once (while the simulation is held, so that a
+        client starting late still finds the autopilot)."""
+        if self.closed:
+            return
+        self._emit_all(self._heartbeat(self._vehicle()))
+        for lk in self._links:
+            if lk.out:
+                self._flush(lk)
 
     def _send_texts(self) -> None:
         for _ in range(min(16, len(self._texts))):
@@ -936,7 +990,7 @@ class GcsEndpoints:
             pct, 0, 0, 0, 0, 0, 0)
 
     # (a finite value beyond float32 makes pack() raise: that message is skipped, counted)
-    def _attitude(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+    def _attitude(self, s: VehicleStatus | VehicleKinematics) -> mavlink.MAVLink_message:
         m = self._m_att
         a, w = s.attitude, s.body_rates
         m.time_boot_ms = (s.time_usec // 1000) & 0xFFFFFFFF
@@ -944,7 +998,8 @@ class GcsEndpoints:
         m.rollspeed, m.pitchspeed, m.yawspeed = w[0], w[1], w[2]
         return m
 
-    def _attitude_quaternion(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+    def _attitude_quaternion(self, s: VehicleStatus | VehicleKinematics
+                             ) -> mavlink.MAVLink_message:
         m = self._m_attq
         q, w = s.quaternion, s.body_rates
         m.time_boot_ms = (s.time_usec // 1000) & 0xFFFFFFFF
@@ -952,7 +1007,7 @@ class GcsEndpoints:
         m.rollspeed, m.pitchspeed, m.yawspeed = w[0], w[1], w[2]
         return m
 
-    def _local_position(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+    def _local_position(self, s: VehicleStatus | VehicleKinematics) -> mavlink.MAVLink_message:
         m = self._m_lpos
         p, v = s.position, s.velocity
         m.time_boot_ms = (s.time_usec // 1000) & 0xFFFFFFFF
@@ -1394,7 +1449,7 @@ class GcsEndpoints:
             for lk_ in self._links:
                 lk_.reached_resends = 0
             self._mission_started = False
-            self._status = None
+            self._status = self._kin = None
             self._emit_mission_current_all()
         elif reason:
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL, reason)
@@ -1471,13 +1526,13 @@ class GcsEndpoints:
             return
         res, reason = self.core.set_current_mission_item(int(m.seq))
         if res == CommandResult.ACCEPTED:
-            self._status = None
+            self._status = self._kin = None
             self._emit_mission_current_all()
         elif reason:
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL, reason)
 
     def _emit_mission_current_all(self) -> None:
-        self._status = None
+        self._status = self._kin = None
         s = self._vehicle()
         self._last_current = s.mission_current
         self._emit_all(self._mission_current(s))
@@ -1573,12 +1628,12 @@ class GcsEndpoints:
         if int(m.group_mlx) != 0:
             lk.stats.unsupported += 1
             return
-        motors = tuple(float(v) for v in m.controls[:8])
-        if not _finite(*motors):
+        motors = tuple(map(float, m.controls[:8]))
+        if not all(map(math.isfinite, motors)):
             lk.stats.invalid += 1
             return
         self.core.offboard_setpoint(ActuatorSetpoint(
-            int(m.time_usec), tuple(min(1.0, max(0.0, v)) for v in motors)))
+            int(m.time_usec), tuple([min(1.0, max(0.0, v)) for v in motors])))
 
 
 __all__ = [

@@ -7,14 +7,21 @@ logic lives in `octo_sitl.sim.companion`.
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import select
 import time
+from collections import deque
 from dataclasses import dataclass
 
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mavlink
+# MAVLink 2 from the first packet (mavutil picks the dialect module when connecting)
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from octo_sitl.errors import ConfigError
+from octo_sitl.errors import ConfigError  # noqa: E402
+from octo_sitl.mavlink.simulator_link import FastDecoder, FastPacker  # noqa: E402
 
 COMPANION_SYSTEM_ID = 245  # as MAVSDK's default for an onboard computer
 COMPANION_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -26,6 +33,17 @@ ATT_IGNORE_RATES = 0b0000_0111
 ATT_IGNORE_ATTITUDE = 0b1000_0000
 # SET_POSITION_TARGET_LOCAL_NED type_mask: use position and yaw only.
 POS_ONLY_MASK = 0b0000_1001_1111_1000
+
+
+# The per-step messages go through simulator_link's fast codec (equal to pymavlink's, tested in
+# mavlink_tests/test_fast_mavlink.py): the two telemetry messages in, the setpoints out.
+_TELEMETRY = FastDecoder([mavlink.MAVLink_attitude_message,
+                          mavlink.MAVLink_local_position_ned_message])
+_ACTUATOR_TARGET = FastPacker(mavlink.MAVLink_set_actuator_control_target_message)
+_ATTITUDE_TARGET = FastPacker(mavlink.MAVLink_set_attitude_target_message)
+_UDP_MAX = 65535  # as mavutil's UDP_MAX_PACKET_LEN
+MSG_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+MSG_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
 class AutopilotTimeout(RuntimeError):
@@ -73,23 +91,101 @@ class OffboardClient:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.target_system = 1
         self.target_component = 1
-        self._pos: mavlink.MAVLink_local_position_ned_message | None = None
-        self._att: mavlink.MAVLink_attitude_message | None = None
+        self._pos = None  # LOCAL_POSITION_NED waiting for its ATTITUDE (message or record)
+        self._att = None
         self.last: dict[str, mavlink.MAVLink_message] = {}
+        # UDP (the SITL links): datagrams are read here instead of by recv_match; other
+        # transports (TCP, serial) keep mavutil's receive loop
+        conn = self.conn
+        self._queue: deque = deque()
+        self._udp = isinstance(conn, mavutil.mavudp) and conn.WIRE_PROTOCOL_VERSION == "2.0"
+        if self._udp:
+            self._poll = select.poll()
+            self._poll.register(conn.port.fileno(), select.POLLIN)
 
     def close(self) -> None:
         self.conn.close()
 
     # -- receiving -------------------------------------------------------------------------
 
-    def _recv(self, timeout: float) -> mavlink.MAVLink_message | None:
-        msg = self.conn.recv_match(blocking=True, timeout=timeout)
-        if msg is None or msg.get_type() == "BAD_DATA":
-            return None
-        if msg.get_srcSystem() != self.target_system and msg.get_type() != "HEARTBEAT":
-            return None
+    def _next_message(self, timeout: float):
+        """The next message (BAD_DATA included) within `timeout` s: mavutil's
+        recv_match(blocking=True), or on UDP the same messages read by `_read_datagram`, where
+        fast-decoded telemetry comes as a `(msg_id, seq, sysid, compid, record)` tuple."""
+        if not self._udp:
+            return self.conn.recv_match(blocking=True, timeout=timeout)
+        queue = self._queue
+        deadline = time.monotonic() + timeout
+        while not queue:
+            left = deadline - time.monotonic()
+            read = bool(self._poll.poll(max(0.0, left) * 1000.0)) and self._read_datagram()
+            if not read and left <= 0:
+                return None
+        return queue.popleft()
+
+    def _read_datagram(self) -> bool:
+        """Read one pending datagram and queue its messages as mavudp.recv_msg does (the
+        sender becomes a client, pymavlink parses, mavutil posts each message); False when
+        none was pending. Its leading ATTITUDE / LOCAL_POSITION_NED frames go to the fast
+        decoder instead (the same fields as pymavlink's; they skip mavutil's per-message
+        bookkeeping) when pymavlink holds no partial frame and has no signing or callback
+        set up."""
+        conn = self.conn
+        try:
+            data, addr = conn.port.recvfrom(_UDP_MAX)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return False
+            raise
+        if conn.udp_server:
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        elif conn.broadcast:
+            conn.last_address = addr
+        if data and conn.first_byte:
+            conn.auto_mavlink_version(data)
+        mav = conn.mav
+        queue = self._queue
+        rest = data
+        if (mav.buf_len() == 0 and mav.callback is None and mav.signing.secret_key is None
+                and type(mav) is mavlink.MAVLink):
+            n = len(queue)
+            pos = _TELEMETRY.leading(data, queue)
+            if pos:
+                mav.total_bytes_received += pos
+                mav.total_packets_received += len(queue) - n
+                rest = data[pos:]
+        if rest:
+            m = mav.parse_char(rest)
+            while m is not None:
+                conn.post_message(m)
+                queue.append(m)
+                m = mav.parse_char(b"")
+        return True
+
+    def _accept(self, item):
+        """A received item as the pymavlink message the callers see (None: ignored): from
+        the target system (or a HEARTBEAT), not BAD_DATA; kept in `last` by type."""
+        if type(item) is tuple:  # fast-decoded telemetry
+            msg_id, seq, sysid, compid, record = item
+            if sysid != self.target_system:
+                return None
+            msg = mavlink.mavlink_map[msg_id](*record)
+            msg._header = mavlink.MAVLink_header(msg_id, 0, 0, 0, seq, sysid, compid)
+        else:
+            msg = item
+            if msg.get_type() == "BAD_DATA":
+                return None
+            if msg.get_srcSystem() != self.target_system and msg.get_type() != "HEARTBEAT":
+                return None
         self.last[msg.get_type()] = msg
         return msg
+
+    def _recv(self, timeout: float) -> mavlink.MAVLink_message | None:
+        item = self._next_message(timeout)
+        return None if item is None else self._accept(item)
 
     def wait_heartbeat(self, timeout: float) -> mavlink.MAVLink_heartbeat_message:
         """The first autopilot HEARTBEAT (not a GCS or another companion's)."""
@@ -113,16 +209,26 @@ class OffboardClient:
         raise AutopilotTimeout(f"timed out after {timeout:g} s waiting for {what}")
 
     def next_sample(self, timeout: float) -> VehicleSample:
-        """The next LOCAL_POSITION_NED + ATTITUDE pair with the same time_boot_ms."""
+        """The next LOCAL_POSITION_NED + ATTITUDE pair with the same time_boot_ms. (Pairs
+        decoded on the fast path are not copied into `last`.)"""
         deadline = time.monotonic() + timeout
+        target = self.target_system
         while time.monotonic() < deadline:
-            msg = self._recv(min(0.5, max(0.0, deadline - time.monotonic())))
-            if msg is None:
+            item = self._next_message(min(0.5, max(0.0, deadline - time.monotonic())))
+            if item is None:
                 continue
-            kind = msg.get_type()
-            if kind == "LOCAL_POSITION_NED":
+            if type(item) is tuple:  # fast-decoded telemetry: (id, seq, sysid, compid, fields)
+                if item[2] != target:
+                    continue
+                kind, msg = item[0], item[4]
+            else:
+                msg = self._accept(item)
+                if msg is None:
+                    continue
+                kind = msg.get_msgId()
+            if kind == MSG_LOCAL_POSITION_NED:
                 self._pos = msg
-            elif kind == "ATTITUDE":
+            elif kind == MSG_ATTITUDE:
                 self._att = msg
             else:
                 continue
@@ -173,18 +279,31 @@ class OffboardClient:
 
     # -- setpoints -------------------------------------------------------------------------
 
+    def _send(self, packer: FastPacker, values: tuple) -> None:
+        """As conn.mav.<message>_send(*values): pack with the fast codec (byte-identical to
+        pymavlink, signed when signing is set up), write to the link, count."""
+        mav = self.conn.mav
+        if (type(mav) is not mavlink.MAVLink or mav.send_callback is not None
+                or len(values) != packer.n_fields):
+            mav.send(packer.cls(*values))
+            return
+        buf = packer.pack(mav, values)
+        self.conn.write(buf)
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+
     def send_actuators(self, time_usec: int, motors: tuple[float, ...]) -> None:
         """SET_ACTUATOR_CONTROL_TARGET group 0: motors 1..8 in [0, 1]."""
         controls = list(motors[:8]) + [0.0] * (8 - len(motors[:8]))
-        self.conn.mav.set_actuator_control_target_send(time_usec, 0, self.target_system,
-                                                       self.target_component, controls)
+        self._send(_ACTUATOR_TARGET, (time_usec, 0, self.target_system,
+                                      self.target_component, controls))
 
     def send_attitude(self, time_usec: int, quaternion: tuple[float, float, float, float],
                       thrust: float) -> None:
         """SET_ATTITUDE_TARGET: attitude (w, x, y, z) + normalised thrust, rates ignored."""
-        self.conn.mav.set_attitude_target_send(
-            int(time_usec // 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
-            ATT_IGNORE_RATES, list(quaternion), 0.0, 0.0, 0.0, thrust)
+        self._send(_ATTITUDE_TARGET, (int(time_usec // 1000) & 0xFFFFFFFF, self.target_system,
+                                      self.target_component, ATT_IGNORE_RATES, list(quaternion),
+                                      0.0, 0.0, 0.0, thrust))
 
     def send_position(self, time_usec: int, position: tuple[float, float, float],
                       yaw: float) -> None:

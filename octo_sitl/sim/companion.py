@@ -68,6 +68,7 @@ class CompanionConfig:
     telemetry_timeout: float = 10.0  # s wall without a state sample: the link is dead
     telemetry_interval_us: int = 4000  # requested LOCAL_POSITION_NED / ATTITUDE interval
     land_timeout_s: float = 20.0  # sim seconds to wait for touchdown after the scenario
+    health_timeout_s: float = 60.0  # sim seconds to wait for a home position / pre-arm health
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,7 @@ def fly_companion(
     amap = ActuatorMap.from_airframe(airframe)
     f_max = collective_thrust_max(airframe)
 
+    _warm_up(cm)  # load the compiled kernels now, not while an autopilot waits on us
     hb = client.wait_heartbeat(config.heartbeat_timeout)
     note(f"autopilot {client.target_system}/{client.target_component} found "
          f"(autopilot type {hb.autopilot}, vehicle type {hb.type})")
@@ -117,13 +119,27 @@ def fly_companion(
         client.set_message_interval(msg_id, config.telemetry_interval_us)
     for msg_id in UNUSED_STREAMS:  # fewer messages to decode on both sides of the link
         client.set_message_interval(msg_id, -1)
-    client.wait_for(lambda m: m.get_type() == "HOME_POSITION"
-                    or (m.get_type() == "SYS_STATUS"
-                        and m.onboard_control_sensors_health & (1 << 28)),
-                    config.heartbeat_timeout, "a home position or pre-arm health")
+    # From here on every telemetry sample gets exactly one setpoint (a harmless one until
+    # armed), so an autopilot in deterministic lockstep can wait for each; this first one
+    # tells it the companion is there.
+    _send_hold(client, config, None)
+
+    def healthy() -> bool:
+        st = client.last.get("SYS_STATUS")
+        return "HOME_POSITION" in client.last or (
+            st is not None and bool(st.onboard_control_sensors_health & (1 << 28)))
+
+    sample = client.next_sample(config.telemetry_timeout)
+    deadline = sample.time_usec + int(config.health_timeout_s * 1e6)
+    while not healthy():
+        if sample.time_usec > deadline:
+            raise AutopilotTimeout(f"no home position or pre-arm health within "
+                                   f"{config.health_timeout_s:g} s of sim time")
+        _send_hold(client, config, sample)
+        sample = client.next_sample(config.telemetry_timeout)
     note("autopilot healthy")
 
-    first = client.next_sample(config.telemetry_timeout)
+    first = sample
     origin = np.array(first.position)
     origin[2] = 0.0 if abs(first.position[2]) < 0.2 else first.position[2]
     r_axis, r_t0, r_delta, r_base = scenario.change_arrays()
@@ -131,22 +147,22 @@ def fly_companion(
     r_base[3] += first.attitude[2] - scenario.initial["psi"]
 
     # Pre-flight: hold setpoints for `preflight_s` of sim time, then OFFBOARD and arm.
-    sample = first
     t_start = first.time_usec
     while sample.time_usec - t_start < config.preflight_s * 1e6:
         _send_hold(client, config, sample)
         sample = client.next_sample(config.telemetry_timeout)
     for _ in range(20):
-        if client.set_offboard_mode() == MAV_RESULT_ACCEPTED:
-            break
+        accepted = client.set_offboard_mode() == MAV_RESULT_ACCEPTED
         _send_hold(client, config, sample)
         sample = client.next_sample(config.telemetry_timeout)
+        if accepted:
+            break
     else:
         raise AutopilotTimeout("the autopilot refused OFFBOARD")
     note("OFFBOARD")
-    _send_hold(client, config, sample)
     if client.arm(True) != MAV_RESULT_ACCEPTED:
         raise AutopilotTimeout("the autopilot refused to arm")
+    _send_hold(client, config, sample)
     note("armed")
 
     integ = np.zeros(ctl.N_INTEG)
@@ -155,7 +171,7 @@ def fly_companion(
     ref = np.zeros(N_REF)
     att_sp = np.zeros(ctl.N_ATT_SP)
     gamma, w_cmd, aux = np.zeros(4), np.zeros(8), np.zeros(4)
-    rows: list[np.ndarray] = []
+    rows: list[list[float]] = []
     t0_usec = sample.time_usec
     last_usec = sample.time_usec
     landed = False
@@ -179,7 +195,7 @@ def fly_companion(
             ctl.attitude_control(t, meas, att_sp, dt, True, cm.params, cm.pinv, cm.fuzzy_inputs,
                                  cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ,
                                  gains, gamma, w_cmd, aux)
-            client.send_actuators(sample.time_usec, tuple(amap.control(w) for w in w_cmd))
+            client.send_actuators(sample.time_usec, amap.controls(w_cmd))
         else:
             gamma[:] = (att_sp[ctl.AS_THRUST], math.nan, math.nan, math.nan)
             w_cmd[:] = math.nan
@@ -191,14 +207,16 @@ def fly_companion(
         rows.append(_row(t, meas, ref, aux, gamma, w_cmd, gains, origin))
         if progress is not None and len(rows) % 250 == 0:
             progress(t, scenario.duration)
-    note(f"scenario done at t = {t:.2f} s ({time.perf_counter() - wall0:.1f} s wall)")
+    note(f"scenario done at t = {t:.2f} s ({time.perf_counter() - wall0:.2f} s wall)")
 
-    # Land (the paper's scenario already ends on the ground) and disarm.
+    # Land (the paper's scenario already ends on the ground) and disarm; every sample still
+    # gets its setpoint (ignored outside OFFBOARD) until the end.
     if sample.position[2] < origin[2] - 0.15:
         client.land()
         note("landing")
         deadline = sample.time_usec + int(config.land_timeout_s * 1e6)
         while sample.time_usec < deadline:
+            _send_hold(client, config, sample)
             sample = client.next_sample(config.telemetry_timeout)
             ext = client.last.get("EXTENDED_SYS_STATE")
             if ext is not None and ext.landed_state == 1:
@@ -206,37 +224,58 @@ def fly_companion(
     ext = client.last.get("EXTENDED_SYS_STATE")
     landed = sample.position[2] >= origin[2] - 0.15 or (ext is not None and ext.landed_state == 1)
     result = client.arm(False, force=not landed)
+    _send_hold(client, config, sample)
     note(f"disarm {'accepted' if result == MAV_RESULT_ACCEPTED else f'result {result}'}")
     data = np.array(rows) if rows else np.empty((0, len(COLUMNS)))
     return CompanionResult(FlightLog(COLUMNS, data), events, landed, t0_usec,
                            (float(origin[0]), float(origin[1]), float(origin[2])))
 
 
-def _send_hold(client: OffboardClient, config: CompanionConfig, sample: VehicleSample) -> None:
-    """A harmless setpoint before take-off: idle motors / zero thrust level attitude."""
+def _warm_up(cm: ctl.ControllerModel) -> None:
+    """Run both cascade layers once on scratch arrays (numba loads or compiles them)."""
+    meas, ref = np.zeros(12), np.zeros(N_REF)
+    integ, gains, att_sp = np.zeros(ctl.N_INTEG), cm.initial_gains(), np.zeros(ctl.N_ATT_SP)
+    gamma, w_cmd, aux = np.zeros(4), np.zeros(8), np.zeros(4)
+    ctl.position_control(meas, ref, 0.004, True, cm.params, cm.fuzzy_inputs, cm.fuzzy_outputs,
+                         cm.fuzzy_rules, cm.fuzzy_input_max, integ, gains, att_sp)
+    ctl.attitude_control(0.0, meas, att_sp, 0.004, True, cm.params, cm.pinv, cm.fuzzy_inputs,
+                         cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ, gains,
+                         gamma, w_cmd, aux)
+    reference_at(0.0, np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1), np.zeros(4), 1.0,
+                 ref)
+
+
+def _send_hold(client: OffboardClient, config: CompanionConfig,
+               sample: VehicleSample | None) -> None:
+    """A harmless setpoint before take-off (idle motors / zero thrust, level), stamped with
+    the sample's time (0 without a sample)."""
+    stamp = 0 if sample is None else sample.time_usec
     if config.output == "actuators":
-        client.send_actuators(sample.time_usec, (0.0,) * 8)
+        client.send_actuators(stamp, (0.0,) * 8)
     else:
-        client.send_attitude(sample.time_usec, _quaternion(0.0, 0.0, sample.attitude[2]), 0.0)
+        yaw = 0.0 if sample is None else sample.attitude[2]
+        client.send_attitude(stamp, _quaternion(0.0, 0.0, yaw), 0.0)
 
 
-def _row(t, meas, ref, aux, gamma, w_cmd, gains, origin) -> np.ndarray:
-    row = np.full(len(COLUMNS), np.nan)
+def _row(t, meas, ref, aux, gamma, w_cmd, gains, origin) -> list[float]:
+    """One log row (COLUMNS) as Python floats (np.array(rows) at the end: the same doubles
+    as filling a float64 row element by element)."""
+    m, r, x, o = meas.tolist(), ref.tolist(), aux.tolist(), origin.tolist()
+    row = [math.nan] * len(COLUMNS)
     row[L_T] = t
-    for a in range(3):
-        row[L_POS + a] = meas[a] - origin[a]
-        row[L_VEL + a] = meas[3 + a]
-        row[L_EULER + a] = meas[6 + a]
-        row[L_RATES + a] = meas[9 + a]
-        row[L_REF + a] = ref[a] - origin[a]
-        row[L_VREF + a] = ref[4 + a]
-    row[L_PSI_REF] = ref[3]
-    row[L_PHI_REF] = aux[ctl.A_PHI_D]
-    row[L_THETA_REF] = aux[ctl.A_THETA_D]
-    row[L_GAMMA:L_GAMMA + 4] = gamma
-    row[L_W:L_W + 8] = w_cmd
+    row[L_POS:L_POS + 3] = (m[0] - o[0], m[1] - o[1], m[2] - o[2])
+    row[L_VEL:L_VEL + 3] = m[3:6]
+    row[L_EULER:L_EULER + 3] = m[6:9]
+    row[L_RATES:L_RATES + 3] = m[9:12]
+    row[L_REF:L_REF + 3] = (r[0] - o[0], r[1] - o[1], r[2] - o[2])
+    row[L_VREF:L_VREF + 3] = r[4:7]
+    row[L_PSI_REF] = r[3]
+    row[L_PHI_REF] = x[ctl.A_PHI_D]
+    row[L_THETA_REF] = x[ctl.A_THETA_D]
+    row[L_GAMMA:L_GAMMA + 4] = gamma.tolist()
+    row[L_W:L_W + 8] = w_cmd.tolist()
     row[L_DIST] = 0.0
-    row[L_DIST_CMD] = aux[ctl.A_DIST_CMD]
-    row[L_GAINS:L_GAINS + 18] = gains.reshape(-1)
-    row[L_SAT] = aux[ctl.A_N_SAT]
+    row[L_DIST_CMD] = x[ctl.A_DIST_CMD]
+    row[L_GAINS:L_GAINS + 18] = gains.ravel().tolist()
+    row[L_SAT] = x[ctl.A_N_SAT]
     return row

@@ -699,6 +699,16 @@ class PlantRunner:
     def _log_row(self, log: _CsvLog, row: _Row, per_row: int, tr: Truth, sim_t: float,
                  t_us: int, cmd: RotorCommand, c_a: np.ndarray) -> None:
         """Add one lockstep step to the current row (after `_advance`)."""
+        if per_row == 1:  # a row per step: the means of one step, without the accumulators
+            phi, theta, psi = dyn.euler_from_quat(self.plant.s[dyn.QUAT:dyn.QUAT + 4])
+            p, v, w = tr.position, tr.velocity, tr.body_rates
+            wc = self.plant.rotor_command
+            # as _flush_row with n = 1 (0 + x: a -0.0 control is logged as 0, as there)
+            log.append((sim_t, p[0], p[1], p[2], v[0], v[1], v[2], phi, theta, psi,
+                        w[0], w[1], w[2], *(self._c_a @ (wc * wc)).tolist(),
+                        *np.sqrt(self.plant.mean_u).tolist(), t_us, int(cmd.armed),
+                        *[0.0 + c for c in cmd.controls], cmd.clamped))
+            return
         if row.n == 0:
             phi, theta, psi = dyn.euler_from_quat(self.plant.s[dyn.QUAT:dyn.QUAT + 4])
             p, v, w = tr.position, tr.velocity, tr.body_rates

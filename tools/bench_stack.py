@@ -1,0 +1,113 @@
+"""Benchmark `octo-sitl stack`: how fast the three-process deterministic stack flies.
+
+Runs `octo-sitl stack --no-noise --no-figures --out <tmp>` (plant, fake autopilot and companion
+as separate processes in lockstep over loopback) and prints, per run, the flight phase (from
+arming to the end of the scenario, as the companion measures it: the "scenario done at t = ...
+(... s wall)" line of <out>/companion.out, so process start-up, imports and log writing are
+excluded): sim seconds, wall seconds, real-time factor and lockstep steps per second (4 ms
+steps), and the total wall time of the command including start-up. With several runs it also
+prints the best and the median.
+
+    .venv/bin/python tools/bench_stack.py [--runs 3] [--noise] [--duration S] [--keep DIR]
+        [--profile DIR] [-- extra stack options]
+
+--noise adds a run set with sensor noise on (the stack's default); --profile DIR runs the three
+processes under cProfile (DIR/plant.prof, autopilot.prof, companion.prof; much slower).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+STEP_S = 0.004  # lockstep period (250 Hz)
+_DONE = re.compile(r"scenario done at t = ([0-9.]+) s \(([0-9.]+) s wall\)")
+
+
+def run_once(out: Path, noise: bool, extra: list[str], profile: Path | None) -> dict:
+    """One `octo-sitl stack` run into `out`; the flight figures parsed from its logs."""
+    cmd = [sys.executable, "-m", "octo_sitl.cli", "stack", "--no-figures", "--out", str(out),
+           *extra]
+    if not noise:
+        cmd.insert(4, "--no-noise")
+    env = dict(os.environ)
+    if profile is not None:
+        profile.mkdir(parents=True, exist_ok=True)
+        env["OCTO_SITL_PROFILE_DIR"] = str(profile)
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    total = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise SystemExit(f"bench_stack: the stack failed (exit {res.returncode}):\n"
+                         f"{res.stdout}{res.stderr}")
+    text = (out / "companion.out").read_text()
+    m = _DONE.search(text)
+    if m is None:
+        raise SystemExit(f"bench_stack: no 'scenario done' line in {out / 'companion.out'}")
+    sim, wall = float(m.group(1)), float(m.group(2))
+    return {"sim": sim, "wall": wall, "rtf": sim / wall, "steps_s": sim / STEP_S / wall,
+            "total": total}
+
+
+def _line(label: str, r: dict) -> str:
+    return (f"{label:>8}: flight {r['sim']:.2f} s sim in {r['wall']:.2f} s wall = "
+            f"{r['rtf']:5.2f}x real time, {r['steps_s']:6.0f} steps/s; "
+            f"total {r['total']:.2f} s wall with start-up")
+
+
+def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | None) -> None:
+    name = "noise" if noise else "no-noise"
+    print(f"octo-sitl stack {'(sensor noise on)' if noise else '--no-noise'}"
+          f"{' ' + ' '.join(extra) if extra else ''}:")
+    results = []
+    for k in range(runs):
+        r = run_once(root / f"{name}-{k + 1}", noise, extra, profile)
+        results.append(r)
+        print(_line(f"run {k + 1}", r), flush=True)
+    if runs > 1:
+        best = min(results, key=lambda r: r["wall"])
+        print(_line("best", best))
+        med = {key: statistics.median(r[key] for r in results) for key in best}
+        med["rtf"] = med["sim"] / med["wall"]
+        med["steps_s"] = med["sim"] / STEP_S / med["wall"]
+        print(_line("median", med))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=3, help="runs per configuration (default 3)")
+    p.add_argument("--noise", action="store_true", help="also run with sensor noise on")
+    p.add_argument("--duration", type=float, help="scenario duration, s (default the paper's)")
+    p.add_argument("--keep", metavar="DIR", help="keep the run folders here")
+    p.add_argument("--profile", metavar="DIR", help="cProfile the three processes into DIR")
+    p.add_argument("extra", nargs="*", help="more `octo-sitl stack` options (after --)")
+    a = p.parse_args(argv)
+    extra = list(a.extra)
+    if a.duration is not None:
+        extra += ["--duration", str(a.duration)]
+    try:
+        load = os.getloadavg()[0]
+        if load > 0.5:
+            print(f"bench_stack: note: load average {load:.2f} before the runs (other work on "
+                  f"the machine slows the lockstep chain)", file=sys.stderr)
+    except OSError:
+        pass
+    profile = Path(a.profile).resolve() if a.profile else None
+    with tempfile.TemporaryDirectory(prefix="bench_stack-") as tmp:
+        root = Path(a.keep) if a.keep else Path(tmp)
+        root.mkdir(parents=True, exist_ok=True)
+        bench(False, a.runs, root, extra, profile)
+        if a.noise:
+            bench(True, a.runs, root, extra, profile)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
