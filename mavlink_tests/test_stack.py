@@ -127,13 +127,17 @@ class Gcs:
 # -- the paper's flight over the stack -------------------------------------------------------
 
 
-def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe):
+@pytest.mark.parametrize("output", ["actuators", "attitude"])
+def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe, output):
+    """Both companion output levels: SET_ACTUATOR_CONTROL_TARGET (the whole cascade in the
+    companion) and SET_ATTITUDE_TARGET (the autopilot's attitude layer and allocator)."""
     out = tmp_path / "stack"
-    res = run_stack(out, "--no-noise")
+    res = run_stack(out, "--no-noise", "--output", output)
     assert res.returncode == 0, res.stdout + res.stderr
     stack = FlightLog.read_csv(out / "log.csv")
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["run"]["gain_set"] == "px4_250hz"
+    assert metrics["run"]["output"] == output
     assert stack["t"][-1] > 29.9
 
     # The same scenario, rates and gains in process.
