@@ -632,4 +632,4 @@ def test_percent_g_formatting_equals_format_spec():
               5e-324, 1.7976931348623157e308]
     values += [rng.uniform(-1e6, 1e6) * 10.0 ** rng.randint(-12, 12) for _ in range(3000)]
     for v in values:
-        assert "%.9g" % v == f"{v:.9g}", v
+        assert "%.9g" % v == f"{v:.9g}", v  # noqa: UP031 - the %-format is what is tested
