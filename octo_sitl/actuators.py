@@ -98,12 +98,14 @@ class ActuatorMap:
         return (speed * speed - lo * lo) / (hi * hi - lo * lo)
 
     def controls(self, speeds: np.ndarray) -> list[float]:
-        """`control` of each speed, vectorised (element-wise, so the same doubles)."""
-        s = np.asarray(speeds, dtype=np.float64)
+        """`control` of each speed (of an array: on its doubles, so the same results)."""
         lo, hi = self.speed_min, self.speed_max
+        ws = speeds.tolist() if isinstance(speeds, np.ndarray) else list(speeds)
         if self.kind == "linear_speed":
-            return ((s - lo) / (hi - lo)).tolist()
-        return ((s * s - lo * lo) / (hi * hi - lo * lo)).tolist()
+            d = hi - lo
+            return [(w - lo) / d for w in ws]
+        lo2, d2 = lo * lo, hi * hi - lo * lo
+        return [(w * w - lo2) / d2 for w in ws]
 
     def relative_thrust(self, u: np.ndarray | float) -> np.ndarray:
         """Rotor thrust at control u over thrust at u = 1 (thrust ~ omega^2)."""

@@ -6,8 +6,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from datetime import datetime
-from pathlib import Path
 
 from octo_sitl import __version__, cli_px4, cli_stack
 from octo_sitl.errors import ConfigError
@@ -106,30 +104,13 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_fly)
 
 
-def _run_dir(out: str | None) -> Path:
-    if out:
-        path = Path(out)
-    else:
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        path = Path("runs") / stamp
-        n = 1
-        while path.exists():
-            path = Path("runs") / f"{stamp}-{n}"
-            n += 1
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot create the run folder: {e.strerror}") from None
-    return path
-
-
 def _cmd_fly(args: argparse.Namespace) -> int:
     # Imported here so that `octo-sitl --help` stays fast.
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.progress import Progress
     from octo_sitl.report.metrics import FlightOutcome
-    from octo_sitl.report.run_folder import print_summary, write_run_folder
+    from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
     from octo_sitl.scenario import load_scenario
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.vehicle.airframe import load_airframe
@@ -169,7 +150,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     motor_lag = airframe.motor_time_constant if args.motor_lag is None else args.motor_lag
     gain_set, airframe, gain_notes = select_gain_set(airframe, control_rate, motor_lag,
                                                      args.gain_set, fuzzy=config.fuzzy)
-    out = _run_dir(args.out)
+    out = make_run_dir(args.out)
     for w in gain_notes:
         print(f"octo-sitl fly: {w}", file=sys.stderr)
 

@@ -54,17 +54,6 @@ def _free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def _run_dir(out: str | None, prefix: str) -> Path:
-    from datetime import datetime
-
-    path = Path(out) if out else Path("runs") / f"{prefix}-{datetime.now():%Y%m%d-%H%M%S}"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot create the run folder: {e.strerror}") from None
-    return path
-
-
 # -- autopilot -------------------------------------------------------------------------------
 
 
@@ -122,13 +111,13 @@ def cmd_companion(args: argparse.Namespace) -> int:
     from octo_sitl.mavlink.offboard_client import AutopilotTimeout, OffboardClient
     from octo_sitl.progress import Progress
     from octo_sitl.report.metrics import FlightOutcome
-    from octo_sitl.report.run_folder import print_summary, write_run_folder
+    from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
     from octo_sitl.sim.companion import CompanionConfig, fly_companion
 
     airframe, scenario, gain_set, notes = _load_flight(args)
     for n in notes:
         print(f"octo-sitl companion: {n}", file=sys.stderr)
-    out = _run_dir(args.out, "companion")
+    out = make_run_dir(args.out, "companion")
     config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
                              heartbeat_timeout=args.timeout)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
@@ -206,10 +195,10 @@ def _allowed_cpus() -> set[int] | None:
         return None
 
 
-def _quiet_cpu(sample_s: float = 0.1, min_idle: float = 0.5) -> int | None:
-    """The allowed CPU that was idle the most over `sample_s` (/proc/stat), if idle at least
-    `min_idle` of the time (on a busy machine the scheduler's freedom is worth more); None
-    also where affinity cannot be set (one CPU, not Linux)."""
+def _quiet_cpu(sample_s: float = 0.1) -> int | None:
+    """The allowed CPU that was idle the most over `sample_s` (/proc/stat); None where
+    affinity cannot be set (one CPU, not Linux). (Pinned beat unpinned when idle and was not
+    worse on a loaded 2-CPU VM: tools/bench_stack.py.)"""
     allowed = _allowed_cpus()
     if not allowed or len(allowed) < 2:
         return None
@@ -234,8 +223,7 @@ def _quiet_cpu(sample_s: float = 0.1, min_idle: float = 0.5) -> int | None:
             for c in sorted(allowed) if c in a and c in b}
     if not idle:
         return max(allowed)
-    best = max(idle, key=lambda c: idle[c])
-    return best if idle[best] >= min_idle else None
+    return max(idle, key=lambda c: idle[c])
 
 
 def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
@@ -258,11 +246,25 @@ def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
 
 
 def cmd_stack(args: argparse.Namespace) -> int:
+    from octo_sitl.report.run_folder import make_run_dir
+
     cpu = _parse_cpu(args.cpu, args.realtime)
-    out = _run_dir(args.out, "stack")
+    out = make_run_dir(args.out, "stack")
     plant_port = _free_port(socket.SOCK_STREAM)
     api_port = args.api_port or _free_port(socket.SOCK_DGRAM)
-    gcs_port = args.gcs_port or (14550 if args.realtime else _free_port(socket.SOCK_DGRAM))
+    gcs_sink = None
+    if args.gcs_port:
+        gcs_port = args.gcs_port
+    elif args.realtime:
+        gcs_port = 14550
+    else:
+        # Lockstep and no ground station asked for: the GCS link streams to a socket of ours
+        # that is never read (the kernel drops what overflows). To a port nobody holds, every
+        # datagram would come back as ICMP port unreachable, an error on the autopilot's
+        # socket that wakes its lockstep wait for nothing.
+        gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs_sink.bind(("127.0.0.1", 0))
+        gcs_port = gcs_sink.getsockname()[1]
     common = []
     if args.airframe:
         common += ["--airframe", args.airframe]
@@ -335,6 +337,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
         code = 130
     finally:
         _stop(procs)
+        if gcs_sink is not None:
+            gcs_sink.close()
     wall = time.perf_counter() - wall0
     summary = (out / "companion.out").read_text() if (out / "companion.out").exists() else ""
     tail = [line for line in summary.splitlines() if line.startswith(("position RMSE",
@@ -473,7 +477,6 @@ def register(subparsers) -> None:
     s.add_argument("--out", metavar="DIR", help="run folder (default runs/stack-<time>)")
     s.add_argument("--cpu", metavar="N|auto|none",
                    help="run the three processes' loops on CPU N (default auto: in lockstep "
-                   "the quietest CPU if it is mostly idle, as the chain is serial; none: let "
-                   "the OS place them)")
+                   "the quietest CPU, as the chain is serial; none: let the OS place them)")
     _flight_options(s)
     s.set_defaults(func=cmd_stack)

@@ -52,14 +52,16 @@ def run_once(out: Path, noise: bool, extra: list[str], profile: Path | None) -> 
     if m is None:
         raise SystemExit(f"bench_stack: no 'scenario done' line in {out / 'companion.out'}")
     sim, wall = float(m.group(1)), float(m.group(2))
+    cpu = re.search(r"lockstep on CPU (\d+)", res.stdout)
     return {"sim": sim, "wall": wall, "rtf": sim / wall, "steps_s": sim / STEP_S / wall,
-            "total": total}
+            "total": total, "cpu": f"CPU {cpu.group(1)}" if cpu else "no CPU pinning"}
 
 
 def _line(label: str, r: dict) -> str:
     return (f"{label:>8}: flight {r['sim']:.2f} s sim in {r['wall']:.2f} s wall = "
             f"{r['rtf']:5.2f}x real time, {r['steps_s']:6.0f} steps/s; "
-            f"total {r['total']:.2f} s wall with start-up")
+            f"total {r['total']:.2f} s wall with start-up" + (f" ({r['cpu']})" if "cpu" in r
+                                                                else ""))
 
 
 def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | None) -> None:
@@ -74,7 +76,7 @@ def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | 
     if runs > 1:
         best = min(results, key=lambda r: r["wall"])
         print(_line("best", best))
-        med = {key: statistics.median(r[key] for r in results) for key in best}
+        med = {key: statistics.median(r[key] for r in results) for key in best if key != "cpu"}
         med["rtf"] = med["sim"] / med["wall"]
         med["steps_s"] = med["sim"] / STEP_S / med["wall"]
         print(_line("median", med))

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from octo_sitl.physics.dynamics import rotation
 from octo_sitl.physics.environment import Home, LocalProjection, earth_field
 from octo_sitl.physics.sensors import GpsSample, SensorSample
 
@@ -128,21 +129,6 @@ def _euler(x: np.ndarray) -> None:
 
 
 @nb.njit(**_JIT)
-def _rot(x: np.ndarray, r: np.ndarray) -> None:
-    """R (body -> NED) of the state's quaternion."""
-    w, a, b, c = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-    r[0, 0] = 1.0 - 2.0 * (b * b + c * c)
-    r[0, 1] = 2.0 * (a * b - w * c)
-    r[0, 2] = 2.0 * (a * c + w * b)
-    r[1, 0] = 2.0 * (a * b + w * c)
-    r[1, 1] = 1.0 - 2.0 * (a * a + c * c)
-    r[1, 2] = 2.0 * (b * c - w * a)
-    r[2, 0] = 2.0 * (a * c - w * b)
-    r[2, 1] = 2.0 * (b * c + w * a)
-    r[2, 2] = 1.0 - 2.0 * (a * a + b * b)
-
-
-@nb.njit(**_JIT)
 def _rotate_ned(x: np.ndarray, en: float, ee: float) -> None:
     """Rotate the attitude by the small angles (en, ee) about the NED north and east axes:
     q <- dq (x) q."""
@@ -207,7 +193,7 @@ def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, ba
         dt = 0.0
     dt = min(dt, k[K_DT_MAX])
     r = np.empty((3, 3))
-    _rot(x, r)
+    rotation(x[X_Q:X_Q + 4], r)
     g = k[K_G]
 
     # -- attitude: accelerometer gravity-direction correction. A drag-free multirotor's
@@ -281,7 +267,7 @@ def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, ba
     _euler(x)
 
     # -- INS prediction with the mean attitude of the step (the updated one is close enough)
-    _rot(x, r)
+    rotation(x[X_Q:X_Q + 4], r)
     an = r[0, 0] * ax + r[0, 1] * ay + r[0, 2] * az + x[X_CA]
     ae = r[1, 0] * ax + r[1, 1] * ay + r[1, 2] * az + x[X_CA + 1]
     ad = r[2, 0] * ax + r[2, 1] * ay + r[2, 2] * az + g + x[X_CA + 2]

@@ -75,7 +75,11 @@ from octo_sitl.autopilot.interface import (  # noqa: E402
     VehicleKinematics,
     VehicleStatus,
 )
-from octo_sitl.mavlink.simulator_link import FastPacker, FastUnpacker  # noqa: E402
+from octo_sitl.mavlink.simulator_link import (  # noqa: E402
+    FastPacker,
+    FastUnpacker,
+    clamp_int,
+)
 
 try:  # pymavlink's own CRC uses fastcrc when installed; call it directly (no object per CRC)
     from fastcrc import crc16 as _fastcrc16
@@ -252,17 +256,6 @@ def signing_key_from_text(text: str) -> bytes:
 def _signing_now() -> int:
     """The MAVLink signing clock: 10 us units since 2015-01-01 (wall clock)."""
     return int((time.time() - _SIGNING_EPOCH) * 100_000)
-
-
-def _clamp_int(v: float, lo: int, hi: int) -> int:
-    """round(v) clamped to [lo, hi]; NaN -> 0."""
-    if v != v:
-        return 0
-    if v <= lo:
-        return lo
-    if v >= hi:
-        return hi
-    return int(round(v))
 
 
 def _f32(v: float) -> float:
@@ -984,9 +977,9 @@ class GcsEndpoints:
             health |= _BATTERY_BIT
         if s.armable:
             health |= _PREARM_BIT
-        pct = -1 if remaining != remaining else _clamp_int(remaining * 100.0, 0, 100)
+        pct = -1 if remaining != remaining else clamp_int(remaining * 100.0, 0, 100)
         return mavlink.MAVLink_sys_status_message(
-            _PRESENT, _PRESENT, health, 0, _clamp_int(s.battery_voltage * 1000.0, 0, 65534), -1,
+            _PRESENT, _PRESENT, health, 0, clamp_int(s.battery_voltage * 1000.0, 0, 65534), -1,
             pct, 0, 0, 0, 0, 0, 0)
 
     # (a finite value beyond float32 makes pack() raise: that message is skipped, counted)
@@ -1019,15 +1012,15 @@ class GcsEndpoints:
         m = self._m_gpos
         v = s.velocity
         m.time_boot_ms = (s.time_usec // 1000) & 0xFFFFFFFF
-        m.lat = _clamp_int(s.latitude_deg * 1e7, -900000000, 900000000)
-        m.lon = _clamp_int(s.longitude_deg * 1e7, -1800000000, 1800000000)
-        m.alt = _clamp_int(s.altitude_amsl_m * 1000.0, -2**31, 2**31 - 1)
-        m.relative_alt = _clamp_int(-s.position[2] * 1000.0, -2**31, 2**31 - 1)
-        m.vx = _clamp_int(v[0] * 100.0, -32767, 32767)
-        m.vy = _clamp_int(v[1] * 100.0, -32767, 32767)
-        m.vz = _clamp_int(v[2] * 100.0, -32767, 32767)
+        m.lat = clamp_int(s.latitude_deg * 1e7, -900000000, 900000000)
+        m.lon = clamp_int(s.longitude_deg * 1e7, -1800000000, 1800000000)
+        m.alt = clamp_int(s.altitude_amsl_m * 1000.0, -2**31, 2**31 - 1)
+        m.relative_alt = clamp_int(-s.position[2] * 1000.0, -2**31, 2**31 - 1)
+        m.vx = clamp_int(v[0] * 100.0, -32767, 32767)
+        m.vy = clamp_int(v[1] * 100.0, -32767, 32767)
+        m.vz = clamp_int(v[2] * 100.0, -32767, 32767)
         yaw = s.attitude[2]
-        m.hdg = 65535 if yaw != yaw else _clamp_int(math.degrees(yaw) % 360.0 * 100.0, 0, 35999)
+        m.hdg = 65535 if yaw != yaw else clamp_int(math.degrees(yaw) % 360.0 * 100.0, 0, 35999)
         return m
 
     def _home_position(self, s: VehicleStatus) -> mavlink.MAVLink_message | None:
@@ -1035,29 +1028,29 @@ class GcsEndpoints:
             return None
         lat, lon, alt = s.home
         return mavlink.MAVLink_home_position_message(
-            _clamp_int(lat * 1e7, -900000000, 900000000),
-            _clamp_int(lon * 1e7, -1800000000, 1800000000),
-            _clamp_int(alt * 1000.0, -2**31, 2**31 - 1), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+            clamp_int(lat * 1e7, -900000000, 900000000),
+            clamp_int(lon * 1e7, -1800000000, 1800000000),
+            clamp_int(alt * 1000.0, -2**31, 2**31 - 1), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
             0.0, 0.0, 0.0, max(0, s.time_usec))
 
     def _gps_raw(self, s: VehicleStatus) -> mavlink.MAVLink_message:
         vn, ve, _vd = s.gps_velocity
         ground = math.hypot(vn, ve)
         if ground >= 0.1:
-            cog = _clamp_int((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0, 0, 35999)
+            cog = clamp_int((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0, 0, 35999)
         else:
             cog = 65535
         eph, epv = s.gps_eph_m, s.gps_epv_m
         return mavlink.MAVLink_gps_raw_int_message(
             max(0, s.time_usec), max(0, min(255, int(s.gps_fix_type))),
-            _clamp_int(s.gps_latitude_deg * 1e7, -900000000, 900000000),
-            _clamp_int(s.gps_longitude_deg * 1e7, -1800000000, 1800000000),
-            _clamp_int(s.gps_altitude_m * 1000.0, -2**31, 2**31 - 1),
-            _clamp_int(eph * 100.0, 0, 65534) if eph == eph else 65535,
-            _clamp_int(epv * 100.0, 0, 65534) if epv == epv else 65535,
-            _clamp_int(ground * 100.0, 0, 65534), cog,
+            clamp_int(s.gps_latitude_deg * 1e7, -900000000, 900000000),
+            clamp_int(s.gps_longitude_deg * 1e7, -1800000000, 1800000000),
+            clamp_int(s.gps_altitude_m * 1000.0, -2**31, 2**31 - 1),
+            clamp_int(eph * 100.0, 0, 65534) if eph == eph else 65535,
+            clamp_int(epv * 100.0, 0, 65534) if epv == epv else 65535,
+            clamp_int(ground * 100.0, 0, 65534), cog,
             max(0, min(255, int(s.gps_satellites))), 0,
-            _clamp_int(eph * 1000.0, 0, 2**32 - 1), _clamp_int(epv * 1000.0, 0, 2**32 - 1),
+            clamp_int(eph * 1000.0, 0, 2**32 - 1), clamp_int(epv * 1000.0, 0, 2**32 - 1),
             0, 0, 0)
 
     def _extended_sys_state(self, s: VehicleStatus) -> mavlink.MAVLink_message:
@@ -1066,7 +1059,7 @@ class GcsEndpoints:
 
     def _battery(self, s: VehicleStatus) -> mavlink.MAVLink_message:
         remaining = s.battery_remaining
-        pct = -1 if remaining != remaining else _clamp_int(remaining * 100.0, 0, 100)
+        pct = -1 if remaining != remaining else clamp_int(remaining * 100.0, 0, 100)
         if pct < 0:
             charge = mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED
         elif pct <= 10:
@@ -1075,7 +1068,7 @@ class GcsEndpoints:
             charge = mavlink.MAV_BATTERY_CHARGE_STATE_LOW
         else:
             charge = mavlink.MAV_BATTERY_CHARGE_STATE_OK
-        volts = [_clamp_int(s.battery_voltage * 1000.0, 0, 65534)] + [65535] * 9
+        volts = [clamp_int(s.battery_voltage * 1000.0, 0, 65534)] + [65535] * 9
         return mavlink.MAVLink_battery_status_message(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
             -1, -1, -1, pct, 0, charge, [0, 0, 0, 0], 0, 0)
@@ -1084,7 +1077,7 @@ class GcsEndpoints:
         v = s.velocity
         ground = _f32(math.hypot(v[0], v[1]))
         yaw = s.attitude[2]
-        heading = 0 if yaw != yaw else _clamp_int(math.degrees(yaw) % 360.0, 0, 359)
+        heading = 0 if yaw != yaw else clamp_int(math.degrees(yaw) % 360.0, 0, 359)
         return mavlink.MAVLink_vfr_hud_message(
             ground, ground, heading, 0, _f32(s.altitude_amsl_m), _f32(-v[2]))
 
@@ -1282,7 +1275,7 @@ class GcsEndpoints:
 
     def _emit_param(self, lk: _Link, p: Param, index: int, count: int) -> None:
         if p.kind == PARAM_INT32:
-            value = _INT32.pack(_clamp_int(p.value, -2**31, 2**31 - 1))
+            value = _INT32.pack(clamp_int(p.value, -2**31, 2**31 - 1))
             kind = PARAM_INT32
         else:
             value = _FLOAT.pack(_f32(p.value))
@@ -1421,8 +1414,8 @@ class GcsEndpoints:
         frame = int(m.frame)
         if m.get_msgId() == mavlink.MAVLINK_MSG_ID_MISSION_ITEM:  # float x, y
             scale = 1e7 if frame in _GLOBAL_FRAMES else 1e4
-            x = _clamp_int(m.x * scale, -2**31, 2**31 - 1)
-            y = _clamp_int(m.y * scale, -2**31, 2**31 - 1)
+            x = clamp_int(m.x * scale, -2**31, 2**31 - 1)
+            y = clamp_int(m.y * scale, -2**31, 2**31 - 1)
         else:
             x, y = int(m.x), int(m.y)
         up.items.append(MissionItem(seq, frame, int(m.command), float(m.param1),

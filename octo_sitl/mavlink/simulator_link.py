@@ -148,7 +148,7 @@ class LinkStats:
 # mavlink_tests/test_plant_link.py), without pymavlink's pure-Python CRC loop.
 
 
-def _clamp_int(v: float, lo: int, hi: int) -> int:
+def clamp_int(v: float, lo: int, hi: int) -> int:
     """round(v) clamped to [lo, hi]; NaN -> 0 (MAVLink integer fields cannot hold NaN)."""
     if v != v:
         return 0
@@ -179,33 +179,33 @@ def hil_gps_values(gps: GpsSample, gps_id: int = 0) -> tuple:
     vn, ve, vd = gps.velocity
     ground = math.hypot(vn, ve)
     if ground >= 0.1:
-        cog = _clamp_int((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0, 0, 35999)
+        cog = clamp_int((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0, 0, 35999)
     else:
         cog = 65535
     return (max(0, gps.time_usec), max(0, min(255, gps.fix_type)),
-            _clamp_int(gps.latitude_deg * 1e7, -900000000, 900000000),
-            _clamp_int(gps.longitude_deg * 1e7, -1800000000, 1800000000),
-            _clamp_int(gps.altitude_m * 1000.0, -2**31, 2**31 - 1),
-            _clamp_int(gps.eph * 100.0, 0, 65534), _clamp_int(gps.epv * 100.0, 0, 65534),
-            _clamp_int(ground * 100.0, 0, 65534),
-            _clamp_int(vn * 100.0, -32767, 32767), _clamp_int(ve * 100.0, -32767, 32767),
-            _clamp_int(vd * 100.0, -32767, 32767), cog, max(0, min(255, gps.satellites)),
+            clamp_int(gps.latitude_deg * 1e7, -900000000, 900000000),
+            clamp_int(gps.longitude_deg * 1e7, -1800000000, 1800000000),
+            clamp_int(gps.altitude_m * 1000.0, -2**31, 2**31 - 1),
+            clamp_int(gps.eph * 100.0, 0, 65534), clamp_int(gps.epv * 100.0, 0, 65534),
+            clamp_int(ground * 100.0, 0, 65534),
+            clamp_int(vn * 100.0, -32767, 32767), clamp_int(ve * 100.0, -32767, 32767),
+            clamp_int(vd * 100.0, -32767, 32767), cog, max(0, min(255, gps.satellites)),
             gps_id, 0)
 
 
 def hil_state_values(s: StateSample) -> tuple:
     """HIL_STATE_QUATERNION fields (ground truth): degE7, mm, cm/s, NED acceleration in mG."""
     v, acc = s.velocity, s.acceleration
-    speed = _clamp_int(s.airspeed * 100.0, 0, 65535)
+    speed = clamp_int(s.airspeed * 100.0, 0, 65535)
     return (max(0, s.time_usec), tuple(s.quaternion), s.body_rates[0], s.body_rates[1],
             s.body_rates[2],
-            _clamp_int(s.latitude_deg * 1e7, -900000000, 900000000),
-            _clamp_int(s.longitude_deg * 1e7, -1800000000, 1800000000),
-            _clamp_int(s.altitude_m * 1000.0, -2**31, 2**31 - 1),
-            _clamp_int(v[0] * 100.0, -32767, 32767), _clamp_int(v[1] * 100.0, -32767, 32767),
-            _clamp_int(v[2] * 100.0, -32767, 32767), speed, speed,
-            _clamp_int(acc[0] / _G_MG, -32767, 32767), _clamp_int(acc[1] / _G_MG, -32767, 32767),
-            _clamp_int(acc[2] / _G_MG, -32767, 32767))
+            clamp_int(s.latitude_deg * 1e7, -900000000, 900000000),
+            clamp_int(s.longitude_deg * 1e7, -1800000000, 1800000000),
+            clamp_int(s.altitude_m * 1000.0, -2**31, 2**31 - 1),
+            clamp_int(v[0] * 100.0, -32767, 32767), clamp_int(v[1] * 100.0, -32767, 32767),
+            clamp_int(v[2] * 100.0, -32767, 32767), speed, speed,
+            clamp_int(acc[0] / _G_MG, -32767, 32767), clamp_int(acc[1] / _G_MG, -32767, 32767),
+            clamp_int(acc[2] / _G_MG, -32767, 32767))
 
 
 def hil_sensor_message(s: SensorSample) -> mavlink.MAVLink_hil_sensor_message:

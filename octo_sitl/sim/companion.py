@@ -123,6 +123,9 @@ def fly_companion(
     # armed), so an autopilot in deterministic lockstep can wait for each; this first one
     # tells it the companion is there.
     _send_hold(client, config, None)
+    # What arrived before (e.g. the autopilot's first HOME_POSITION, if this process was
+    # already listening then) depends on start-up timing: judge health from here on only.
+    client.last.clear()
 
     def healthy() -> bool:
         st = client.last.get("SYS_STATUS")
