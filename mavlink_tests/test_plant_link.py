@@ -509,7 +509,7 @@ def _connect_retry(port: int, deadline_s: float = 60.0) -> FakePX4:
 
 def test_cli_plant_runs_a_session(tmp_path):
     port = _free_port()
-    cmd = [sys.executable, "-m", "octo_sitl.cli_px4", "plant", "--port", str(port), "--once",
+    cmd = [sys.executable, "-m", "octo_sitl.cli", "plant", "--port", str(port), "--once",
            "--duration", "0.2", "--log-dir", str(tmp_path), "--no-noise", "--boot-wait", "10",
            "--home", "47.397742,8.545594,488"]
     proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
@@ -535,7 +535,7 @@ def test_cli_plant_runs_a_session(tmp_path):
 def test_cli_plant_bad_options_exit_2(tmp_path):
     for args, msg in [(["--home", "47,8"], "--home"), (["--speed", "-1"], "--speed"),
                       (["--airframe", str(tmp_path / "nope.yaml")], "nope.yaml")]:
-        r = subprocess.run([sys.executable, "-m", "octo_sitl.cli_px4", "plant", "--port", "0",
+        r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "plant", "--port", "0",
                             "--log-dir", str(tmp_path), *args], cwd=REPO, capture_output=True,
                            text=True, timeout=60)
         assert r.returncode == 2, r.stderr
@@ -545,7 +545,7 @@ def test_cli_plant_bad_options_exit_2(tmp_path):
     busy.bind(("127.0.0.1", 0))
     busy.listen(1)
     try:
-        r = subprocess.run([sys.executable, "-m", "octo_sitl.cli_px4", "plant", "--port",
+        r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "plant", "--port",
                             str(busy.getsockname()[1]), "--log-dir", str(tmp_path)], cwd=REPO,
                            capture_output=True, text=True, timeout=60)
     finally:

@@ -129,7 +129,7 @@ def test_px4_section_validation():
 
 
 def test_cli_writes_and_checks(tmp_path):
-    run = [sys.executable, "-m", "octo_sitl.cli_px4", "airframe", "px4", "--out", str(tmp_path)]
+    run = [sys.executable, "-m", "octo_sitl.cli", "airframe", "px4", "--out", str(tmp_path)]
     r = subprocess.run(run, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     written = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")

@@ -209,7 +209,7 @@ def test_launcher_stops_both_on_request(tmp_path, monkeypatch):
 
 
 def test_cli_px4(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli_px4", "px4", "--px4-build",
+    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "px4", "--px4-build",
                         str(tmp_path / "missing")], cwd=REPO, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2
@@ -217,7 +217,7 @@ def test_cli_px4(tmp_path):
     build = fake_build(tmp_path)
     run_dir = tmp_path / "run"
     env = dict(os.environ, FAKE_PX4_STEPS="50")
-    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli_px4", "px4", "--px4-build",
+    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "px4", "--px4-build",
                         str(build), "--instance", str(free_instance()), "--run-dir",
                         str(run_dir), "--speed", "0", "--no-noise", "--quiet"], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=120)
@@ -225,7 +225,7 @@ def test_cli_px4(tmp_path):
     assert "fake px4: 50 lockstep steps" in (run_dir / "px4.log").read_text()
     assert "PX4 exited with code 0" in (run_dir / "events.log").read_text()
     (run_dir / "leftover").write_text("x")
-    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli_px4", "px4", "--px4-build",
+    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "px4", "--px4-build",
                         str(build), "--run-dir", str(run_dir)], cwd=REPO, capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and "not empty" in r.stderr

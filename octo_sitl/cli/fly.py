@@ -1,5 +1,4 @@
-"""`octo-sitl`: fly the paper's octorotor in process, as a PX4 simulator, or on a loopback
-stack. Bad options or files give one error line and exit code 2."""
+"""`octo-sitl fly`: the paper's scenario in process, with log, metrics and figures."""
 
 from __future__ import annotations
 
@@ -7,53 +6,12 @@ import argparse
 import math
 import sys
 
-from octo_sitl import __version__, cli_px4, cli_stack
-from octo_sitl.errors import ConfigError
-
-EXIT_USAGE = 2
+from octo_sitl import __version__
+from octo_sitl.cli.common import finite, nonneg, positive
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports an error as one line (`octo-sitl fly: error: ...`), exit 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-
-
-def _positive(kind: type = float):
-    def parse(text: str):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-        return v
-
-    return parse
-
-
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return v
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return v
-
-
-def _add_fly(sub: argparse._SubParsersAction) -> None:
+def register(sub) -> None:
+    """Add `fly` to an argparse subparsers object."""
     p = sub.add_parser(
         "fly",
         help="fly the paper's scenario in process and write log, metrics and figures",
@@ -70,7 +28,7 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--disturbance", choices=("command", "body", "off"),
                    help="roll disturbance placement (default: the scenario's, 'command' for "
                         "the paper as Fig. 15a shows; 'body' as Eq. 4 is written)")
-    p.add_argument("--amplitude", type=_finite, metavar="NM",
+    p.add_argument("--amplitude", type=finite, metavar="NM",
                    help="disturbance peak a, N m (paper: 4)")
     p.add_argument("--fixed-gains", action="store_true",
                    help="fixed PIV gains from the airframe instead of fuzzy scheduling")
@@ -78,22 +36,22 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
                    help="gain set from the airframe's gain_sets ('paper' for Tables 2-5 as "
                         "printed); default: the paper's where its loops are stable at the "
                         "control rate, else the set designed for that rate (e.g. px4_250hz)")
-    p.add_argument("--control-rate", type=_positive(), default=10_000.0, metavar="HZ",
+    p.add_argument("--control-rate", type=positive(), default=10_000.0, metavar="HZ",
                    help="controller rate (default 10000; the paper's gains need ~10 kHz)")
-    p.add_argument("--physics-rate", type=_positive(), metavar="HZ",
+    p.add_argument("--physics-rate", type=positive(), metavar="HZ",
                    help="physics rate, a multiple of the control rate (default: the control "
                         "rate, at least 1000 Hz)")
-    p.add_argument("--log-rate", type=_positive(), metavar="HZ",
+    p.add_argument("--log-rate", type=positive(), metavar="HZ",
                    help="log rows per second (default 1000, or the control rate if lower)")
-    p.add_argument("--schedule-rate", type=_positive(), metavar="HZ",
+    p.add_argument("--schedule-rate", type=positive(), metavar="HZ",
                    help="fuzzy scheduling rate (default: the log rate)")
-    p.add_argument("--tilt-limit", type=_positive(), metavar="DEG",
+    p.add_argument("--tilt-limit", type=positive(), metavar="DEG",
                    help="bound on the roll and pitch references (default: airframe, 20)")
-    p.add_argument("--motor-lag", type=_nonneg, metavar="S",
+    p.add_argument("--motor-lag", type=nonneg, metavar="S",
                    help="first-order motor time constant, s (default: airframe, 0 = ideal)")
-    p.add_argument("--wind", type=_finite, nargs=3, metavar=("N", "E", "D"),
+    p.add_argument("--wind", type=finite, nargs=3, metavar=("N", "E", "D"),
                    help="constant wind force, N, NED")
-    p.add_argument("--duration", type=_positive(), metavar="S",
+    p.add_argument("--duration", type=positive(), metavar="S",
                    help="flight duration, s (default: the scenario's, 30)")
     p.add_argument("--seed", type=int, default=0,
                    help="random seed, recorded in metrics.json (the in-process loop feeds back "
@@ -101,10 +59,11 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--printed-eq26", action="store_true",
                    help="use the paper's printed Eq. (26) signs (diverges in NED; SPEC §4)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.set_defaults(func=_cmd_fly)
+    p.set_defaults(func=cmd_fly)
 
 
-def _cmd_fly(args: argparse.Namespace) -> int:
+def cmd_fly(args: argparse.Namespace) -> int:
+    """`octo-sitl fly`."""
     # Imported here so that `octo-sitl --help` stays fast.
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
@@ -203,32 +162,3 @@ def _cmd_fly(args: argparse.Namespace) -> int:
                   simulated=result.log["t"][-1] if len(result.log) else 0.0,
                   wall_time=result.wall_time, n_figures=len(figures), out=out)
     return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="octo-sitl", description=" ".join(__doc__.split()))
-    parser.add_argument("--version", action="version", version=f"octo-sitl {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
-    _add_fly(sub)
-    cli_px4.register(sub)
-    cli_stack.register(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `octo-sitl` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ConfigError as e:
-        print(f"octo-sitl {args.command}: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"octo-sitl {args.command}: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

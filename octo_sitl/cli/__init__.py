@@ -1,0 +1,38 @@
+"""`octo-sitl`: fly the paper's octorotor in process, as a PX4 simulator, or on a loopback
+stack. Bad options or files give one error line and exit code 2."""
+
+from __future__ import annotations
+
+import sys
+
+from octo_sitl import __version__
+from octo_sitl.cli import airframe, autopilot, companion, fly, plant, px4, stack
+from octo_sitl.cli.common import EXIT_USAGE, Parser
+from octo_sitl.errors import ConfigError
+
+COMMANDS = (fly, plant, airframe, px4, autopilot, companion, stack)  # in `--help` order
+
+
+def build_parser() -> Parser:
+    """The `octo-sitl` parser with every command's subparser."""
+    parser = Parser(prog="octo-sitl", description=" ".join(__doc__.split()))
+    parser.add_argument("--version", action="version", version=f"octo-sitl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    sub.required = True
+    for command in COMMANDS:
+        command.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `octo-sitl` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as e:
+        print(f"octo-sitl {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"octo-sitl {args.command}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,211 @@
+"""What several `octo-sitl` commands share: the one-line-error parser, number options, the
+plant's simulator options, the flight options of `companion` and `stack`, MAVLink signing
+keys and the start-up hook before a step loop."""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import os
+import socket
+
+from octo_sitl.errors import ConfigError
+from octo_sitl.physics.environment import PX4_HOME, parse_home
+
+EXIT_USAGE = 2  # bad option or file
+EXIT_LINK = 3  # the autopilot or a peer did not answer
+CPU_ENV = "OCTO_SITL_CPU"  # set by `stack` for its children: the CPU of the lockstep loop
+PX4_SIM_PORT = 4560
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports an error as one line (`octo-sitl fly: error: ...`), exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+# -- number options --------------------------------------------------------------------------
+
+
+def positive(kind: type = float):
+    """argparse type: a finite number > 0 of `kind`."""
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+        return v
+
+    return parse
+
+
+def nonneg(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return v
+
+
+def finite(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+# -- process start-up ------------------------------------------------------------------------
+
+
+def settle_for_loop() -> None:
+    """Called by plant, autopilot and companion once started, before their step loop: the
+    start-up objects (imports, compiled kernels) out of the collector's way, and, under
+    `stack`, onto its chosen CPU (start-up itself ran on all CPUs)."""
+    gc.freeze()
+    cpu = os.environ.get(CPU_ENV)
+    if cpu:
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+        except (AttributeError, OSError, ValueError):
+            pass
+
+
+def parse_signing_key(text: str | None) -> bytes | None:
+    """The --signing-key option (64 hex digits, or a passphrase hashed with SHA-256)."""
+    if text is None:
+        return None
+    if not text.strip():
+        raise ConfigError("--signing-key must not be empty")
+    from octo_sitl.mavlink.gcs_endpoint import signing_key_from_text
+
+    return signing_key_from_text(text)
+
+
+def free_port(kind: int) -> int:
+    """A free port of socket type `kind` on 127.0.0.1 (free now, not reserved)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- the plant's simulator options (`plant`, `px4`) ------------------------------------------
+
+
+def add_sim_options(p: argparse.ArgumentParser, *, default_speed: float) -> None:
+    """Options shared by `plant` and `px4`."""
+    p.add_argument("--airframe", metavar="PATH", help="airframe YAML (default: the repository's "
+                   "airframe/octo_mini.yaml)")
+    p.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="PX4 instance: TCP port 4560+N (default 0)")
+    p.add_argument("--speed", type=float, default=default_speed, metavar="X",
+                   help="pace to X times the wall clock (1 = real time, for a ground station); "
+                   f"0 = as fast as lockstep allows (default {default_speed:g})")
+    p.add_argument("--seed", type=int, metavar="N",
+                   help="sensor noise seed (default: sensors.seed of the YAML)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="clean sensor signals (no noise, no bias; GPS keeps its delay)")
+    p.add_argument("--home", metavar="LAT,LON,ALT", default=None,
+                   help="home latitude, longitude (deg) and altitude AMSL (m); default PX4's "
+                   f"{PX4_HOME.latitude_deg},{PX4_HOME.longitude_deg},{PX4_HOME.altitude_m:g}")
+    p.add_argument("--physics-rate", type=float, default=1000.0, metavar="HZ",
+                   help="physics substep rate inside each 4 ms lockstep step (default 1000)")
+    p.add_argument("--motor-tau", type=float, metavar="S",
+                   help="motor time constant, s (default: actuators.motor_time_constant_s, "
+                   "20 ms)")
+    p.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
+                   help="report a stall after S wall-clock seconds without the lockstep answer "
+                   "(default 5)")
+    p.add_argument("--on-stall", choices=("wait", "exit"), default="wait",
+                   help="after reporting a stall keep waiting (default) or exit with code 3")
+    p.add_argument("--log-rate", type=float, metavar="HZ",
+                   help="log.csv rows per second (default: every 4 ms step)")
+    p.add_argument("--quiet", action="store_true", help="do not echo events to stderr")
+
+
+def load_airframe_option(args: argparse.Namespace):
+    """The airframe of --airframe (default: the repository's)."""
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    return load_airframe(args.airframe)
+
+
+def plant_config(args: argparse.Namespace):
+    """The PlantConfig of the simulator options (ConfigError when invalid)."""
+    from octo_sitl.sim.plant_runner import PlantConfig
+
+    if not 0 <= args.instance <= 255:
+        raise ConfigError(f"--instance must be in [0, 255], got {args.instance}")
+    port = getattr(args, "port", None)
+    cfg = PlantConfig(
+        host=getattr(args, "host", "127.0.0.1"),
+        port=PX4_SIM_PORT + args.instance if port is None else port,
+        speed=args.speed,
+        physics_rate=args.physics_rate,
+        motor_time_constant=args.motor_tau,
+        noise=not args.no_noise,
+        seed=args.seed,
+        home=parse_home(args.home) if args.home else PX4_HOME,
+        stall_timeout=args.stall_timeout,
+        on_stall=args.on_stall,
+        boot_wait=getattr(args, "boot_wait", None),
+        write_log=not getattr(args, "no_log", False),
+        log_rate=args.log_rate,
+        once=getattr(args, "once", False),
+        duration=getattr(args, "duration", None),
+    )
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    cfg.validate()
+    return cfg
+
+
+# -- the flight options (`companion`, `stack`) -----------------------------------------------
+
+
+def add_flight_options(p: argparse.ArgumentParser) -> None:
+    """Options of the flown scenario, shared by `companion` and `stack`."""
+    p.add_argument("--airframe", metavar="FILE", help="airframe YAML")
+    p.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the paper's)")
+    p.add_argument("--duration", type=float, metavar="S", help="scenario duration, s")
+    p.add_argument("--steps", action="store_true", help="step references")
+    p.add_argument("--disturbance", choices=("command", "body", "off"),
+                   help="roll disturbance placement (default: the scenario's)")
+    p.add_argument("--gain-set", metavar="NAME",
+                   help="gain set (default: the one designed for the 250 Hz telemetry loop)")
+    p.add_argument("--fixed-gains", action="store_true", help="fixed PIV gains, no scheduling")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def load_flight(args: argparse.Namespace):
+    """Airframe (with the gain set for the loop rate), scenario, gain-set name and notes."""
+    from dataclasses import replace
+
+    from octo_sitl.control.gain_sets import select_gain_set
+    from octo_sitl.scenario import load_scenario
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    airframe = load_airframe(args.airframe)
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    if args.steps:
+        changes["profile"] = "step"
+    if args.disturbance is not None:
+        changes["disturbance"] = replace(scenario.disturbance, placement=args.disturbance)
+    if changes:
+        scenario = scenario.with_options(**changes)
+    name, airframe, notes = select_gain_set(airframe, 250.0, 0.02, args.gain_set,
+                                            fuzzy=not args.fixed_gains)
+    return airframe, scenario, name, notes

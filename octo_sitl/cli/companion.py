@@ -1,0 +1,76 @@
+"""`octo-sitl companion`: the fuzzy-PIV controller as an offboard MAVLink process."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from octo_sitl.cli.common import (
+    EXIT_LINK,
+    add_flight_options,
+    load_flight,
+    parse_signing_key,
+    settle_for_loop,
+)
+
+
+def register(subparsers) -> None:
+    """Add `companion` to an argparse subparsers object."""
+    c = subparsers.add_parser(
+        "companion", help="the fuzzy-PIV controller as an offboard MAVLink process",
+        description="Connect to an autopilot, wait for health, stream setpoints, switch to "
+        "OFFBOARD, arm, fly a scenario (the paper's), land, and write log.csv and figures.")
+    c.add_argument("--connect", default="udpin:0.0.0.0:14540",
+                   help="mavutil or MAVSDK connection string (default udpin:0.0.0.0:14540)")
+    c.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
+                   help="actuators: SET_ACTUATOR_CONTROL_TARGET (whole cascade here; octo-sitl's "
+                   "autopilot); attitude: SET_ATTITUDE_TARGET (real PX4 >= 1.14)")
+    c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
+    c.add_argument("--timeout", type=float, default=30.0, metavar="S",
+                   help="wall seconds to wait for the autopilot (default 30)")
+    c.add_argument("--out", metavar="DIR", help="run folder (default runs/companion-<time>)")
+    add_flight_options(c)
+    c.set_defaults(func=cmd_companion)
+
+
+def cmd_companion(args: argparse.Namespace) -> int:
+    """`octo-sitl companion`."""
+    from octo_sitl.mavlink.offboard_client import AutopilotTimeout, OffboardClient
+    from octo_sitl.progress import Progress
+    from octo_sitl.report.metrics import FlightOutcome
+    from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
+    from octo_sitl.sim.companion import CompanionConfig, fly_companion
+
+    airframe, scenario, gain_set, notes = load_flight(args)
+    for n in notes:
+        print(f"octo-sitl companion: {n}", file=sys.stderr)
+    out = make_run_dir(args.out, "companion")
+    config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
+                             heartbeat_timeout=args.timeout)
+    client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
+    progress = Progress("companion")
+    settle_for_loop()
+    wall0 = time.perf_counter()
+    try:
+        result = fly_companion(client, airframe, scenario, config, progress=progress,
+                               say=lambda t: print(f"companion: {t}", flush=True))
+    except AutopilotTimeout as e:
+        progress.close()
+        print(f"octo-sitl companion: error: {e}", file=sys.stderr)
+        return EXIT_LINK
+    finally:
+        progress.close()
+        client.close()
+    run = {"command": "companion", "connect": args.connect, "output": args.output,
+           "gain_set": gain_set, "scenario": scenario.name, "duration_s": scenario.duration,
+           "events": result.events, "landed": result.landed,
+           "start_time_usec": result.start_time_usec, "origin_m": list(result.origin),
+           "state_source": "the autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE)"}
+    outcome = FlightOutcome()
+    metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
+                                        figures=not args.no_figures)
+    print_summary(metrics, outcome, saturated_fraction=metrics.get("rotor_saturated_fraction")
+                  or 0.0, simulated=scenario.duration, wall_time=time.perf_counter() - wall0,
+                  n_figures=len(figures), out=out)
+    return 0

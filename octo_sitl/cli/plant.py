@@ -1,0 +1,70 @@
+"""`octo-sitl plant`: the octorotor as a PX4 SITL simulator (TCP 4560+N, lockstep;
+docs/px4.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from octo_sitl.cli.common import (
+    add_sim_options,
+    load_airframe_option,
+    plant_config,
+    settle_for_loop,
+)
+
+
+def register(subparsers) -> None:
+    """Add `plant` to an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "plant", help="run the octorotor as a PX4 SITL simulator (TCP 4560, lockstep)",
+        description="Listen for PX4 SITL (simulator_mavlink) on TCP HOST:4560+N, run PX4's "
+        "lockstep protocol (HIL_SENSOR 250 Hz, HIL_GPS 10 Hz, HIL_STATE_QUATERNION on request) "
+        "and fly the octorotor from HIL_ACTUATOR_CONTROLS. Logs: DIR/log.csv, DIR/events.log.")
+    add_sim_options(p, default_speed=0.0)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default "
+                   "127.0.0.1)")
+    p.add_argument("--port", type=int, metavar="P",
+                   help="TCP port (overrides --instance; 0 = any free port)")
+    p.add_argument("--log-dir", metavar="DIR", help="directory for log.csv and events.log "
+                   "(default runs/plant-YYYYmmdd-HHMMSS)")
+    p.add_argument("--no-log", action="store_true", help="no log.csv (events.log is kept)")
+    p.add_argument("--boot-wait", type=float, metavar="S",
+                   help="wall-clock seconds each HIL_SENSOR waits for an answer before the "
+                   "autopilot's first HIL_ACTUATOR_CONTROLS (PX4 sends none while it boots); "
+                   "default one step at --speed (4 ms at real time)")
+    p.add_argument("--once", action="store_true",
+                   help="exit when the first connection ends instead of waiting for another")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="close the connection after S seconds of sim time")
+    p.set_defaults(func=cmd_plant)
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    """`octo-sitl plant`."""
+    from octo_sitl.px4.launcher import install_sigterm_as_interrupt
+    from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
+
+    cfg = plant_config(args)
+    af = load_airframe_option(args)
+    log_dir = Path(args.log_dir) if args.log_dir else default_log_dir()
+    log_dir.mkdir(parents=True, exist_ok=True)
+    cfg.log_dir = log_dir
+    events = EventLog(log_dir / "events.log", echo=None if args.quiet else sys.stderr)
+    runner = PlantRunner(af, cfg, events)
+    install_sigterm_as_interrupt()
+    try:
+        runner.open()
+        if not args.quiet:
+            print(f"octo-sitl plant: listening on {cfg.host}:{runner.port}, logs in {log_dir}; "
+                  f"start PX4 with PX4_SYS_AUTOSTART=<ID> (see docs/px4.md); Ctrl-C stops",
+                  file=sys.stderr)
+        settle_for_loop()
+        return runner.serve()
+    except KeyboardInterrupt:
+        events.emit("stopped", "interrupted")
+        return 0
+    finally:
+        runner.close()
+        events.close()

@@ -1,0 +1,41 @@
+"""`octo-sitl px4 --px4-build PATH`: the plant and a PX4 SITL build together (docs/px4.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from octo_sitl.cli.common import add_sim_options, load_airframe_option, plant_config
+
+
+def register(subparsers) -> None:
+    """Add `px4` to an argparse subparsers object."""
+    x = subparsers.add_parser(
+        "px4", help="start the plant and a PX4 SITL build together",
+        description="Start `octo-sitl plant` and PX4 (PX4_SYS_AUTOSTART=<ID>, fresh run "
+        "directory, our airframe in an overlay of the build's etc), forward PX4's console to "
+        "RUN/px4.log, stop both on Ctrl-C or when PX4 exits. Ground station: UDP 14550; "
+        "MAVSDK/offboard: UDP 14540+N.")
+    x.add_argument("--px4-build", required=True, metavar="PATH",
+                   help="PX4 build directory (build/px4_sitl_default) or PX4-Autopilot checkout")
+    add_sim_options(x, default_speed=1.0)
+    x.add_argument("--run-dir", metavar="DIR", help="fresh directory for this run (default "
+                   "runs/px4-YYYYmmdd-HHMMSS)")
+    x.add_argument("--console", action="store_true", help="also echo PX4's console here")
+    x.set_defaults(func=cmd_px4)
+
+
+def cmd_px4(args: argparse.Namespace) -> int:
+    """`octo-sitl px4 --px4-build PATH`."""
+    from octo_sitl.px4.launcher import Px4Build, Px4Launcher, install_sigterm_as_interrupt
+
+    build = Px4Build.find(args.px4_build)
+    cfg = plant_config(args)
+    af = load_airframe_option(args)
+    launcher = Px4Launcher(build, af, cfg, instance=args.instance,
+                           run_dir=Path(args.run_dir) if args.run_dir else None,
+                           console=sys.stdout if args.console else None,
+                           echo_events=not args.quiet)
+    install_sigterm_as_interrupt()
+    return launcher.run()

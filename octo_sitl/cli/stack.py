@@ -1,0 +1,288 @@
+"""`octo-sitl stack`: plant + autopilot + companion as separate processes on loopback, one
+run folder."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from octo_sitl.cli.common import CPU_ENV, EXIT_LINK, add_flight_options, free_port, load_flight
+from octo_sitl.errors import ConfigError
+
+
+def register(subparsers) -> None:
+    """Add `stack` to an argparse subparsers object."""
+    s = subparsers.add_parser(
+        "stack", help="plant + autopilot + companion on loopback, one run folder",
+        description="Start the plant, the autopilot and the companion as separate processes on "
+        "127.0.0.1, fly the scenario, stop them all (at the end, on Ctrl-C, or when one dies).")
+    s.add_argument("--realtime", action="store_true",
+                   help="free-running at wall-clock speed for a ground station (GCS on UDP "
+                   "14550); default: deterministic lockstep, as fast as possible")
+    s.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
+    s.add_argument("--seed", type=int, metavar="N", help="sensor noise seed")
+    s.add_argument("--no-noise", action="store_true", help="clean sensors")
+    s.add_argument("--gcs-port", type=int, metavar="P", help="GCS UDP port")
+    s.add_argument("--api-port", type=int, metavar="P", help="API UDP port")
+    s.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing on the links")
+    s.add_argument("--out", metavar="DIR", help="run folder (default runs/stack-<time>)")
+    s.add_argument("--cpu", metavar="N|auto|none",
+                   help="run the three processes' loops on CPU N (default auto: in lockstep "
+                   "the quietest CPU, as the chain is serial; none: let the OS place them)")
+    add_flight_options(s)
+    s.set_defaults(func=cmd_stack)
+
+
+@dataclass
+class _Proc:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+
+def _spawn(name: str, argv: list[str], out: Path, env: dict[str, str] | None = None) -> _Proc:
+    log = out / f"{name}.out"
+    f = open(log, "w")  # noqa: SIM115 - kept open for the child's lifetime
+    profile = os.environ.get("OCTO_SITL_PROFILE_DIR")  # tools/bench_stack.py --profile
+    prefix = ["-m", "cProfile", "-o", str(Path(profile) / f"{name}.prof")] if profile else []
+    popen = subprocess.Popen([sys.executable, *prefix, "-m", "octo_sitl.cli", *argv], stdout=f,
+                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             start_new_session=True, env=env)
+    f.close()
+    return _Proc(name, popen, log)
+
+
+def _parse_cpu(text: str | None, realtime: bool) -> int | None:
+    """The --cpu option: a CPU number, "auto" (deterministic mode: the quietest CPU this
+    process may use; real time: none) or "none"."""
+    if text is None or text == "auto":
+        return None if realtime else _quiet_cpu()
+    if text == "none":
+        return None
+    try:
+        cpu = int(text)
+    except ValueError:
+        raise ConfigError(f"--cpu must be a CPU number, auto or none, got {text!r}") from None
+    allowed = _allowed_cpus()
+    if allowed is not None and cpu not in allowed:
+        raise ConfigError(f"--cpu {cpu}: not one of this process's CPUs "
+                          f"({', '.join(map(str, sorted(allowed)))})")
+    return cpu
+
+
+def _allowed_cpus() -> set[int] | None:
+    try:
+        return set(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return None
+
+
+def _quiet_cpu(sample_s: float = 0.1) -> int | None:
+    """The allowed CPU that was idle the most over `sample_s` (/proc/stat); None where
+    affinity cannot be set (one CPU, not Linux). (Pinned beat unpinned when idle and was not
+    worse on a loaded 2-CPU VM: tools/bench_stack.py.)"""
+    allowed = _allowed_cpus()
+    if not allowed or len(allowed) < 2:
+        return None
+
+    def ticks() -> dict[int, tuple[int, int]]:
+        out = {}
+        try:
+            with open("/proc/stat") as f:
+                for line in f:
+                    name, *vals = line.split()
+                    if name.startswith("cpu") and name != "cpu":
+                        v = [int(x) for x in vals[:8]]
+                        out[int(name[3:])] = (v[3] + v[4], sum(v))  # idle + iowait, all
+        except (OSError, ValueError, IndexError):
+            return {}
+        return out
+
+    a = ticks()
+    time.sleep(sample_s)
+    b = ticks()
+    idle = {c: (b[c][0] - a[c][0]) / max(1, b[c][1] - a[c][1])
+            for c in sorted(allowed) if c in a and c in b}
+    if not idle:
+        return max(allowed)
+    return max(idle, key=lambda c: idle[c])
+
+
+def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL, each process group; wait for all."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [p for p in procs if p.popen.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            try:
+                os.killpg(p.popen.pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace
+        for p in alive:
+            try:
+                p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def cmd_stack(args: argparse.Namespace) -> int:
+    """`octo-sitl stack`."""
+    from octo_sitl.report.run_folder import make_run_dir
+
+    cpu = _parse_cpu(args.cpu, args.realtime)
+    out = make_run_dir(args.out, "stack")
+    plant_port = free_port(socket.SOCK_STREAM)
+    api_port = args.api_port or free_port(socket.SOCK_DGRAM)
+    gcs_sink = None
+    if args.gcs_port:
+        gcs_port = args.gcs_port
+    elif args.realtime:
+        gcs_port = 14550
+    else:
+        # Lockstep and no ground station asked for: the GCS link streams to a socket of ours
+        # that is never read (the kernel drops what overflows). To a port nobody holds, every
+        # datagram would come back as ICMP port unreachable, an error on the autopilot's
+        # socket that wakes its lockstep wait for nothing.
+        gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs_sink.bind(("127.0.0.1", 0))
+        gcs_port = gcs_sink.getsockname()[1]
+    common = []
+    if args.airframe:
+        common += ["--airframe", args.airframe]
+    key = ["--signing-key", args.signing_key] if args.signing_key else []
+    plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
+             "--speed", "1" if args.realtime else "0", "--quiet", *common]
+    if args.seed is not None:
+        plant += ["--seed", str(args.seed)]
+    if args.no_noise:
+        plant.append("--no-noise")
+    autopilot = ["autopilot", "--plant-port", str(plant_port), "--gcs-port", str(gcs_port),
+                 "--api-port", str(api_port),
+                 "--gcs-local-port", str(free_port(socket.SOCK_DGRAM)),
+                 "--api-local-port", str(free_port(socket.SOCK_DGRAM)),
+                 "--params", str(out / "autopilot" / "params.json"),
+                 "--log-dir", str(out / "autopilot"), "--quiet", *common, *key]
+    if not args.realtime:
+        autopilot.append("--deterministic")
+    companion = ["companion", "--connect", f"udpin:127.0.0.1:{api_port}", "--output",
+                 args.output, "--out", str(out / "companion"), *common, *key]
+    for opt in ("scenario", "duration", "gain_set", "disturbance"):
+        v = getattr(args, opt)
+        if v is not None:
+            companion += [f"--{opt.replace('_', '-')}", str(v)]
+    if args.no_figures:
+        companion.append("--no-figures")
+    if args.steps:
+        companion.append("--steps")
+    if args.fixed_gains:
+        companion.append("--fixed-gains")
+
+    print(f"octo-sitl stack: plant tcp:{plant_port}, autopilot GCS udp:{gcs_port} "
+          f"API udp:{api_port}, {'real time' if args.realtime else 'deterministic lockstep'}"
+          f"{'' if cpu is None else f' on CPU {cpu}'}, companion output {args.output} -> {out}",
+          flush=True)
+    # The lockstep chain is serial (plant -> autopilot -> companion -> autopilot -> plant,
+    # one process at a time), so one CPU for all three costs no parallelism and saves the
+    # wake-up of an idle CPU at every hand-over (tens of us in a VM). Each child moves to it
+    # once started (settle_for_loop).
+    env = dict(os.environ)
+    env.pop(CPU_ENV, None)
+    if cpu is not None:
+        env[CPU_ENV] = str(cpu)
+    procs = [_spawn("plant", plant, out, env), _spawn("autopilot", autopilot, out, env),
+             _spawn("companion", companion, out, env)]
+    wall0 = time.perf_counter()
+    code = 0
+    try:
+        while True:
+            comp = procs[2].popen.poll()
+            if comp is not None:
+                code = comp
+                break
+            dead = [p for p in procs[:2] if p.popen.poll() is not None]
+            # both gone (the plant leaves cleanly when the autopilot drops): name the one
+            # that failed
+            dead.sort(key=lambda p: p.popen.returncode == 0)
+            if dead:
+                print(f"octo-sitl stack: {dead[0].name} exited with code "
+                      f"{dead[0].popen.returncode} (see {dead[0].log}); stopping the others",
+                      file=sys.stderr)
+                code = EXIT_LINK
+                break
+            try:
+                procs[2].popen.wait(timeout=0.5)
+            except subprocess.TimeoutExpired:
+                pass
+    except KeyboardInterrupt:
+        print("octo-sitl stack: interrupted, stopping", file=sys.stderr)
+        code = 130
+    finally:
+        _stop(procs)
+        if gcs_sink is not None:
+            gcs_sink.close()
+    wall = time.perf_counter() - wall0
+    summary = (out / "companion.out").read_text() if (out / "companion.out").exists() else ""
+    tail = [line for line in summary.splitlines() if line.startswith(("position RMSE",
+                                                                      "rotors saturated"))]
+    for line in tail:
+        print(line)
+    if code == 0:
+        code = _merge_truth(out, args)
+    print(f"octo-sitl stack: done in {wall:.1f} s wall (exit {code}); logs in {out}")
+    return code
+
+
+def _merge_truth(out: Path, args: argparse.Namespace) -> int:
+    """Top-level log.csv and metrics.json from the plant's truth, on the companion's clock
+    (t = 0 at arming), with the companion's references, gains and commands."""
+    import json
+
+    import numpy as np
+
+    from octo_sitl.log import FlightLog
+    from octo_sitl.report.metrics import FlightOutcome
+    from octo_sitl.report.run_folder import write_run_folder
+
+    try:
+        meta = json.loads((out / "companion" / "metrics.json").read_text())["run"]
+        comp = FlightLog.read_csv(out / "companion" / "log.csv")
+        truth = FlightLog.read_csv(out / "plant" / "log.csv")
+    except (OSError, KeyError, ValueError) as e:
+        print(f"octo-sitl stack: cannot merge the logs: {e}", file=sys.stderr)
+        return EXIT_LINK
+    airframe, scenario, _, _ = load_flight(args)
+    t0 = meta["start_time_usec"] * 1e-6
+    origin = meta["origin_m"]
+    t_truth = truth["t"] - t0
+    rows = []
+    idx = np.searchsorted(t_truth, comp["t"] - 1e-9)
+    state = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r"]
+    w = [f"w{k}" for k in range(1, 9)]
+    for i, j in enumerate(idx):
+        if j >= len(truth):
+            break
+        row = comp.data[i].copy()
+        for c in state:
+            row[comp.columns.index(c)] = truth[c][j]
+        for a, name in enumerate("xyz"):
+            row[comp.columns.index(name)] -= origin[a]
+        for c in w:
+            row[comp.columns.index(c)] = truth[c][j]
+        rows.append(row)
+    log = FlightLog(comp.columns, np.array(rows) if rows else np.empty((0, len(comp.columns))))
+    run = dict(meta, command="stack", state_source="plant truth (plant/log.csv)")
+    metrics, _ = write_run_folder(out, log, scenario, airframe, FlightOutcome(), run,
+                                  figures=not args.no_figures)
+    rmse = metrics.get("rmse_m", {})
+    if all(rmse.get(a) is not None for a in "xyz"):
+        print("truth RMSE: " + ", ".join(f"{a} {rmse[a] * 100:.2f} cm" for a in "xyz"))
+    return 0
