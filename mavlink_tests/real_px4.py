@@ -192,3 +192,60 @@ class Px4Sitl:
         code = self.proc.wait(10.0)
         self._stderr.close()
         return code
+
+
+class OurSitl:
+    """`octo-sitl plant` + `octo-sitl autopilot` as two child processes on the ports of PX4
+    instance n (plant TCP 4560+n, API link to UDP 14540+n, local 14580+n / 18570+n), so the
+    same client code flies our autopilot and real PX4. Context manager; cleans up like
+    `Px4Sitl`."""
+
+    def __init__(self, run_dir: Path, instance: int, *, plant_args: list[str] = (),
+                 autopilot_args: list[str] = ()) -> None:
+        exe = str(Path(sys.executable).parent / "octo-sitl")
+        n = instance
+        self.run_dir, self.instance, self.api_port = run_dir, n, 14540 + n
+        self.argvs = [
+            [exe, "plant", "--port", str(4560 + n), "--log-dir", str(run_dir / "plant"),
+             "--once", "--quiet", *plant_args],
+            [exe, "autopilot", "--plant-port", str(4560 + n), "--api-port", str(14540 + n),
+             "--api-local-port", str(14580 + n), "--gcs-local-port", str(18570 + n),
+             "--params", str(run_dir / "params.json"), "--log-dir",
+             str(run_dir / "autopilot"), "--quiet", *autopilot_args]]
+        self.procs: list[subprocess.Popen] = []
+
+    def __enter__(self) -> OurSitl:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._out = open(self.run_dir / "stderr.txt", "wb")  # noqa: SIM115
+        for argv in self.argvs:
+            self.procs.append(subprocess.Popen(argv, cwd=REPO, stdin=subprocess.DEVNULL,
+                                               stdout=self._out, stderr=subprocess.STDOUT,
+                                               start_new_session=True))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def tail(self, n: int = 15) -> str:
+        p = self.run_dir / "stderr.txt"
+        return " | ".join(p.read_text(errors="replace").strip().splitlines()[-n:]) \
+            if p.is_file() else ""
+
+    def stop(self, grace: float = 15.0) -> list[int]:
+        """SIGINT to the autopilot then the plant, SIGKILL to their groups after `grace`."""
+        codes = []
+        for proc in reversed(self.procs):
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(grace)
+                except subprocess.TimeoutExpired:
+                    pass
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            codes.append(proc.wait(10.0))
+        self.procs.clear()
+        if hasattr(self, "_out"):
+            self._out.close()
+        return codes

@@ -313,19 +313,27 @@ def test_three_waypoint_mission(plant):
         assert "Mission finished" in f.texts()
 
 
-def test_offboard_denied_without_stream(plant):
+def test_offboard_entry_follows_px4_v1_15(plant):
+    """PX4 v1.15.4 commander (HealthAndArmingChecks/checks/offboardCheck.cpp): OFFBOARD needs
+    the latest setpoint younger than COM_OF_LOSS_T; no stream rate is asked, so one setpoint
+    just before the switch is enough (MAVSDK's offboard examples rely on it)."""
     with Flight(plant) as f:
         f.take_off()
         res, why = f.core.set_mode(FlightMode.OFFBOARD)
-        assert res == CommandResult.DENIED and "setpoint stream" in why
+        assert res == CommandResult.DENIED and "COM_OF_LOSS_T" in why
         hold = f.core.status().position
-        # 1 Hz is not a stream either
         f.setpoint = None
-        for _ in range(3):
-            f.core.offboard_setpoint(PositionSetpoint(f.runner.time_usec, hold, None, None))
-            f.run(1.0)
-        assert f.core.set_mode(FlightMode.OFFBOARD)[0] == CommandResult.DENIED
+        f.core.offboard_setpoint(PositionSetpoint(f.runner.time_usec, hold, None, None))
+        f.run(1.2)  # older than COM_OF_LOSS_T (1 s) by now
+        res, why = f.core.set_mode(FlightMode.OFFBOARD)
+        assert res == CommandResult.DENIED and "COM_OF_LOSS_T" in why
         assert f.core.status().mode == FlightMode.AUTO_LOITER
+        f.core.offboard_setpoint(PositionSetpoint(f.runner.time_usec, hold, None, None))
+        f.run(0.5)  # one setpoint, 0.5 s old: accepted, as on PX4
+        assert f.core.set_mode(FlightMode.OFFBOARD) == (CommandResult.ACCEPTED, "")
+        f.run(0.6)  # then no more setpoints: lost after COM_OF_LOSS_T, COM_OBL_RC_ACT = Land
+        assert f.core.status().mode == FlightMode.AUTO_LAND
+        assert any("Offboard setpoints lost" in t for t in f.texts())
 
 
 def test_offboard_position_setpoint(plant):

@@ -23,8 +23,9 @@ Modes (PX4 custom_mode values, `FlightMode`):
   core then emits MissionReached and advances. Started on the ground without a take-off item,
   the vehicle first climbs vertically to the first item's altitude (at least MIS_TAKEOFF_ALT).
   After the last item: Hold (or landed, if it landed).
-- OFFBOARD (as PX4): entering needs a setpoint stream of > 2 Hz over the last second (sim
-  time); after COM_OF_LOSS_T s (sim time) without a setpoint the COM_OBL_RC_ACT action runs
+- OFFBOARD (as PX4 v1.15.4, offboardCheck.cpp): entering needs the latest setpoint to be
+  younger than COM_OF_LOSS_T (sim time; one setpoint is enough); after COM_OF_LOSS_T s
+  (sim time) without a setpoint the COM_OBL_RC_ACT action runs
   (PX4's values: 0 Position, 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate,
   7 Disarm; without RC the fake autopilot maps 0-2 to Hold; 6 and 7 stop the motors; our
   default is 4, Land) with a STATUSTEXT. Position setpoints: position only -> smoothed toward
@@ -46,7 +47,6 @@ acceleration as feedforward.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -106,7 +106,6 @@ LAND_VXY_MAX = 0.5  # m/s
 LAND_THRUST_FRACTION = 0.8  # of hover thrust
 LIFTOFF_HEIGHT = 0.25  # m above the landing point
 LAND_LEAD = 0.5  # m: the descending reference stays at most this far below the estimate
-ARRIVAL_SPACING_US = 50_000  # offboard arrivals kept for the stream-rate check
 
 # trajectory modes
 T_GOTO, T_VELOCITY, T_TRACK, T_DESCEND = 0, 1, 2, 3
@@ -258,7 +257,6 @@ class Commander:
         self._nav: NavTarget | None = None
         self._reached_since_us: int | None = None
         self._mission_takeoff = False
-        self._arrivals: deque[int] = deque(maxlen=64)  # setpoint arrivals, >= 50 ms apart
         self._last_arrival_us = -(10**12)
         self.offboard_sp: OffboardSetpoint | None = None
         self.offboard_att: tuple | None = None  # (euler | None, rates | None, thrust N)
@@ -320,18 +318,14 @@ class Commander:
         return ""
 
     def offboard_stream_ok(self) -> bool:
-        """Setpoints at > 2 Hz over the last second of sim time (no gap above 0.5 s)."""
-        now = self.now_us
-        start = now - 1_000_000
-        times = [t for t in self._arrivals if t > start]
-        if len(times) < 3:
+        """PX4 v1.15.4's rule (commander HealthAndArmingChecks/checks/offboardCheck.cpp): the
+        latest offboard setpoint is younger than COM_OF_LOSS_T (sim time), and a position
+        setpoint needs a valid position estimate. One setpoint just before the mode switch
+        is enough (MAVSDK's examples rely on it)."""
+        if self.offboard_sp is None or \
+                (self.now_us - self._last_arrival_us) * 1e-6 >= self.of_loss_t:
             return False
-        prev = start
-        for t in times:
-            if t - prev > 500_000:
-                return False
-            prev = t
-        return now - self._last_arrival_us <= 500_000
+        return not (isinstance(self.offboard_sp, PositionSetpoint) and not self._position_ok())
 
     def _position_ok(self) -> bool:
         return self.est.position_valid
@@ -376,11 +370,11 @@ class Commander:
         if mode in POSITION_MODES and not self._position_ok():
             return CommandResult.DENIED, f"Mode {mode.name} denied: no valid position estimate"
         if mode == FlightMode.OFFBOARD:
-            if not self.offboard_stream_ok():
-                return CommandResult.DENIED, ("Offboard denied: no setpoint stream (> 2 Hz over "
-                                              "the last second needed)")
-            if isinstance(self.offboard_sp, PositionSetpoint) and not self._position_ok():
-                return CommandResult.DENIED, "Offboard denied: no valid position estimate"
+            if self.offboard_sp is None or not self.offboard_stream_ok():
+                if isinstance(self.offboard_sp, PositionSetpoint) and not self._position_ok():
+                    return CommandResult.DENIED, "Offboard denied: no valid position estimate"
+                return CommandResult.DENIED, (f"Offboard denied: no offboard setpoint within "
+                                              f"COM_OF_LOSS_T ({self.of_loss_t:g} s)")
             self._enter(FlightMode.OFFBOARD)
             return CommandResult.ACCEPTED, ""
         if mode == FlightMode.AUTO_MISSION:
@@ -493,8 +487,6 @@ class Commander:
         self.offboard_sp = sp
         now = self.now_us
         self._last_arrival_us = now
-        if not self._arrivals or now - self._arrivals[-1] >= ARRIVAL_SPACING_US:
-            self._arrivals.append(now)  # decimated: enough to judge a > 2 Hz stream
         if sp.time_usec > self.last_setpoint_stamp_usec:
             self.last_setpoint_stamp_usec = sp.time_usec
 
@@ -825,7 +817,7 @@ class Commander:
         self.z_floor = self.ground_z + 0.05 if self.landed else math.nan
 
     def _offboard_loss(self) -> None:
-        last = self._last_arrival_us if self._arrivals else None
+        last = self._last_arrival_us if self.offboard_sp is not None else None
         if last is not None and (self.now_us - last) * 1e-6 <= self.of_loss_t:
             return
         act = self.obl_action if 0 <= self.obl_action < len(OBL_NAMES) else OBL_LAND

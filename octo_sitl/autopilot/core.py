@@ -390,7 +390,7 @@ class AutopilotCore:
 
     @property
     def offboard_streaming(self) -> bool:
-        """Offboard setpoints arrive at > 2 Hz (sim time)."""
+        """The latest offboard setpoint is younger than COM_OF_LOSS_T (sim time)."""
         return self.commander.offboard_stream_ok()
 
     def kinematics(self) -> VehicleKinematics:
