@@ -27,6 +27,7 @@ from pymavlink.generator.mavcrc import x25crc_slow  # noqa: E402
 from octo_sitl.mavlink import gcs_endpoint as ge  # noqa: E402
 from octo_sitl.mavlink import simulator_link as link  # noqa: E402
 from octo_sitl.mavlink.autopilot_link import AutopilotLink  # noqa: E402
+from octo_sitl.mavlink.gcs import transport as gt  # noqa: E402
 from octo_sitl.mavlink.offboard_client import OffboardClient  # noqa: E402
 from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
 
@@ -442,10 +443,10 @@ def _endpoint_run(monkeypatch, fast: bool, signing: bool, steps: int = 400):
     streams) and every setpoint it hands the core, with or without the fast codec."""
     from octo_sitl.autopilot.interface import ActuatorSetpoint
     clock = iter(range(10**12, 10**13, 1000))
-    monkeypatch.setattr(ge, "_signing_now", lambda: next(clock))
+    monkeypatch.setattr(gt, "_signing_now", lambda: next(clock))
     if not fast:
-        monkeypatch.setattr(ge, "_FAST_PACK", {})
-        monkeypatch.setattr(ge, "_FAST_DECODE", {})
+        monkeypatch.setattr(gt, "_FAST_PACK", {})
+        monkeypatch.setattr(gt, "_FAST_DECODE", {})
     c = _Core()
     got_setpoints = []
     real = c.core.offboard_setpoint
@@ -507,7 +508,7 @@ def _endpoint_run(monkeypatch, fast: bool, signing: bool, steps: int = 400):
 @pytest.mark.parametrize("signing", [False, True], ids=["unsigned", "signed"])
 def test_gcs_endpoints_fast_codec_changes_no_byte(monkeypatch, signing):
     assert {mavlink.MAVLink_attitude_message, mavlink.MAVLink_local_position_ned_message,
-            mavlink.MAVLink_heartbeat_message} <= set(ge._FAST_PACK)
+            mavlink.MAVLink_heartbeat_message} <= set(gt._FAST_PACK)
     with monkeypatch.context() as mp:
         fast = _endpoint_run(mp, True, signing)
     with monkeypatch.context() as mp:

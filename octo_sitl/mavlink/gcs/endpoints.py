@@ -1,0 +1,74 @@
+"""`GcsEndpoints`: the dispatch core with every microservice plugged in (the public entry
+point of the GCS/API endpoints)."""
+
+from __future__ import annotations
+
+from octo_sitl.autopilot.interface import MissionReached, VehicleCore
+from octo_sitl.mavlink.gcs.commands import Commands
+from octo_sitl.mavlink.gcs.core import Dispatch
+from octo_sitl.mavlink.gcs.heartbeat import Heartbeat
+from octo_sitl.mavlink.gcs.ids import (
+    API_LOCAL_PORT,
+    API_PORT,
+    COMPONENT_ID,
+    GCS_LOCAL_PORT,
+    GCS_PORT,
+    SYSTEM_ID,
+)
+from octo_sitl.mavlink.gcs.missions import Missions
+from octo_sitl.mavlink.gcs.offboard import Offboard
+from octo_sitl.mavlink.gcs.params import Parameters
+from octo_sitl.mavlink.gcs.telemetry import NORMAL_RATES, ONBOARD_RATES, Telemetry
+
+
+class GcsEndpoints(Dispatch):
+    """The GCS (QGC/MAVProxy) and API (MAVSDK/companion) MAVLink links of the fake autopilot.
+
+    `service(time_usec)` once per sim step; `sockets()` for the runner's select; `close()`.
+    `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
+    The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
+    `missions`, `offboard`.
+    """
+
+    def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
+                 api_port: int = API_PORT, gcs_local_port: int = GCS_LOCAL_PORT,
+                 api_local_port: int = API_LOCAL_PORT, signing_key: bytes | None = None,
+                 bind_host: str = "127.0.0.1", system_id: int = SYSTEM_ID,
+                 component_id: int = COMPONENT_ID, max_datagrams: int = 64,
+                 max_messages: int = 256) -> None:
+        super().__init__(core, host=host, gcs_port=gcs_port, api_port=api_port,
+                         gcs_local_port=gcs_local_port, api_local_port=api_local_port,
+                         signing_key=signing_key, bind_host=bind_host, system_id=system_id,
+                         component_id=component_id, max_datagrams=max_datagrams,
+                         max_messages=max_messages)
+        self.commands = Commands(self)
+        self.telemetry = Telemetry(self, self.commands,
+                                   {"gcs": NORMAL_RATES, "api": ONBOARD_RATES})
+        self.heartbeat = Heartbeat(self, self.commands, self.telemetry)
+        self.params = Parameters(self)
+        self.missions = Missions(self, self.commands, self.telemetry)
+        self.offboard = Offboard(self)
+        self.streams = self.telemetry
+        self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
+        self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)
+
+    def set_message_interval(self, link: str, msg_id: int, interval_us: int) -> bool:
+        """As SET_MESSAGE_INTERVAL: > 0 interval, 0 the link's default, -1 off."""
+        return self.telemetry.set_interval(link, msg_id, interval_us)
+
+    def message_interval(self, link: str, msg_id: int) -> int:
+        """The current interval of a stream in us (-1 off, 0 not a stream we have)."""
+        return self.telemetry.interval(link, msg_id)
+
+    def heartbeat_now(self) -> None:
+        """Send a HEARTBEAT on both links at once (while the simulation is held, so that a
+        client starting late still finds the autopilot)."""
+        if self.closed:
+            return
+        self.emit_all(self.heartbeat.message(self.vehicle()))
+        for lk in self.all_links:
+            if lk.out:
+                lk.flush()
+
+    def __enter__(self) -> GcsEndpoints:
+        return self
