@@ -15,6 +15,7 @@ from octo_sitl.physics.environment import PX4_HOME, parse_home
 
 EXIT_USAGE = 2  # bad option or file
 EXIT_LINK = 3  # the autopilot or a peer did not answer
+EXIT_FLIGHT = 4  # the flight failed: crash, failsafe, not disarmed at the end
 CPU_ENV = "OCTO_SITL_CPU"  # set by `stack` for its children: the CPU of the lockstep loop
 PX4_SIM_PORT = 4560
 

@@ -7,6 +7,7 @@ import sys
 import time
 
 from octo_sitl.cli.common import (
+    EXIT_FLIGHT,
     EXIT_LINK,
     add_flight_options,
     load_flight,
@@ -64,7 +65,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
         client.close()
     run = {"command": "companion", "connect": args.connect, "output": args.output,
            "gain_set": gain_set, "scenario": scenario.name, "duration_s": scenario.duration,
-           "events": result.events, "landed": result.landed,
+           "events": result.events, "landed": result.landed, "failure": result.failure,
            "start_time_usec": result.start_time_usec, "origin_m": list(result.origin),
            "state_source": "the autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE)"}
     outcome = FlightOutcome()
@@ -73,4 +74,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     print_summary(metrics, outcome, saturated_fraction=metrics.get("rotor_saturated_fraction")
                   or 0.0, simulated=scenario.duration, wall_time=time.perf_counter() - wall0,
                   n_figures=len(figures), out=out)
+    if result.failure:
+        print(f"octo-sitl companion: {result.failure}", file=sys.stderr)
+        return EXIT_FLIGHT
     return 0

@@ -13,7 +13,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from octo_sitl.cli.common import CPU_ENV, EXIT_LINK, add_flight_options, free_port, load_flight
+from octo_sitl.cli.common import (
+    CPU_ENV,
+    EXIT_FLIGHT,
+    EXIT_LINK,
+    add_flight_options,
+    free_port,
+    load_flight,
+)
 from octo_sitl.errors import ConfigError
 
 
@@ -231,8 +238,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
             gcs_sink.close()
     wall = time.perf_counter() - wall0
     summary = (out / "companion.out").read_text() if (out / "companion.out").exists() else ""
-    tail = [line for line in summary.splitlines() if line.startswith(("position RMSE",
-                                                                      "rotors saturated"))]
+    tail = [line for line in summary.splitlines() if line.startswith((
+        "position RMSE", "rotors saturated", "octo-sitl companion: failure"))]
     for line in tail:
         print(line)
     if code == 0:
@@ -249,7 +256,6 @@ def _merge_truth(out: Path, args: argparse.Namespace) -> int:
     import numpy as np
 
     from octo_sitl.log import FlightLog
-    from octo_sitl.report.metrics import FlightOutcome
     from octo_sitl.report.run_folder import write_run_folder
 
     try:
@@ -280,9 +286,29 @@ def _merge_truth(out: Path, args: argparse.Namespace) -> int:
         rows.append(row)
     log = FlightLog(comp.columns, np.array(rows) if rows else np.empty((0, len(comp.columns))))
     run = dict(meta, command="stack", state_source="plant truth (plant/log.csv)")
-    metrics, _ = write_run_folder(out, log, scenario, airframe, FlightOutcome(), run,
+    outcome = _plant_crash(out / "plant" / "events.log", t0)
+    metrics, _ = write_run_folder(out, log, scenario, airframe, outcome, run,
                                   figures=not args.no_figures)
     rmse = metrics.get("rmse_m", {})
     if all(rmse.get(a) is not None for a in "xyz"):
         print("truth RMSE: " + ", ".join(f"{a} {rmse[a] * 100:.2f} cm" for a in "xyz"))
+    if outcome.crashed:
+        print(f"octo-sitl stack: failure: the plant reports a crash at t = "
+              f"{outcome.crash_time:.2f} s: {outcome.crash_reason}", file=sys.stderr)
+        return EXIT_FLIGHT
     return 0
+
+
+def _plant_crash(events_log: Path, t0: float):
+    """The plant's first `crash` event (events.log: '<time> sim=<s>s crash: <text>') as a
+    FlightOutcome on the companion's clock (t = 0 at arming)."""
+    import re
+
+    from octo_sitl.report.metrics import FlightOutcome
+
+    text = events_log.read_text(errors="replace") if events_log.is_file() else ""
+    m = re.search(r" sim=([0-9.]+)s crash: (.*)", text)
+    if m is None:
+        return FlightOutcome()
+    return FlightOutcome(crashed=True, crash_time=float(m.group(1)) - t0,
+                         crash_reason=m.group(2).strip())

@@ -26,6 +26,9 @@ from octo_sitl.mavlink.simulator_link import FastDecoder, FastPacker  # noqa: E4
 COMPANION_SYSTEM_ID = 245  # as MAVSDK's default for an onboard computer
 COMPANION_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
+PX4_CUSTOM_MODE_OFFBOARD = 6 << 16  # custom_mode = main << 16 | sub << 24 (SPEC §9)
+PX4_CUSTOM_MODE_AUTO_LAND = (4 << 16) | (6 << 24)
+MAV_LANDED_STATE_ON_GROUND = 1
 ARM_FORCE_MAGIC = 21196
 
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch/yaw rates.
@@ -94,6 +97,9 @@ class OffboardClient:
         self._pos = None  # LOCAL_POSITION_NED waiting for its ATTITUDE (message or record)
         self._att = None
         self.last: dict[str, mavlink.MAVLink_message] = {}
+        self.autopilot_heartbeat: mavlink.MAVLink_heartbeat_message | None = None
+        self.heartbeats = 0  # autopilot HEARTBEATs received (to tell a fresh one from a stale)
+        self.status_texts: list[str] = []  # STATUSTEXT of the autopilot, in order
         # UDP (the SITL links): datagrams are read here instead of by recv_match; other
         # transports (TCP, serial) keep mavutil's receive loop
         conn = self.conn
@@ -178,10 +184,36 @@ class OffboardClient:
             msg = item
             if msg.get_type() == "BAD_DATA":
                 return None
-            if msg.get_srcSystem() != self.target_system and msg.get_type() != "HEARTBEAT":
-                return None
+            kind = msg.get_type()
+            if msg.get_srcSystem() != self.target_system:
+                return msg if kind == "HEARTBEAT" else None
+            if kind == "HEARTBEAT" and msg.get_srcComponent() == self.target_component:
+                self.autopilot_heartbeat = msg
+                self.heartbeats += 1
+            elif kind == "STATUSTEXT":
+                self.status_texts.append(msg.text)
         self.last[msg.get_type()] = msg
         return msg
+
+    # -- the autopilot's state (from its HEARTBEAT and EXTENDED_SYS_STATE) ------------------
+
+    @property
+    def armed(self) -> bool | None:
+        """The armed bit of the autopilot's last HEARTBEAT (None before one arrived)."""
+        hb = self.autopilot_heartbeat
+        return None if hb is None else bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def custom_mode(self) -> int | None:
+        """PX4 custom_mode of the autopilot's last HEARTBEAT (None before one arrived)."""
+        hb = self.autopilot_heartbeat
+        return None if hb is None else int(hb.custom_mode)
+
+    @property
+    def on_ground(self) -> bool:
+        """EXTENDED_SYS_STATE landed_state is ON_GROUND (the autopilot's land detector)."""
+        ext = self.last.get("EXTENDED_SYS_STATE")
+        return ext is not None and ext.landed_state == MAV_LANDED_STATE_ON_GROUND
 
     def _recv(self, timeout: float) -> mavlink.MAVLink_message | None:
         item = self._next_message(timeout)
@@ -196,6 +228,7 @@ class OffboardClient:
                     and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):
                 self.target_system = msg.get_srcSystem()
                 self.target_component = msg.get_srcComponent()
+                self.autopilot_heartbeat = msg
                 return msg
         raise AutopilotTimeout(f"no autopilot HEARTBEAT within {timeout:g} s")
 

@@ -24,7 +24,13 @@ import numpy as np
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import cascade as ctl
 from octo_sitl.log import FlightLog
-from octo_sitl.mavlink.offboard_client import AutopilotTimeout, OffboardClient, VehicleSample
+from octo_sitl.mavlink.offboard_client import (
+    PX4_CUSTOM_MODE_AUTO_LAND,
+    PX4_CUSTOM_MODE_OFFBOARD,
+    AutopilotTimeout,
+    OffboardClient,
+    VehicleSample,
+)
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.scenario import Scenario
 from octo_sitl.sim.loop import (
@@ -67,7 +73,10 @@ class CompanionConfig:
     heartbeat_timeout: float = 30.0  # s wall
     telemetry_timeout: float = 10.0  # s wall without a state sample: the link is dead
     telemetry_interval_us: int = 4000  # requested LOCAL_POSITION_NED / ATTITUDE interval
-    land_timeout_s: float = 20.0  # sim seconds to wait for touchdown after the scenario
+    land_timeout_s: float = 30.0  # sim seconds to wait for landing and disarm after the scenario
+    disarm_wait_s: float = 3.0  # sim s on the ground before asking to disarm (PX4 auto-disarms
+    #                            after COM_DISARM_LAND, 2 s)
+    crash_tilt: float = math.radians(60.0)  # rad: a tilt past this ends the flight as a crash
     health_timeout_s: float = 60.0  # sim seconds to wait for a home position / pre-arm health
 
 
@@ -77,9 +86,10 @@ class CompanionResult:
 
     log: FlightLog  # t = 0 at arming (the scenario's clock); positions from the start point
     events: list[str]
-    landed: bool
+    landed: bool  # ended disarmed
     start_time_usec: int  # autopilot (sim) time of t = 0
     origin: tuple[float, float, float]  # local NED of the start point, m
+    failure: str = ""  # why the flight failed (failsafe, crash, not disarmed); '' if it did not
 
 
 def _quaternion(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
@@ -165,6 +175,7 @@ def fly_companion(
     note("OFFBOARD")
     if client.arm(True) != MAV_RESULT_ACCEPTED:
         raise AutopilotTimeout("the autopilot refused to arm")
+    armed_heartbeats = client.heartbeats  # heartbeats up to here may predate the arming
     _send_hold(client, config, sample)
     note("armed")
 
@@ -176,19 +187,10 @@ def fly_companion(
     gamma, w_cmd, aux = np.zeros(4), np.zeros(8), np.zeros(4)
     rows: list[list[float]] = []
     t0_usec = sample.time_usec
-    last_usec = sample.time_usec
-    landed = False
     end_usec = t0_usec + int(scenario.duration * 1e6)
-    wall0 = time.perf_counter()
-    while True:
-        sample = client.next_sample(config.telemetry_timeout)
-        if sample.time_usec <= last_usec:
-            continue
-        dt = (sample.time_usec - last_usec) * 1e-6
-        last_usec = sample.time_usec
-        t = (sample.time_usec - t0_usec) * 1e-6
-        if sample.time_usec >= end_usec:
-            break
+
+    def control(sample: VehicleSample, t: float, dt: float) -> None:
+        """The cascade on one sample at scenario time t; sends its setpoint."""
         meas[0:3], meas[3:6] = sample.position, sample.velocity
         meas[6:9], meas[9:12] = sample.attitude, sample.body_rates
         reference_at(t, r_axis, r_t0, r_delta, r_base, scenario.transition_duration, ref)
@@ -207,31 +209,120 @@ def fly_companion(
                                  _quaternion(att_sp[ctl.AS_PHI], att_sp[ctl.AS_THETA],
                                              att_sp[ctl.AS_PSI]),
                                  min(1.0, att_sp[ctl.AS_THRUST] / f_max))
+
+    failure = ""
+    last_usec = sample.time_usec
+    t = 0.0
+    wall0 = time.perf_counter()
+    while True:
+        sample = client.next_sample(config.telemetry_timeout)
+        if sample.time_usec <= last_usec:
+            continue
+        dt = (sample.time_usec - last_usec) * 1e-6
+        last_usec = sample.time_usec
+        t = (sample.time_usec - t0_usec) * 1e-6
+        if sample.time_usec >= end_usec:
+            break
+        failure = _flight_failure(client, sample, t, config,
+                                  client.heartbeats > armed_heartbeats)
+        if failure:
+            note(failure)  # the autopilot's failsafe (or the crash) has the vehicle now
+            break
+        control(sample, t, dt)
         rows.append(_row(t, meas, ref, aux, gamma, w_cmd, gains, origin))
         if progress is not None and len(rows) % 250 == 0:
             progress(t, scenario.duration)
-    note(f"scenario done at t = {t:.2f} s ({time.perf_counter() - wall0:.2f} s wall)")
-
-    # Land (the paper's scenario already ends on the ground) and disarm; every sample still
-    # gets its setpoint (ignored outside OFFBOARD) until the end.
-    if sample.position[2] < origin[2] - 0.15:
-        client.land()
-        note("landing")
-        deadline = sample.time_usec + int(config.land_timeout_s * 1e6)
-        while sample.time_usec < deadline:
-            _send_hold(client, config, sample)
-            sample = client.next_sample(config.telemetry_timeout)
-            ext = client.last.get("EXTENDED_SYS_STATE")
-            if ext is not None and ext.landed_state == 1:
-                break
-    ext = client.last.get("EXTENDED_SYS_STATE")
-    landed = sample.position[2] >= origin[2] - 0.15 or (ext is not None and ext.landed_state == 1)
-    result = client.arm(False, force=not landed)
-    _send_hold(client, config, sample)
-    note(f"disarm {'accepted' if result == MAV_RESULT_ACCEPTED else f'result {result}'}")
+    if not failure:
+        note(f"scenario done at t = {t:.2f} s ({time.perf_counter() - wall0:.2f} s wall)")
+    end_failure = _land_and_disarm(client, config, sample, last_usec,
+                                   lambda s, dt: control(s, scenario.duration, dt), note,
+                                   take_over=not failure or
+                                   client.custom_mode == PX4_CUSTOM_MODE_OFFBOARD)
+    failure = failure or end_failure
+    landed = client.armed is False
     data = np.array(rows) if rows else np.empty((0, len(COLUMNS)))
     return CompanionResult(FlightLog(COLUMNS, data), events, landed, t0_usec,
-                           (float(origin[0]), float(origin[1]), float(origin[2])))
+                           (float(origin[0]), float(origin[1]), float(origin[2])), failure)
+
+
+def _tilt(sample: VehicleSample) -> float:
+    """Angle between body z and NED z, rad."""
+    phi, theta = sample.attitude[0], sample.attitude[1]
+    return math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(theta))))
+
+
+def _flight_failure(client: OffboardClient, sample: VehicleSample, t: float,
+                    config: CompanionConfig, heartbeat_fresh: bool) -> str:
+    """Why the flight has failed at this sample ('' while it has not): the autopilot left
+    OFFBOARD or disarmed (a failsafe or an operator: judged from a heartbeat newer than the
+    arming, `heartbeat_fresh`), or the vehicle tilted past `crash_tilt` (the plant's crash
+    classification)."""
+    tilt = _tilt(sample)
+    if tilt > config.crash_tilt:
+        return f"failure: tilted {math.degrees(tilt):.0f} deg at t = {t:.2f} s (crash)"
+    if not heartbeat_fresh:
+        return ""
+    if client.armed is False:
+        return f"failure: the autopilot disarmed at t = {t:.2f} s"
+    mode = client.custom_mode
+    if mode is not None and mode != PX4_CUSTOM_MODE_OFFBOARD:
+        return (f"failure: the autopilot left OFFBOARD at t = {t:.2f} s (custom_mode {mode}"
+                f"{_last_text(client)})")
+    return ""
+
+
+def _last_text(client: OffboardClient) -> str:
+    return f"; autopilot said: {client.status_texts[-1]!r}" if client.status_texts else ""
+
+
+def _land_and_disarm(client: OffboardClient, config: CompanionConfig, sample: VehicleSample,
+                     last_usec: int, hold: Callable[[VehicleSample, float], None],
+                     note: Callable[[str], None], take_over: bool = True) -> str:
+    """End a flight safely; returns a failure ('' when it ended disarmed on the ground).
+
+    Never sends zero thrust or zero motors and never force-disarms: while the autopilot is
+    in OFFBOARD the controller keeps flying the scenario's last reference (`hold`); AUTO.LAND
+    is asked for (and asked again while the autopilot is in neither OFFBOARD nor AUTO.LAND,
+    or when a disarm was refused), and a disarm is asked for only once the autopilot's land
+    detector reports ON_GROUND and it has not disarmed by itself (PX4: COM_DISARM_LAND).
+    After a failsafe (`take_over` False: the autopilot left OFFBOARD by itself) its own action
+    is left alone; this only waits for the disarm."""
+    deadline = sample.time_usec + int(config.land_timeout_s * 1e6)
+    next_land_usec = sample.time_usec
+    on_ground_since: int | None = None
+    disarm_asked = False
+    while client.armed is not False:
+        if sample.time_usec > deadline:
+            return (f"failure: not disarmed {config.land_timeout_s:g} s after the scenario "
+                    f"(custom_mode {client.custom_mode}, on ground {client.on_ground}"
+                    f"{_last_text(client)})")
+        mode = client.custom_mode
+        if take_over and (mode not in (PX4_CUSTOM_MODE_AUTO_LAND, PX4_CUSTOM_MODE_OFFBOARD)
+                          or mode == PX4_CUSTOM_MODE_OFFBOARD):
+            if sample.time_usec >= next_land_usec:
+                result = client.land()
+                note("landing (AUTO.LAND)" if result == MAV_RESULT_ACCEPTED
+                     else f"AUTO.LAND refused (result {result}); still holding")
+                next_land_usec = sample.time_usec + 1_000_000
+        if client.on_ground:
+            on_ground_since = sample.time_usec if on_ground_since is None else on_ground_since
+            if not disarm_asked and sample.time_usec - on_ground_since > \
+                    config.disarm_wait_s * 1e6:
+                disarm_asked = True
+                result = client.arm(False)
+                note("disarm accepted" if result == MAV_RESULT_ACCEPTED
+                     else f"disarm refused (result {result}); landing again")
+                if result != MAV_RESULT_ACCEPTED:
+                    next_land_usec = sample.time_usec  # keep landing
+                    on_ground_since, disarm_asked, take_over = None, False, True
+        else:
+            on_ground_since = None
+        if client.custom_mode == PX4_CUSTOM_MODE_OFFBOARD and client.armed:
+            hold(sample, max(1e-6, (sample.time_usec - last_usec) * 1e-6))
+        last_usec = sample.time_usec
+        sample = client.next_sample(config.telemetry_timeout)
+    note("disarmed")
+    return ""
 
 
 def _warm_up(cm: ctl.ControllerModel) -> None:

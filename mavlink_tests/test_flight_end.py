@@ -1,0 +1,53 @@
+"""The end of a companion flight is safe (issue 7, item 6), on the loopback stack.
+
+A scenario cut short leaves the vehicle in the air at 1 m. The companion then must not send
+zero motors or zero thrust to the armed vehicle, nor force a disarm: it asks for AUTO.LAND,
+keeps flying its controller while the autopilot is still in OFFBOARD, and disarms only after
+the autopilot's land detector reports ON_GROUND (the autopilot usually disarms by itself
+first, as PX4 does after COM_DISARM_LAND).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from octo_sitl.log import FlightLog
+
+CLI = [sys.executable, "-m", "octo_sitl.cli"]
+WALL_LIMIT = 240.0
+
+
+def _stack(out: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, "stack", "--out", str(out), "--no-figures", "--no-noise",
+                           *args], capture_output=True, text=True, timeout=WALL_LIMIT)
+
+
+@pytest.mark.parametrize("output", ["actuators", "attitude"])
+def test_flight_ending_in_the_air_lands_and_disarms(tmp_path, output):
+    res = _stack(tmp_path / "s", "--duration", "10", "--output", output)
+    assert res.returncode == 0, res.stdout + res.stderr
+    text = (tmp_path / "s" / "companion.out").read_text()
+    assert "landing (AUTO.LAND)" in text and "disarmed" in text, text
+    assert "force" not in text
+    truth = FlightLog.read_csv(tmp_path / "s" / "plant" / "log.csv")
+    armed = truth["armed"] > 0.5
+    alt = -truth["z"]
+    motors = np.column_stack([truth[f"c{k}"] for k in range(1, 9)])
+    # in the air (above 5 cm) and armed, the rotors never all go to zero
+    airborne = armed & (alt > 0.05)
+    assert airborne.any()
+    assert (motors[airborne].max(axis=1) > 0.05).all()
+    # the vehicle came down gently and ended disarmed on the ground
+    assert not armed[-1] and alt[-1] < 0.05
+    first_ground = np.argmax((alt < 0.02) & (np.arange(len(alt)) > np.argmax(airborne)))
+    assert abs(truth["vz"][max(0, first_ground - 5):first_ground + 1]).max() < 1.0
+    events = (tmp_path / "s" / "plant" / "events.log").read_text()
+    assert "crash" not in events
+    # disarmed only once on the ground: the last armed row is on the ground
+    last_armed = np.flatnonzero(armed)[-1]
+    assert alt[last_armed] < 0.05
