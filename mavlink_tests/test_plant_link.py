@@ -9,6 +9,7 @@ import socket
 import struct
 import subprocess
 import sys
+import time
 from collections import deque
 from pathlib import Path
 
@@ -508,6 +509,9 @@ def _connect_retry(port: int, deadline_s: float = 60.0) -> FakePX4:
 
 
 def test_cli_plant_runs_a_session(tmp_path):
+    """`octo-sitl plant` with no --speed paces to real time (like jMAVSim and Gazebo): 50
+    lockstep steps (0.2 s of sim time) take at least 0.2 s of wall time (a lower bound only:
+    a loaded machine may be slower, never faster)."""
     port = _free_port()
     cmd = [sys.executable, "-m", "octo_sitl.cli", "plant", "--port", str(port), "--once",
            "--duration", "0.2", "--log-dir", str(tmp_path), "--no-noise", "--boot-wait", "10",
@@ -516,7 +520,10 @@ def test_cli_plant_runs_a_session(tmp_path):
     try:
         c = _connect_retry(port)
         c.handshake()
-        steps = c.run(50)
+        c.run(1)
+        wall0 = time.monotonic()
+        steps = c.run(49)
+        wall = time.monotonic() - wall0
         with pytest.raises((ConnectionError, TimeoutError)):
             c.next_step(timeout=TIMEOUT)  # the plant closed after 0.2 s of sim time
         c.close()
@@ -526,7 +533,8 @@ def test_cli_plant_runs_a_session(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, err
-    assert len(steps) == 50
+    assert len(steps) == 49
+    assert wall >= 40 * 0.004, f"49 steps in {wall:.3f} s wall: not paced to real time"
     assert len(FlightLog.read_csv(tmp_path / "log.csv")) == 50
     events = (tmp_path / "events.log").read_text()
     assert "connected" in events and "duration" in events and "connected" in err

@@ -22,7 +22,7 @@ def register(subparsers) -> None:
         description="Listen for PX4 SITL (simulator_mavlink) on TCP HOST:4560+N, run PX4's "
         "lockstep protocol (HIL_SENSOR 250 Hz, HIL_GPS 10 Hz, HIL_STATE_QUATERNION on request) "
         "and fly the octorotor from HIL_ACTUATOR_CONTROLS. Logs: DIR/log.csv, DIR/events.log.")
-    add_sim_options(p, default_speed=0.0)
+    add_sim_options(p, default_speed=1.0)
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default "
                    "127.0.0.1)")
     p.add_argument("--port", type=int, metavar="P",
