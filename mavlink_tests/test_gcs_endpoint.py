@@ -126,7 +126,7 @@ def test_autopilot_version_protocol_version_and_unsupported_requests(h):
                 mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
                 mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET):
         assert av.capabilities & cap
-    assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+    assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP  # FTP is answered
     assert av.capabilities == CAPABILITIES
     ack = h.command(h.api, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack.result == ACCEPTED

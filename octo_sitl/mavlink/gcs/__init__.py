@@ -10,6 +10,8 @@ plugins are cut):
 - `params`: the parameter protocol
 - `missions`: the mission protocol and mission commands
 - `offboard`: offboard setpoints
+- `ftp`: MAVLink FTP over a read-only in-memory file system
+- `metadata`: COMPONENT_METADATA and the parameter metadata files it points to
 
 Two UDP links, as PX4 SITL has them (`px4-rc.mavlink`):
 

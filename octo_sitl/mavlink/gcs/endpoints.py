@@ -6,6 +6,7 @@ from __future__ import annotations
 from octo_sitl.autopilot.interface import MissionReached, VehicleCore
 from octo_sitl.mavlink.gcs.commands import Commands
 from octo_sitl.mavlink.gcs.core import Dispatch
+from octo_sitl.mavlink.gcs.ftp import Ftp
 from octo_sitl.mavlink.gcs.heartbeat import Heartbeat
 from octo_sitl.mavlink.gcs.ids import (
     API_LOCAL_PORT,
@@ -15,6 +16,7 @@ from octo_sitl.mavlink.gcs.ids import (
     GCS_PORT,
     SYSTEM_ID,
 )
+from octo_sitl.mavlink.gcs.metadata import ComponentMetadata
 from octo_sitl.mavlink.gcs.missions import Missions
 from octo_sitl.mavlink.gcs.offboard import Offboard
 from octo_sitl.mavlink.gcs.params import Parameters
@@ -27,7 +29,7 @@ class GcsEndpoints(Dispatch):
     `service(time_usec)` once per sim step; `sockets()` for the runner's select; `close()`.
     `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
     The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
-    `missions`, `offboard`.
+    `missions`, `offboard`, `ftp`, `metadata`.
     """
 
     def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
@@ -48,6 +50,8 @@ class GcsEndpoints(Dispatch):
         self.params = Parameters(self)
         self.missions = Missions(self, self.commands, self.telemetry)
         self.offboard = Offboard(self)
+        self.ftp = Ftp(self)
+        self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.streams = self.telemetry
         self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
         self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)

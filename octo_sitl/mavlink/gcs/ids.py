@@ -26,7 +26,8 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-)  # as PX4 minus FTP, flight termination, fence and rally, which we do not implement
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+)  # as PX4 minus flight termination, fence and rally, which we do not implement
 MISSION_PLANNER_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, accepted as mission target
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
