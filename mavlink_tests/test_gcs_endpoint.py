@@ -138,7 +138,7 @@ def test_autopilot_version_protocol_version_and_unsupported_requests(h):
     payload = frames[0][10:10 + frames[0][1]].ljust(22, b"\0")
     assert struct.unpack_from("<HHH", payload) == (200, 100, 200)
     # what QGC asks for that we do not have: answered at once, never left to time out
-    for msg_id in (397, 395, 435, 436):  # component metadata/information, available modes
+    for msg_id in (395, 435, 436):  # component information, available modes (397: FTP)
         assert h.command(h.gcs, mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id).result == UNSUPPORTED
     assert h.command(h.gcs, 31010, 1).result == UNSUPPORTED  # an unknown command
     assert h.command(h.gcs, mavlink.MAV_CMD_REQUEST_CAMERA_INFORMATION, 1).result == UNSUPPORTED
