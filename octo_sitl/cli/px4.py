@@ -22,6 +22,8 @@ def register(subparsers) -> None:
     add_sim_options(x, default_speed=1.0)
     x.add_argument("--run-dir", metavar="DIR", help="fresh directory for this run (default "
                    "runs/px4-YYYYmmdd-HHMMSS)")
+    x.add_argument("--log-dir", metavar="DIR", help="the plant's log.csv and events.log "
+                   "(default: the run directory)")
     x.add_argument("--console", action="store_true", help="also echo PX4's console here")
     x.set_defaults(func=cmd_px4)
 
@@ -36,6 +38,7 @@ def cmd_px4(args: argparse.Namespace) -> int:
     launcher = Px4Launcher(build, af, cfg, instance=args.instance,
                            run_dir=Path(args.run_dir) if args.run_dir else None,
                            console=sys.stdout if args.console else None,
-                           echo_events=not args.quiet)
+                           echo_events=not args.quiet,
+                           plant_log_dir=Path(args.log_dir) if args.log_dir else None)
     install_sigterm_as_interrupt()
     return launcher.run()

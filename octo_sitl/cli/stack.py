@@ -33,7 +33,16 @@ def register(subparsers) -> None:
     s.add_argument("--realtime", action="store_true",
                    help="free-running at wall-clock speed for a ground station (GCS on UDP "
                    "14550); default: deterministic lockstep, as fast as possible")
-    s.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
+    s.add_argument("--autopilot", choices=("octo", "px4"), default="octo",
+                   help="octo: octo-sitl's own autopilot (default); px4: a real PX4 SITL build "
+                   "(--px4-build) with our airframe, at real time")
+    s.add_argument("--px4-build", metavar="PATH", help="PX4 build directory (with --autopilot "
+                   "px4): build/px4_sitl_default or the unpacked v1.15.4 SITL")
+    s.add_argument("--instance", type=int, metavar="N", help="PX4 instance (with --autopilot "
+                   "px4; default: the first whose ports are free)")
+    s.add_argument("--output", choices=("actuators", "attitude"), default=None,
+                   help="companion output level (default: actuators with our autopilot, "
+                   "attitude with PX4, which ignores actuator setpoints)")
     s.add_argument("--seed", type=int, metavar="N", help="sensor noise seed")
     s.add_argument("--no-noise", action="store_true", help="clean sensors")
     s.add_argument("--gcs-port", type=int, metavar="P", help="GCS UDP port")
@@ -141,14 +150,41 @@ def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
                 pass
 
 
+def _check_autopilot_options(args: argparse.Namespace) -> None:
+    """Resolve --output and reject option combinations that cannot work (one-line errors)."""
+    if args.autopilot == "px4":
+        if not args.px4_build:
+            raise ConfigError("--autopilot px4 needs --px4-build PATH")
+        if args.output == "actuators":
+            raise ConfigError("--output actuators with --autopilot px4: PX4 >= 1.14 ignores "
+                              "SET_ACTUATOR_CONTROL_TARGET (SPEC §8); use --output attitude")
+        for opt in ("signing_key", "api_port", "cpu"):
+            if getattr(args, opt):
+                raise ConfigError(f"--{opt.replace('_', '-')} is not for --autopilot px4")
+        args.output = "attitude"
+        args.realtime = True  # PX4 does not wait for the companion: real time only
+    else:
+        for opt in ("px4_build", "instance"):
+            if getattr(args, opt) is not None:
+                raise ConfigError(f"--{opt.replace('_', '-')} needs --autopilot px4")
+        args.output = args.output or "actuators"
+
+
 def cmd_stack(args: argparse.Namespace) -> int:
     """`octo-sitl stack`."""
     from octo_sitl.report.run_folder import make_run_dir
 
+    _check_autopilot_options(args)
+    px4 = args.autopilot == "px4"
+    if px4:
+        from octo_sitl.px4.launcher import Px4Build, free_instance
+
+        build = Px4Build.find(args.px4_build)
+        instance = free_instance() if args.instance is None else args.instance
     cpu = _parse_cpu(args.cpu, args.realtime)
     out = make_run_dir(args.out, "stack")
-    plant_port = free_port(socket.SOCK_STREAM)
-    api_port = args.api_port or free_port(socket.SOCK_DGRAM)
+    plant_port = 4560 + instance if px4 else free_port(socket.SOCK_STREAM)
+    api_port = 14540 + instance if px4 else args.api_port or free_port(socket.SOCK_DGRAM)
     gcs_sink = None
     if args.gcs_port:
         gcs_port = args.gcs_port
@@ -166,12 +202,10 @@ def cmd_stack(args: argparse.Namespace) -> int:
     if args.airframe:
         common += ["--airframe", args.airframe]
     key = ["--signing-key", args.signing_key] if args.signing_key else []
+    sensors = ([] if args.seed is None else ["--seed", str(args.seed)]) + \
+        (["--no-noise"] if args.no_noise else [])
     plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
-             "--speed", "1" if args.realtime else "0", "--quiet", *common]
-    if args.seed is not None:
-        plant += ["--seed", str(args.seed)]
-    if args.no_noise:
-        plant.append("--no-noise")
+             "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors]
     autopilot = ["autopilot", "--plant-port", str(plant_port), "--gcs-port", str(gcs_port),
                  "--api-port", str(api_port),
                  "--gcs-local-port", str(free_port(socket.SOCK_DGRAM)),
@@ -193,8 +227,15 @@ def cmd_stack(args: argparse.Namespace) -> int:
     if args.fixed_gains:
         companion.append("--fixed-gains")
 
-    print(f"octo-sitl stack: plant tcp:{plant_port}, autopilot GCS udp:{gcs_port} "
-          f"API udp:{api_port}, {'real time' if args.realtime else 'deterministic lockstep'}"
+    if px4:
+        if args.gcs_port:
+            raise ConfigError("--gcs-port is not for --autopilot px4 (PX4 sends to UDP 14550)")
+        autopilot = ["px4", "--px4-build", str(build.root), "--instance", str(instance),
+                     "--run-dir", str(out / "px4"), "--log-dir", str(out / "plant"),
+                     "--speed", "1", "--quiet", *common, *sensors]
+    print(f"octo-sitl stack: plant tcp:{plant_port}, "
+          f"{f'PX4 {build.root} instance {instance}' if px4 else 'autopilot'} GCS udp:{gcs_port}"
+          f" API udp:{api_port}, {'real time' if args.realtime else 'deterministic lockstep'}"
           f"{'' if cpu is None else f' on CPU {cpu}'}, companion output {args.output} -> {out}",
           flush=True)
     # The lockstep chain is serial (plant -> autopilot -> companion -> autopilot -> plant,
@@ -205,17 +246,18 @@ def cmd_stack(args: argparse.Namespace) -> int:
     env.pop(CPU_ENV, None)
     if cpu is not None:
         env[CPU_ENV] = str(cpu)
-    procs = [_spawn("plant", plant, out, env), _spawn("autopilot", autopilot, out, env),
-             _spawn("companion", companion, out, env)]
+    procs = ([_spawn("px4", autopilot, out, env)] if px4 else
+             [_spawn("plant", plant, out, env), _spawn("autopilot", autopilot, out, env)])
+    procs.append(_spawn("companion", companion, out, env))
     wall0 = time.perf_counter()
     code = 0
     try:
         while True:
-            comp = procs[2].popen.poll()
+            comp = procs[-1].popen.poll()
             if comp is not None:
                 code = comp
                 break
-            dead = [p for p in procs[:2] if p.popen.poll() is not None]
+            dead = [p for p in procs[:-1] if p.popen.poll() is not None]
             # both gone (the plant leaves cleanly when the autopilot drops): name the one
             # that failed
             dead.sort(key=lambda p: p.popen.returncode == 0)
@@ -226,16 +268,18 @@ def cmd_stack(args: argparse.Namespace) -> int:
                 code = EXIT_LINK
                 break
             try:
-                procs[2].popen.wait(timeout=0.5)
+                procs[-1].popen.wait(timeout=0.5)
             except subprocess.TimeoutExpired:
                 pass
     except KeyboardInterrupt:
         print("octo-sitl stack: interrupted, stopping", file=sys.stderr)
         code = 130
     finally:
-        _stop(procs)
+        _stop(procs, grace=15.0 if px4 else 5.0)
         if gcs_sink is not None:
             gcs_sink.close()
+        if px4:
+            _copy_ulog(out)
     wall = time.perf_counter() - wall0
     summary = (out / "companion.out").read_text() if (out / "companion.out").exists() else ""
     tail = [line for line in summary.splitlines() if line.startswith((
@@ -297,6 +341,16 @@ def _merge_truth(out: Path, args: argparse.Namespace) -> int:
               f"{outcome.crash_time:.2f} s: {outcome.crash_reason}", file=sys.stderr)
         return EXIT_FLIGHT
     return 0
+
+
+def _copy_ulog(out: Path) -> None:
+    """PX4's flight log(s) (px4/rootfs/log/<date>/<time>.ulg) copied to the run folder
+    (px4.ulg; px4-2.ulg, ... for more than one)."""
+    import shutil
+
+    logs = sorted((out / "px4" / "rootfs").glob("log/*/*.ulg"))
+    for i, src in enumerate(logs):
+        shutil.copy2(src, out / ("px4.ulg" if i == 0 else f"px4-{i + 1}.ulg"))
 
 
 def _plant_crash(events_log: Path, t0: float):

@@ -8,7 +8,7 @@ PX4's posix startup (etc/init.d-posix/rcS) finds airframes only in its own
                         our generated airframe (+ .post); the build itself is never modified
     <run>/rootfs/       PX4's working directory (parameters, ulogs): fresh, so no stale params
     <run>/px4.log       PX4's console
-    <run>/log.csv, events.log   the plant's logs
+    <run>/log.csv, events.log   the plant's logs (or in `plant_log_dir`)
 
 PX4 is started as `bin/px4 -d -i N -w <run>/rootfs <run>/etc` with PX4_SYS_AUTOSTART=<ID>,
 in its own process group; stopping sends SIGINT (PX4 shuts down cleanly), then SIGTERM, then
@@ -115,6 +115,39 @@ def px4_environment(base: dict[str, str], autostart: int, speed: float) -> dict[
     return env
 
 
+def instance_ports(instance: int) -> list[tuple[int, int]]:
+    """(socket type, port) that PX4 SITL instance N binds or is reached on: the simulator's
+    TCP 4560+N (ours), and PX4's UDP 18570+N (GCS link), 14580+N (API link), 14280+N
+    (payload), 13030+N (gimbal) (etc/init.d-posix/px4-rc.mavlink), and the API link's remote
+    14540+N (the companion's)."""
+    import socket
+
+    return [(socket.SOCK_STREAM, 4560 + instance)] + [
+        (socket.SOCK_DGRAM, base + instance) for base in (18570, 14580, 14280, 13030, 14540)]
+
+
+def instance_free(instance: int) -> bool:
+    """Every port of PX4 instance N can be bound on 127.0.0.1 now."""
+    import socket
+
+    for kind, port in instance_ports(instance):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def free_instance(first: int = 0, last: int = 99) -> int:
+    """The first PX4 instance number in [first, last] whose ports are all free."""
+    for n in range(first, last + 1):
+        if instance_free(n):
+            return n
+    raise ConfigError(f"no free PX4 instance in {first}..{last} (ports 4560+N, 14540+N, "
+                      f"14580+N, 18570+N in use)")
+
+
 def default_run_dir(root: Path = Path("runs")) -> Path:
     """runs/px4-YYYYmmdd-HHMMSS[-n] (fresh)."""
     base = root / datetime.now().strftime("px4-%Y%m%d-%H%M%S")
@@ -131,7 +164,8 @@ class Px4Launcher:
     def __init__(self, build: Px4Build, airframe: Any, plant_config: PlantConfig, *,
                  instance: int = 0, run_dir: Path | None = None, console: TextIO | None = None,
                  events: EventLog | None = None, echo_events: bool = True,
-                 stop_timeout: float = 10.0, exit_grace: float = 5.0) -> None:
+                 stop_timeout: float = 10.0, exit_grace: float = 5.0,
+                 plant_log_dir: Path | None = None) -> None:
         if not 0 <= instance <= 255:
             raise ConfigError(f"--instance must be in [0, 255], got {instance}")
         self.build = build
@@ -143,7 +177,7 @@ class Px4Launcher:
                               f"fresh directory)")
         self.ids = Px4Ids.from_airframe(airframe)
         plant_config.port = 4560 + instance
-        plant_config.log_dir = self.run_dir
+        self.plant_log_dir = plant_config.log_dir = plant_log_dir or self.run_dir
         plant_config.once = True
         self.plant_config = plant_config
         self.console = console
@@ -177,7 +211,8 @@ class Px4Launcher:
         it on request)."""
         etc, rootfs = self.prepare()
         own_events = self._events is None
-        events = self._events or EventLog(self.run_dir / "events.log",
+        self.plant_log_dir.mkdir(parents=True, exist_ok=True)
+        events = self._events or EventLog(self.plant_log_dir / "events.log",
                                           echo=sys.stderr if self.echo_events else None)
         self._events = events
         try:
