@@ -22,7 +22,6 @@ import contextlib
 import fcntl
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tarfile
@@ -30,6 +29,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from octo_sitl.px4.launcher import instance_free
 
 REPO = Path(__file__).resolve().parents[1]
 ARCHIVE_GLOB = "px4-sitl-*.tar.gz"
@@ -89,24 +90,6 @@ def require_px4_build() -> Path:
     return build
 
 
-def instance_ports(n: int) -> dict[str, tuple[str, int]]:
-    """The ports PX4 instance n binds or is reached on (px4-rc.mavlink, simulator_mavlink)."""
-    return {"simulator": ("tcp", 4560 + n), "gcs_local": ("udp", 18570 + n),
-            "api_local": ("udp", 14580 + n), "api_remote": ("udp", 14540 + n),
-            "payload": ("udp", 14280 + n), "gimbal": ("udp", 13030 + n)}
-
-
-def _port_free(kind: str, port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 @contextlib.contextmanager
 def px4_instance(first: int = 1, last: int = 40):
     """Hold a PX4 instance number (1..40) whose ports are free; released on exit."""
@@ -117,7 +100,7 @@ def px4_instance(first: int = 1, last: int = 40):
         except OSError:
             f.close()
             continue
-        if all(_port_free(k, p) for k, p in instance_ports(n).values()):
+        if instance_free(n):
             try:
                 yield n
             finally:
