@@ -32,6 +32,14 @@ EXTRA_COLUMNS: tuple[str, ...] = (
     "saturated",  # number of rotors at a speed limit during the row
 )
 
+# Rotor faults (physics/faults.py) and the controller's failure detector, after EXTRA_COLUMNS:
+# health_k = thrust/torque factor of rotor k (1 healthy, 0 lost, E efficiency, -1 stuck at its
+# speed), the injected truth; detected_rotor = the last rotor the detector named (0: none).
+FAULT_COLUMNS: tuple[str, ...] = (
+    *(f"health{k}" for k in range(1, 9)),
+    "detected_rotor",
+)
+
 
 @dataclass
 class FlightLog:

@@ -59,6 +59,10 @@ def register(sub) -> None:
     p.add_argument("--printed-eq26", action="store_true",
                    help="use the paper's printed Eq. (26) signs (diverges in NED; SPEC §4)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    # Rotor faults and reconfiguration (octo_sitl/sim/fault_options.py).
+    from octo_sitl.sim.fault_options import add_fault_options
+
+    add_fault_options(p)
     p.set_defaults(func=cmd_fly)
 
 
@@ -71,6 +75,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from octo_sitl.report.metrics import FlightOutcome
     from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
     from octo_sitl.scenario import load_scenario
+    from octo_sitl.sim.fault_options import fault_record
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.vehicle.airframe import load_airframe
 
@@ -104,6 +109,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         motor_time_constant=args.motor_lag,
         wind_force=tuple(args.wind) if args.wind else (0.0, 0.0, 0.0),
         printed_eq26=args.printed_eq26,
+        **_fault_config(args),
     )
     config.ratios()  # validate before creating anything
     motor_lag = airframe.motor_time_constant if args.motor_lag is None else args.motor_lag
@@ -155,6 +161,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         "rotor_saturated_step_fraction": result.saturated_fraction,
         "wall_time_s": result.wall_time,
         "stability_warnings": stability_warnings(airframe, control_rate, config.fuzzy),
+        **fault_record(config.rotor_faults, result.detections, config.reallocation),
     }
     metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
                                         figures=not args.no_figures)
@@ -162,3 +169,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
                   simulated=result.log["t"][-1] if len(result.log) else 0.0,
                   wall_time=result.wall_time, n_figures=len(figures), out=out)
     return 0
+
+
+def _fault_config(args: argparse.Namespace) -> dict:
+    """FlightConfig fields of the fault options (octo_sitl/sim/fault_options.py)."""
+    from octo_sitl.sim.fault_options import rotor_faults
+
+    return {"rotor_faults": rotor_faults(args), "reallocation": not args.no_reallocation}

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from octo_sitl.control.allocation import allocate_reduced
 from octo_sitl.control.fuzzy import schedule
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
@@ -47,7 +48,9 @@ C_DIST_A = 12  # N m
 C_DIST_B = 13  # s
 C_DIST_C = 14  # s
 C_NAV_SIGN = 15  # +1: Eq. (26) corrected for NED (SPEC §4); -1: as printed (diverges)
-N_CPARAMS = 16
+C_REALLOC = 16  # 1: rotors switched off, allocation.allocate_reduced (control/allocation.py)
+C_ROTOR_OFF = 17  # 17..27: allocation.remove_rotor's tail (off mask 8, yaw row 3)
+N_CPARAMS = 28
 
 # Indices into integ / gains (fuzzy system order).
 AX_X, AX_Y, AX_Z, AX_ROLL, AX_PITCH, AX_YAW = 0, 1, 2, 3, 4, 5
@@ -208,8 +211,11 @@ def position_control(meas, ref, dt, do_schedule, cp, fz_in, fz_out, rules, in_ma
 @nb.njit(**_JIT)
 def allocate(gamma, cp, pinv, w_cmd):
     """U = pinv(C_A) Gamma (Eq. 10-11), clipped to the rotor limits (Eq. 28); w_cmd = sqrt(U)
-    in rad/s. Returns the number of rotors at a limit."""
+    in rad/s. Returns the number of rotors at a limit. After a rotor failure (C_REALLOC) the
+    reduced allocation of control/allocation.py."""
     u_lo, u_hi = cp[C_U_MIN], cp[C_U_MAX]
+    if cp[C_REALLOC] != 0.0:
+        return allocate_reduced(gamma, pinv, u_lo, u_hi, cp[C_ROTOR_OFF:], w_cmd)
     n_sat = 0
     for k in range(8):
         u = (pinv[k, 0] * gamma[0] + pinv[k, 1] * gamma[1] + pinv[k, 2] * gamma[2]

@@ -12,6 +12,10 @@ State vector `s` (float64, N_STATE), world NED, body FRD:
   J Omega_dot = -Omega x (J Omega) + tau_a - D,   D = (D_phi(t), 0, 0) when placed in the body
   omega_k_dot = (omega_cmd_k - omega_k) / tau_m   (first-order motor lag; tau_m = 0: ideal)
 
+Rotor faults (physics/faults.py): rotor k's thrust and drag torque are c_T h_k omega_k^2 and
+c_Q h_k omega_k^2 with the health factor h_k (1 healthy, 0 lost, E efficiency); a stuck rotor
+holds the speed it had at the fault time whatever it is commanded.
+
 Ground: z = 0 is the ground; a vehicle on it that is pushed down rests (no sinking, no
 sliding, no rotation) and lifts off when thrust exceeds weight.
 
@@ -42,7 +46,16 @@ P_DIST_C = 9  # s
 P_DIST_BODY = 10  # 1: disturbance acts on the body (Eq. 4), 0: not here
 P_CRASH_SPEED = 11  # m/s
 P_CRASH_COS_TILT = 12  # cos of the crash tilt
-N_PARAMS = 13
+# Rotor faults (physics/faults.py writes them; applied at the first physics step at or after
+# their time). Slots of 8, rotor k at offset k - 1.
+P_HEALTH = 13  # 13..20: thrust/drag-torque factor of rotor k now (1 healthy, 0 lost)
+P_FAULT_T = 21  # 21..28: time of rotor k's fault, s (inf: none or already applied)
+P_FAULT_H = 29  # 29..36: factor after the fault (0 loss, E efficiency, 1 stuck)
+P_FAULT_STUCK = 37  # 37..44: 1 when rotor k sticks at its speed at the fault time
+P_STUCK_W = 45  # 45..52: speed a stuck rotor holds, rad/s (-1: not stuck)
+P_NEXT_FAULT = 53  # earliest pending fault time, s (inf: none)
+P_N_STUCK = 54  # number of rotors stuck now
+N_PARAMS = 55
 
 # Step results.
 STEP_OK = 0
@@ -112,7 +125,7 @@ def _accelerations(t, s, p, inertia, inertia_inv, torque_map, acc):
     tr = 0.0
     for k in range(N_ROTORS):
         w = s[ROTOR + k]
-        u = w * w  # u_k = omega_k^2
+        u = w * w * p[P_HEALTH + k]  # u_k = omega_k^2, scaled by the rotor's health
         u_sum += u
         tp += torque_map[0, k] * u
         tq += torque_map[1, k] * u
@@ -254,14 +267,47 @@ def specific_force(t, s, p, inertia, inertia_inv, torque_map, acc, out):
 
 
 @nb.njit(**_JIT)
+def apply_faults(t, s, p):
+    """Start every fault due at time t: set the rotor's health factor, and for a stuck rotor
+    record the speed it holds from now on (its speed at t)."""
+    nxt = math.inf
+    for k in range(N_ROTORS):
+        tf = p[P_FAULT_T + k]
+        if tf <= t:
+            p[P_HEALTH + k] = p[P_FAULT_H + k]
+            if p[P_FAULT_STUCK + k] != 0.0:
+                p[P_STUCK_W + k] = s[ROTOR + k]
+                p[P_N_STUCK] += 1.0
+            p[P_FAULT_T + k] = math.inf
+        elif tf < nxt:
+            nxt = tf
+    p[P_NEXT_FAULT] = nxt
+
+
+@nb.njit(**_JIT)
+def _stuck_commands(w_cmd, p):
+    """The rotor commands with each stuck rotor's command replaced by the speed it holds."""
+    w = w_cmd.copy()
+    for k in range(N_ROTORS):
+        if p[P_STUCK_W + k] >= 0.0:
+            w[k] = p[P_STUCK_W + k]
+    return w
+
+
+@nb.njit(**_JIT)
 def physics_steps(t, s, w_cmd, dt, n, p, inertia, inertia_inv, torque_map, work, u_mean,
                   u_sum):
     """n physics steps of dt from time t holding w_cmd; u_sum accumulates the mean omega^2
-    of every step (divide by n for the mean). Returns the first STEP_CRASH, else the last code."""
+    of every step (divide by n for the mean). Rotor faults due start at the step they fall in
+    (`apply_faults`). Returns the first STEP_CRASH, else the last code."""
     code = STEP_OK
+    w = _stuck_commands(w_cmd, p) if p[P_N_STUCK] > 0.0 else w_cmd
     for i in range(n):
-        c = physics_step(t + i * dt, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work,
-                         u_mean)
+        ti = t + i * dt
+        if ti >= p[P_NEXT_FAULT]:
+            apply_faults(ti, s, p)
+            w = _stuck_commands(w_cmd, p) if p[P_N_STUCK] > 0.0 else w_cmd
+        c = physics_step(ti, s, w, dt, p, inertia, inertia_inv, torque_map, work, u_mean)
         for k in range(N_ROTORS):
             u_sum[k] += u_mean[k]
         if c == STEP_CRASH:

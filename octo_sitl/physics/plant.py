@@ -14,6 +14,7 @@ import numpy as np
 
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics.faults import RotorFault, write_faults
 from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
@@ -36,8 +37,11 @@ class PhysicsModel:
         motor_time_constant: float | None = None,
         wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0),
         disturbance: Disturbance | None = None,
+        rotor_faults: tuple[RotorFault, ...] = (),
     ) -> PhysicsModel:
-        """Model of `airframe`; the disturbance acts here only when placed in the body."""
+        """Model of `airframe`; the disturbance acts here only when placed in the body.
+        `rotor_faults` start at their times (the params array then holds the fault state:
+        build one model per flight)."""
         p = np.zeros(dyn.N_PARAMS)
         p[dyn.P_MASS] = airframe.mass
         p[dyn.P_G] = airframe.gravity
@@ -56,6 +60,7 @@ class PhysicsModel:
         p[dyn.P_DIST_BODY] = 1.0 if d.placement == "body" else 0.0
         p[dyn.P_CRASH_SPEED] = airframe.crash_speed
         p[dyn.P_CRASH_COS_TILT] = math.cos(airframe.crash_tilt)
+        write_faults(tuple(rotor_faults), p)
         inertia = np.ascontiguousarray(airframe.inertia, dtype=np.float64)
         return cls(
             params=p,
@@ -100,6 +105,7 @@ class Plant:
         self.model = model
         self.physics_dt = 1.0 / physics_rate
         self._initial = initial_state() if state is None else np.array(state, dtype=np.float64)
+        self._params0 = model.params.copy()  # the fault state lives in params: reset restores
         self._work = np.zeros((6, dyn.N_STATE))
         self._u_mean = np.zeros(dyn.N_ROTORS)
         self._u_sum = np.zeros(dyn.N_ROTORS)
@@ -113,6 +119,7 @@ class Plant:
     def reset(self) -> None:
         """Back to the initial state at t = 0."""
         self.s = self._initial.copy()
+        self.model.params[:] = self._params0
         self.t = 0.0
         self.crashed = False
 

@@ -15,22 +15,28 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from octo_sitl.control import allocation as alloc
 from octo_sitl.control import cascade as ctl
+from octo_sitl.control import failsafe
+from octo_sitl.control import failure_detector as fd
 from octo_sitl.errors import ConfigError
-from octo_sitl.log import EXTRA_COLUMNS, LOG_COLUMNS, FlightLog
+from octo_sitl.log import EXTRA_COLUMNS, FAULT_COLUMNS, LOG_COLUMNS, FlightLog
 from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics.faults import RotorFault
 from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.scenario import Scenario
 from octo_sitl.sim.references import N_REF, reference_at
 from octo_sitl.vehicle.airframe import Airframe
+from octo_sitl.vehicle.geometry import effectiveness
 
-COLUMNS = LOG_COLUMNS + EXTRA_COLUMNS
+COLUMNS = LOG_COLUMNS + EXTRA_COLUMNS + FAULT_COLUMNS
 _IX = {name: i for i, name in enumerate(COLUMNS)}
 L_T, L_POS, L_VEL, L_EULER, L_RATES = _IX["t"], _IX["x"], _IX["vx"], _IX["phi"], _IX["p"]
 L_REF, L_PSI_REF, L_PHI_REF, L_THETA_REF = _IX["x_ref"], _IX["psi_ref"], _IX["phi_ref"], \
     _IX["theta_ref"]
 L_GAMMA, L_W, L_DIST, L_GAINS = _IX["thrust"], _IX["w1"], _IX["dist_phi"], _IX["kp_x"]
 L_DIST_CMD, L_VREF, L_SAT = _IX["dist_phi_cmd"], _IX["vx_ref"], _IX["saturated"]
+L_HEALTH, L_DETECTED = _IX["health1"], _IX["detected_rotor"]
 N_COLUMNS = len(COLUMNS)
 
 # events array
@@ -50,6 +56,8 @@ class FlightConfig:
     motor_time_constant: float | None = None  # s; None: the airframe's (0 for the paper)
     wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED
     printed_eq26: bool = False  # True: the paper's printed (inverted) Eq. (26) signs
+    rotor_faults: tuple[RotorFault, ...] = ()  # injected in the plant (physics/faults.py)
+    reallocation: bool = True  # False: a named rotor stays in the allocation (the baseline)
 
     def ratios(self) -> tuple[int, int, int]:
         """(physics steps per control step, control steps per log row, control steps per
@@ -91,15 +99,20 @@ class FlightResult:
     saturated_fraction: float  # fraction of control steps with any rotor at a limit
     control_steps: int
     wall_time: float  # s
+    detections: tuple[tuple[int, float], ...] = ()  # (rotor 1..8, time named s) by the detector
 
 
 @nb.njit(cache=True, nogil=True)
 def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
              s, pp, inertia, inertia_inv, torque_map,
              cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
-             r_axis, r_t0, r_delta, r_base, r_duration, log, events):
+             r_axis, r_t0, r_delta, r_base, r_duration, log, events,
+             c_a, dp, ds, realloc, fs):
     """Fly log rows row0 .. row0 + n_rows - 1 (control step step0 at the first); returns the
-    number of rows written (fewer after a crash)."""
+    number of rows written (fewer after a crash). Each control step first runs the failure
+    detector on the last commands and the measured rates; a rotor it names is taken out of
+    the allocation when `realloc`, and with two named the vehicle lands (control/failsafe.py).
+    """
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
     att_sp = np.zeros(ctl.N_ATT_SP)
@@ -112,6 +125,10 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     g_sum = np.zeros(4)
     dt_p = dt_c / phys_per_ctrl
     body_dist = pp[dyn.P_DIST_BODY] != 0.0
+    detected = 0.0
+    for m in range(8):
+        if ds[fd.S_NAMED + m] == ds[fd.S_LAST_T]:
+            detected = m + 1.0
     for i in range(n_rows):
         row = row0 + i
         u_sum[:] = 0.0
@@ -124,6 +141,15 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             ctl.measurement_from_state(s, meas)
             reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
             sched = k % sched_every == 0
+            named = fd.detect(t, meas, w_cmd, dt_c, sched, c_a, inertia, dp, ds)
+            if named > 0:
+                detected = named
+                if realloc:
+                    alloc.remove_rotor(c_a, cp[ctl.C_ROTOR_OFF :], pinv,
+                                       named - 1)
+                    cp[ctl.C_REALLOC] = 1.0
+            if realloc:
+                failsafe.land_reference(t, ds[fd.S_COUNT], meas, ref, fs)
             ctl.position_control(meas, ref, dt_c, sched, cp, fz_in, fz_out, rules, in_max, integ,
                                  gains, att_sp)
             ctl.attitude_control(t, meas, att_sp, dt_c, sched, cp, pinv, fz_in, fz_out, rules,
@@ -145,6 +171,10 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 for a in range(6):
                     for g in range(3):
                         log[row, L_GAINS + 3 * a + g] = gains[a, g]
+                for m in range(8):
+                    stuck = pp[dyn.P_STUCK_W + m] >= 0.0
+                    log[row, L_HEALTH + m] = -1.0 if stuck else pp[dyn.P_HEALTH + m]
+                log[row, L_DETECTED] = detected
             for a in range(4):
                 g_sum[a] += gamma[a]
             n_sat = aux[ctl.A_N_SAT]
@@ -184,7 +214,8 @@ def fly(
     phys_per_ctrl, per_row, sched_every = config.ratios()
     dt_c = 1.0 / config.control_rate
     pm = PhysicsModel.build(airframe, motor_time_constant=config.motor_time_constant,
-                            wind_force=config.wind_force, disturbance=scenario.disturbance)
+                            wind_force=config.wind_force, disturbance=scenario.disturbance,
+                            rotor_faults=config.rotor_faults)
     cm = ctl.ControllerModel.build(airframe, fuzzy=config.fuzzy, tilt_max=config.tilt_max,
                                    disturbance=scenario.disturbance,
                                    printed_eq26=config.printed_eq26)
@@ -192,6 +223,11 @@ def fly(
                       yaw=scenario.initial["psi"])
     integ = np.zeros(ctl.N_INTEG)
     gains = cm.initial_gains()
+    c_a = np.ascontiguousarray(effectiveness(airframe))
+    dm = fd.DetectorModel.build(airframe, pm.params[dyn.P_MOTOR_TAU],
+                                config.control_rate)
+    ds = dm.state()
+    fs = failsafe.failsafe_state()
     r_axis, r_t0, r_delta, r_base = scenario.change_arrays()
     n_rows = int(round(scenario.duration * config.log_rate))
     log = np.full((n_rows, N_COLUMNS), np.nan)
@@ -206,7 +242,7 @@ def fly(
                         cm.params, cm.pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules,
                         cm.fuzzy_input_max, integ, gains,
                         r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
-                        log, events)
+                        log, events, c_a, dm.params, ds, config.reallocation, fs)
         row += done
         if progress is not None:
             progress(row / config.log_rate, scenario.duration)
@@ -228,4 +264,5 @@ def fly(
         saturated_fraction=events[E_SAT_STEPS] / steps if steps else 0.0,
         control_steps=steps,
         wall_time=wall,
+        detections=tuple(fd.named_rotors(ds)),
     )

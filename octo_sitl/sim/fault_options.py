@@ -1,0 +1,57 @@
+"""Command-line options for rotor faults and reconfiguration (`--rotor-failure`,
+`--no-reallocation`), shared by the commands that fly, and what they record in metrics.json."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from octo_sitl.errors import ConfigError
+from octo_sitl.physics.faults import RotorFault, parse_rotor_fault
+
+
+def _fault(text: str) -> RotorFault:
+    try:
+        return parse_rotor_fault(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_fault_options(p: argparse.ArgumentParser, *, reallocation: bool = True) -> None:
+    """Add --rotor-failure (repeatable) and, for an in-process controller, --no-reallocation."""
+    p.add_argument("--rotor-failure", type=_fault, action="append", default=[], metavar="SPEC",
+                   help="inject a rotor fault (repeatable): K@T rotor mK lost at T s (no "
+                        "thrust, no drag torque), K@T:stuck stuck at its speed at T, K@T:E "
+                        "efficiency E in [0, 1) (thrust and torque scaled)")
+    if reallocation:
+        p.add_argument("--no-reallocation", action="store_true",
+                       help="keep a rotor the failure detector names in the allocation (the "
+                            "baseline without reconfiguration)")
+
+
+def rotor_faults(args: argparse.Namespace) -> tuple[RotorFault, ...]:
+    """The faults asked for; ConfigError if one rotor is given two."""
+    faults = tuple(args.rotor_failure or ())
+    rotors = [f.rotor for f in faults]
+    if len(set(rotors)) != len(rotors):
+        raise ConfigError("--rotor-failure: a rotor is given more than one fault")
+    return faults
+
+
+def fault_record(faults: tuple[RotorFault, ...], detections: tuple[tuple[int, float], ...] = (),
+                 reallocation: bool | None = None) -> dict[str, Any]:
+    """The faults, what the detector named (rotor, time, latency) and whether the allocation
+    was reconfigured, for metrics.json."""
+    injected = {f.rotor: f.time for f in faults}
+    rec: dict[str, Any] = {
+        "rotor_faults": [f.as_dict() for f in faults],
+        "detections": [
+            {"rotor": r, "time_s": t,
+             "latency_s": (t - injected[r]) if r in injected else None,
+             "injected": r in injected}
+            for r, t in detections
+        ],
+    }
+    if reallocation is not None:
+        rec["reallocation"] = reallocation
+    return rec
