@@ -220,8 +220,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
         v = getattr(args, opt)
         if v is not None:
             companion += [f"--{opt.replace('_', '-')}", str(v)]
-    if args.no_figures:
-        companion.append("--no-figures")
+    # figures once, in the top-level folder from the plant's truth (_merge_truth); the
+    # companion's own folder keeps its log and metrics (the autopilot's estimate)
+    companion.append("--no-figures")
     if args.steps:
         companion.append("--steps")
     if args.fixed_gains:
