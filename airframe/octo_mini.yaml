@@ -98,6 +98,11 @@ ground:
   crash_speed_m_s: 2.0     # touching the ground faster than this is a crash
   crash_tilt_deg: 60.0     # touching the ground tilted more than this is a crash
 
+# Aerodynamic drag (not in the paper): force rho C_D A |V_air - V| (V_air - V) / 2, used only by
+# the `dryden` wind model (octo_sitl/physics/turbulence.py). An assumed value for a 0.3 m frame.
+aero:
+  drag_area_m2: 0.05       # C_D A
+
 # ---------------------------------------------------------------------------------------------
 # PX4 SITL bridge (`octo-sitl plant`, `octo-sitl airframe px4`, `octo-sitl px4`; docs/px4.md).
 

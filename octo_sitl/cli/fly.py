@@ -50,19 +50,21 @@ def register(sub) -> None:
     p.add_argument("--motor-lag", type=nonneg, metavar="S",
                    help="first-order motor time constant, s (default: airframe, 0 = ideal)")
     p.add_argument("--wind", type=finite, nargs=3, metavar=("N", "E", "D"),
-                   help="constant wind force, N, NED")
+                   help="constant wind force, N, NED; with --wind-model dryden the mean "
+                        "wind velocity, m/s, NED")
     p.add_argument("--duration", type=positive(), metavar="S",
                    help="flight duration, s (default: the scenario's, 30)")
     p.add_argument("--seed", type=int, default=0,
-                   help="random seed, recorded in metrics.json (the in-process loop feeds back "
-                        "the true state and draws no random numbers)")
+                   help="random seed, recorded in metrics.json: it seeds the Dryden gusts; "
+                        "otherwise the in-process loop feeds back the true state and draws "
+                        "no random numbers")
     p.add_argument("--printed-eq26", action="store_true",
                    help="use the paper's printed Eq. (26) signs (diverges in NED; SPEC §4)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    # Rotor faults and reconfiguration (octo_sitl/sim/fault_options.py).
-    from octo_sitl.sim.fault_options import add_fault_options
+    # Rotor faults, reconfiguration and the wind model (octo_sitl/sim/fault_wind_options.py).
+    from octo_sitl.sim.fault_wind_options import add_fault_wind_options
 
-    add_fault_options(p)
+    add_fault_wind_options(p)
     p.set_defaults(func=cmd_fly)
 
 
@@ -75,7 +77,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from octo_sitl.report.metrics import FlightOutcome
     from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
     from octo_sitl.scenario import load_scenario
-    from octo_sitl.sim.fault_options import fault_record
+    from octo_sitl.sim.fault_wind_options import fault_record, wind_config, wind_record
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.vehicle.airframe import load_airframe
 
@@ -107,9 +109,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         fuzzy=not args.fixed_gains,
         tilt_max=math.radians(args.tilt_limit) if args.tilt_limit else None,
         motor_time_constant=args.motor_lag,
-        wind_force=tuple(args.wind) if args.wind else (0.0, 0.0, 0.0),
         printed_eq26=args.printed_eq26,
         **_fault_config(args),
+        **wind_config(args),
     )
     config.ratios()  # validate before creating anything
     motor_lag = airframe.motor_time_constant if args.motor_lag is None else args.motor_lag
@@ -162,6 +164,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         "wall_time_s": result.wall_time,
         "stability_warnings": stability_warnings(airframe, control_rate, config.fuzzy),
         **fault_record(config.rotor_faults, result.detections, config.reallocation),
+        **wind_record(config, airframe.drag_area),
     }
     metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
                                         figures=not args.no_figures)
@@ -172,7 +175,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 def _fault_config(args: argparse.Namespace) -> dict:
-    """FlightConfig fields of the fault options (octo_sitl/sim/fault_options.py)."""
-    from octo_sitl.sim.fault_options import rotor_faults
+    """FlightConfig fields of the fault options (octo_sitl/sim/fault_wind_options.py)."""
+    from octo_sitl.sim.fault_wind_options import rotor_faults
 
     return {"rotor_faults": rotor_faults(args), "reallocation": not args.no_reallocation}

@@ -188,7 +188,9 @@ def detect(t, meas, w_cmd_prev, dt, isolate, c_a, inertia, dp, ds):
         vx, vy, vz = c_a[1, k] * u, c_a[2, k] * u, c_a[3, k] * u
         v2 = vt * vt + vx * vx + vy * vy + vz * vz
         if v2 > 0.0:
-            lam = min(0.0, (rt * vt + rx * vx + ry * vy + rz * vz) / v2)
+            # r = -lambda v with 0 <= lambda <= 1: a named rotor explains at most its own
+            # commanded effect (nothing, once reallocation has switched it off).
+            lam = max(-1.0, min(0.0, (rt * vt + rx * vx + ry * vy + rz * vz) / v2))
             rt, rx, ry, rz = rt - lam * vt, rx - lam * vx, ry - lam * vy, rz - lam * vz
     r2 = rt * rt + rx * rx + ry * ry + rz * rz
     if r2 < dp[D_MIN_TORQUE] ** 2 or t - ds[S_LAST_T] < dp[D_SETTLE]:

@@ -8,7 +8,7 @@ State vector `s` (float64, N_STATE), world NED, body FRD:
   s[ROTOR:ROTOR+8] rotor speeds omega_k, rad/s
 
   xi_dot = V
-  m V_dot = R (0, 0, -f_T) + m g e3 + F_wind
+  m V_dot = R (0, 0, -f_T) + m g e3 + F_wind + k |V_air - V| (V_air - V)
   J Omega_dot = -Omega x (J Omega) + tau_a - D,   D = (D_phi(t), 0, 0) when placed in the body
   omega_k_dot = (omega_cmd_k - omega_k) / tau_m   (first-order motor lag; tau_m = 0: ideal)
 
@@ -55,7 +55,12 @@ P_FAULT_STUCK = 37  # 37..44: 1 when rotor k sticks at its speed at the fault ti
 P_STUCK_W = 45  # 45..52: speed a stuck rotor holds, rad/s (-1: not stuck)
 P_NEXT_FAULT = 53  # earliest pending fault time, s (inf: none)
 P_N_STUCK = 54  # number of rotors stuck now
-N_PARAMS = 55
+# Aerodynamic drag against the air (wind model `dryden`, physics/turbulence.py): the force is
+# k |V_air - V| (V_air - V) with k = rho C_D A / 2; k = 0 (the paper, and the constant-force
+# wind model) leaves it out.
+P_AIR = 55  # 55..57: air velocity at the vehicle, m/s NED (updated by the caller)
+P_DRAG = 58  # k, kg/m
+N_PARAMS = 59
 
 # Step results.
 STEP_OK = 0
@@ -137,6 +142,15 @@ def _accelerations(t, s, p, inertia, inertia_inv, torque_map, acc):
     ax = -f_t * 2.0 * (qx * qz + qw * qy) / m + p[P_WIND] / m
     ay = -f_t * 2.0 * (qy * qz - qw * qx) / m + p[P_WIND + 1] / m
     az = -f_t * (1.0 - 2.0 * (qx * qx + qy * qy)) / m + p[P_G] + p[P_WIND + 2] / m
+    kd = p[P_DRAG]
+    if kd != 0.0:
+        rx = p[P_AIR] - s[VEL]
+        ry = p[P_AIR + 1] - s[VEL + 1]
+        rz = p[P_AIR + 2] - s[VEL + 2]
+        f = kd * math.sqrt(rx * rx + ry * ry + rz * rz) / m
+        ax += f * rx
+        ay += f * ry
+        az += f * rz
 
     if s[POS + 2] >= 0.0 and s[VEL + 2] >= 0.0 and az >= 0.0:
         for i in range(6):

@@ -14,6 +14,7 @@ import numpy as np
 
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics.environment import isa_density
 from octo_sitl.physics.faults import RotorFault, write_faults
 from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
@@ -38,10 +39,12 @@ class PhysicsModel:
         wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0),
         disturbance: Disturbance | None = None,
         rotor_faults: tuple[RotorFault, ...] = (),
+        drag: bool = False,
     ) -> PhysicsModel:
         """Model of `airframe`; the disturbance acts here only when placed in the body.
         `rotor_faults` start at their times (the params array then holds the fault state:
-        build one model per flight)."""
+        build one model per flight). `drag`: the airframe's aerodynamic drag against the air
+        velocity in params[P_AIR:P_AIR+3] (the `dryden` wind model)."""
         p = np.zeros(dyn.N_PARAMS)
         p[dyn.P_MASS] = airframe.mass
         p[dyn.P_G] = airframe.gravity
@@ -61,6 +64,8 @@ class PhysicsModel:
         p[dyn.P_CRASH_SPEED] = airframe.crash_speed
         p[dyn.P_CRASH_COS_TILT] = math.cos(airframe.crash_tilt)
         write_faults(tuple(rotor_faults), p)
+        if drag:
+            p[dyn.P_DRAG] = 0.5 * isa_density(0.0) * airframe.drag_area
         inertia = np.ascontiguousarray(airframe.inertia, dtype=np.float64)
         return cls(
             params=p,

@@ -24,6 +24,7 @@ from octo_sitl.log import EXTRA_COLUMNS, FAULT_COLUMNS, LOG_COLUMNS, FlightLog
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.faults import RotorFault
 from octo_sitl.physics.plant import PhysicsModel, initial_state
+from octo_sitl.physics.turbulence import air_velocity
 from octo_sitl.scenario import Scenario
 from octo_sitl.sim.references import N_REF, reference_at
 from octo_sitl.vehicle.airframe import Airframe
@@ -38,6 +39,8 @@ L_GAMMA, L_W, L_DIST, L_GAINS = _IX["thrust"], _IX["w1"], _IX["dist_phi"], _IX["
 L_DIST_CMD, L_VREF, L_SAT = _IX["dist_phi_cmd"], _IX["vx_ref"], _IX["saturated"]
 L_HEALTH, L_DETECTED = _IX["health1"], _IX["detected_rotor"]
 N_COLUMNS = len(COLUMNS)
+
+WIND_MODELS = ("constant", "dryden")
 
 # events array
 E_FLIP, E_CRASH, E_SAT_STEPS, E_STEPS = 0, 1, 2, 3
@@ -54,10 +57,24 @@ class FlightConfig:
     fuzzy: bool = True  # False: the airframe's fixed gains
     tilt_max: float | None = None  # rad; None: the airframe's
     motor_time_constant: float | None = None  # s; None: the airframe's (0 for the paper)
-    wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED
+    wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED (constant model)
+    wind_model: str = "constant"  # constant: wind_force; dryden: drag in mean wind + gusts
+    mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED (dryden)
+    gust_intensity: str = "none"  # none | light | moderate | severe (dryden)
+    seed: int = 0  # seeds the gusts
     printed_eq26: bool = False  # True: the paper's printed (inverted) Eq. (26) signs
     rotor_faults: tuple[RotorFault, ...] = ()  # injected in the plant (physics/faults.py)
     reallocation: bool = True  # False: a named rotor stays in the allocation (the baseline)
+
+    @classmethod
+    def at_rate(cls, control_rate: float, **kw) -> FlightConfig:
+        """The rates `octo-sitl fly` uses for `control_rate` Hz: physics at the control rate
+        but at least 1 kHz, the log and the fuzzy scheduling at 1 kHz or the control rate if
+        lower."""
+        log_rate = min(1000.0, control_rate)
+        return cls(control_rate=control_rate,
+                   physics_rate=control_rate * max(1, math.ceil(1000.0 / control_rate)),
+                   log_rate=log_rate, schedule_rate=log_rate, **kw)
 
     def ratios(self) -> tuple[int, int, int]:
         """(physics steps per control step, control steps per log row, control steps per
@@ -107,11 +124,12 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
              s, pp, inertia, inertia_inv, torque_map,
              cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
              r_axis, r_t0, r_delta, r_base, r_duration, log, events,
-             c_a, dp, ds, realloc, fs):
+             c_a, dp, ds, realloc, fs, air):
     """Fly log rows row0 .. row0 + n_rows - 1 (control step step0 at the first); returns the
     number of rows written (fewer after a crash). Each control step first runs the failure
     detector on the last commands and the measured rates; a rotor it names is taken out of
     the allocation when `realloc`, and with two named the vehicle lands (control/failsafe.py).
+    `air` (rows, 3): air velocity (m/s NED) per log row for the drag model, or empty.
     """
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
@@ -131,6 +149,9 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             detected = m + 1.0
     for i in range(n_rows):
         row = row0 + i
+        if air.shape[0] > row:
+            for a in range(3):
+                pp[dyn.P_AIR + a] = air[row, a]
         u_sum[:] = 0.0
         g_sum[:] = 0.0
         n_sat_max = 0.0
@@ -208,14 +229,26 @@ def fly(
     config: FlightConfig | None = None,
     progress: Callable[[float, float], None] | None = None,
     chunk_seconds: float = 0.5,
+    plant_airframe: Airframe | None = None,
 ) -> FlightResult:
-    """Fly `scenario` with `airframe` in process; `progress(t, duration)` is called per chunk."""
+    """Fly `scenario` with `airframe` in process; `progress(t, duration)` is called per chunk.
+
+    `plant_airframe`: the vehicle that flies, when it is not the one the controller was
+    designed for (a campaign's mass and inertia uncertainty)."""
     config = config or FlightConfig()
     phys_per_ctrl, per_row, sched_every = config.ratios()
     dt_c = 1.0 / config.control_rate
-    pm = PhysicsModel.build(airframe, motor_time_constant=config.motor_time_constant,
+    if config.wind_model not in WIND_MODELS:
+        raise ConfigError(f"wind model must be one of {WIND_MODELS}, got {config.wind_model!r}")
+    dryden = config.wind_model == "dryden"
+    pm = PhysicsModel.build(plant_airframe or airframe,
+                            motor_time_constant=config.motor_time_constant,
                             wind_force=config.wind_force, disturbance=scenario.disturbance,
-                            rotor_faults=config.rotor_faults)
+                            rotor_faults=config.rotor_faults, drag=dryden)
+    n_rows = int(round(scenario.duration * config.log_rate))
+    air = (air_velocity(config.gust_intensity, config.mean_wind, scenario.duration,
+                        1.0 / config.log_rate, config.seed)[: n_rows + 1]
+           if dryden else np.zeros((0, 3)))
     cm = ctl.ControllerModel.build(airframe, fuzzy=config.fuzzy, tilt_max=config.tilt_max,
                                    disturbance=scenario.disturbance,
                                    printed_eq26=config.printed_eq26)
@@ -229,7 +262,6 @@ def fly(
     ds = dm.state()
     fs = failsafe.failsafe_state()
     r_axis, r_t0, r_delta, r_base = scenario.change_arrays()
-    n_rows = int(round(scenario.duration * config.log_rate))
     log = np.full((n_rows, N_COLUMNS), np.nan)
     events = np.array([np.nan, np.nan, 0.0, 0.0])
     chunk = max(1, int(round(chunk_seconds * config.log_rate)))
@@ -242,7 +274,7 @@ def fly(
                         cm.params, cm.pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules,
                         cm.fuzzy_input_max, integ, gains,
                         r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
-                        log, events, c_a, dm.params, ds, config.reallocation, fs)
+                        log, events, c_a, dm.params, ds, config.reallocation, fs, air)
         row += done
         if progress is not None:
             progress(row / config.log_rate, scenario.duration)

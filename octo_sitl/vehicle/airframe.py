@@ -49,6 +49,7 @@ class Airframe:
     fixed_gains: np.ndarray  # (6, 3) kp, kv, ki per system in SYSTEMS order
     crash_speed: float  # m/s
     crash_tilt: float  # rad
+    drag_area: float = 0.05  # C_D A, m^2 (not in the paper; used by the dryden wind model)
     document: dict[str, Any] = field(repr=False, default_factory=dict)  # the YAML as loaded
 
     @property
@@ -210,5 +211,6 @@ def parse_airframe(doc: dict, where: str) -> Airframe:
         fixed_gains=fixed,
         crash_speed=r.number("ground.crash_speed_m_s", 2.0, positive=True),
         crash_tilt=math.radians(r.number("ground.crash_tilt_deg", 60.0, positive=True)),
+        drag_area=r.number("aero.drag_area_m2", 0.05, positive=True),
         document=doc,
     )

@@ -1,5 +1,6 @@
 """Command-line options for rotor faults and reconfiguration (`--rotor-failure`,
-`--no-reallocation`), shared by the commands that fly, and what they record in metrics.json."""
+`--no-reallocation`) and the wind model (`--wind-model`, `--gust-intensity`; `--wind` is the
+commands' own), shared by the commands that fly, and what they record in metrics.json."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics.faults import RotorFault, parse_rotor_fault
+from octo_sitl.physics.turbulence import INTENSITIES
 
 
 def _fault(text: str) -> RotorFault:
@@ -17,8 +19,16 @@ def _fault(text: str) -> RotorFault:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def add_fault_options(p: argparse.ArgumentParser, *, reallocation: bool = True) -> None:
-    """Add --rotor-failure (repeatable) and, for an in-process controller, --no-reallocation."""
+def add_fault_wind_options(p: argparse.ArgumentParser, *, reallocation: bool = True) -> None:
+    """Add --rotor-failure (repeatable), --wind-model, --gust-intensity and, for an in-process
+    controller, --no-reallocation."""
+    p.add_argument("--wind-model", choices=("constant", "dryden"), default="constant",
+                   help="constant: --wind is a force (N); dryden: --wind is the mean wind "
+                        "(m/s), the vehicle feels drag against it plus MIL-F-8785C "
+                        "low-altitude Dryden gusts seeded by --seed")
+    p.add_argument("--gust-intensity", choices=INTENSITIES, default=None,
+                   help="Dryden turbulence intensity (W20 15 / 30 / 45 kt; default light "
+                        "with --wind-model dryden)")
     p.add_argument("--rotor-failure", type=_fault, action="append", default=[], metavar="SPEC",
                    help="inject a rotor fault (repeatable): K@T rotor mK lost at T s (no "
                         "thrust, no drag torque), K@T:stuck stuck at its speed at T, K@T:E "
@@ -55,3 +65,22 @@ def fault_record(faults: tuple[RotorFault, ...], detections: tuple[tuple[int, fl
     if reallocation is not None:
         rec["reallocation"] = reallocation
     return rec
+
+
+def wind_config(args: argparse.Namespace) -> dict[str, Any]:
+    """FlightConfig fields of --wind, --wind-model and --gust-intensity (and --seed)."""
+    wind = tuple(args.wind) if args.wind else (0.0, 0.0, 0.0)
+    if args.wind_model != "dryden":
+        if args.gust_intensity is not None:
+            raise ConfigError("--gust-intensity needs --wind-model dryden")
+        return {"wind_force": wind}
+    return {"wind_model": "dryden", "mean_wind": wind,
+            "gust_intensity": args.gust_intensity or "light", "seed": args.seed}
+
+
+def wind_record(config: Any, drag_area: float) -> dict[str, Any]:
+    """The wind model of a FlightConfig, for metrics.json."""
+    if config.wind_model != "dryden":
+        return {"wind_model": "constant"}
+    return {"wind_model": "dryden", "mean_wind_m_s": list(config.mean_wind),
+            "gust_intensity": config.gust_intensity, "drag_area_m2": drag_area}
