@@ -32,10 +32,19 @@ OFFBOARD = 393216
 WALL_LIMIT = 240.0  # s, generous bound for one stack run on a loaded 2-core machine
 
 
+_HANDED_OUT: set[int] = set()  # ports given to a test in this process: never twice
+
+
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A free port, never one this test process handed out before (a port closed after the
+    check is free again, so two calls in a row could otherwise return the same one)."""
+    while True:
+        with socket.socket(socket.AF_INET, kind) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port not in _HANDED_OUT:
+            _HANDED_OUT.add(port)
+            return port
 
 
 def run_stack(out: Path, *args: str) -> subprocess.CompletedProcess:

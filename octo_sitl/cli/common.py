@@ -93,11 +93,22 @@ def parse_signing_key(text: str | None) -> bytes | None:
     return signing_key_from_text(text)
 
 
-def free_port(kind: int) -> int:
-    """A free port of socket type `kind` on 127.0.0.1 (free now, not reserved)."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def free_ports(*kinds: int) -> list[int]:
+    """Distinct free ports on 127.0.0.1, one per socket type in `kinds` (free now, not
+    reserved: every socket stays bound until all are chosen, so no two are the same)."""
+    socks = []
+    try:
+        for kind in kinds:
+            s = socket.socket(socket.AF_INET, kind)
+            socks.append(s)
+            s.bind(("127.0.0.1", 0))
+        ports = [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+    if len(set(ports)) != len(ports):  # a TCP and a UDP socket may share a number
+        raise OSError(f"free_ports: the kernel gave the same port twice: {ports}")
+    return ports
 
 
 # -- the plant's simulator options (`plant`, `px4`) ------------------------------------------

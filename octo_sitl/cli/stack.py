@@ -18,7 +18,7 @@ from octo_sitl.cli.common import (
     EXIT_FLIGHT,
     EXIT_LINK,
     add_flight_options,
-    free_port,
+    free_ports,
     load_flight,
 )
 from octo_sitl.errors import ConfigError
@@ -183,8 +183,10 @@ def cmd_stack(args: argparse.Namespace) -> int:
         instance = free_instance() if args.instance is None else args.instance
     cpu = _parse_cpu(args.cpu, args.realtime)
     out = make_run_dir(args.out, "stack")
-    plant_port = 4560 + instance if px4 else free_port(socket.SOCK_STREAM)
-    api_port = 14540 + instance if px4 else args.api_port or free_port(socket.SOCK_DGRAM)
+    tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
+    picked = free_ports(tcp, udp, udp, udp)  # plant, API, our GCS-local and API-local ports
+    plant_port = 4560 + instance if px4 else picked[0]
+    api_port = 14540 + instance if px4 else args.api_port or picked[1]
     gcs_sink = None
     if args.gcs_port:
         gcs_port = args.gcs_port
@@ -208,8 +210,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
              "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors]
     autopilot = ["autopilot", "--plant-port", str(plant_port), "--gcs-port", str(gcs_port),
                  "--api-port", str(api_port),
-                 "--gcs-local-port", str(free_port(socket.SOCK_DGRAM)),
-                 "--api-local-port", str(free_port(socket.SOCK_DGRAM)),
+                 "--gcs-local-port", str(picked[2]), "--api-local-port", str(picked[3]),
                  "--params", str(out / "autopilot" / "params.json"),
                  "--log-dir", str(out / "autopilot"), "--quiet", *common, *key]
     if not args.realtime:
