@@ -345,14 +345,22 @@ def test_mission_upload_download_clear_round_trip(h):
     assert got[0].current == 1 and got[1].current == 0
     cur = h.wait(h.gcs, _is("MISSION_CURRENT"))
     assert cur.total == 3
-    # clear, then download the empty mission; fence and rally are empty, not uploadable
+    # clear, then download the empty mission; the fence is empty; rally points round-trip
     h.gcs.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 0))
     assert h.wait(h.gcs, _is("MISSION_ACK")).type == mavlink.MAV_MISSION_ACCEPTED
     assert h.core.mission() == []
     assert _download(h, h.gcs, 0) == []
     assert _download(h, h.gcs, mavlink.MAV_MISSION_TYPE_FENCE) == []
-    ack = _upload(h, h.gcs, _items(2), mavlink.MAV_MISSION_TYPE_RALLY)
-    assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED
+    rally = [mavlink.MAVLink_mission_item_int_message(
+        1, 1, i, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_RALLY_POINT, 0,
+        1, 0, 0, 0, 0, m.x, m.y, m.z, mavlink.MAV_MISSION_TYPE_RALLY)
+        for i, m in enumerate(_items(2))]
+    ack = _upload(h, h.gcs, rally, mavlink.MAV_MISSION_TYPE_RALLY)
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.mission_type == 2
+    got = _download(h, h.api, mavlink.MAV_MISSION_TYPE_RALLY)
+    assert [(g.x, g.y, g.command, g.mission_type) for g in got] == [
+        (r.x, r.y, r.command, 2) for r in rally]
+    assert h.core.mission() == []  # the mission is untouched
     assert _upload(h, h.gcs, []).type == mavlink.MAV_MISSION_ACCEPTED  # MISSION_COUNT 0
 
 

@@ -14,11 +14,18 @@ Modes (PX4 custom_mode values, `FlightMode`):
   ground: stay landed, motors idle.
 - AUTO.LAND: hold horizontally and descend at MPC_Z_VEL_MAX_DN, at MPC_LAND_SPEED below
   MPC_LAND_ALT2 above home; the land detector then idles the motors and auto-disarms.
-- AUTO.RTL: climb to RTL_RETURN_ALT above home (or keep a higher altitude), fly home, land.
-  (PX4's RTL_DESCEND_ALT / cone / RTL_MIN_DIST refinements are not modelled.)
+- AUTO.RTL: as PX4 v1.15 (`rtl.py`): to the closest of home and the rally points, climbing
+  to the return altitude (RTL_RETURN_ALT, lowered by the RTL_CONE_ANG cone within
+  RTL_MIN_DIST, never below the current altitude), then down to RTL_DESCEND_ALT above it,
+  then land.
 - AUTO.MISSION: NAV_WAYPOINT (param1 hold s, param2 acceptance radius, 0: NAV_ACC_RAD; param4
   yaw deg, NaN: keep), NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_LAND,
-  NAV_RETURN_TO_LAUNCH; other commands are skipped with a notice. An item is reached within
+  NAV_RETURN_TO_LAUNCH; DO_CHANGE_SPEED (param2 m/s > 0: the horizontal speed limit until
+  the mission ends) and DO_LAND_START (the landing sequence's marker, MAV_CMD_DO_LAND_START
+  jumps there) are done at once, other commands are skipped with a notice, and each of these
+  non-navigation items is reported reached as PX4 does. Before a mission starts, PX4's
+  feasibility rules apply (`feasibility.py`: MIS_DIST_1WP, take-off/land items,
+  MIS_TKO_LAND_REQ). An item is reached within
   its acceptance radius horizontally and NAV_MC_ALT_RAD vertically (after its hold time); the
   core then emits MissionReached and advances. Started on the ground without a take-off item,
   the vehicle first climbs vertically to the first item's altitude (at least MIS_TAKEOFF_ALT).
@@ -32,7 +39,15 @@ Modes (PX4 custom_mode values, `FlightMode`):
   it like an auto target; velocity only -> the reference velocity follows it (acceleration
   limited) and the reference position integrates it; position and velocity -> tracked as given
   (a trajectory from the companion). Attitude and actuator setpoints bypass the references.
-- MANUAL, STABILIZED, ALTCTL, POSCTL: the fake autopilot has no RC, so these behave as Hold.
+- MANUAL, STABILIZED, ALTCTL, POSCTL: flown from manual control input (MANUAL_CONTROL,
+  RC_CHANNELS_OVERRIDE; `manual.py`): velocities in POSCTL/ALTCTL, attitude and thrust in
+  MANUAL/STABILIZED; without fresh input (COM_RC_LOSS_T) they hold the position.
+- Reposition (MAV_CMD_DO_REPOSITION, QGC's "go to location"): in the air, Hold at the new
+  point (lat/lon, altitude, yaw; each optional), as PX4's navigator does.
+- Geofence (`geofence.py`, uploaded as mission type 1): leaving it triggers GF_ACTION once
+  (PX4's values: 0 none, 1 warning, 2 Hold (default), 3 Return, 4 Terminate, 5 Land);
+  checked at 10 Hz in the air on the predicted stopping point (PX4's GF_PREDICT). Rally
+  points (mission type 2) are RTL destinations.
 - Failsafe: losing the position estimate (no good GPS fix for 1 s) in flight switches to
   AUTO.LAND (the horizontal estimate then dead-reckons; the barometer keeps the height).
   Low battery only warns (PX4's COM_LOW_BAT_ACT default).
@@ -53,7 +68,9 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from octo_sitl.autopilot import feasibility, geofence, manual, rtl
 from octo_sitl.autopilot.estimator import Estimator
+from octo_sitl.autopilot.failure_detector import CBRK_FLIGHTTERM_ENGAGED, AttitudeFailure
 from octo_sitl.autopilot.flight_control import FlightControl, quaternion_to_euler
 from octo_sitl.autopilot.interface import (
     ActuatorSetpoint,
@@ -81,6 +98,8 @@ NAV_LAND = 21
 NAV_TAKEOFF = 22
 NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND,
                 NAV_TAKEOFF)
+DO_CHANGE_SPEED = 178
+DO_LAND_START = 189
 
 # MAV_FRAME
 FRAME_GLOBAL = (0, 5)  # altitude AMSL
@@ -94,6 +113,7 @@ OBL_TERMINATE, OBL_DISARM = 6, 7
 OBL_NAMES = ("Position (no RC: Hold)", "Altitude (no RC: Hold)", "Stabilized (no RC: Hold)",
              "Return", "Land", "Hold", "Terminate", "Disarm")
 
+MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
                  FlightMode.AUTO_READY)
 POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
@@ -263,6 +283,15 @@ class Commander:
         self.last_setpoint_stamp_usec = -1
         self.takeoff_altitude: float | None = None
         self._low_battery_warned = False
+        self.rally_points: list[tuple[float, float, float]] = []  # NED from home, m
+        self.sticks = manual.Sticks()
+        self.manual_att: tuple | None = None  # (euler, None, thrust N) in MANUAL/STABILIZED
+        self.fence = geofence.Geofence()
+        self._fence_inside = True
+        self._fence_countdown = 0
+        self.rtl_target = (0.0, 0.0, 0.0)  # the destination of the RTL in progress
+        self.attitude_failure = AttitudeFailure()
+        self.takeoff_us = 0  # sim time of the last take-off detected
 
     # -- parameters
 
@@ -282,6 +311,12 @@ class Commander:
         self.obl_action = int(g("COM_OBL_RC_ACT"))
         self.disarm_land = g("COM_DISARM_LAND")
         self.disarm_preflight = g("COM_DISARM_PRFLT")
+        self.dist_1wp = g("MIS_DIST_1WP")
+        self.takeoff_land_req = int(g("MIS_TKO_LAND_REQ"))
+        self.gf_action = int(g("GF_ACTION"))
+        self.rc_loss_t = g("COM_RC_LOSS_T")
+        self.man = (g("MPC_VEL_MANUAL"), math.radians(g("MPC_MAN_Y_MAX")),
+                    math.radians(g("MPC_MAN_TILT_MAX")), g("MAN_DEADZONE"))
         self.takeoff_alt = g("MIS_TAKEOFF_ALT")
         self.takeoff_speed = g("MPC_TKO_SPEED")
         self.land_speed = g("MPC_LAND_SPEED")
@@ -289,6 +324,12 @@ class Commander:
         self.acc_rad = g("NAV_ACC_RAD")
         self.alt_rad = g("NAV_MC_ALT_RAD")
         self.rtl_alt = g("RTL_RETURN_ALT")
+        self.rtl_descend_alt = g("RTL_DESCEND_ALT")
+        self.rtl_min_dist = g("RTL_MIN_DIST")
+        self.rtl_cone = g("RTL_CONE_ANG")
+        self.fd = (g("FD_FAIL_R"), g("FD_FAIL_R_TTRI"), g("FD_FAIL_P"), g("FD_FAIL_P_TTRI"))
+        self.lockdown_after_takeoff = g("COM_LKDOWN_TKO")
+        self.flight_termination = int(g("CBRK_FLIGHTTERM")) != CBRK_FLIGHTTERM_ENGAGED
 
     # -- checks
 
@@ -307,15 +348,39 @@ class Commander:
                     f"epv {g.epv:.1f} m)")
         if self.est.home is None:
             return "home position not set"
+        if self.attitude_failure.failed:
+            e = self.est.euler
+            return f"attitude failure ({self.attitude_failure.describe(e[0], e[1])})"
         if not self.landed:
             return "vehicle not landed"
         if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
             return f"not armable in {self.mode.name}"
         if self.mode == FlightMode.OFFBOARD and not self.offboard_stream_ok():
             return "no offboard setpoint stream"
-        if self.mode == FlightMode.AUTO_MISSION and not self.mission_items:
-            return "no mission"
+        if self.mode == FlightMode.AUTO_MISSION:
+            return self.mission_infeasible() or ("" if self.mission_items else "no mission")
         return ""
+
+    def mission_infeasible(self) -> str:
+        """PX4's feasibility verdict on the stored mission ("" when it may start)."""
+        items = self.mission_items
+        if not items:
+            return "Mission denied: no mission"
+        home = self.est.home
+        proj = self.est.projection
+
+        def distance(it: MissionItem) -> float:
+            if it.frame in FRAME_LOCAL_NED:
+                return math.hypot(it.x * 1e-4, it.y * 1e-4)
+            if proj is None or home is None:
+                return 0.0
+            n, e, _ = proj.to_ned(it.x * 1e-7, it.y * 1e-7, home.altitude_m)
+            return math.hypot(n, e)
+        return feasibility.check(items, landed=self.landed,
+                                 home_alt=home.altitude_m if home is not None else 0.0,
+                                 acc_rad=self.acc_rad, dist_1wp=self.dist_1wp,
+                                 takeoff_land_req=self.takeoff_land_req,
+                                 distance_from_home=distance)
 
     def offboard_stream_ok(self) -> bool:
         """PX4 v1.15.4's rule (commander HealthAndArmingChecks/checks/offboardCheck.cpp): the
@@ -378,8 +443,9 @@ class Commander:
             self._enter(FlightMode.OFFBOARD)
             return CommandResult.ACCEPTED, ""
         if mode == FlightMode.AUTO_MISSION:
-            if not self.mission_items:
-                return CommandResult.DENIED, "Mission denied: no mission"
+            why = self.mission_infeasible()
+            if why:
+                return CommandResult.DENIED, why
             self._enter(mode)
             if self.armed:
                 self._start_mission()
@@ -447,8 +513,9 @@ class Commander:
         return CommandResult.ACCEPTED, ""
 
     def start_mission(self) -> tuple[CommandResult, str]:
-        if not self.mission_items:
-            return CommandResult.DENIED, "Mission denied: no mission"
+        why = self.mission_infeasible()
+        if why:
+            return CommandResult.DENIED, why
         if not self._position_ok():
             return CommandResult.DENIED, "Mission denied: no valid position estimate"
         if self.mission_current < 0 or self.mission_current >= len(self.mission_items):
@@ -456,6 +523,135 @@ class Commander:
         self._enter(FlightMode.AUTO_MISSION)
         if self.armed:
             self._start_mission()
+        return CommandResult.ACCEPTED, ""
+
+    def _item_ned(self, it: MissionItem) -> tuple[float, float, float]:
+        """A fence or rally item's position, local NED from home (altitude per frame)."""
+        if it.frame in FRAME_LOCAL_NED:
+            return it.x * 1e-4, it.y * 1e-4, it.z
+        proj, home = self.est.projection, self.est.home
+        if proj is None or home is None:
+            raise ValueError("no home position yet")
+        n, e, _ = proj.to_ned(it.x * 1e-7, it.y * 1e-7, home.altitude_m)
+        d = -(it.z - home.altitude_m) if it.frame in FRAME_GLOBAL else -it.z
+        return n, e, d
+
+    def set_geofence(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
+        """Replace the geofence (mission type 1 items; empty: none)."""
+        try:
+            fence = geofence.from_items(items, lambda it: self._item_ned(it)[:2])
+        except ValueError as e:
+            return CommandResult.DENIED, f"Geofence rejected: {e}"
+        self.fence = fence
+        self._fence_inside = True
+        return CommandResult.ACCEPTED, ""
+
+    def set_rally(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
+        """Replace the rally points (mission type 2, MAV_CMD_NAV_RALLY_POINT 5100)."""
+        try:
+            points = [self._item_ned(it) for it in items if it.command == 5100]
+        except ValueError as e:
+            return CommandResult.DENIED, f"Rally points rejected: {e}"
+        if len(points) != len(items):
+            return CommandResult.DENIED, "Rally points rejected: only NAV_RALLY_POINT items"
+        self.rally_points = points
+        return CommandResult.ACCEPTED, ""
+
+    def _geofence_check(self) -> None:
+        """At 10 Hz in the air: GF_ACTION once when the vehicle leaves the fence."""
+        self._fence_countdown -= 1
+        if self._fence_countdown > 0 or self.fence.empty or self.landed:
+            return
+        self._fence_countdown = 25
+        p, v = self.est.position, self.est.velocity
+        # GF_PREDICT (PX4's default): test where the vehicle would stop, braking at MPC_ACC_HOR
+        k = math.hypot(v[0], v[1]) / (2.0 * max(self.lim[L_AXY], 0.1))
+        inside = self.fence.inside(p[0] + v[0] * k, p[1] + v[1] * k)
+        breach = self._fence_inside and not inside
+        self._fence_inside = inside
+        if not breach or self.gf_action == geofence.GF_NONE:
+            return
+        act = self.gf_action if 0 <= self.gf_action < len(geofence.GF_NAMES) else 2
+        self.emit(StatusText(SEV_CRITICAL, f"Geofence breached: {geofence.GF_NAMES[act]}"))
+        if act == geofence.GF_HOLD:
+            self._enter(FlightMode.AUTO_LOITER)
+        elif act == geofence.GF_RETURN and self.est.home is not None:
+            self._enter(FlightMode.AUTO_RTL)
+        elif act == geofence.GF_LAND:
+            self._enter(FlightMode.AUTO_LAND)
+        elif act == geofence.GF_TERMINATE:
+            self.disarm(True, "geofence: terminate")
+
+    def manual_control(self, x: float, y: float, z: float, r: float) -> None:
+        """Manual sticks (x, y, r in [-1, 1], z throttle in [0, 1]); non-finite ignored."""
+        if not all(map(math.isfinite, (x, y, z, r))):
+            return
+        self.sticks = manual.Sticks(max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)),
+                                    max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)), self.now_us)
+
+    def _manual_active(self) -> bool:
+        return self.mode in MANUAL_MODES and self.sticks.fresh(self.now_us, self.rc_loss_t)
+
+    def _manual_step(self, dt: float) -> bool:
+        """Manual modes with fresh input: the velocity or attitude command of the sticks.
+        True when the attitude layer flies (MANUAL/STABILIZED)."""
+        s = self.sticks
+        v_xy, yaw_rate, tilt, dz = self.man
+        self.tpsi = self.tpsi + manual.deadzone(s.r, dz) * yaw_rate * dt
+        if self.mode in (FlightMode.MANUAL, FlightMode.STABILIZED):
+            euler = manual.attitude_command(s, self.tpsi, tilt)
+            self.manual_att = (euler, None, s.z * self.fc.thrust_max)
+            return True
+        self.manual_att = None
+        vel = manual.velocity_command(s, self.tpsi, v_xy, self.lim[L_VUP], self.lim[L_VDN], dz)
+        if any(abs(v) > 1e-9 for v in vel):
+            self.tmode = T_VELOCITY
+            self.tv[:] = vel
+        elif self.tmode == T_VELOCITY:
+            self._hold_here()  # sticks centred: brake and hold
+        return False
+
+    @property
+    def attitude_setpoint(self) -> tuple | None:
+        """(euler | None, rates | None, thrust N) the attitude layer flies now."""
+        return self.manual_att if self.mode in MANUAL_MODES else self.offboard_att
+
+    def reposition(self, lat: float | None, lon: float | None, alt: float | None,
+                   yaw: float | None) -> tuple[CommandResult, str]:
+        """DO_REPOSITION: Hold at (lat, lon) deg, `alt` m above home, heading `yaw` rad (None:
+        keep each)."""
+        if not self.armed or self.landed:
+            return CommandResult.DENIED, "Reposition denied: not in the air"
+        if not self._position_ok() or self.est.projection is None or self.est.home is None:
+            return CommandResult.DENIED, "Reposition denied: no valid position estimate"
+        self._enter(FlightMode.AUTO_LOITER)
+        if lat is not None and lon is not None:
+            n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
+            self.tp[0], self.tp[1] = n, e
+        if alt is not None:
+            self.tp[2] = -alt
+        if yaw is not None:
+            self.tpsi = yaw
+        return CommandResult.ACCEPTED, ""
+
+    def start_landing(self) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_LAND_START: fly the mission from its DO_LAND_START item (else its first
+        NAV_LAND, as PX4's mavlink_mission.cpp marks the landing sequence)."""
+        items = self.mission_items
+        start = next((it.seq for it in items if it.command == DO_LAND_START), None)
+        if start is None:
+            start = next((it.seq for it in items if it.command == NAV_LAND), None)
+        if start is None:
+            return CommandResult.DENIED, "Landing denied: the mission has no landing sequence"
+        if not self.armed or self.landed:
+            return CommandResult.DENIED, "Landing denied: not in the air"
+        if not self._position_ok():
+            return CommandResult.DENIED, "Landing denied: no valid position estimate"
+        self.mission_current = start
+        self._nav = None
+        self._enter(FlightMode.AUTO_MISSION)
+        self._mission_takeoff = False
+        self._load_item()
         return CommandResult.ACCEPTED, ""
 
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
@@ -531,11 +727,16 @@ class Commander:
         self.tmode = T_DESCEND
 
     def _rtl_climb(self) -> None:
+        """Choose the destination and climb (never descend) to the return altitude."""
         r = self.r
         if self.landed or not self.armed:
             self._reference_from_estimate()
+        p = self.est.position
+        dest = self.rtl_target = rtl.destination(p, self.rally_points)
+        alt = rtl.return_altitude(math.hypot(p[0] - dest[0], p[1] - dest[1]), dest[2] - p[2],
+                                  self.rtl_alt, self.acc_rad, self.rtl_min_dist, self.rtl_cone)
         self.tp[0], self.tp[1] = r[R_P], r[R_P + 1]
-        self.tp[2] = min(self.est.position[2], -self.rtl_alt)
+        self.tp[2] = min(p[2], dest[2] - alt)
         self.tmode = T_GOTO
         self.z_floor = math.nan
 
@@ -594,13 +795,19 @@ class Commander:
         return NavTarget(it.seq, it.command, pos, radius, max(0.0, hold), yaw)
 
     def _load_item(self) -> None:
-        """Skip non-navigation items, then fly to the current one (mission complete at the end)."""
+        """Do the non-navigation items (each reported reached, as PX4's mission.cpp does), then
+        fly to the current one (mission complete at the end)."""
         items = self.mission_items
         while 0 <= self.mission_current < len(items) and \
                 items[self.mission_current].command not in NAV_COMMANDS:
             it = items[self.mission_current]
-            self.emit(StatusText(SEV_NOTICE, f"Mission item {it.seq}: command {it.command} not "
-                                             f"supported, skipped"))
+            if it.command == DO_CHANGE_SPEED:
+                if math.isfinite(it.param2) and it.param2 > 0:
+                    self.lim[L_VXY] = min(it.param2, self.p.get("MPC_XY_VEL_MAX"))
+            elif it.command != DO_LAND_START:
+                self.emit(StatusText(SEV_NOTICE, f"Mission item {it.seq}: command "
+                                                 f"{it.command} not supported, skipped"))
+            self.emit(MissionReached(it.seq))
             self.mission_current += 1
         if self.mission_current >= len(items):
             self._mission_done()
@@ -644,6 +851,7 @@ class Commander:
 
     def _mission_done(self) -> None:
         self._nav = None
+        self.lim[L_VXY] = self.p.get("MPC_XY_VEL_MAX")  # DO_CHANGE_SPEED ends with it
         self.mission_current = len(self.mission_items) - 1 if self.mission_items else -1
         self.emit(StatusText(SEV_INFO, "Mission finished"))
         if self.landed or self.phase == "land":
@@ -701,10 +909,19 @@ class Commander:
         if self.phase == "climb":
             if self.r[R_P + 2] <= self.tp[2] + 0.05 and self._at(self.tp, 1e9, self.alt_rad):
                 self.phase = "return"
-                self.tp[0], self.tp[1] = 0.0, 0.0
+                self.tp[0], self.tp[1] = self.rtl_target[0], self.rtl_target[1]
         elif self.phase == "return":
             if self._at(self.tp, self.acc_rad, self.alt_rad) and \
                     math.hypot(self.r[R_V], self.r[R_V + 1]) < 0.2:
+                descend_z = self.rtl_target[2] - self.rtl_descend_alt
+                if self.tp[2] < descend_z - self.alt_rad:  # above RTL_DESCEND_ALT: go down
+                    self.phase = "descend"
+                    self.tp[2] = descend_z
+                else:
+                    self.phase = "land"
+                    self.tmode = T_DESCEND
+        elif self.phase == "descend":
+            if self._at(self.tp, self.acc_rad, self.alt_rad):
                 self.phase = "land"
                 self.tmode = T_DESCEND
 
@@ -714,12 +931,14 @@ class Commander:
         """Advance one control step; returns the FlightControl output kind and leaves the
         reference in fc.ref / fc.acc for POSITION."""
         self.now_us = now_us
+        self._failure_detector()
         if self.armed and self.mode == FlightMode.OFFBOARD:
             self._offboard_loss()
         if not self.armed:
             self._land_detect(dt, FlightControl.OFF)
             self._kind_prev = FlightControl.OFF
             return FlightControl.OFF
+        self._geofence_check()
         kind = self._navigate(dt)
         if kind == FlightControl.POSITION and not self.landed and not self.est.position_valid \
                 and self.mode != FlightMode.AUTO_LAND:
@@ -732,9 +951,33 @@ class Commander:
         self._kind_prev = kind
         return kind
 
+    def _failure_detector(self) -> None:
+        """PX4's attitude failure check and reaction (failure_detector.py)."""
+        e = self.est.euler
+        fd = self.attitude_failure
+        if not fd.update(self.now_us, e[0], e[1], *self.fd):
+            return
+        what = fd.describe(e[0], e[1])
+        if not self.armed:
+            self.emit(StatusText(SEV_CRITICAL, f"Attitude failure ({what}): arming denied"))
+            return
+        just_up = not self.landed and (self.now_us - self.takeoff_us) * 1e-6 < \
+            self.lockdown_after_takeoff
+        if just_up:
+            self.emit(StatusText(0, f"Critical failure detected ({what}): lockdown"))
+            self.disarm(True, "lockdown")
+        elif self.flight_termination:
+            self.emit(StatusText(0, f"Critical failure detected ({what}): terminate flight"))
+            self.disarm(True, "flight termination")
+        else:
+            self.emit(StatusText(0, f"Critical failure detected ({what}); flight termination "
+                                    f"disabled (CBRK_FLIGHTTERM)"))
+
     def _wants_air(self) -> bool:
         """On the ground: does the mode want to take off?"""
         m = self.mode
+        if m in MANUAL_MODES:
+            return self._manual_active() and self.tmode == T_VELOCITY and self.tv[2] < -0.1
         if m == FlightMode.AUTO_TAKEOFF:
             return self.phase == "takeoff"
         if m == FlightMode.AUTO_MISSION:
@@ -756,6 +999,11 @@ class Commander:
                 return FlightControl.ATTITUDE
             if isinstance(sp, ActuatorSetpoint):
                 return FlightControl.ACTUATORS
+        manual_on = m in MANUAL_MODES and self._manual_active()
+        if manual_on and self._manual_step(dt) and (not self.landed or self.sticks.z > 0.1):
+            return FlightControl.ATTITUDE
+        if m in MANUAL_MODES and not manual_on and self.tmode == T_VELOCITY:
+            self._hold_here()  # input lost: hold
         if self.landed and not self._wants_air():
             return FlightControl.IDLE
         if self._kind_prev != FlightControl.POSITION:
@@ -883,6 +1131,7 @@ class Commander:
                 self._mission_step()
         else:
             self.has_flown = True
+            self.takeoff_us = self.now_us
             self.emit(StatusText(SEV_INFO, "Takeoff detected"))
 
     def _auto_disarm(self) -> None:

@@ -175,6 +175,25 @@ class AutopilotCore:
           description="auto-disarm after landing, s (<= 0: off)")
         d("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=60.0,
           description="auto-disarm when not taking off after arming, s (<= 0: off)")
+        d("MIS_DIST_1WP", 200.0, minimum=-1.0, maximum=10000.0,
+          description="maximum horizontal distance of the first waypoint from home, m (<= 0: "
+          "off; PX4 900)")
+        d("MIS_TKO_LAND_REQ", 0, kind=i, minimum=0, maximum=4,
+          description="mission take-off/land items required: 0 none, 1 take-off, 2 land, "
+          "3 both, 4 both or neither")
+        d("COM_RC_LOSS_T", 0.5, minimum=0.0, maximum=35.0,
+          description="manual control loss timeout, s (sim time; PX4 0.5)")
+        d("MPC_VEL_MANUAL", 5.0, minimum=0.5, maximum=20.0,
+          description="horizontal speed at full stick in POSCTL, m/s (PX4 10)")
+        d("MPC_MAN_Y_MAX", 150.0, minimum=0.0, maximum=400.0,
+          description="yaw rate at full stick, deg/s (PX4 150)")
+        d("MPC_MAN_TILT_MAX", 35.0, minimum=0.0, maximum=90.0,
+          description="tilt at full stick in MANUAL/STABILIZED, deg (PX4 35)")
+        d("MAN_DEADZONE", 0.1, minimum=0.0, maximum=0.5,
+          description="stick dead zone around the centres, fraction (PX4 0.1)")
+        d("GF_ACTION", 2, kind=i, minimum=0, maximum=5,
+          description="geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return, "
+          "4 Terminate, 5 Land")
         d("NAV_ACC_RAD", 1.0, minimum=0.05, maximum=200.0,
           description="mission acceptance radius, m (PX4 default 10 m: too coarse here)")
         d("NAV_MC_ALT_RAD", 0.8, minimum=0.05, maximum=10.0,
@@ -198,8 +217,31 @@ class AutopilotCore:
           description="final descent rate when landing, m/s")
         d("MPC_LAND_ALT2", 5.0, minimum=0.0, maximum=100.0,
           description="height above home below which landing descends at MPC_LAND_SPEED, m")
-        d("RTL_RETURN_ALT", 60.0, minimum=0.0, maximum=500.0,
-          description="return altitude above home, m")
+        d("RTL_RETURN_ALT", 15.0, minimum=0.0, maximum=500.0,
+          description="return altitude above the destination, m (PX4 60: for this small "
+          "vehicle 15)")
+        d("RTL_DESCEND_ALT", 5.0, minimum=0.0, maximum=500.0,
+          description="altitude above the destination to descend to before landing, m "
+          "(PX4 30)")
+        d("RTL_MIN_DIST", 10.0, minimum=0.0, maximum=500.0,
+          description="horizontal distance from the destination within which the return "
+          "altitude follows the cone RTL_CONE_ANG, m (PX4 10)")
+        d("RTL_CONE_ANG", 45, kind=i, minimum=0, maximum=90,
+          description="half angle of the return cone, deg (0: always RTL_RETURN_ALT; PX4 45)")
+        d("FD_FAIL_R", 60, kind=i, minimum=0, maximum=180,
+          description="roll failure threshold, deg (0: off; PX4 60)")
+        d("FD_FAIL_P", 60, kind=i, minimum=0, maximum=180,
+          description="pitch failure threshold, deg (0: off; PX4 60)")
+        d("FD_FAIL_R_TTRI", 0.3, minimum=0.02, maximum=5.0,
+          description="roll failure trigger time, s (PX4 0.3)")
+        d("FD_FAIL_P_TTRI", 0.3, minimum=0.02, maximum=5.0,
+          description="pitch failure trigger time, s (PX4 0.3)")
+        d("COM_LKDOWN_TKO", 3.0, minimum=-1.0, maximum=5.0,
+          description="after take-off, an attitude failure within this time locks the motors "
+          "down, s (PX4 3)")
+        d("CBRK_FLIGHTTERM", 121212, kind=i, minimum=0, maximum=121212,
+          description="flight termination circuit breaker: 121212 engaged (an attitude "
+          "failure is only reported), other values terminate (motors off)")
         gps_delay_ms = SensorConfig.from_airframe(self.airframe).gps_delay * 1e3
         d("EKF2_GPS_DELAY", gps_delay_ms, minimum=0.0, maximum=500.0,
           description="GPS measurement delay, ms (default: the airframe's sensors.gps.delay_s)")
@@ -281,13 +323,15 @@ class AutopilotCore:
                   np.zeros(7), np.zeros(3))
 
     def reset_vehicle(self) -> None:
-        """A new simulator connection: forget the estimate, disarm, land; keep parameters and
-        the mission."""
+        """A new simulator connection: forget the estimate, disarm, land; keep parameters,
+        the mission, the geofence and the rally points."""
         self.estimator.reset()
         c = self.commander
         items, current = c.mission_items, c.mission_current
+        fence, rally = c.fence, c.rally_points
         self.commander = Commander(self.params, self.estimator, self.fc, self.emit)
         self.commander.mission_items, self.commander.mission_current = items, current
+        self.commander.fence, self.commander.rally_points = fence, rally
         self.fc.reset()
         self.fc.off()
         self._last_t = None
@@ -342,8 +386,8 @@ class AutopilotCore:
         ts = t * 1e-6
         if kind == FlightControl.POSITION:
             out = fc.position(ts, est.meas, dt)
-        elif kind == FlightControl.ATTITUDE and cmd.offboard_att is not None:
-            e, r, th = cmd.offboard_att
+        elif kind == FlightControl.ATTITUDE and cmd.attitude_setpoint is not None:
+            e, r, th = cmd.attitude_setpoint
             out = fc.attitude(ts, est.meas, dt, e, r, th)
         elif kind == FlightControl.ACTUATORS:
             out = fc.actuators(cmd.offboard_sp.motors)  # type: ignore[union-attr]
@@ -446,6 +490,8 @@ class AutopilotCore:
             battery_remaining=self.battery.remaining,
             mission_current=cmd.mission_current,
             mission_count=len(cmd.mission_items),
+            throttle=(min(1.0, max(0.0, self.fc.commanded_thrust / self.fc.thrust_max))
+                      if cmd.armed else 0.0),
         )
         return self._status
 
@@ -482,6 +528,33 @@ class AutopilotCore:
 
     def start_mission(self) -> tuple[CommandResult, str]:
         return self._done(self.commander.start_mission())
+
+    def start_landing(self) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_LAND_START: jump to the mission's landing sequence."""
+        return self._done(self.commander.start_landing())
+
+    def reposition(self, lat: float | None, lon: float | None, alt: float | None,
+                   yaw: float | None) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_REPOSITION: lat/lon deg, altitude m above home, yaw rad (None: keep)."""
+        return self._done(self.commander.reposition(lat, lon, alt, yaw))
+
+    def manual_control(self, x: float, y: float, z: float, r: float) -> None:
+        """MANUAL_CONTROL / RC override sticks: x, y, r in [-1, 1], z throttle in [0, 1]."""
+        self.commander.manual_control(x, y, z, r)
+
+    def to_local(self, lat: float, lon: float, alt_amsl: float
+                 ) -> tuple[float, float, float] | None:
+        """A global position in the local NED frame from home, m (None before home is set)."""
+        est = self.estimator
+        if est.projection is None or est.home is None:
+            return None
+        return est.projection.to_ned(lat, lon, alt_amsl)
+
+    def set_geofence(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
+        return self._done(self.commander.set_geofence(items))
+
+    def set_rally(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
+        return self._done(self.commander.set_rally(items))
 
     def offboard_setpoint(self, setpoint: OffboardSetpoint) -> None:
         self.commander.offboard_setpoint(setpoint)

@@ -93,6 +93,7 @@ class VehicleStatus:
     battery_remaining: float  # 0..1
     mission_current: int  # seq of the active item, -1 when none
     mission_count: int
+    throttle: float = 0.0  # collective thrust setpoint / maximum collective thrust, 0..1
 
 
 class VehicleKinematics(NamedTuple):

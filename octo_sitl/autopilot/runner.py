@@ -23,7 +23,9 @@ at full speed). A companion that answers every telemetry sample exactly once the
 identical runs whatever the wall-clock timing.
 
 SIGINT/SIGTERM (when run in the main thread) stop the loop; sockets are closed and the logs
-flushed. Exit codes: 0 stopped or the simulator left (on_drop="exit"), 2 never connected.
+flushed. Exit codes: 0 stopped or the simulator left while disarmed (on_drop="exit"), 2 never
+connected, 3 the simulator link was lost while armed (the vehicle is lost: `exit_reason`
+says when and in which mode; a supervisor can tell it from a normal end).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from octo_sitl.vehicle.airframe import load_airframe
 
 EXIT_OK = 0
 EXIT_NO_SIMULATOR = 2
+EXIT_LOST_ARMED = 3
 STEP_US = 4000
 
 
@@ -207,6 +210,7 @@ class AutopilotRunner:
         self.sync_timeouts = 0
         self.connections = 0
         self._sync_suspended: int | None = None  # stamp at the last sync timeout
+        self.exit_reason = ""  # one line: why serve() returned non-zero
 
     # -- lifecycle
 
@@ -369,6 +373,12 @@ class AutopilotRunner:
                     except LinkClosed as e:
                         self.log(f"simulator link lost: {e} (after {self.steps} steps, sim t = "
                                  f"{self.time_usec * 1e-6:.3f} s)", self.time_usec * 1e-6)
+                        if self.core.armed:
+                            st = self.core.status()
+                            self.exit_reason = (
+                                f"simulator link lost while armed ({st.mode.name}, "
+                                f"{-st.position[2]:.1f} m above home, sim t = "
+                                f"{self.time_usec * 1e-6:.3f} s): {e}")
                         break
                     if s is None:
                         waited += 0.5
@@ -384,7 +394,11 @@ class AutopilotRunner:
                     return EXIT_OK
                 self.link.close()
                 if c.on_drop == "exit":
+                    if self.exit_reason:
+                        self.log(f"exiting: {self.exit_reason}")
+                        return EXIT_LOST_ARMED
                     return EXIT_OK
+                self.exit_reason = ""
                 self.core.reset_vehicle()
                 self.log("vehicle state reset; reconnecting")
             return EXIT_OK
@@ -393,10 +407,11 @@ class AutopilotRunner:
 
 
 def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "default",
-                  core: AutopilotCore | None = None) -> int:
+                  core: AutopilotCore | None = None, reason: list[str] | None = None) -> int:
     """Run the fake autopilot until SIGINT/SIGTERM (or the plant leaves). `endpoints`:
     "default" creates `GcsEndpoints` (when `config.endpoints` and the module exists), None
-    runs without, or pass an object / factory(core)."""
+    runs without, or pass an object / factory(core). A non-zero exit's one-line reason is
+    appended to `reason`."""
     c = config or AutopilotConfig()
     if endpoints == "default":
         endpoints = _default_endpoints(c) if c.endpoints else None
@@ -407,11 +422,15 @@ def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "de
             runner.stop()
         old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            return runner.serve()
+            code = runner.serve()
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
-    return runner.serve()
+    else:
+        code = runner.serve()
+    if code and reason is not None and runner.exit_reason:
+        reason.append(runner.exit_reason)
+    return code
 
 
 def _default_endpoints(c: AutopilotConfig):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from octo_sitl.cli.common import parse_signing_key, settle_for_loop
@@ -44,6 +45,8 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     """`octo-sitl autopilot`."""
     from octo_sitl.autopilot.runner import AutopilotConfig, run_autopilot
 
+    reason: list[str] = []  # run_autopilot appends why it returned non-zero
+
     config = AutopilotConfig(
         host=args.plant_host,
         port=args.plant_port if args.plant_port is not None else 4560 + args.instance,
@@ -61,4 +64,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         quiet=args.quiet,
     )
     settle_for_loop()
-    return int(run_autopilot(config) or 0)
+    code = int(run_autopilot(config, reason=reason) or 0)
+    if code and reason:
+        print(f"octo-sitl autopilot: error: {reason[0]}", file=sys.stderr)
+    return code

@@ -127,11 +127,17 @@ class Plant:
         self.model.params[:] = self._params0
         self.t = 0.0
         self.crashed = False
+        self.crashes = 0
+        self.impact = (0.0, 0.0)
 
     def step(self, rotor_speed_cmd: np.ndarray, duration: float) -> int:
         """Advance `duration` s in whole physics steps holding the commands (rad/s, clipped to
-        the airframe's limits; NaN -> minimum). Returns the last dynamics STEP_* code
-        (STEP_CRASH sticks until reset)."""
+        the airframe's limits; NaN -> minimum). Returns the dynamics STEP_* code of this call:
+        STEP_CRASH for the step in which a crash (a ground contact faster than crash_speed or
+        more tilted than crash_tilt) happened, once per impact. The simulation goes on after
+        a crash (the vehicle lies where it hit and can fly again); `crashed` says whether any
+        crash happened since reset, `crashes` counts them, `impact` is the (vertical speed
+        m/s, tilt rad) at the start of the step of the last crash."""
         w = np.asarray(rotor_speed_cmd, dtype=np.float64)
         if w.shape != (dyn.N_ROTORS,):
             raise ValueError(f"expected {dyn.N_ROTORS} rotor speeds, got shape {w.shape}")
@@ -141,13 +147,18 @@ class Plant:
         self._n_last = n
         m = self.model
         self._u_sum[:] = 0.0
-        code = dyn.physics_steps(self.t, self.s, self._w_cmd, duration / n, n, m.params,
+        s = self.s
+        vz, qx, qy = s[dyn.VEL + 2], s[dyn.QUAT + 1], s[dyn.QUAT + 2]
+        code = dyn.physics_steps(self.t, s, self._w_cmd, duration / n, n, m.params,
                                  m.inertia, m.inertia_inv, m.torque_map, self._work,
                                  self._u_mean, self._u_sum)
         self.t += duration
         if code == dyn.STEP_CRASH:
             self.crashed = True
-        return dyn.STEP_CRASH if self.crashed else code
+            self.crashes += 1
+            self.impact = (float(vz), math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx
+                                                                             + qy * qy)))))
+        return code
 
     @property
     def mean_u(self) -> np.ndarray:

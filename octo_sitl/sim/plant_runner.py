@@ -295,7 +295,7 @@ class _SessionState:
     last_bad_report: int = -10**9
     reported_clamped: int = 0
     last_clamp_report: int = -10**9
-    crash_reported: bool = False
+    crashes: int = 0  # crashes reported in this session
 
 
 class PlantRunner:
@@ -604,10 +604,16 @@ class PlantRunner:
                      answer: ActuatorCommand | None, code: int, sim_t: float) -> None:
         """Crash, malformed input and clamped commands (rate limited: one per sim second)."""
         ev, n = self.events, ss.n
-        if code == dyn.STEP_CRASH and not ss.crash_reported:
-            ss.crash_reported = True
-            ev.emit("crash", "the vehicle crashed (hit the ground too fast or tilted); it "
-                             "stays down until the next connection", sim_t + self.step)
+        if code == dyn.STEP_CRASH:  # every impact (Plant.step: once per crash)
+            ss.crashes += 1
+            vz, tilt = self.plant.impact
+            af = self.airframe
+            ev.emit("crash", f"crash {ss.crashes}: the vehicle hit the ground at "
+                             f"{max(vz, 0.0):.1f} m/s, tilted {math.degrees(tilt):.0f} deg "
+                             f"(crash above {af.crash_speed:g} m/s or "
+                             f"{math.degrees(af.crash_tilt):.0f} deg); the simulation goes on "
+                             f"(the vehicle lies where it hit and can take off again)",
+                    sim_t + self.step)
         st = conn.stats
         bad = st.bad_frames + st.unknown + st.resyncs
         if bad > ss.reported_bad and n - ss.last_bad_report >= 250:

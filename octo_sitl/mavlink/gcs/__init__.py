@@ -10,6 +10,7 @@ plugins are cut):
 - `params`: the parameter protocol
 - `missions`: the mission protocol and mission commands
 - `offboard`: offboard setpoints
+- `manual`: MANUAL_CONTROL and RC_CHANNELS_OVERRIDE
 - `ftp`: MAVLink FTP over a read-only in-memory file system
 - `metadata`: COMPONENT_METADATA and the parameter metadata files it points to
 

@@ -16,6 +16,7 @@ from octo_sitl.mavlink.gcs.ids import (
     GCS_PORT,
     SYSTEM_ID,
 )
+from octo_sitl.mavlink.gcs.manual import ManualControl
 from octo_sitl.mavlink.gcs.metadata import ComponentMetadata
 from octo_sitl.mavlink.gcs.missions import Missions
 from octo_sitl.mavlink.gcs.offboard import Offboard
@@ -29,7 +30,7 @@ class GcsEndpoints(Dispatch):
     `service(time_usec)` once per sim step; `sockets()` for the runner's select; `close()`.
     `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
     The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
-    `missions`, `offboard`, `ftp`, `metadata`.
+    `missions`, `offboard`, `manual`, `ftp`, `metadata`.
     """
 
     def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
@@ -50,6 +51,7 @@ class GcsEndpoints(Dispatch):
         self.params = Parameters(self)
         self.missions = Missions(self, self.commands, self.telemetry)
         self.offboard = Offboard(self)
+        self.manual = ManualControl(self)
         self.ftp = Ftp(self)
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.streams = self.telemetry

@@ -27,7 +27,9 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
-)  # as PX4 minus flight termination, fence and rally, which we do not implement
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)  # as PX4 minus flight termination (MAV_CMD_DO_FLIGHTTERMINATION), which we do not serve
 MISSION_PLANNER_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, accepted as mission target
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT

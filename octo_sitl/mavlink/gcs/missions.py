@@ -1,10 +1,18 @@
 """The mission protocol (upload, download, clear, set current; MISSION_CURRENT and
-MISSION_ITEM_REACHED) and the mission commands (MISSION_START, DO_PAUSE_CONTINUE,
-DO_SET_MISSION_CURRENT). PX4: src/modules/mavlink/mavlink_mission.cpp.
+MISSION_ITEM_REACHED) for missions, the geofence and rally points (mission types 0, 1, 2),
+and the mission commands (MISSION_START, DO_PAUSE_CONTINUE, DO_SET_MISSION_CURRENT,
+DO_LAND_START). PX4: src/modules/mavlink/mavlink_mission.cpp.
 
-Mission type 0 only (fence/rally downloads are empty, uploads UNSUPPORTED). The retry and the
-timeout of a transfer need both sim and wall time to elapse, so neither a fast nor a slow
-simulation breaks a transfer.
+As PX4: an upload of an unknown mission type is refused with MAV_MISSION_INVALID (count 0:
+ACCEPTED), a download of one answers MISSION_COUNT 0 and a request of its items a
+MAV_MISSION_ERROR ack; an item of another type than the transfer's aborts it with
+MAV_MISSION_ERROR. Safer than PX4 (v1.15.4 accepts them): an item whose latitude is outside
++-90 deg or longitude outside +-180 deg (global frames, items with a position) aborts the
+upload with MAV_MISSION_INVALID_PARAM5_X / PARAM6_Y. The geofence and rally points go to the
+core's `set_geofence` / `set_rally` when it has them (else they are only stored here).
+
+The retry and the timeout of a transfer need both sim and wall time to elapse, so neither a
+fast nor a slow simulation breaks a transfer.
 """
 
 from __future__ import annotations
@@ -30,6 +38,11 @@ MISSION_RETRY_US = 250_000  # PX4 MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
 MISSION_TIMEOUT_US = 5_000_000  # PX4 MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT
 MISSION_RETRIES = 5
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})  # MAV_FRAME_GLOBAL* (x, y in degE7)
+MISSION, FENCE, RALLY = 0, 1, 2  # MAV_MISSION_TYPE
+TYPES = (MISSION, FENCE, RALLY)
+# commands whose x, y are a position (checked against +-90 / +-180 deg at upload)
+POSITION_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 31, 189, 5000, 5001, 5002, 5003, 5004,
+                               5100})
 _RESULTS = {CommandResult.ACCEPTED: mavlink.MAV_MISSION_ACCEPTED,
             CommandResult.DENIED: mavlink.MAV_MISSION_DENIED,
             CommandResult.UNSUPPORTED: mavlink.MAV_MISSION_UNSUPPORTED}
@@ -47,6 +60,7 @@ class _Upload:
     last_rx: tuple[int, float]  # (sim us, wall s) of the last item / count
     last_req: tuple[int, float]
     retries: int = 0
+    mtype: int = MISSION
 
 
 @dataclass
@@ -58,6 +72,7 @@ class _Download:
     compid: int
     items: list[MissionItem]
     last_rx: tuple[int, float]
+    mtype: int = MISSION
 
 
 class Missions:
@@ -72,6 +87,7 @@ class Missions:
         self._resends = {lk: 0 for lk in ep.all_links}
         self._started = False
         self._last_current = -2
+        self.stored: dict[int, list[MissionItem]] = {FENCE: [], RALLY: []}
         on = ep.on
         on(mavlink.MAVLINK_MSG_ID_MISSION_COUNT, self._on_count)
         on(mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT, self._on_item)
@@ -89,6 +105,7 @@ class Missions:
         reg(mavlink.MAV_CMD_MISSION_START, lambda lk, p, frame, follow: ep.core.start_mission())
         reg(mavlink.MAV_CMD_DO_PAUSE_CONTINUE, self._cmd_pause_continue)
         reg(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, self._cmd_set_current)
+        reg(mavlink.MAV_CMD_DO_LAND_START, self._cmd_land_start)
 
     # -- per service()
 
@@ -163,6 +180,17 @@ class Missions:
             follow.append(self.emit_current_all)
         return res
 
+    def _cmd_land_start(self, lk: Link, p: tuple, frame: int | None,
+                        follow: list) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_LAND_START: continue the mission at its landing sequence."""
+        start = getattr(self.ep.core, "start_landing", None)
+        if start is None:
+            return CommandResult.UNSUPPORTED, ""
+        res = start()
+        if res[0] == CommandResult.ACCEPTED:
+            follow.append(self.emit_current_all)
+        return res
+
     # -- the protocol
 
     def _ack(self, lk: Link, sysid: int, compid: int, result: int,
@@ -170,8 +198,14 @@ class Missions:
         lk.emit(mavlink.MAVLink_mission_ack_message(sysid, compid, result, mission_type))
 
     def _request_item(self, up: _Upload, seq: int) -> None:
-        up.link.emit(mavlink.MAVLink_mission_request_int_message(up.sysid, up.compid, seq, 0))
+        up.link.emit(mavlink.MAVLink_mission_request_int_message(up.sysid, up.compid, seq,
+                                                                 up.mtype))
         up.last_req = (self.ep.now, self.ep.wall)
+
+    def items(self, mtype: int) -> list[MissionItem]:
+        """The stored items of a mission type."""
+        return list(self.ep.core.mission()) if mtype == MISSION else list(
+            self.stored.get(mtype, []))
 
     def _on_count(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         ep = self.ep
@@ -180,27 +214,27 @@ class Missions:
         sysid, compid = m.get_srcSystem(), m.get_srcComponent()
         mtype = int(getattr(m, "mission_type", 0))
         count = int(m.count)
-        if mtype != mavlink.MAV_MISSION_TYPE_MISSION:
+        if mtype not in TYPES:  # PX4: "mission type not handled"
             lk.stats.unsupported += int(count > 0)
             self._ack(lk, sysid, compid, mavlink.MAV_MISSION_ACCEPTED if count == 0
-                      else mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+                      else mavlink.MAV_MISSION_INVALID, mtype)
             return
         up = self._upload
         if up is not None and (up.link is not lk or (up.sysid, up.compid) != (sysid, compid)):
-            self._ack(lk, sysid, compid, mavlink.MAV_MISSION_ERROR)
+            self._ack(lk, sysid, compid, mavlink.MAV_MISSION_ERROR, mtype)
             ep.statustext(mavlink.MAV_SEVERITY_WARNING, "mission upload busy, rejected")
             return
         self._download = None
         if count > MISSION_MAX_ITEMS:
             self._upload = None
-            self._ack(lk, sysid, compid, mavlink.MAV_MISSION_NO_SPACE)
+            self._ack(lk, sysid, compid, mavlink.MAV_MISSION_NO_SPACE, mtype)
             return
         if count == 0:
             self._upload = None
-            self._store(lk, sysid, compid, [])
+            self._store(lk, sysid, compid, [], mtype)
             return
         stamp = (ep.now, ep.wall)
-        self._upload = _Upload(lk, sysid, compid, count, [], stamp, stamp)
+        self._upload = _Upload(lk, sysid, compid, count, [], stamp, stamp, mtype=mtype)
         self._request_item(self._upload, 0)
 
     def _on_item(self, lk: Link, m: mavlink.MAVLink_message) -> None:
@@ -211,7 +245,9 @@ class Missions:
                 m.get_srcSystem(), m.get_srcComponent()):
             lk.stats.ignored += 1
             return
-        if int(getattr(m, "mission_type", 0)) != 0:
+        if int(getattr(m, "mission_type", 0)) != up.mtype:  # PX4: error, transfer over
+            self._upload = None
+            self._ack(lk, up.sysid, up.compid, mavlink.MAV_MISSION_ERROR, up.mtype)
             return
         seq = int(m.seq)
         expected = len(up.items)
@@ -225,6 +261,14 @@ class Missions:
             y = clamp_int(m.y * scale, -2**31, 2**31 - 1)
         else:
             x, y = int(m.x), int(m.y)
+        bad = _coordinates_invalid(frame, int(m.command), x, y)
+        if bad:
+            self._upload = None
+            self._ack(lk, up.sysid, up.compid, bad, up.mtype)
+            self.ep.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Mission item {seq}: "
+                               f"{'latitude' if bad == _BAD_LAT else 'longitude'} out of "
+                               f"range, upload rejected")
+            return
         up.items.append(MissionItem(seq, frame, int(m.command), float(m.param1),
                                     float(m.param2), float(m.param3), float(m.param4), x, y,
                                     float(m.z), bool(m.autocontinue)))
@@ -234,13 +278,24 @@ class Missions:
             self._request_item(up, len(up.items))
             return
         self._upload = None
-        self._store(lk, up.sysid, up.compid, up.items)
+        self._store(lk, up.sysid, up.compid, up.items, up.mtype)
 
-    def _store(self, lk: Link, sysid: int, compid: int, items: list[MissionItem]) -> None:
+    def _store(self, lk: Link, sysid: int, compid: int, items: list[MissionItem],
+               mtype: int = MISSION) -> None:
         ep = self.ep
-        res, reason = ep.core.set_mission(items)
+        if mtype == MISSION:
+            res, reason = ep.core.set_mission(items)
+        else:
+            setter = getattr(ep.core, "set_geofence" if mtype == FENCE else "set_rally", None)
+            res, reason = setter(items) if setter is not None else (CommandResult.ACCEPTED, "")
+            if res == CommandResult.ACCEPTED:
+                self.stored[mtype] = list(items)
         result = _RESULTS.get(res, mavlink.MAV_MISSION_ERROR)
-        self._ack(lk, sysid, compid, result)
+        self._ack(lk, sysid, compid, result, mtype)
+        if mtype != MISSION:
+            if reason and result != mavlink.MAV_MISSION_ACCEPTED:
+                ep.statustext(mavlink.MAV_SEVERITY_CRITICAL, reason)
+            return
         if result == mavlink.MAV_MISSION_ACCEPTED:
             self._last_reached = -1
             for k in self._resends:
@@ -256,13 +311,9 @@ class Missions:
             return
         sysid, compid = m.get_srcSystem(), m.get_srcComponent()
         mtype = int(getattr(m, "mission_type", 0))
-        if mtype != mavlink.MAV_MISSION_TYPE_MISSION:
-            lk.emit(mavlink.MAVLink_mission_count_message(sysid, compid, 0, mtype))
-            return
-        items = list(ep.core.mission())
-        lk.emit(mavlink.MAVLink_mission_count_message(sysid, compid, len(items), 0))
-        self._download = (_Download(lk, sysid, compid, items, (ep.now, ep.wall))
-                          if items else None)
+        items = self.items(mtype)  # an unknown type: none (PX4: count 0, then an error)
+        lk.emit(mavlink.MAVLink_mission_count_message(sysid, compid, len(items), mtype))
+        self._download = _Download(lk, sysid, compid, items, (ep.now, ep.wall), mtype)
 
     def _on_request(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         ep = self.ep
@@ -273,27 +324,29 @@ class Missions:
                 m.get_srcSystem(), m.get_srcComponent()):
             lk.stats.ignored += 1  # PX4 silently ignores requests outside a transfer too
             return
-        if int(getattr(m, "mission_type", 0)) != 0:
+        if int(getattr(m, "mission_type", 0)) != down.mtype:
+            lk.stats.ignored += 1  # PX4: "Unexpected mission type", ignored
             return
         seq = int(m.seq)
         if not 0 <= seq < len(down.items):
             self._download = None
-            self._ack(lk, down.sysid, down.compid, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+            self._ack(lk, down.sysid, down.compid, mavlink.MAV_MISSION_ERROR, down.mtype)
             return
         down.last_rx = (ep.now, ep.wall)
         it = down.items[seq]
-        current = 1 if seq == ep.vehicle().mission_current else 0
+        mt = down.mtype
+        current = 1 if mt == MISSION and seq == ep.vehicle().mission_current else 0
         if m.get_msgId() == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST:
             scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1e-4
             lk.emit(mavlink.MAVLink_mission_item_message(
                 down.sysid, down.compid, seq, it.frame, it.command, current,
                 int(it.autocontinue), it.param1, it.param2, it.param3, it.param4,
-                it.x * scale, it.y * scale, it.z, 0))
+                it.x * scale, it.y * scale, it.z, mt))
         else:
             lk.emit(mavlink.MAVLink_mission_item_int_message(
                 down.sysid, down.compid, seq, it.frame, it.command, current,
                 int(it.autocontinue), f32(it.param1), f32(it.param2), f32(it.param3),
-                f32(it.param4), it.x, it.y, f32(it.z), 0))
+                f32(it.param4), it.x, it.y, f32(it.z), mt))
 
     def _on_ack(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m, mission=True):
@@ -312,12 +365,22 @@ class Missions:
             return
         sysid, compid = m.get_srcSystem(), m.get_srcComponent()
         mtype = int(getattr(m, "mission_type", 0))
-        if mtype not in (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_ALL):
+        if mtype == mavlink.MAV_MISSION_TYPE_ALL:
+            self._upload = self._download = None
+            for t in (FENCE, RALLY):
+                setter = getattr(self.ep.core, "set_geofence" if t == FENCE else "set_rally",
+                                 None)
+                if setter is not None:
+                    setter([])
+                self.stored[t] = []
+            self._store(lk, sysid, compid, [], MISSION)
+            return
+        if mtype not in TYPES:
             self._ack(lk, sysid, compid, mavlink.MAV_MISSION_ACCEPTED, mtype)
             return
         self._upload = None
         self._download = None
-        self._store(lk, sysid, compid, [])
+        self._store(lk, sysid, compid, [], mtype)
 
     def _on_set_current(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         ep = self.ep
@@ -338,7 +401,8 @@ class Missions:
                     and wall - up.last_rx[1] > MISSION_TIMEOUT_US * 1e-6) or (
                     up.retries >= MISSION_RETRIES):
                 self._upload = None
-                self._ack(up.link, up.sysid, up.compid, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+                self._ack(up.link, up.sysid, up.compid, mavlink.MAV_MISSION_OPERATION_CANCELLED,
+                          up.mtype)
                 ep.statustext(mavlink.MAV_SEVERITY_WARNING, "mission upload timed out")
             elif (now - up.last_req[0] > MISSION_RETRY_US
                   and wall - up.last_req[1] > MISSION_RETRY_US * 1e-6):
@@ -348,3 +412,19 @@ class Missions:
         if down is not None and (now - down.last_rx[0] > MISSION_TIMEOUT_US
                                  and wall - down.last_rx[1] > MISSION_TIMEOUT_US * 1e-6):
             self._download = None
+
+
+_BAD_LAT = mavlink.MAV_MISSION_INVALID_PARAM5_X
+_BAD_LON = mavlink.MAV_MISSION_INVALID_PARAM6_Y
+
+
+def _coordinates_invalid(frame: int, command: int, x: int, y: int) -> int:
+    """MAV_MISSION_INVALID_PARAM5_X / _PARAM6_Y for a position outside +-90 / +-180 deg
+    (global frames, commands with a position), else 0."""
+    if frame not in GLOBAL_FRAMES or command not in POSITION_COMMANDS:
+        return 0
+    if not -900_000_000 <= x <= 900_000_000:
+        return _BAD_LAT
+    if not -1_800_000_000 <= y <= 1_800_000_000:
+        return _BAD_LON
+    return 0

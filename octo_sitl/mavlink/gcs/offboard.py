@@ -1,4 +1,6 @@
-"""Offboard setpoints: SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET and
+"""Offboard setpoints: SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT (lat/lon
+degE7; altitude AMSL in MAV_FRAME_GLOBAL_INT, above home in the relative and terrain frames;
+converted to local NED by the core's `to_local`), SET_ATTITUDE_TARGET and
 SET_ACTUATOR_CONTROL_TARGET to the core's `offboard_setpoint`. PX4:
 src/modules/mavlink/mavlink_receiver.cpp `handle_message_set_*`.
 
@@ -21,6 +23,8 @@ from octo_sitl.mavlink.gcs.transport import Link
 PT_POS = 0x7
 PT_VEL = 0x38
 PT_YAW = 1024
+_GLOBAL_INT_FRAMES = (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                      mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 _AT_RATES = 0x7
 _AT_THROTTLE = 64
 _AT_ATTITUDE = 128
@@ -32,6 +36,7 @@ class Offboard:
     def __init__(self, ep: Dispatch) -> None:
         self.ep = ep
         ep.on(mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, self._on_position_target)
+        ep.on(mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT, self._on_global_target)
         ep.on(mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, self._on_attitude_target)
         ep.on(mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, self._on_actuator_target)
 
@@ -67,6 +72,44 @@ class Offboard:
                 pos = (px + c * pos[0] - sn * pos[1], py + sn * pos[0] + c * pos[1], pz + pos[2])
             if vel is not None:
                 vel = (c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2])
+        ep.core.offboard_setpoint(PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
+
+    def _on_global_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
+        ep = self.ep
+        if not ep.for_us(lk, m):
+            return
+        to_local = getattr(ep.core, "to_local", None)
+        frame = int(m.coordinate_frame)
+        if to_local is None or frame not in _GLOBAL_INT_FRAMES:
+            lk.stats.unsupported += 1
+            return
+        mask = int(m.type_mask)
+        use_pos, use_vel, use_yaw = not mask & PT_POS, not mask & PT_VEL, not mask & PT_YAW
+        if ((mask & PT_POS) not in (0, PT_POS) or (mask & PT_VEL) not in (0, PT_VEL)
+                or not (use_pos or use_vel or use_yaw)):
+            lk.stats.unsupported += 1
+            return
+        pos = None
+        if use_pos:
+            lat, lon, alt = int(m.lat_int) * 1e-7, int(m.lon_int) * 1e-7, float(m.alt)
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+                lk.stats.invalid += 1
+                return
+            s = ep.vehicle()
+            if frame != mavlink.MAV_FRAME_GLOBAL_INT:  # relative (terrain: as relative)
+                if s.home is None:
+                    lk.stats.invalid += 1
+                    return
+                alt += s.home[2]
+            pos = to_local(lat, lon, alt)
+            if pos is None:
+                lk.stats.invalid += 1
+                return
+        vel = (m.vx, m.vy, m.vz) if use_vel else None
+        yaw = m.yaw if use_yaw else None
+        if (vel is not None and not finite(*vel)) or (yaw is not None and not math.isfinite(yaw)):
+            lk.stats.invalid += 1
+            return
         ep.core.offboard_setpoint(PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
 
     def _on_attitude_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:

@@ -346,9 +346,13 @@ class Telemetry:
             -1, -1, -1, pct, 0, charge, [0, 0, 0, 0], 0, 0)
 
     def _vfr_hud(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+        """VFR_HUD as PX4's streams/VFR_HUD.hpp: throttle = the collective thrust setpoint in
+        % of the maximum (0 disarmed)."""
         v = s.velocity
         ground = f32(math.hypot(v[0], v[1]))
         yaw = s.attitude[2]
         heading = 0 if yaw != yaw else clamp_int(math.degrees(yaw) % 360.0, 0, 359)
+        throttle = s.throttle
+        pct = 0 if throttle != throttle else clamp_int(throttle * 100.0, 0, 100)
         return mavlink.MAVLink_vfr_hud_message(
-            ground, ground, heading, 0, f32(s.altitude_amsl_m), f32(-v[2]))
+            ground, ground, heading, pct, f32(s.altitude_amsl_m), f32(-v[2]))

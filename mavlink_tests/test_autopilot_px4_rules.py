@@ -1,0 +1,105 @@
+"""PX4 v1.15 rules of the fake autopilot's commander against the real plant over TCP:
+return-to-launch geometry (src/modules/navigator/rtl.cpp), the attitude failure detector
+(src/modules/commander/failure_detector/FailureDetector.cpp) and the plant's crash reports.
+Waits are bounded in sim time; nothing sleeps.
+"""
+
+from __future__ import annotations
+
+import math
+
+from test_autopilot_core import Flight, local_item, plant  # noqa: F401 - fixture
+
+from octo_sitl.autopilot.interface import AttitudeSetpoint, CommandResult, FlightMode
+from octo_sitl.autopilot.rtl import destination, return_altitude
+
+
+def test_return_altitude_rules_as_px4_rtl_cpp():
+    """calculate_return_alt_from_cone_half_angle with this vehicle's defaults (RTL_RETURN_ALT
+    15, NAV_ACC_RAD 1, RTL_MIN_DIST 10, RTL_CONE_ANG 45) and PX4's (60, 10, 10, 45)."""
+    assert return_altitude(0.5, 3.0, 15.0, 1.0, 10.0, 45.0) == 3.0  # near: never descends
+    assert return_altitude(0.5, 0.2, 15.0, 1.0, 10.0, 45.0) == 1.0  # 2 x distance
+    assert math.isclose(return_altitude(6.0, 2.0, 15.0, 1.0, 10.0, 45.0), 6.0)  # the cone
+    assert return_altitude(12.0, 2.0, 15.0, 1.0, 10.0, 45.0) == 15.0  # beyond RTL_MIN_DIST
+    assert return_altitude(12.0, 20.0, 15.0, 1.0, 10.0, 45.0) == 20.0
+    assert return_altitude(6.0, 2.0, 15.0, 1.0, 10.0, 0.0) == 15.0  # no cone
+    # PX4's defaults, 10 m from home: 10 m, not 60 m
+    assert math.isclose(return_altitude(10.0, 3.0, 60.0, 10.0, 10.0, 45.0), 20.0)
+    assert math.isclose(return_altitude(10.0, 3.0, 60.0, 1.0, 10.0, 45.0), 10.0)
+    assert destination((9.0, 0.0, -3.0), [(10.0, 1.0, 0.0)]) == (10.0, 1.0, 0.0)
+    assert destination((1.0, 0.0, -3.0), [(10.0, 1.0, 0.0)]) == (0.0, 0.0, 0.0)
+
+
+def test_rtl_climbs_to_the_cone_then_descends_and_lands(plant):  # noqa: F811
+    """~6 m from home at 2 m: the cone gives ~6 m (not RTL_RETURN_ALT 15), then down to
+    RTL_DESCEND_ALT (3 m here) over home and land."""
+    with Flight(plant, RTL_DESCEND_ALT=3.0) as f:
+        f.take_off(2.0)
+        f.core.set_mission([local_item(0, f, 6.0, 0.0, 2.0)])
+        assert f.core.start_mission()[0] == CommandResult.ACCEPTED
+        assert f.run(20.0, lambda: f.reached() == [0])
+        assert f.run(3.0, lambda: f.core.status().mode == FlightMode.AUTO_LOITER)
+        f.max_truth_alt = -math.inf
+        est = f.core.estimator.position
+        cone = math.hypot(est[0], est[1])  # / tan(45 deg): the return altitude, m
+        assert 4.5 < cone < 7.5
+        assert f.core.return_to_launch() == (CommandResult.ACCEPTED, "")
+        phases = []
+
+        def track() -> bool:
+            ph = f.core.commander.phase
+            if not phases or phases[-1] != ph:
+                phases.append(ph)
+            return not f.core.armed
+        assert f.run(60.0, track)
+        p = f.truth()[0]
+        assert abs(f.max_truth_alt - cone) < 0.4, (f.max_truth_alt, cone)
+        assert phases[:4] == ["climb", "return", "descend", "land"], phases
+        assert math.hypot(p[0], p[1]) < 1.0 and not f.crashed()
+
+
+def test_rtl_near_home_does_not_climb(plant):  # noqa: F811
+    with Flight(plant) as f:
+        f.take_off(3.0)
+        f.max_truth_alt = -math.inf
+        assert f.core.return_to_launch() == (CommandResult.ACCEPTED, "")
+        assert f.run(30.0, lambda: not f.core.armed)
+        assert f.max_truth_alt < 3.3 and not f.crashed()
+
+
+def test_every_crash_is_reported_and_the_vehicle_flies_again(plant):  # noqa: F811
+    """A forced disarm at 2.5 m hits the ground at ~7 m/s: a crash event each time, and the
+    vehicle takes off again in between (the plant simulates on after a crash)."""
+    with Flight(plant) as f:
+        for k in (1, 2):
+            f.take_off(2.5)
+            before = plant.events.count("crash")
+            assert f.core.disarm(True) == (CommandResult.ACCEPTED, "")
+            assert f.run(5.0, lambda b=before: plant.events.count("crash") > b), k
+            assert f.run(20.0, lambda: f.core.status().landed_state == 1)  # estimate settles
+        crashes = [text for kind, text, _ in plant.events.records if kind == "crash"]
+        assert len(crashes) >= 2 and all("hit the ground at" in c for c in crashes[-2:])
+        assert "can take off again" in crashes[-1]
+
+
+def test_attitude_failure_detected_as_fd_fail_r(plant):  # noqa: F811
+    """An offboard roll-rate command that rolls the vehicle over: FD_FAIL_R (60 deg) for
+    FD_FAIL_R_TTRI (0.3 s) -> 'Critical failure detected'; later than COM_LKDOWN_TKO after
+    take-off and with the flight-termination breaker disengaged (CBRK_FLIGHTTERM 0) PX4
+    terminates (motors off); arming is denied while the failure lasts."""
+    with Flight(plant, COM_OF_LOSS_T=5.0, CBRK_FLIGHTTERM=0) as f:
+        f.take_off(3.0)
+        roll = (3.0, 0.0, 0.0)  # rad/s
+        f.setpoint = lambda t: AttitudeSetpoint(int(t * 1e6), None, roll, 0.5)
+        f.core.offboard_setpoint(f.setpoint(f.t))
+        assert f.core.set_mode(int(FlightMode.OFFBOARD))[0] == CommandResult.ACCEPTED
+        assert f.run(5.0, lambda: any("Critical failure detected" in t for t in f.texts()))
+        text = next(t for t in f.texts() if "Critical failure detected" in t)
+        assert "roll" in text or "pitch" in text
+        assert "terminate flight" in text and not f.core.armed
+        f.setpoint = None
+        f.run(5.0)
+        e = f.core.estimator.euler
+        if abs(e[0]) > math.radians(60) or abs(e[1]) > math.radians(60):  # lies on its side
+            assert f.core.arm()[0] == CommandResult.DENIED
+            assert "attitude failure" in f.core.status().prearm_failure
