@@ -508,7 +508,8 @@ def _endpoint_run(monkeypatch, fast: bool, signing: bool, steps: int = 400):
 @pytest.mark.parametrize("signing", [False, True], ids=["unsigned", "signed"])
 def test_gcs_endpoints_fast_codec_changes_no_byte(monkeypatch, signing):
     assert {mavlink.MAVLink_attitude_message, mavlink.MAVLink_local_position_ned_message,
-            mavlink.MAVLink_heartbeat_message} <= set(gt._FAST_PACK)
+            mavlink.MAVLink_heartbeat_message,
+            mavlink.MAVLink_attitude_quaternion_message} <= set(gt._FAST_PACK)
     with monkeypatch.context() as mp:
         fast = _endpoint_run(mp, True, signing)
     with monkeypatch.context() as mp:

@@ -51,7 +51,7 @@ def test_out_of_range_coordinates_are_refused_at_upload(h):
 def test_unknown_mission_type_gets_error_acks_as_px4(h):
     """mavlink_mission.cpp: REQUEST_LIST of type 7 -> MISSION_COUNT 0 of type 7; then
     MISSION_REQUEST_INT 0 of it -> MISSION_ACK MAV_MISSION_ERROR; MISSION_COUNT > 0 of it ->
-    MAV_MISSION_INVALID."""
+    MAV_MISSION_NO_SPACE (PX4 v1.15.4 measured, test_px4_compare.py)."""
     h.gcs.send(mavlink.MAVLink_mission_request_list_message(1, 1, 7))
     count = h.wait(h.gcs, _is("MISSION_COUNT"))
     assert (count.count, count.mission_type) == (0, 7)
@@ -59,7 +59,7 @@ def test_unknown_mission_type_gets_error_acks_as_px4(h):
     ack = h.wait(h.gcs, _is("MISSION_ACK"))
     assert ack.type == mavlink.MAV_MISSION_ERROR and ack.mission_type == 7
     h.gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 2, 7))
-    assert h.wait(h.gcs, _is("MISSION_ACK")).type == mavlink.MAV_MISSION_INVALID
+    assert h.wait(h.gcs, _is("MISSION_ACK")).type == mavlink.MAV_MISSION_NO_SPACE
 
 
 def test_fence_upload_download_and_clear_all(h):

@@ -3,7 +3,8 @@ MISSION_ITEM_REACHED) for missions, the geofence and rally points (mission types
 and the mission commands (MISSION_START, DO_PAUSE_CONTINUE, DO_SET_MISSION_CURRENT,
 DO_LAND_START). PX4: src/modules/mavlink/mavlink_mission.cpp.
 
-As PX4: an upload of an unknown mission type is refused with MAV_MISSION_INVALID (count 0:
+As PX4 v1.15.4 (measured: mavlink_tests/test_px4_compare.py): an upload of an unknown
+mission type is refused with MAV_MISSION_NO_SPACE (PX4 has no storage for it; count 0:
 ACCEPTED), a download of one answers MISSION_COUNT 0 and a request of its items a
 MAV_MISSION_ERROR ack; an item of another type than the transfer's aborts it with
 MAV_MISSION_ERROR. Safer than PX4 (v1.15.4 accepts them): an item whose latitude is outside
@@ -214,10 +215,10 @@ class Missions:
         sysid, compid = m.get_srcSystem(), m.get_srcComponent()
         mtype = int(getattr(m, "mission_type", 0))
         count = int(m.count)
-        if mtype not in TYPES:  # PX4: "mission type not handled"
+        if mtype not in TYPES:  # PX4: room for 0 items of an unknown type
             lk.stats.unsupported += int(count > 0)
             self._ack(lk, sysid, compid, mavlink.MAV_MISSION_ACCEPTED if count == 0
-                      else mavlink.MAV_MISSION_INVALID, mtype)
+                      else mavlink.MAV_MISSION_NO_SPACE, mtype)
             return
         up = self._upload
         if up is not None and (up.link is not lk or (up.sysid, up.compid) != (sysid, compid)):

@@ -55,7 +55,9 @@ _MAX_SIGNING_STREAMS = 64
 _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
 # simulator_link's fast codec (byte-identical to pymavlink's pack and equal to its decode;
 # mavlink_tests/test_fast_mavlink.py) for the messages of every step: the streams (classes
-# without array fields, so that every error is pymavlink's) and the offboard setpoints.
+# without array fields, so that every error is pymavlink's, plus ATTITUDE_QUATERNION, 100 Hz
+# on the API link, whose only array is the constant repr_offset_q the telemetry builder
+# fills) and the offboard setpoints.
 _FAST_PACK = {cls: (FastPacker(cls), operator.attrgetter(*cls.fieldnames)) for cls in (
     mavlink.MAVLink_attitude_message, mavlink.MAVLink_local_position_ned_message,
     mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_sys_status_message,
@@ -63,6 +65,9 @@ _FAST_PACK = {cls: (FastPacker(cls), operator.attrgetter(*cls.fieldnames)) for c
     mavlink.MAVLink_vfr_hud_message, mavlink.MAVLink_gps_raw_int_message,
     mavlink.MAVLink_mission_current_message, mavlink.MAVLink_command_ack_message)
     if not any(cls.array_lengths)}
+_FAST_PACK[mavlink.MAVLink_attitude_quaternion_message] = (
+    FastPacker(mavlink.MAVLink_attitude_quaternion_message),
+    operator.attrgetter(*mavlink.MAVLink_attitude_quaternion_message.fieldnames))
 _FAST_DECODE = {cls.id: FastUnpacker(cls) for cls in (
     mavlink.MAVLink_set_actuator_control_target_message,
     mavlink.MAVLink_set_attitude_target_message,

@@ -1,0 +1,112 @@
+"""The same MAVLink requests against our autopilot and the real PX4 v1.15.4 SITL (both on our
+plant, real processes, the API link): the mission protocol's answers to an unknown mission
+type (src/modules/mavlink/mavlink_mission.cpp) and MAVLink FTP's answer for a file that does
+not exist (src/modules/mavlink/mavlink_ftp.cpp) must be the same. Where we deliberately
+differ, the test says so: PX4 v1.15.4 accepts a waypoint at latitude 95 deg, we refuse it
+(MAV_MISSION_INVALID_PARAM5_X).
+
+Needs the PX4 build of ../shared/px4 (real_px4.py); skips without it unless
+OCTO_SITL_REQUIRE_PX4=1.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import subprocess
+import time
+
+from real_px4 import Px4Sitl, px4_instance
+from test_stack import free_port, processes
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+TIMEOUT = 120.0
+
+
+def _reply(conn, kinds: tuple[str, ...], sysid: int, timeout: float = 10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = conn.recv_match(type=list(kinds), blocking=True, timeout=1.0)
+        if m is not None and m.get_srcSystem() == sysid:
+            return m
+    return None
+
+
+def _answers(conn, sysid: int) -> dict:
+    """What the autopilot answers to the requests both must answer alike."""
+    out: dict = {}
+    mav = conn.mav
+    for _ in range(5):  # the link works both ways (the empty mission's count comes back)
+        mav.mission_request_list_send(sysid, 1, 0)
+        if _reply(conn, ("MISSION_COUNT",), sysid, timeout=3.0) is not None:
+            break
+    mav.mission_request_list_send(sysid, 1, 7)  # mission type 7: unknown
+    m = _reply(conn, ("MISSION_COUNT", "MISSION_ACK"), sysid)
+    out["request_list_7"] = None if m is None else (m.get_type(), getattr(m, "count", None))
+    mav.mission_request_int_send(sysid, 1, 0, 7)
+    m = _reply(conn, ("MISSION_ACK", "MISSION_ITEM_INT"), sysid)
+    out["request_int_7"] = None if m is None else (m.get_type(), getattr(m, "type", None))
+    mav.mission_count_send(sysid, 1, 2, 7)
+    m = _reply(conn, ("MISSION_ACK", "MISSION_REQUEST_INT", "MISSION_REQUEST"), sysid)
+    out["count_7"] = None if m is None else (m.get_type(), getattr(m, "type", None))
+    path = b"@PARAM/param.pck"
+    payload = struct.pack("<HBBBBBxI", 3, 0, 4, len(path), 0, 0, 0) + path  # OpenFileRO
+    mav.file_transfer_protocol_send(0, sysid, 1, list(payload.ljust(251, b"\0")))
+    m = _reply(conn, ("FILE_TRANSFER_PROTOCOL",), sysid)
+    out["ftp_open_missing"] = None if m is None else (bytes(m.payload)[3], bytes(m.payload)[12])
+    return out
+
+
+def _upload_lat_95(conn, sysid: int):
+    conn.mav.mission_count_send(sysid, 1, 1, 0)
+    req = _reply(conn, ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), sysid)
+    assert req is not None and req.get_type() != "MISSION_ACK", req
+    conn.mav.mission_item_int_send(sysid, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 950_000_000,
+                                   85_000_000, 5.0, 0)
+    ack = _reply(conn, ("MISSION_ACK",), sysid)
+    return None if ack is None else ack.type
+
+
+EXPECTED = {  # mavlink_mission.cpp / mavlink_ftp.cpp
+    "request_list_7": ("MISSION_COUNT", 0),
+    "request_int_7": ("MISSION_ACK", 1),  # MAV_MISSION_ERROR
+    "count_7": ("MISSION_ACK", 4),  # MAV_MISSION_NO_SPACE: no storage for the type (v1.15.4)
+    "ftp_open_missing": (129, 10),  # NAK FileNotFound
+}
+
+
+def test_ours_and_px4_answer_alike(px4_build, tmp_path):
+    with px4_instance() as n, Px4Sitl(px4_build, tmp_path / "px4", n) as sitl:
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sitl.api_port}",
+                                          source_system=245, source_component=190)
+        try:
+            assert conn.wait_heartbeat(timeout=TIMEOUT) is not None, sitl.tail()
+            sitl.wait_console("Ready for takeoff", timeout=TIMEOUT)
+            px4 = _answers(conn, n + 1)
+            px4_lat95 = _upload_lat_95(conn, n + 1)
+        finally:
+            conn.close()
+    plant_port, api_port = free_port(), free_port()
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{api_port}", source_system=245,
+                                      source_component=190)
+    try:
+        with processes() as start:
+            start("plant", "--port", str(plant_port), "--speed", "1", "--log-dir",
+                  str(tmp_path / "plant"), "--no-log", "--quiet", "--once",
+                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            start("autopilot", "--plant-port", str(plant_port), "--api-port", str(api_port),
+                  "--gcs-port", str(free_port()), "--gcs-local-port", str(free_port()),
+                  "--api-local-port", str(free_port()), "--quiet",
+                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            assert conn.wait_heartbeat(timeout=TIMEOUT) is not None
+            ours = _answers(conn, 1)
+            ours_lat95 = _upload_lat_95(conn, 1)
+    finally:
+        conn.close()
+    print(f"\nPX4: {px4}, latitude 95: {px4_lat95}\nours: {ours}, latitude 95: {ours_lat95}")
+    assert px4 == EXPECTED, px4
+    assert ours == px4
+    assert px4_lat95 == 0  # MAV_MISSION_ACCEPTED: PX4 v1.15.4 takes it (measured, issue 8)
+    assert ours_lat95 == mavutil.mavlink.MAV_MISSION_INVALID_PARAM5_X  # we refuse it
