@@ -6,11 +6,11 @@ from __future__ import annotations
 import sys
 
 from octo_sitl import __version__
-from octo_sitl.cli import airframe, autopilot, companion, fly, plant, px4, stack
+from octo_sitl.cli import airframe, autopilot, campaign, companion, fly, plant, px4, stack
 from octo_sitl.cli.common import EXIT_USAGE, Parser
 from octo_sitl.errors import ConfigError
 
-COMMANDS = (fly, plant, airframe, px4, autopilot, companion, stack)  # in `--help` order
+COMMANDS = (fly, plant, airframe, px4, autopilot, companion, stack, campaign)  # --help order
 
 
 def build_parser() -> Parser:

@@ -1,0 +1,152 @@
+"""`octo-sitl campaign`: SPEC validation before anything flies, results written per flight,
+a rerun flies only what is missing, and the local, Ray and Dask engines give the same
+per-flight results for the same SPEC and seed (Ray and Dask on a local two-worker cluster)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from octo_sitl.campaign.campaign import run_campaign
+from octo_sitl.campaign.results import RESULTS
+from octo_sitl.campaign.runner import COLUMNS
+from octo_sitl.campaign.spec import DEFAULT_SPEC, CampaignSpec, load_spec
+
+SPEC = {
+    "seed": 11,
+    "duration_s": 3.0,
+    "inputs": {
+        "mass_scale": {"uniform": [0.9, 1.1]},
+        "disturbance_amplitude_N_m": {"normal": [1.0, 0.5]},
+        "disturbance_time_s": 1.5,
+        "failure_rotor": {"choice": [0, 2, 7], "weights": [1, 1, 1]},
+        "failure_time_s": {"uniform": [1.5, 2.5]},
+        "gust_intensity": {"choice": ["none", "moderate"]},
+        "wind_speed_m_s": {"uniform": [0.0, 4.0]},
+    },
+}
+
+
+def _cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "octo_sitl.cli", "campaign", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _rows(out: Path) -> dict[int, dict[str, str]]:
+    with open(out / RESULTS, newline="") as f:
+        return {int(r["flight"]): {k: v for k, v in r.items() if k != "wall_s"}
+                for r in csv.DictReader(f)}
+
+
+def test_sampling_is_per_flight_and_seeded():
+    spec = CampaignSpec.from_doc(SPEC)
+    a = [spec.sample(i) for i in range(6)]
+    assert spec.sample(4) == a[4]  # independent of what was drawn before
+    assert len({x["mass_scale"] for x in a}) == 6
+    assert all(0.9 <= x["mass_scale"] <= 1.1 and x["failure_rotor"] in (0, 2, 7) for x in a)
+    other = CampaignSpec.from_doc({**SPEC, "seed": 12})
+    assert other.sample(0)["mass_scale"] != a[0]["mass_scale"]
+    # Changing one input's distribution leaves the others' draws alone.
+    changed = CampaignSpec.from_doc({**SPEC, "inputs": {**SPEC["inputs"],
+                                                        "wind_speed_m_s": 2.0}})
+    assert changed.sample(3)["mass_scale"] == a[3]["mass_scale"]
+    assert load_spec(None).document == DEFAULT_SPEC
+
+
+@pytest.mark.parametrize("inputs,key", [
+    ({"mass_scal": 1.0}, "inputs.mass_scal"),
+    ({"failure_rotor": 9}, "inputs.failure_rotor"),
+    ({"failure_rotor": {"choice": [1, 2, 12]}}, "inputs.failure_rotor"),
+    ({"mass_scale": {"uniform": [1.2, 1.1]}}, "inputs.mass_scale"),
+    ({"mass_scale": {"normal": [1.0, -0.1]}}, "inputs.mass_scale"),
+    ({"mass_scale": {"normal": [0.2, 0.5]}}, "inputs.mass_scale"),  # draws a mass <= 0
+    ({"controller": {"uniform": [0, 1]}}, "inputs.controller"),
+    ({"motor_lag_s": {"beta": [1, 2]}}, "inputs.motor_lag_s"),
+    ({"failure_rotor": {"choice": [1, 2], "weights": [1]}}, "inputs.failure_rotor"),
+])
+def test_bad_spec_is_one_line_naming_the_key_before_anything_flies(tmp_path, inputs, key):
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"seed": 1, "inputs": inputs}))
+    out = tmp_path / "out"
+    r = _cli(str(spec), "--flights", "50", "--out", str(out), timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], lines
+    assert not out.exists()
+
+
+def test_bad_top_level_key_and_broken_yaml(tmp_path):
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("seed: 1\nflights: 3\n")
+    r = _cli(str(spec), "--flights", "2", "--out", str(tmp_path / "o"), timeout=120)
+    assert r.returncode == 2 and "'flights'" in r.stderr
+    spec.write_text("seed: [1\n")
+    r = _cli(str(spec), "--flights", "2", "--out", str(tmp_path / "o"), timeout=120)
+    assert r.returncode == 2 and "not valid YAML" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def local_campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign") / "local"
+    run = run_campaign(CampaignSpec.from_doc(SPEC), 4, out, engine="local", workers=2)
+    return out, run
+
+
+def test_local_campaign_writes_results_summary_and_plots(local_campaign):
+    out, run = local_campaign
+    rows = _rows(out)
+    assert sorted(rows) == [0, 1, 2, 3]
+    with open(out / RESULTS, newline="") as f:
+        assert tuple(next(csv.reader(f))) == COLUMNS
+    for r in rows.values():
+        assert r["outcome"] in ("ok", "degraded", "flip", "crash"), r["error"]
+        assert float(r["sim_time_s"]) > 2.9 or r["outcome"] == "crash"
+        for axis in "xyz":
+            assert 0.0 <= float(r[f"rmse_{axis}"]) < 1.0
+        if r["failure_rotor"] != "0" and float(r["failure_time_s"]) < 2.8:
+            assert r["detected_rotor"] == r["failure_rotor"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["flights"] == 4 and summary["completed"] == 4 and summary["failed"] == 0
+    assert summary["flights_per_s"] > 0 and sum(summary["outcomes"].values()) == 4
+    assert run.plots and all(p.exists() and p.stat().st_size > 1000 for p in run.plots)
+
+
+def test_rerun_flies_only_what_is_missing(local_campaign, tmp_path):
+    out, _ = local_campaign
+    before = _rows(out)
+    # An interrupted campaign: flights 1 and 3 never finished, the last write was cut.
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    (resumed / "campaign.json").write_text((out / "campaign.json").read_text())
+    lines = (out / RESULTS).read_text().splitlines(keepends=True)
+    keep = [lines[0]] + [ln for ln in lines[1:] if ln.split(",")[0] in ("0", "2")]
+    (resumed / RESULTS).write_text("".join(keep) + "3,0.98,1,0,4")
+    run = run_campaign(CampaignSpec.from_doc(SPEC), 5, resumed, engine="local", workers=2)
+    assert run.summary["flown_this_run"] == 3  # 1, 3 and the new 4
+    after = _rows(resumed)
+    assert sorted(after) == [0, 1, 2, 3, 4]
+    for f in range(4):
+        assert after[f] == before[f]
+
+
+def test_other_spec_into_the_same_folder_is_refused(local_campaign):
+    out, _ = local_campaign
+    r = _cli("--flights", "2", "--out", str(out), timeout=120)  # the default SPEC
+    assert r.returncode == 2 and "another SPEC" in r.stderr
+
+
+@pytest.mark.parametrize("engine", ["ray", "dask"])
+def test_ray_and_dask_give_the_local_results(local_campaign, tmp_path, engine):
+    pytest.importorskip({"ray": "ray", "dask": "distributed"}[engine])
+    out, _ = local_campaign
+    other = tmp_path / engine
+    run = run_campaign(CampaignSpec.from_doc(SPEC), 4, other, engine=engine, workers=2)
+    assert run.summary["completed"] == 4
+    assert _rows(other) == _rows(out)

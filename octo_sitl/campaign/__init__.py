@@ -1,0 +1,1 @@
+"""Monte Carlo campaigns over the in-process flight loop (`octo-sitl campaign`)."""

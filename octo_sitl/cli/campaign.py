@@ -1,0 +1,52 @@
+"""`octo-sitl campaign`: Monte Carlo flights of the in-process loop on a local process pool,
+Ray or Dask (octo_sitl/campaign/)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from octo_sitl.cli.common import positive
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help="Monte Carlo campaign: sampled flights on a process pool, Ray or Dask",
+        description="Fly N flights of the in-process loop with inputs sampled per flight "
+                    "from SPEC.yaml (seeded; without SPEC the built-in default around the "
+                    "paper's Table 6), write DIR/results.csv as each flight ends, then "
+                    "DIR/summary.json and plots. A rerun into DIR flies only what is missing.",
+    )
+    p.add_argument("spec", nargs="?", metavar="SPEC.yaml", help="campaign SPEC (default: "
+                   "the built-in one, README 'Campaigns')")
+    p.add_argument("--flights", type=positive(int), required=True, metavar="N",
+                   help="number of flights (0..N-1)")
+    p.add_argument("--engine", choices=("local", "ray", "dask"), default="local",
+                   help="local process pool (default), or a Ray / Dask cluster")
+    p.add_argument("--address", metavar="ADDR",
+                   help="cluster to use (Ray: auto or ray://host:10001; Dask: "
+                        "tcp://host:8786); default: start a local one")
+    p.add_argument("--workers", type=positive(int), metavar="N",
+                   help="worker processes for local engines (default: the cores available)")
+    p.add_argument("--out", required=True, metavar="DIR", help="campaign folder")
+    p.add_argument("--no-plots", action="store_true", help="skip the plots")
+    p.set_defaults(func=cmd_campaign)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """`octo-sitl campaign`."""
+    from octo_sitl.campaign.campaign import run_campaign
+    from octo_sitl.campaign.spec import load_spec
+
+    spec = load_spec(args.spec)
+    run = run_campaign(spec, args.flights, Path(args.out), engine=args.engine,
+                       workers=args.workers, address=args.address, plots=not args.no_plots)
+    s = run.summary
+    counts = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items() if v)
+    rate = s["flights_per_s"]
+    print(f"campaign: {s['completed']} of {s['flights']} flights completed, {s['failed']} "
+          f"failed ({counts}); flew {s['flown_this_run']} in {s['wall_s']:.1f} s"
+          f"{f' = {rate * 3600:,.0f} flights/h' if rate else ''} on {args.engine}; "
+          f"wrote {args.out}/results.csv, summary.json and {len(run.plots)} plots")
+    return 0
