@@ -143,6 +143,10 @@ def add_sim_options(p: argparse.ArgumentParser, *, default_speed: float) -> None
     p.add_argument("--log-rate", type=float, metavar="HZ",
                    help="log.csv rows per second (default: every 4 ms step)")
     p.add_argument("--quiet", action="store_true", help="do not echo events to stderr")
+    # Rotor faults and the wind model of the plant (octo_sitl/sim/fault_wind_options.py).
+    from octo_sitl.sim.fault_wind_options import add_fault_wind_options
+
+    add_fault_wind_options(p, reallocation=False, wind=True)
 
 
 def load_airframe_option(args: argparse.Namespace):
@@ -154,6 +158,7 @@ def load_airframe_option(args: argparse.Namespace):
 
 def plant_config(args: argparse.Namespace):
     """The PlantConfig of the simulator options (ConfigError when invalid)."""
+    from octo_sitl.sim.fault_wind_options import plant_fault_wind_config
     from octo_sitl.sim.plant_runner import PlantConfig
 
     if not 0 <= args.instance <= 255:
@@ -175,6 +180,7 @@ def plant_config(args: argparse.Namespace):
         log_rate=args.log_rate,
         once=getattr(args, "once", False),
         duration=getattr(args, "duration", None),
+        **plant_fault_wind_config(args),
     )
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")

@@ -22,6 +22,7 @@ from octo_sitl.cli.common import (
     load_flight,
 )
 from octo_sitl.errors import ConfigError
+from octo_sitl.sim.fault_wind_options import add_fault_wind_options, fault_wind_argv
 
 
 def register(subparsers) -> None:
@@ -53,6 +54,8 @@ def register(subparsers) -> None:
                    help="run the three processes' loops on CPU N (default auto: in lockstep "
                    "the quietest CPU, as the chain is serial; none: let the OS place them)")
     add_flight_options(s)
+    # Rotor faults and the wind model, passed to the plant (octo_sitl/sim/fault_wind_options.py).
+    add_fault_wind_options(s, reallocation=False, wind=True)
     s.set_defaults(func=cmd_stack)
 
 
@@ -207,7 +210,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
     sensors = ([] if args.seed is None else ["--seed", str(args.seed)]) + \
         (["--no-noise"] if args.no_noise else [])
     plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
-             "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors]
+             "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors,
+             *fault_wind_argv(args)]
     autopilot = ["autopilot", "--plant-port", str(plant_port), "--gcs-port", str(gcs_port),
                  "--api-port", str(api_port),
                  "--gcs-local-port", str(picked[2]), "--api-local-port", str(picked[3]),
@@ -234,7 +238,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
             raise ConfigError("--gcs-port is not for --autopilot px4 (PX4 sends to UDP 14550)")
         autopilot = ["px4", "--px4-build", str(build.root), "--instance", str(instance),
                      "--run-dir", str(out / "px4"), "--log-dir", str(out / "plant"),
-                     "--speed", "1", "--quiet", *common, *sensors]
+                     "--speed", "1", "--quiet", *common, *sensors, *fault_wind_argv(args)]
     print(f"octo-sitl stack: plant tcp:{plant_port}, "
           f"{f'PX4 {build.root} instance {instance}' if px4 else 'autopilot'} GCS udp:{gcs_port}"
           f" API udp:{api_port}, {'real time' if args.realtime else 'deterministic lockstep'}"

@@ -30,8 +30,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cholesky, expm
-from scipy.signal import lfilter, ss2tf
 
 from octo_sitl.errors import ConfigError
 
@@ -104,12 +102,28 @@ class Dryden:
 
     def sample(self, n: int, dt: float, rng: np.random.Generator) -> np.ndarray:
         """n samples every dt s of the gust (u, v, w), m/s, shape (n, 3), in the stationary
-        distribution (the filters run BURN_IN_TAU time constants before the first sample)."""
-        out = np.empty((n, 3))
-        for j, axis in enumerate("uvw"):
-            a, b, c = self._filter(axis)
+        distribution (`GustGenerator`)."""
+        return GustGenerator(self, dt, rng).take(n)
+
+
+class GustGenerator:
+    """A stream of Dryden gust samples (u, v, w) every dt s, drawn from `rng`: `take(n)`
+    continues where the last call ended. Each axis is its shaping filter sampled exactly
+    (Van Loan: Phi and the integrated noise covariance Qd, x+ = Phi x + chol(Qd) xi, y = C x),
+    run as one IIR filter per noise input whose state carries over between calls; the filters
+    first run BURN_IN_TAU time constants so that the first sample is stationary."""
+
+    def __init__(self, model: Dryden, dt: float, rng: np.random.Generator) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ConfigError(f"gust sample period must be > 0 s, got {dt}")
+        from scipy.linalg import cholesky, expm  # here: importing this module stays light
+        from scipy.signal import ss2tf
+
+        self.rng = rng
+        self._axes = []
+        for axis in "uvw":
+            a, b, c = model._filter(axis)
             m = a.shape[0]
-            # Van Loan: expm([[-A, B B^T], [0, A^T]] dt) -> Phi = F22^T, Qd = Phi F12.
             blk = np.zeros((2 * m, 2 * m))
             blk[:m, :m] = -a
             blk[:m, m:] = b @ b.T
@@ -118,15 +132,25 @@ class Dryden:
             phi = e[m:, m:].T
             qd = phi @ e[:m, m:]
             lq = cholesky(0.5 * (qd + qd.T), lower=True)
-            # x+ = Phi x + Lq xi, y = C x: one IIR filter per noise input, summed.
-            tau = self._axis(axis)[1] / self.airspeed
-            burn = int(math.ceil(BURN_IN_TAU * tau / dt))
-            xi = rng.standard_normal((m, burn + n))
-            y = np.zeros(burn + n)
+            filters = []
             for i in range(m):
                 num, den = ss2tf(phi, lq[:, i : i + 1], c, np.zeros((1, 1)))
-                y += lfilter(num[0], den, xi[i])
-            out[:, j] = y[burn:]
+                filters.append([num[0], den, np.zeros(max(len(num[0]), len(den)) - 1)])
+            self._axes.append(filters)
+        burn = max(int(math.ceil(BURN_IN_TAU * model._axis(ax)[1] / model.airspeed / dt))
+                   for ax in "uvw")
+        self.take(burn)
+
+    def take(self, n: int) -> np.ndarray:
+        """The next n samples, (n, 3) m/s."""
+        from scipy.signal import lfilter
+
+        out = np.zeros((n, 3))
+        for j, filters in enumerate(self._axes):
+            xi = self.rng.standard_normal((len(filters), n))
+            for i, f in enumerate(filters):
+                y, f[2] = lfilter(f[0], f[1], xi[i], zi=f[2])
+                out[:, j] += y
         return out
 
 
@@ -152,3 +176,35 @@ def air_velocity(intensity: str, mean_wind_ned: tuple[float, float, float], dura
     model = Dryden.low_altitude(intensity, math.hypot(mean[0], mean[1]), height)
     gust = model.sample(n, dt, np.random.default_rng(seed))
     return gust_ned(gust, mean) + np.asarray(mean)
+
+
+class AirStream:
+    """Air velocity at the vehicle (mean wind + Dryden gust, NED m/s) one sample per call of
+    `next()`, every dt s, generated in blocks: for a plant that runs for as long as it is
+    connected."""
+
+    BLOCK = 2500
+
+    def __init__(self, intensity: str, mean_wind_ned: tuple[float, float, float], dt: float,
+                 seed: int, height: float = MIN_HEIGHT_M) -> None:
+        self.mean = tuple(float(v) for v in mean_wind_ned)
+        if not all(map(math.isfinite, self.mean)):
+            raise ConfigError(f"mean wind must be finite, got {self.mean}")
+        self._gen = None
+        if intensity != "none":
+            model = Dryden.low_altitude(intensity, math.hypot(self.mean[0], self.mean[1]),
+                                        height)
+            self._gen = GustGenerator(model, dt, np.random.default_rng(seed))
+        self._block = np.zeros((0, 3))
+        self._i = 0
+
+    def next(self) -> np.ndarray:
+        """The air velocity for the next dt, (3,) m/s NED."""
+        if self._i >= len(self._block):
+            gust = (self._gen.take(self.BLOCK) if self._gen is not None
+                    else np.zeros((self.BLOCK, 3)))
+            self._block = gust_ned(gust, self.mean) + np.asarray(self.mean)
+            self._i = 0
+        v = self._block[self._i]
+        self._i += 1
+        return v

@@ -5,23 +5,43 @@ commands' own), shared by the commands that fly, and what they record in metrics
 from __future__ import annotations
 
 import argparse
-from typing import Any
+import math
+from typing import TYPE_CHECKING, Any
 
 from octo_sitl.errors import ConfigError
-from octo_sitl.physics.faults import RotorFault, parse_rotor_fault
 from octo_sitl.physics.turbulence import INTENSITIES
+
+if TYPE_CHECKING:
+    from octo_sitl.physics.faults import RotorFault
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
 
 
 def _fault(text: str) -> RotorFault:
+    from octo_sitl.physics.faults import parse_rotor_fault
+
     try:
         return parse_rotor_fault(text)
     except ConfigError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def add_fault_wind_options(p: argparse.ArgumentParser, *, reallocation: bool = True) -> None:
-    """Add --rotor-failure (repeatable), --wind-model, --gust-intensity and, for an in-process
-    controller, --no-reallocation."""
+def add_fault_wind_options(p: argparse.ArgumentParser, *, reallocation: bool = True,
+                           wind: bool = False) -> None:
+    """Add --rotor-failure (repeatable), --wind-model, --gust-intensity, with `wind` --wind,
+    and for an in-process controller --no-reallocation."""
+    if wind:
+        p.add_argument("--wind", type=_finite, nargs=3, metavar=("N", "E", "D"),
+                       help="constant wind force, N, NED; with --wind-model dryden the mean "
+                            "wind velocity, m/s, NED")
     p.add_argument("--wind-model", choices=("constant", "dryden"), default="constant",
                    help="constant: --wind is a force (N); dryden: --wind is the mean wind "
                         "(m/s), the vehicle feels drag against it plus MIL-F-8785C "
@@ -84,3 +104,26 @@ def wind_record(config: Any, drag_area: float) -> dict[str, Any]:
         return {"wind_model": "constant"}
     return {"wind_model": "dryden", "mean_wind_m_s": list(config.mean_wind),
             "gust_intensity": config.gust_intensity, "drag_area_m2": drag_area}
+
+
+def plant_fault_wind_config(args: argparse.Namespace) -> dict[str, Any]:
+    """PlantConfig fields of the fault and wind options (none when the command has none)."""
+    if not hasattr(args, "rotor_failure"):
+        return {}
+    wind = wind_config(args)
+    wind.pop("seed", None)  # the plant seeds its gusts with the sensor seed
+    return {"rotor_faults": rotor_faults(args), **wind}
+
+
+def fault_wind_argv(args: argparse.Namespace) -> list[str]:
+    """The fault and wind options again as command-line arguments (for a child process)."""
+    argv: list[str] = []
+    for f in args.rotor_failure or ():
+        argv += ["--rotor-failure", str(f)]
+    if args.wind_model != "constant":
+        argv += ["--wind-model", args.wind_model]
+    if args.gust_intensity:
+        argv += ["--gust-intensity", args.gust_intensity]
+    if args.wind:
+        argv += ["--wind", *(repr(float(v)) for v in args.wind)]
+    return argv

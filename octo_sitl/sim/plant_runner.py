@@ -59,8 +59,10 @@ from octo_sitl.mavlink.simulator_link import (
 )
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import PX4_HOME, Home, MagneticField, earth_field
+from octo_sitl.physics.faults import RotorFault, rotor_health
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
+from octo_sitl.physics.turbulence import AirStream
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
@@ -85,6 +87,7 @@ EXTRA_LOG_COLUMNS: tuple[str, ...] = (
     "armed",  # 1 when the row's commands were armed
     *(f"c{k}" for k in range(1, 9)),  # controls driving m1..m8 after clamping, mean over the row
     "clamped",  # channel values clamped during the row
+    *(f"health{k}" for k in range(1, 9)),  # rotor faults (log.FAULT_COLUMNS), at the row's end
 )
 PLANT_LOG_COLUMNS = LOG_COLUMNS + EXTRA_LOG_COLUMNS
 EXIT_OK = 0
@@ -116,6 +119,11 @@ class PlantConfig:
     duration: float | None = None  # sim s per session, then the plant closes the connection
     initial_position: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, NED
     initial_rotor_speed: float | None = None  # rad/s (e.g. hover when spawned in the air)
+    rotor_faults: tuple[RotorFault, ...] = ()  # injected at their sim times (physics/faults.py)
+    wind_model: str = "constant"  # constant: wind_force; dryden: drag, mean wind + gusts
+    wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED (constant model)
+    mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED (dryden)
+    gust_intensity: str = "none"  # none | light | moderate | severe (dryden)
 
     def validate(self) -> None:
         """ConfigError for inconsistent options."""
@@ -142,6 +150,8 @@ class PlantConfig:
             raise ConfigError(f"--duration must be > 0 s, got {self.duration}")
         if self.log_rate is not None and not self.log_rate > 0:
             raise ConfigError(f"--log-rate must be > 0 Hz, got {self.log_rate}")
+        if self.wind_model not in ("constant", "dryden"):
+            raise ConfigError(f"--wind-model must be constant or dryden, got {self.wind_model!r}")
 
 
 class EventLog:
@@ -243,7 +253,7 @@ class _CsvLog:
 # rotor speeds (8), dist_phi (0: no disturbance in the plant), gains (unknown), extras.
 _G = "%.15g"
 ROW_FORMAT = ",".join([_G] * 13 + ["nan"] * 6 + [_G] * 12 + ["0"] + ["nan"] * 18
-                      + ["%d", "%d"] + [_G] * 8 + ["%d"]) + "\n"
+                      + ["%d", "%d"] + [_G] * 8 + ["%d"] + [_G] * 8) + "\n"
 
 
 class _Row:
@@ -312,7 +322,13 @@ class PlantRunner:
         tau = (self.map.motor_time_constant if config.motor_time_constant is None
                else config.motor_time_constant)
         self.motor_time_constant = tau
-        self.model = PhysicsModel.build(airframe, motor_time_constant=tau)
+        dryden = config.wind_model == "dryden"
+        self.model = PhysicsModel.build(airframe, motor_time_constant=tau,
+                                        rotor_faults=config.rotor_faults,
+                                        wind_force=config.wind_force, drag=dryden)
+        # The air the vehicle flies through, one sample per lockstep step (seeded by --seed).
+        self._air = (AirStream(config.gust_intensity, config.mean_wind, config.step_us * 1e-6,
+                               0 if config.seed is None else config.seed) if dryden else None)
         s0 = initial_state(position=config.initial_position)
         if config.initial_rotor_speed is not None:
             s0[dyn.ROTOR:dyn.ROTOR + dyn.N_ROTORS] = config.initial_rotor_speed
@@ -633,6 +649,8 @@ class PlantRunner:
 
     def _advance(self, cmd: RotorCommand) -> int:
         """One lockstep step of physics (`_n_sub` RK4 substeps of Plant.step)."""
+        if self._air is not None:
+            self.model.params[dyn.P_AIR : dyn.P_AIR + 3] = self._air.next()
         return self.plant.step(cmd.rotor_speed, self.step)
 
     def _dropped(self, why: str, sim_t: float, t_us: int, doing: str) -> _EndSession:
@@ -713,7 +731,8 @@ class PlantRunner:
             log.append((sim_t, p[0], p[1], p[2], v[0], v[1], v[2], phi, theta, psi,
                         w[0], w[1], w[2], *(self._c_a @ (wc * wc)).tolist(),
                         *np.sqrt(self.plant.mean_u).tolist(), t_us, int(cmd.armed),
-                        *[0.0 + c for c in cmd.controls], cmd.clamped))
+                        *[0.0 + c for c in cmd.controls], cmd.clamped,
+                        *rotor_health(self.model.params).tolist()))
             return
         if row.n == 0:
             phi, theta, psi = dyn.euler_from_quat(self.plant.s[dyn.QUAT:dyn.QUAT + 4])
@@ -737,7 +756,8 @@ class PlantRunner:
         gamma = (self._c_a @ (row.w2 / n)).tolist()  # mean commanded (f_T, tau)
         h = row.head
         log.append(h[:13] + tuple(gamma) + tuple(w) + (h[13], row.armed)
-                   + tuple((row.c / n).tolist()) + (row.clamped,))
+                   + tuple((row.c / n).tolist()) + (row.clamped,)
+                   + tuple(rotor_health(self.model.params).tolist()))
         row.n = 0
 
 
