@@ -2,14 +2,19 @@
 v1.15.4 SITL, side by side (same plant, same machine, one after the other).
 
     .venv/bin/python tools/bench_lockstep.py [--seconds 8] [--px4-build DIR] [--no-px4]
-        [--runs 1]
+        [--runs 3]
 
 For each autopilot it starts the plant at --speed 0 (as fast as lockstep allows) with the
 autopilot (ours: `octo-sitl plant` + `octo-sitl autopilot`; PX4: `octo-sitl px4`), listens on
 the autopilot's API link (UDP, the same "onboard" streams for both), waits until it is ready
 to arm, and measures sim time (ATTITUDE.time_boot_ms) against wall time over --seconds of
 wall clock twice: disarmed on the ground, then armed and hovering after a NAV_TAKEOFF. One
-lockstep step is 4 ms of sim time. The machine's load average is printed before and after.
+lockstep step is 4 ms of sim time. Over the same windows it reads the CPU time (user + system,
+/proc, Linux) the autopilot process used (ours: `octo-sitl autopilot`; PX4: `px4`), i.e. the
+autopilot's own work per lockstep step, which the machine's load does not inflate as it
+does the wall-clock rate. Runs alternate ours / PX4 (so both see the same load
+drift); with several runs the medians are printed too. The machine's load average is printed
+before and after.
 The PX4 build: --px4-build, else the one the tests use (.px4/px4-sitl-*, unpacked from
 ../shared/px4 by mavlink_tests/real_px4.py).
 """
@@ -21,6 +26,7 @@ import math
 import os
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -70,6 +76,44 @@ def _group(argv: list[str], log: Path):
         f.close()
 
 
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int | None) -> float:
+    """User + system CPU seconds of a process (NaN when unknown)."""
+    if pid is None:
+        return math.nan
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _TICK
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
+def process_named(ancestor: int, name: str) -> int | None:
+    """The pid of a process called `name` among the descendants of `ancestor`."""
+    parent: dict[int, int] = {}
+    named: list[int] = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        pid = int(d.name)
+        parent[pid] = int(stat.rsplit(")", 1)[1].split()[1])
+        if stat[stat.index("(") + 1:stat.rindex(")")] == name:
+            named.append(pid)
+    for pid in named:
+        p = pid
+        while p > 1:
+            p = parent.get(p, 0)
+            if p == ancestor:
+                return pid
+    return None
+
+
 class Probe:
     """A listener on an autopilot's API link: its sim clock and state."""
 
@@ -81,6 +125,7 @@ class Probe:
         self.ready = False
         self.armed = False
         self.sysid = 0
+        self.autopilot_pid: int | None = None  # whose CPU time counts as the autopilot's
 
     def pump(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -110,14 +155,16 @@ class Probe:
                 return
         raise SystemExit(f"bench_lockstep: timed out waiting for {what}")
 
-    def rate(self, seconds: float) -> tuple[float, float]:
-        """(lockstep steps per wall second, real-time factor) over `seconds` of wall time."""
+    def rate(self, seconds: float) -> tuple[float, float, float]:
+        """(lockstep steps per wall second, real-time factor, autopilot CPU us per step)
+        over `seconds` of wall time."""
         self.pump(0.5)
-        s0, w0 = self.sim_ms, time.monotonic()
+        s0, w0, c0 = self.sim_ms, time.monotonic(), cpu_seconds(self.autopilot_pid)
         self.pump(seconds)
-        s1, w1 = self.sim_ms, time.monotonic()
+        s1, w1, c1 = self.sim_ms, time.monotonic(), cpu_seconds(self.autopilot_pid)
         sim = (s1 - s0) * 1e-3
-        return sim / STEP_S / (w1 - w0), sim / (w1 - w0)
+        steps = sim / STEP_S
+        return steps / (w1 - w0), sim / (w1 - w0), (c1 - c0) / max(steps, 1.0) * 1e6
 
     def command(self, cmd: int, *p: float) -> None:
         params = [float(v) for v in p] + [0.0] * (7 - len(p))
@@ -144,16 +191,34 @@ def measure(probe: Probe, seconds: float) -> dict:
     return {"ground": ground, "hover": hover}
 
 
+@contextmanager
+def _gcs_sink(port: int):
+    """A socket on the ground-station port that nobody reads (as `octo-sitl stack` binds one):
+    without it every GCS datagram comes back as ICMP port unreachable, an error that wakes
+    the autopilot's socket. Busy (someone listens already): nothing to do."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+    except OSError:
+        pass
+    try:
+        yield
+    finally:
+        s.close()
+
+
 def run_ours(seconds: float, tmp: Path) -> dict:
-    plant_port, api_port = _free_port(socket.SOCK_STREAM), _free_port()
+    plant_port, api_port, gcs_port = _free_port(socket.SOCK_STREAM), _free_port(), _free_port()
     plant = [*CLI, "plant", "--port", str(plant_port), "--speed", "0", "--once", "--quiet",
              "--log-dir", str(tmp / "plant")]  # log.csv as under `octo-sitl px4`
     ap = [*CLI, "autopilot", "--plant-port", str(plant_port), "--api-port", str(api_port),
-          "--gcs-port", str(_free_port()), "--gcs-local-port", str(_free_port()),
+          "--gcs-port", str(gcs_port), "--gcs-local-port", str(_free_port()),
           "--api-local-port", str(_free_port()), "--quiet", "--log-dir", str(tmp / "ap")]
     probe = Probe(api_port)
     try:
-        with _group(plant, tmp / "plant.out"), _group(ap, tmp / "autopilot.out"):
+        with _gcs_sink(gcs_port), _group(plant, tmp / "plant.out"), \
+                _group(ap, tmp / "autopilot.out") as p:
+            probe.autopilot_pid = p.pid
             return measure(probe, seconds)
     finally:
         probe.close()
@@ -168,7 +233,9 @@ def run_px4(seconds: float, tmp: Path, build: Path) -> dict:
                 str(tmp / "px4run"), "--speed", "0", "--quiet"]
         probe = Probe(14540 + n)
         try:
-            with _group(argv, tmp / "px4.out"):
+            with _gcs_sink(14550), _group(argv, tmp / "px4.out") as p:
+                probe.wait(lambda: probe.sysid, "PX4's heartbeat")
+                probe.autopilot_pid = process_named(p.pid, "px4")
                 return measure(probe, seconds)
         finally:
             probe.close()
@@ -188,8 +255,9 @@ def _find_px4(arg: str | None) -> Path | None:
 
 def _fmt(name: str, r: dict) -> str:
     g, h = r["ground"], r["hover"]
-    return (f"{name:>18}: ground {g[0]:7.0f} steps/s ({g[1]:5.1f}x real time), "
-            f"hover {h[0]:7.0f} steps/s ({h[1]:5.1f}x real time)")
+    return (f"{name:>25}: ground {g[0]:5.0f} steps/s ({g[1]:4.1f}x real time, autopilot "
+            f"{g[2]:4.0f} us CPU/step), hover {h[0]:5.0f} steps/s ({h[1]:4.1f}x, "
+            f"{h[2]:4.0f} us CPU/step)")
 
 
 def main() -> int:
@@ -197,19 +265,29 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=8.0, help="wall seconds per window")
     ap.add_argument("--px4-build", metavar="DIR")
     ap.add_argument("--no-px4", action="store_true")
-    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args()
     build = None if args.no_px4 else _find_px4(args.px4_build)
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
           f"({os.cpu_count()} CPUs)", flush=True)
+    results: dict[str, list[dict]] = {"plant + ours": [], "plant + PX4 1.15.4": []}
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as d:
         for k in range(args.runs):
             tmp = Path(d) / f"run{k}"
             tmp.mkdir()
-            print(_fmt("plant + ours", run_ours(args.seconds, tmp)), flush=True)
+            r = run_ours(args.seconds, tmp)
+            results["plant + ours"].append(r)
+            print(_fmt("plant + ours", r), flush=True)
             if build is not None:
-                print(_fmt("plant + PX4 1.15.4", run_px4(args.seconds, tmp, build)),
-                      flush=True)
+                r = run_px4(args.seconds, tmp, build)
+                results["plant + PX4 1.15.4"].append(r)
+                print(_fmt("plant + PX4 1.15.4", r), flush=True)
+    if args.runs > 1:
+        for name, rs in results.items():
+            if rs:
+                med = {ph: tuple(statistics.median(r[ph][i] for r in rs) for i in (0, 1, 2))
+                       for ph in ("ground", "hover")}
+                print(_fmt(f"median {name}", med))
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

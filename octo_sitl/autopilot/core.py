@@ -347,6 +347,8 @@ class AutopilotCore:
             self.event_hook(event)
 
     def drain_events(self) -> list[StatusText | MissionReached]:
+        if not self._events:  # the common case, every step
+            return []
         out = list(self._events)
         self._events.clear()
         return out
