@@ -82,3 +82,52 @@ def test_fence_upload_download_and_clear_all(h):
     assert h.wait(h.gcs, _is("MISSION_ACK")).type == mavlink.MAV_MISSION_ACCEPTED
     assert _download(h, h.gcs, mavlink.MAV_MISSION_TYPE_FENCE) == []
     assert h.core.mission() == []
+
+
+class _SticksCore(FakeCore):
+    """FakeCore that records manual input and converts global positions (flat earth)."""
+
+    def __init__(self, path) -> None:
+        super().__init__(path)
+        self.sticks: list[tuple] = []
+
+    def manual_control(self, x, y, z, r) -> None:
+        self.sticks.append((x, y, z, r))
+
+    def to_local(self, lat, lon, alt):
+        return ((lat - HOME[0]) * 111_320.0, (lon - HOME[1]) * 75_000.0, -(alt - HOME[2]))
+
+
+def test_manual_input_and_global_setpoints_are_validated(tmp_path):
+    """mavlink_receiver.cpp ranges: MANUAL_CONTROL x, y, r in [-1000, 1000], z in [0, 1000];
+    RC override 0 / UINT16_MAX leave a channel; out-of-range input is dropped (counted)."""
+    h = Harness(_SticksCore(tmp_path / "p.json"))
+    try:
+        h.gcs.send(mavlink.MAVLink_manual_control_message(1, 1000, -500, 750, 0, 0))
+        h.gcs.send(mavlink.MAVLink_manual_control_message(1, 1001, 0, 500, 0, 0))  # bad x
+        h.gcs.send(mavlink.MAVLink_manual_control_message(1, 0, 0, -1, 0, 0))  # bad z
+        h.gcs.send(mavlink.MAVLink_rc_channels_override_message(
+            1, 1, 2000, 1000, 1500, 0, 0, 0, 0, 0))
+        h.gcs.send(mavlink.MAVLink_rc_channels_override_message(
+            1, 1, 65535, 65535, 2000, 1500, 0, 0, 0, 0))  # only throttle and yaw change
+        h.gcs.send(mavlink.MAVLink_rc_channels_override_message(
+            1, 1, 3000, 1500, 1500, 1500, 0, 0, 0, 0))  # bad channel 1
+        h.step()
+        assert h.core.sticks == [(1.0, -0.5, 0.75, 0.0), (1.0, 1.0, 0.5, 0.0),
+                                 (1.0, 1.0, 1.0, 0.0)]
+        assert h.ep.link_stats["gcs"].invalid == 3
+        sp = mavlink.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b0000_1111_1111_1000,
+            round((HOME[0] + 1e-4) * 1e7), round(HOME[1] * 1e7), 3.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        h.api.send(sp)
+        bad = mavlink.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b0000_1111_1111_1000,
+            950_000_000, round(HOME[1] * 1e7), 3.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        h.api.send(bad)
+        h.step()
+        (got,) = h.core.setpoints[-1:]
+        assert got.position is not None and abs(got.position[0] - 11.132) < 0.01
+        assert abs(got.position[2] + 3.0) < 1e-6  # relative altitude 3 m above home
+        assert h.ep.link_stats["api"].invalid == 1
+    finally:
+        h.close()
