@@ -104,11 +104,41 @@ def test_thrust_curve_and_hover_match_the_actuator_map():
     assert gen.thrust_model_factor(lin)[0] == pytest.approx(0.0, abs=1e-3)
 
 
-def test_post_file_sets_the_gps_delay():
+def test_post_file_matches_ekf2_to_the_sensor_models():
+    """GPS delay, barometer height reference, barometer noise in m, no ground-effect zone."""
     af = airframe()
     post = gen.airframe_files(af)["init.d-posix/airframes/22800_none_octo_mini.post"]
-    delay = SensorConfig.from_airframe(af).gps_delay
-    assert gen.parse_params(post) == {"EKF2_GPS_DELAY": pytest.approx(delay * 1000.0)}
+    cfg = SensorConfig.from_airframe(af)
+    p = gen.parse_params(post)
+    assert p["EKF2_GPS_DELAY"] == pytest.approx(cfg.gps_delay * 1000.0)
+    assert p["EKF2_HGT_REF"] == 0 and p["EKF2_GND_EFF_DZ"] == 0
+    assert p["EKF2_BARO_NOISE"] == pytest.approx(cfg.baro_noise / (1.16 * 9.81), rel=0.05)
+
+
+def test_airframe_carries_gains_derived_from_the_vehicle():
+    """MC_* and MPC_* come from octo_sitl/px4/tuning.py: the rate loops meet the design's
+    sensitivity bound and stay stable with two extra steps of delay, on the geometry."""
+    from octo_sitl.px4 import tuning
+    af = airframe()
+    p = gen.parse_params(gen.sitl_airframe(af))
+    assert p == gen.parse_params(gen.hardware_airframe(af))
+    loops = tuning.derive_axis_loops(af, gen.geometry_params(af))
+    s, j = tuning.vehicle_axes(af, gen.geometry_params(af))
+    for ax, name in enumerate(("ROLL", "PITCH", "YAW")):
+        kp, ki, kd = (p[f"MC_{name}RATE_{k}"] for k in "PID")
+        assert kp == pytest.approx(loops[ax].p, rel=5e-3)  # 3 significant digits
+        for extra in (2, 0):
+            ol, closed = tuning.rate_loop(kp, ki, kd, s[ax], j[ax], 0.02, 40.0, 30.0,
+                                          extra_delay=extra)
+            assert ol.closed_loop_stable(), (name, extra)
+        assert tuning.margins(ol, 0.004)[3] < 1.65  # peak sensitivity (design: 1.6)
+        att = tuning.attitude_open_loop(p[f"MC_{name}_P"], closed)
+        assert att.closed_loop_stable()
+    # PX4's defaults are the reason: on this small vehicle their roll loop is barely damped
+    ol, _ = tuning.rate_loop(0.15, 0.2, 0.003, s[0], j[0], 0.02, 40.0, 30.0)
+    assert tuning.margins(ol, 0.004)[3] > 3.0
+    for k, (lo, hi) in tuning.MPC_BOUNDS.items():
+        assert lo <= p[k] <= hi, k
 
 
 def test_px4_section_validation():
