@@ -160,3 +160,23 @@ def test_closed_loop_on_our_plant_tracks_an_attitude_step(airframe, params):
     assert np.abs(final[:, 1] - sp[1]).max() < math.radians(0.5)
     assert np.abs(final[:, 2]).max() < math.radians(1.0)
     assert h[:, 0].max() < sp[0] * 1.3  # overshoot bounded
+
+
+def test_autopilot_defines_px4_parameters_with_the_airframe_values(airframe, params):
+    """The autopilot's ParamStore carries MC_* / CA_* / THR_MDL_FAC with our airframe file's
+    values, and a change reaches the attitude level's PX4 model."""
+    from octo_sitl.autopilot.core import AutopilotCore
+    core = AutopilotCore(airframe)
+    for name in ("MC_ROLLRATE_P", "MC_PITCH_P", "MC_YAW_WEIGHT", "THR_MDL_FAC",
+                 "CA_ROTOR3_PY", "CA_ROTOR5_KM"):
+        assert core.params.get(name) == pytest.approx(params[name], rel=1e-6), name
+    model = core.fc.px4.model
+    assert model.params[px.P_P_R] == pytest.approx(params["MC_ROLLRATE_P"], rel=1e-6)
+    core.params.set("MC_ROLL_P", 3.0)
+    core.params.set("MC_ROLLRATE_K", 2.0)
+    core._apply_params()
+    p = core.fc.px4.model.params
+    assert p[px.P_KP_R] == pytest.approx(3.0)
+    assert p[px.P_P_R] == pytest.approx(2.0 * params["MC_ROLLRATE_P"], rel=1e-6)
+    with pytest.raises(ValueError):
+        core.params.set("MC_ROLL_P", 50.0)  # outside PX4's bounds

@@ -41,8 +41,10 @@ from octo_sitl.autopilot.interface import (
     VehicleKinematics,
     VehicleStatus,
 )
+from octo_sitl.control import px4_multicopter as px4
 from octo_sitl.control.fuzzy import SYSTEMS
 from octo_sitl.control.gain_sets import PAPER, load_gain_sets, select_gain_set
+from octo_sitl.errors import ConfigError
 from octo_sitl.physics.sensors import GpsSample, SensorConfig, SensorSample
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
@@ -260,11 +262,38 @@ class AutopilotCore:
                 d(f"OCT_{group}_{k}", DEFAULT_SCALES.get(f"{group}_{k}", 1.0), minimum=0.0,
                   maximum=10.0,
                   description=f"factor on the scheduled {k.lower()} of the {group.lower()} axes")
+        # PX4's multicopter attitude level (the `attitude` output), values of our PX4 airframe
+        self._px4_names = self._define_px4_params()
         d("BAT1_N_CELLS", 4, kind=i, minimum=1, maximum=14, description="battery cells (LiPo)")
         d("BAT1_CAPACITY", 5000.0, minimum=100.0, maximum=100000.0,
           description="battery capacity, mAh")
         d("BAT1_R_INTERNAL", 0.02, minimum=0.0, maximum=1.0,
           description="battery internal resistance, ohm")
+
+    def _define_px4_params(self) -> list[str]:
+        """MC_* / IMU_*GYRO_CUTOFF / THR_MDL_FAC / CA_ROTOR* with the values of our generated
+        PX4 SITL airframe file (PX4 v1.15.4 defaults where the file sets none): the
+        attitude level runs PX4's law on them (octo_sitl/control/px4_multicopter.py)."""
+        d = self.params.define
+        values = px4.px4_params(self.airframe)
+        names = []
+        for name, (lo, hi, text) in px4.PARAM_INFO.items():
+            d(name, values[name], minimum=lo, maximum=hi, description=text + " (PX4)")
+            names.append(name)
+        n = int(values["CA_ROTOR_COUNT"])
+        d("CA_ROTOR_COUNT", n, kind=PARAM_INT32, minimum=n, maximum=n,
+          description="rotor count of PX4's allocation (fixed: the airframe's)")
+        names.append("CA_ROTOR_COUNT")
+        what = {"PX": ("x position, m FRD", -5.0, 5.0), "PY": ("y position, m FRD", -5.0, 5.0),
+                "PZ": ("z position, m FRD", -5.0, 5.0),
+                "KM": ("moment coefficient, m (+ CCW from above)", -1.0, 1.0),
+                "CT": ("thrust at full command, N", 0.0, 1000.0)}
+        for name in px4.rotor_param_names(n):
+            text, lo, hi = what[name[-2:]]
+            d(name, values[name], minimum=lo, maximum=hi,
+              description=f"rotor {name[8:-3]} {text} (PX4 allocation)")
+            names.append(name)
+        return names
 
     def _apply_params(self) -> None:
         """Push the parameters into the parts (called when any changed)."""
@@ -273,6 +302,10 @@ class AutopilotCore:
         self.commander.refresh_params()
         self.estimator.gps_delay = g("EKF2_GPS_DELAY") * 1e-3
         self.fc.feedforward = g("OCT_ACC_FF")
+        try:
+            self.fc.configure_px4({n: g(n) for n in self._px4_names})
+        except ConfigError as e:
+            self.emit(StatusText(SEV_WARNING, f"PX4 parameters not applied: {e}"[:200]))
         b = self.battery
         b.cells, b.capacity_mah, b.r_internal = (int(g("BAT1_N_CELLS")), g("BAT1_CAPACITY"),
                                                  g("BAT1_R_INTERNAL"))
@@ -390,6 +423,7 @@ class AutopilotCore:
             out = fc.position(ts, est.meas, dt)
         elif kind == FlightControl.ATTITUDE and cmd.attitude_setpoint is not None:
             e, r, th = cmd.attitude_setpoint
+            fc.landed = cmd.landed
             out = fc.attitude(ts, est.meas, dt, e, r, th)
         elif kind == FlightControl.ACTUATORS:
             out = fc.actuators(cmd.offboard_sp.motors)  # type: ignore[union-attr]

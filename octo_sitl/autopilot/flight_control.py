@@ -7,11 +7,17 @@ Four output levels (SI inside, NED / FRD):
   tilt += (-a_N cos psi - a_E sin psi, -a_N sin psi + a_E cos psi) / g for (theta, phi) (the
   NED-corrected Eq. 26 applied to a / g), thrust += -m a_D / (cos phi cos theta); the tilt
   limit is applied again after it.
-- attitude: Euler angles (or body rates, rates-only) and collective thrust in N -> attitude
-  layer only. SET_ATTITUDE_TARGET's normalised thrust maps linearly to the collective thrust
-  of the rotors: thrust_N = thrust * 8 c_T omega_max^2 (`collective_thrust_max`, 51.0 N for
-  octo_mini, so hover, 17.4 N, is at thrust 0.34); the allocation then respects the rotor
-  limits, so thrust 1 with a torque demand is clipped per rotor.
+- attitude: Euler angles (or body rates, rates-only) and collective thrust -> PX4 v1.15's own
+  multicopter law (`octo_sitl.control.px4_multicopter`: mc_att_control's quaternion attitude
+  law with MC_YAW_WEIGHT and the rate limits, mc_rate_control's PID, control_allocator's
+  normalised pseudo-inverse with sequential desaturation on the CA_ROTORn_* geometry,
+  THR_MDL_FAC and PX4 SITL's 1/1000 output steps), on the parameters given to
+  `configure_px4` (the autopilot's MC_* / CA_* / THR_MDL_FAC, defaulting to our PX4 airframe
+  file), so a companion sees the same vehicle as on real PX4. SET_ATTITUDE_TARGET's
+  normalised thrust is PX4's: thrust_N = thrust * 8 c_T omega_max^2 (`collective_thrust_max`,
+  51.0 N for octo_mini; hover needs MPC_THR_HOVER = 0.34 through PX4's thrust model). With an
+  attitude, the body yaw rate is PX4's yaw_sp_move_rate feedforward (roll/pitch rates unused);
+  rates only: PX4's rate loop. No tilt limit (PX4 applies none in offboard attitude).
 - actuators: eight motor controls passed through (clamped to [0, 1], NaN -> 0).
 - idle (armed on the ground): every motor at control 0 = the minimum rotor speed.
 Disarmed: all zero (the plant holds its rotors stopped/at minimum).
@@ -30,6 +36,8 @@ import numpy as np
 
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import cascade as ctl
+from octo_sitl.control import px4_multicopter as px4
+from octo_sitl.errors import ConfigError
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import collective_thrust_max
 
@@ -80,18 +88,19 @@ def position_step(t, meas, ref, acc, ff, dt, cp, pinv, fz_in, fz_out, rules, in_
 
 
 @nb.njit(**_JIT)
-def attitude_step(t, meas, att_sp, dt, cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
-                  gamma, w_cmd, aux, amap, out):
-    """Attitude layer only on `att_sp` (cascade layout) -> controls."""
-    ctl.attitude_control(t, meas, att_sp, dt, True, cp, pinv, fz_in, fz_out, rules, in_max,
-                         integ, gains, gamma, w_cmd, aux)
-    _controls(w_cmd, amap, out)
+def _speeds(u, amap, w_cmd):
+    """Actuator map: controls in [0, 1] -> rotor speed commands (rad/s)."""
+    lo, hi = amap[M_LO], amap[M_HI]
+    for k in range(8):
+        if amap[M_KIND] == 0.0:
+            w_cmd[k] = lo + u[k] * (hi - lo)
+        else:
+            w_cmd[k] = math.sqrt(lo * lo + u[k] * (hi * hi - lo * lo))
 
 
 @nb.njit(**_JIT)
 def _direct(motors, amap, w_cmd, out):
     """Motor controls passed through (clamped, NaN -> 0); w_cmd = the speeds they command."""
-    lo, hi = amap[M_LO], amap[M_HI]
     for k in range(8):
         u = motors[k]
         if not (u > 0.0):
@@ -99,10 +108,7 @@ def _direct(motors, amap, w_cmd, out):
         elif u > 1.0:
             u = 1.0
         out[k] = u
-        if amap[M_KIND] == 0.0:
-            w_cmd[k] = lo + u * (hi - lo)
-        else:
-            w_cmd[k] = math.sqrt(lo * lo + u * (hi * hi - lo * lo))
+    _speeds(out, amap, w_cmd)
 
 
 def quaternion_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
@@ -144,8 +150,26 @@ class FlightControl:
         self.acc = np.zeros(3)
         self._motors = np.zeros(8)
         self.feedforward = 1.0
+        self.landed = True  # for PX4's rate integrator (frozen while landed)
+        self._q = np.zeros(4)
+        self._q_sp = np.zeros(4)
+        self._px4_params: dict[str, float] | None = None
+        self.px4 = px4.Px4MulticopterControl(px4.Px4McModel.from_params(
+            px4.px4_params(airframe)))
         self.configure(airframe, tilt_max=tilt_max, fuzzy=fuzzy, scales=scales)
         self.reset()
+
+    def configure_px4(self, params: dict[str, float]) -> None:
+        """PX4 parameters (names as PX4's) of the attitude level; rebuilt only on a change
+        (states kept). Raises ConfigError for values the model cannot use."""
+        if params == self._px4_params:
+            return
+        model = px4.Px4McModel.from_params(params)
+        if model.rotor_count != 8:
+            raise ConfigError(f"CA_ROTOR_COUNT must be 8 for this vehicle, got "
+                              f"{model.rotor_count}")
+        self.px4.configure(model)
+        self._px4_params = dict(params)
 
     def configure(self, airframe: Airframe, *, tilt_max: float | None = None,
                   fuzzy: bool = True, scales: np.ndarray | None = None) -> None:
@@ -170,6 +194,7 @@ class FlightControl:
         self.w_cmd[:] = 0.0
         self.out[:] = 0.0
         self.gains[:] = self._fixed
+        self.px4.reset()
 
     # -- outputs
 
@@ -184,6 +209,7 @@ class FlightControl:
 
     def off(self) -> tuple[float, ...]:
         """Disarmed: every control 0, no thrust."""
+        self.px4.reset()
         self.out[:] = 0.0
         self.w_cmd[:] = 0.0
         self.gamma[:] = 0.0
@@ -210,28 +236,26 @@ class FlightControl:
     def attitude(self, t: float, meas: np.ndarray, dt: float,
                  euler: tuple[float, float, float] | None,
                  rates: tuple[float, float, float] | None, thrust_n: float) -> tuple[float, ...]:
-        """Attitude layer: Euler angles (rad; None: rates only) with body-rate setpoint or
-        feedforward (rad/s; None: zero) and collective thrust (N)."""
-        a = self.att_sp
+        """PX4's attitude and rate law: Euler angles (rad; None: rates only) with body-rate
+        setpoint (rates only) or yaw-rate feedforward (rates[2], with an attitude; rad/s) and
+        collective thrust (N; normalised by `thrust_max` as PX4's thrust)."""
+        c = self.px4
+        thrust = min(1.0, max(0.0, thrust_n / self.thrust_max)) if thrust_n == thrust_n else 0.0
+        gyro = meas[9:12]
         if euler is None:
-            a[ctl.AS_PHI] = a[ctl.AS_THETA] = 0.0
-            a[ctl.AS_PSI] = meas[8]
-            a[ctl.AS_RATES_ONLY] = 1.0
+            motors = c.rates(gyro, rates if rates is not None else (0.0, 0.0, 0.0), thrust,
+                             self.landed, dt)
         else:
-            tilt = self.model.params[ctl.C_TILT_MAX]
-            a[ctl.AS_PHI] = min(tilt, max(-tilt, euler[0]))
-            a[ctl.AS_THETA] = min(tilt, max(-tilt, euler[1]))
-            a[ctl.AS_PSI] = euler[2]
-            a[ctl.AS_RATES_ONLY] = 0.0
-        if rates is None:
-            a[ctl.AS_P] = a[ctl.AS_Q] = a[ctl.AS_R] = 0.0
-        else:
-            a[ctl.AS_P], a[ctl.AS_Q], a[ctl.AS_R] = rates
-        a[ctl.AS_THRUST] = max(0.0, thrust_n)
-        m = self.model
-        attitude_step(t, meas, a, dt, m.params, m.pinv, m.fuzzy_inputs, self._fz_out,
-                      m.fuzzy_rules, m.fuzzy_input_max, self.integ, self.gains, self.gamma,
-                      self.w_cmd, self.aux, self._amap, self.out)
+            self._q[:] = px4.euler_to_quaternion(meas[6], meas[7], meas[8])
+            self._q_sp[:] = px4.euler_to_quaternion(euler[0], euler[1], euler[2])
+            yaw_rate = rates[2] if rates is not None else 0.0
+            motors = c.attitude(self._q, gyro, self._q_sp, thrust, yaw_rate, self.landed, dt)
+        self.out[:] = motors
+        _speeds(motors, self._amap, self.w_cmd)
+        ts = c.model.torque_scale
+        tq = c.state[px4.S_TORQUE:px4.S_TORQUE + 3]
+        self.gamma[0] = self.thrust_coefficient * float(np.dot(self.w_cmd, self.w_cmd))
+        self.gamma[1], self.gamma[2], self.gamma[3] = tq[0] * ts[0], tq[1] * ts[1], tq[2] * ts[2]
         return self._pack()
 
     def actuators(self, motors: tuple[float, ...]) -> tuple[float, ...]:

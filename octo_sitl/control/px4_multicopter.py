@@ -26,7 +26,11 @@ Follows PX4-Autopilot v1.15 (read, not copied; file names relative to its `src/`
   above the maximum, thrust reduced again; clipped to [0, 1].
 - motor output, `lib/mixer_module/functions/FunctionMotors.hpp`: THR_MDL_FAC f inverts
   thrust = f u^2 + (1 - f) u, u = (-(1 - f) + sqrt((1 - f)^2 + 4 f x)) / (2 f) for x > 0;
-  u is the motor control in [0, 1] that PX4 SITL sends in HIL_ACTUATOR_CONTROLS.
+  u is the motor control in [0, 1] that PX4 SITL sends in HIL_ACTUATOR_CONTROLS. The mixer
+  module maps it to an integer PWM value in 1000..2000 us and simulator_mavlink back to
+  [0, 1], so PX4 SITL's controls come in steps of 1/1000 (measured on v1.15.4: every control
+  a multiple of 0.001, hover 0.5713 sent as 0.571); `output_steps` (default 1000, 0 = off)
+  rounds likewise.
 
 Loop timing in PX4 SITL at our 250 Hz lockstep: the rate loop and the allocator run on every
 gyro sample; the attitude loop runs on every attitude estimate (IMU_INTEG_RATE 250 Hz) in
@@ -82,13 +86,37 @@ PX4_DEFAULTS: dict[str, float] = {
 ROTOR_KEYS = ("PX", "PY", "PZ", "KM", "CT")
 MAX_ROTORS = 12
 
+# (minimum, maximum, description) of each parameter, as PX4's parameter metadata bounds them
+PARAM_INFO: dict[str, tuple[float, float, str]] = {
+    "MC_ROLL_P": (0.0, 12.0, "roll attitude gain, 1/s"),
+    "MC_PITCH_P": (0.0, 12.0, "pitch attitude gain, 1/s"),
+    "MC_YAW_P": (0.0, 5.0, "yaw attitude gain, 1/s"),
+    "MC_YAW_WEIGHT": (0.0, 1.0, "yaw weight of the attitude error (reduced attitude)"),
+    "MC_ROLLRATE_MAX": (0.0, 1800.0, "roll rate limit, deg/s"),
+    "MC_PITCHRATE_MAX": (0.0, 1800.0, "pitch rate limit, deg/s"),
+    "MC_YAWRATE_MAX": (0.0, 1800.0, "yaw rate limit, deg/s"),
+    **{f"MC_{ax}RATE_{k}": (lo, hi, f"{ax.lower()} rate {what}")
+       for ax in ("ROLL", "PITCH", "YAW")
+       for k, lo, hi, what in (("P", 0.0, 0.6, "P gain, normalised torque per rad/s"),
+                               ("I", 0.0, 5.0, "I gain, normalised torque per rad"),
+                               ("D", 0.0, 0.05, "D gain, normalised torque per rad/s^2"),
+                               ("FF", 0.0, 0.5, "feedforward, normalised torque per rad/s"),
+                               ("K", 0.01, 5.0, "controller gain K (ideal form)"))},
+    "MC_RR_INT_LIM": (0.0, 1.0, "roll rate integrator limit, normalised torque"),
+    "MC_PR_INT_LIM": (0.0, 1.0, "pitch rate integrator limit, normalised torque"),
+    "MC_YR_INT_LIM": (0.0, 1.0, "yaw rate integrator limit, normalised torque"),
+    "IMU_GYRO_CUTOFF": (0.0, 1000.0, "gyro low-pass cutoff for the controllers, Hz (0: off)"),
+    "IMU_DGYRO_CUTOFF": (0.0, 1000.0, "gyro derivative (D term) low-pass cutoff, Hz (0: off)"),
+    "THR_MDL_FAC": (0.0, 1.0, "thrust model factor: thrust = f u^2 + (1 - f) u"),
+}
+
 # params array layout
 (P_KP_R, P_KP_P, P_KP_Y, P_YAW_W, P_RMAX_R, P_RMAX_P, P_RMAX_Y,
  P_P_R, P_P_P, P_P_Y, P_I_R, P_I_P, P_I_Y, P_D_R, P_D_P, P_D_Y, P_FF_R, P_FF_P, P_FF_Y,
  P_ILIM_R, P_ILIM_P, P_ILIM_Y,
  P_LP_B0, P_LP_B1, P_LP_B2, P_LP_A1, P_LP_A2, P_LP_ON, P_D_ALPHA,
- P_THR_FAC, P_ATT_DELAY, P_N_ROT) = range(32)
-N_PARAMS = 32
+ P_THR_FAC, P_ATT_DELAY, P_N_ROT, P_OUT_STEPS) = range(33)
+N_PARAMS = 33
 
 # state array layout
 S_LP_D1 = 0  # 3: filter delay element 1 per axis
@@ -111,6 +139,11 @@ N_STATE = 39
 STATUS_INTERVAL = 0.005  # s, control_allocator_status publication interval
 I_FACTOR_RATE = math.radians(400.0)  # rad/s, RateControl's integral attenuation scale
 YAW_MARGIN = 0.15  # MINIMUM_YAW_MARGIN of ControlAllocationSequentialDesaturation
+
+
+def rotor_param_names(count: int) -> list[str]:
+    """CA_ROTORn_PX/PY/PZ/KM/CT for n < count."""
+    return [f"CA_ROTOR{i}_{k}" for i in range(count) for k in ROTOR_KEYS]
 
 
 def px4_defaults() -> dict[str, float]:
@@ -226,9 +259,10 @@ class Px4McModel:
 
     @classmethod
     def from_params(cls, params: Mapping[str, float], rate_hz: float = 250.0,
-                    att_delay_steps: int = 1) -> Px4McModel:
+                    att_delay_steps: int = 1, output_steps: int = 1000) -> Px4McModel:
         """Build from PX4 parameter names (missing: PX4_DEFAULTS); `rate_hz` is the gyro and
-        control rate (PX4 SITL on our plant: 250 Hz)."""
+        control rate (PX4 SITL on our plant: 250 Hz); `output_steps`: motor controls rounded
+        to 1 / output_steps (PX4 SITL's PWM resolution; 0 = not rounded)."""
         g = lambda name: _num(params, name)  # noqa: E731
         e = effectiveness_matrix(params)
         mix6, scale = normalised_mix(e)
@@ -257,6 +291,7 @@ class Px4McModel:
         p[P_THR_FAC] = fac
         p[P_ATT_DELAY] = float(att_delay_steps)
         p[P_N_ROT] = float(mix.shape[0])
+        p[P_OUT_STEPS] = float(max(0, int(output_steps)))
         if int(g("MC_AIRMODE")) != 0:
             raise ConfigError("MC_AIRMODE other than 0 (disabled) is not modelled")
         return cls(p, mix, eff, 1.0 / scale[:3], 1.0 / scale[5], float(rate_hz),
@@ -447,8 +482,9 @@ def allocate(torque, thrust, mix, eff, p, act, unalloc):
 
 
 @nb.njit(**_JIT)
-def motor_controls(act, fac, n, out):
-    """FunctionMotors: THR_MDL_FAC inversion of normalised thrusts -> motor controls."""
+def motor_controls(act, fac, n, out, steps=0.0):
+    """FunctionMotors: THR_MDL_FAC inversion of normalised thrusts -> motor controls
+    (rounded to 1 / steps when steps > 0)."""
     if fac > 0.0:
         b = 1.0 - fac
         t1 = b / (2.0 * fac)
@@ -460,7 +496,10 @@ def motor_controls(act, fac, n, out):
         for i in range(n):
             out[i] = act[i]
     for i in range(n):
-        out[i] = min(1.0, max(0.0, out[i]))
+        u = min(1.0, max(0.0, out[i]))
+        if steps > 0.0:
+            u = math.floor(u * steps + 0.5) / steps
+        out[i] = u
 
 
 @nb.njit(**_JIT)
@@ -494,7 +533,7 @@ def rate_step(gyro, thrust, landed, dt, p, mix, eff, s, act, out):
     unalloc = np.empty(3)
     allocate(torque, th, mix, eff, p, act, unalloc)
     n = mix.shape[0]
-    motor_controls(act, p[P_THR_FAC], n, out)
+    motor_controls(act, p[P_THR_FAC], n, out, p[P_OUT_STEPS])
     # control_allocator_status at most every STATUS_INTERVAL: saturation flags for the PID
     s[S_STATUS_AGE] += dt
     for i in range(3):

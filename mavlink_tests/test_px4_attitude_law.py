@@ -1,0 +1,114 @@
+"""Our autopilot's attitude level runs PX4's law (octo_sitl/control/px4_multicopter.py): the
+same SET_ATTITUDE_TARGET sequence (attitude_sequence.py: climb, brake, hover, roll and pitch
+doublets, a 30 deg yaw step; open loop in position) flown in OFFBOARD by real PX4 v1.15.4 on
+our plant and by our autopilot on our plant, `--no-noise`, real time; the two truth
+trajectories (the plants' log.csv) are compared from the sequence start.
+
+Needs the build of `../shared/px4` (real_px4.py); skips without it unless
+OCTO_SITL_REQUIRE_PX4=1 (CI), where a missing PX4 fails. About 50 s of wall time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import attitude_sequence as seq
+import numpy as np
+from real_px4 import REPO, Px4Sitl, px4_instance
+from test_real_px4_flight import read_log
+
+from octo_sitl.control.px4_multicopter import px4_params
+from octo_sitl.vehicle.airframe import load_airframe
+
+CLI = [sys.executable, "-m", "octo_sitl.cli"]
+GRID = np.arange(0.0, seq.DURATION - 1.2, 0.004)  # s after the brake (1 s into the sequence)
+
+
+def brake_time(log: dict[str, np.ndarray]) -> float:
+    """Plant time of the step at which the sequence's brake thrust (after the 1 s climb)
+    reached the motors: the runs are aligned there, since the first setpoint after arming
+    takes a different path through each autopilot (PX4: offboard mode entry)."""
+    c = np.mean([log[f"c{i}"] for i in range(1, 9)], axis=0)
+    i = int(np.argmax((log["armed"] > 0.5) & (c > 0.3)))
+    assert c[i] > 0.3, "the sequence never reached the motors"
+    j = i + int(np.argmax(c[i:] < c[i] - 0.05))
+    assert j > i, "no brake step after the climb"
+    return float(log["t"][j])
+
+
+def on_grid(log: dict[str, np.ndarray], key: str) -> np.ndarray:
+    return np.interp(GRID + brake_time(log), log["t"], log[key])
+
+
+@contextlib.contextmanager
+def our_stack(run: Path, n: int):
+    """`octo-sitl plant` + `octo-sitl autopilot` on instance n (ports as PX4 instance n)."""
+    run.mkdir(parents=True)
+    procs = []
+    out = open(run / "stderr.txt", "wb")  # noqa: SIM115
+    try:
+        for argv in (["plant", "--instance", str(n), "--no-noise", "--speed", "1", "--once",
+                      "--quiet", "--log-dir", str(run)],
+                     ["autopilot", "--instance", str(n), "--api-port", str(14540 + n),
+                      "--api-local-port", str(14580 + n), "--gcs-local-port", str(18570 + n),
+                      "--quiet", "--log-dir", str(run / "autopilot")]):
+            procs.append(subprocess.Popen([*CLI, *argv], cwd=REPO, stdout=out, stderr=out,
+                                          stdin=subprocess.DEVNULL, start_new_session=True))
+        yield
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        for p in reversed(procs):
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(10)
+        out.close()
+
+
+def fly(port: int, hover: float) -> None:
+    conn = seq.connect(port)
+    try:
+        seq.fly_sequence(conn, hover, rate_hz=250.0)
+    finally:
+        conn.close()
+
+
+def test_our_attitude_level_flies_like_real_px4(px4_build, tmp_path):
+    hover = px4_params(load_airframe())["MPC_THR_HOVER"]
+    with px4_instance() as n:
+        with Px4Sitl(px4_build, tmp_path / "px4", n, args=["--no-noise"]) as sitl:
+            sitl.wait_console("Ready for takeoff", timeout=120)
+            fly(sitl.api_port, hover)
+            assert sitl.stop() == 0, sitl.tail()
+        with our_stack(tmp_path / "ours", n):
+            fly(14540 + n, hover)
+    px4 = read_log(tmp_path / "px4" / "log.csv")
+    ours = read_log(tmp_path / "ours" / "log.csv")
+    rms = {}
+    for k in ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi"):
+        d = on_grid(ours, k) - on_grid(px4, k)
+        if k == "psi":
+            d = np.angle(np.exp(1j * d))
+        rms[k] = float(np.sqrt(np.mean(d * d)))
+    print("\nours vs real PX4, same attitude sequence (--no-noise), RMS over "
+          f"{GRID[-1]:.1f} s from the brake: " + ", ".join(
+              f"{k} {v * 100:.1f} cm" if k in "xyz" else f"{k} {v * 100:.1f} cm/s"
+              if k[0] == "v" else f"{k} {math.degrees(v):.2f} deg" for k, v in rms.items()))
+    for k in ("phi", "theta", "psi"):
+        assert math.degrees(rms[k]) <= 0.5, f"{k}: {math.degrees(rms[k]):.2f} deg RMS"
+    for k in ("vx", "vy", "vz"):
+        assert rms[k] <= 0.05, f"{k}: {rms[k] * 100:.1f} cm/s RMS"
+    for k in "xyz":
+        assert rms[k] <= 0.20, f"{k}: {rms[k] * 100:.1f} cm RMS"
+    # the doublets and the yaw step happened (the comparison is not of two vehicles at rest)
+    assert np.max(np.abs(on_grid(px4, "phi"))) > math.radians(6.0)
+    assert np.max(on_grid(px4, "psi")) > math.radians(25.0)
