@@ -78,8 +78,10 @@ class GroundStation(threading.Thread):
         self.sock.close()
 
 
-def fly(level: str, gcs: str, noise: bool, px4_build: str | None) -> dict:
-    out = Path(tempfile.mkdtemp(prefix="bench-rt-")) / "stack"
+def fly(level: str, gcs: str, noise: bool, px4_build: str | None,
+        out: Path | None = None) -> dict:
+    """One `stack --realtime` (or `--autopilot px4`) flight; its figures as a dict."""
+    out = out or Path(tempfile.mkdtemp(prefix="bench-rt-")) / "stack"
     argv = [*CLI, "stack", "--no-figures", "--out", str(out), "--output", level]
     argv += [] if noise else ["--no-noise"]
     argv += ["--autopilot", "px4", "--px4-build", px4_build] if px4_build else ["--realtime"]
