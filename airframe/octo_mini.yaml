@@ -183,3 +183,20 @@ gain_sets:
       roll:  {kp: 0.075,  kv: 0.0425, ki: 100.0}
       pitch: {kp: 0.0797, kv: 0.0452, ki: 106.0}   # roll x Jyy / Jxx
       yaw:   {kp: 0.0889, kv: 0.0171, ki: 119.0}   # roll's Z-level gains x Jzz / Jxx
+  px4_attitude:
+    description: >-
+      Navigation and altitude layers of the attitude-level companion (SET_ATTITUDE_TARGET) over
+      PX4's attitude and rate control (MC_ROLL_P 10: attitude loop ~10 rad/s), at the 250 Hz
+      telemetry rate with up to 20 ms of extra latency; reference acceleration fed forward.
+      Z-level gains: x/y g kp = 8.8 1/s^2 (wn 3.0 rad/s), g kv = 4.0 1/s (zeta 0.68), ki/kp
+      0.02 1/s; z kp/m = 12.6 1/s^2 (wn 3.6 rad/s), kv/m = 5.0 1/s (zeta 0.70). roll/pitch/yaw
+      as px4_250hz (unused at the attitude level, where the autopilot's own attitude law flies).
+    control_rate_hz: 250
+    motor_time_constant_s: 0.02
+    scale:
+      x:     {kp: 0.2,    kv: 0.3,    ki: 0.05}
+      y:     {kp: 0.2,    kv: 0.3,    ki: 0.05}
+      z:     {kp: 0.12,   kv: 0.25,   ki: 20.0}
+      roll:  {kp: 0.075,  kv: 0.0425, ki: 100.0}
+      pitch: {kp: 0.0797, kv: 0.0452, ki: 106.0}
+      yaw:   {kp: 0.0889, kv: 0.0171, ki: 119.0}

@@ -113,3 +113,21 @@ def test_unknown_gain_set(tmp_path):
     res = run_cli("fly", "--gain-set", "nope", "--out", str(tmp_path / "x"), timeout=120)
     assert res.returncode == 2
     assert "unknown gain set 'nope'" in res.stderr and "px4_250hz" in res.stderr
+
+
+def test_attitude_level_flies_the_px4_attitude_set():
+    """The companion at the attitude level picks `px4_attitude` (designed over PX4's attitude
+    loop, docs/gain_sets.md) by itself; the actuator level and `fly` at 250 Hz keep
+    `px4_250hz`; --gain-set still wins."""
+    import argparse
+
+    from octo_sitl.cli.common import load_flight
+
+    def args(**kw):
+        base = dict(airframe=None, scenario=None, duration=None, steps=False,
+                    disturbance=None, gain_set=None, fixed_gains=False)
+        return argparse.Namespace(**{**base, **kw})
+
+    assert load_flight(args(), level="attitude")[2] == "px4_attitude"
+    assert load_flight(args(), level="actuators")[2] == "px4_250hz"
+    assert load_flight(args(gain_set="px4_250hz"), level="attitude")[2] == "px4_250hz"

@@ -145,3 +145,46 @@ def test_attitude_layer_alone_tracks_a_rate_setpoint(airframe):
     # The commanded rotor speeds realise Gamma exactly (no rotor at a limit).
     from octo_sitl.vehicle.geometry import effectiveness
     np.testing.assert_allclose(effectiveness(airframe) @ w**2, gamma, rtol=1e-9)
+
+
+def test_reference_acceleration_is_the_derivative_of_the_reference_velocity():
+    """acceleration_at (the feedforward's input) = d/dt of reference_at's velocity, for the
+    paper's scenario with smooth references; zero outside the transitions."""
+    from octo_sitl.scenario import load_scenario
+    from octo_sitl.sim.references import N_REF, acceleration_at, reference_at
+
+    sc = load_scenario()
+    axis, t0, delta, base = sc.change_arrays()
+    dur = sc.transition_duration
+    ref_a, ref_b, acc = np.zeros(N_REF), np.zeros(N_REF), np.zeros(3)
+    h = 1e-5
+    peak = 0.0
+    for t in np.arange(0.0, 30.0, 0.01):
+        reference_at(t - h, axis, t0, delta, base, dur, ref_a)
+        reference_at(t + h, axis, t0, delta, base, dur, ref_b)
+        acceleration_at(t, axis, t0, delta, dur, acc)
+        np.testing.assert_allclose(acc, (ref_b[4:7] - ref_a[4:7]) / (2 * h), atol=1e-4)
+        peak = max(peak, float(np.abs(acc).max()))
+    assert peak == pytest.approx(5.7735 / dur**2, rel=1e-3)  # quintic: 10/sqrt(3) d / T^2
+    acceleration_at(10.0, axis, t0, delta, dur, acc)  # between transitions
+    assert (acc == 0.0).all()
+
+
+def test_acceleration_feedforward_tilts_toward_the_acceleration():
+    """+x (north) acceleration with psi = 0 pitches nose down (theta_d -= a/g); up (-z)
+    acceleration adds m a thrust; the tilt limit still holds."""
+    from octo_sitl.control import cascade as ctl
+    from octo_sitl.control.feedforward import add_acceleration_feedforward
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    af = load_airframe()
+    cm = ctl.ControllerModel.build(af)
+    meas = np.zeros(12)
+    att = np.zeros(ctl.N_ATT_SP)
+    att[ctl.AS_THRUST] = af.mass * af.gravity
+    add_acceleration_feedforward(meas, np.array([1.0, 0.0, -2.0]), 1.0, cm.params, att)
+    assert att[ctl.AS_THETA] == pytest.approx(-1.0 / af.gravity)
+    assert att[ctl.AS_PHI] == pytest.approx(0.0)
+    assert att[ctl.AS_THRUST] == pytest.approx(af.mass * (af.gravity + 2.0))
+    add_acceleration_feedforward(meas, np.array([0.0, 100.0, 0.0]), 1.0, cm.params, att)
+    assert att[ctl.AS_PHI] == pytest.approx(cm.params[ctl.C_TILT_MAX])

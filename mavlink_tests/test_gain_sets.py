@@ -117,7 +117,8 @@ def test_select_requested(airframe):
     name, flown, notes = select_gain_set(airframe, 10_000.0, 0.0, SET)
     assert name == SET
     assert any("motor lag" in n for n in notes)  # designed for 20 ms, flown with ideal motors
-    with pytest.raises(ConfigError, match=r"unknown gain set 'nope' \(choices: paper, px4_250hz\)"):
+    with pytest.raises(ConfigError, match=r"unknown gain set .nope. \(choices: paper, px4_250hz, "
+                                          r"px4_attitude\)"):
         select_gain_set(airframe, 250.0, 0.02, "nope")
     # A requested set flown below its stability limit is returned with a warning.
     name, _, notes = select_gain_set(airframe, 50.0, 0.02, SET)

@@ -210,7 +210,7 @@ def test_reconnect_after_drop(tmp_path):
         c2.handshake()
         again = c2.run(20, mode=DISARMED)
         assert again[0].sensor.time_usec == sample_time_us(0)
-        assert again[0].sensor.zacc == pytest.approx(-9.81, abs=1e-6)
+        assert again[0].sensor.zacc == pytest.approx(-9.81, abs=2e-5)  # clean + dither
         assert again[-1].state[-1].alt == HOME_ALT_MM
         c2.close()
         assert p.events.wait_for("session", TIMEOUT, count=2)

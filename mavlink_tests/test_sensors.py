@@ -14,7 +14,15 @@ from octo_sitl.actuators import ActuatorCommand, ActuatorMap, Actuators
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import environment as env
 from octo_sitl.physics.dynamics import quat_from_euler
-from octo_sitl.physics.sensors import GaussMarkov, SensorConfig, SensorSuite, Truth
+from octo_sitl.physics.sensors import (
+    DITHER_ACCEL,
+    DITHER_BARO,
+    DITHER_GYRO,
+    GaussMarkov,
+    SensorConfig,
+    SensorSuite,
+    Truth,
+)
 
 STEP = 0.004
 
@@ -160,28 +168,49 @@ def test_same_seed_same_stream_and_reset():
 
 
 def test_no_noise_reads_truth():
+    """Clean signals: the truth, with a tiny alternating dither (never a repeated value)."""
     s = suite(noise=False)
     samples, fixes = run(s, 250, lambda i: rest_truth((0.0, 0.0, -10.0)))
     x = samples[-1]
-    assert x.accel == (0.0, 0.0, -9.81)
-    assert x.gyro == (0.0, 0.0, 0.0)
-    assert x.pressure == env.isa_pressure(498.0)
+    assert x.accel == pytest.approx((0.0, 0.0, -9.81), abs=DITHER_ACCEL * 1.001)
+    assert x.gyro == pytest.approx((0.0, 0.0, 0.0), abs=DITHER_GYRO * 1.001)
+    assert x.pressure == pytest.approx(env.isa_pressure(498.0), abs=DITHER_BARO * 1.001)
     assert x.temperature == env.isa_temperature(498.0)
-    assert x.pressure_altitude == pytest.approx(498.0, abs=1e-9)
+    assert x.pressure_altitude == pytest.approx(498.0, abs=0.01)
     g = fixes[-1]
     assert g.altitude_m == pytest.approx(498.0)
     assert (g.latitude_deg, g.longitude_deg) == pytest.approx(
         (env.PX4_HOME.latitude_deg, env.PX4_HOME.longitude_deg))
 
 
+def test_clean_sensors_never_repeat_a_value_as_px4_needs():
+    """PX4's DataValidator (src/lib/sensor_calibration... sensors/data_validator) flags a
+    sensor STALE after VALUE_EQUAL_COUNT_DEFAULT = 100 exactly equal readings; at rest with
+    noise off every float32 reading still changes from one sample to the next, by less than
+    the noise models' own sigma / 100, and averages to the truth."""
+    s = suite(noise=False)
+    samples, _ = run(s, 500, lambda i: rest_truth((0.0, 0.0, -10.0)))
+    f32 = np.float32
+    accel = [tuple(map(f32, x.accel)) for x in samples]
+    gyro = [tuple(map(f32, x.gyro)) for x in samples]
+    mag = [tuple(map(f32, x.mag)) for x in samples if x.mag_updated]
+    baro = [f32(x.pressure / 100.0) for x in samples if x.baro_updated]  # hPa, as sent
+    for series in (accel, gyro, mag, baro):
+        assert len(series) > 20
+        assert all(a != b for a, b in zip(series, series[1:], strict=False))
+    assert np.mean([a[2] for a in accel]) == pytest.approx(-9.81, abs=1e-6)
+    assert np.mean([x.pressure for x in samples if x.baro_updated]) == pytest.approx(
+        env.isa_pressure(498.0), abs=DITHER_BARO)
+
+
 def test_magnetometer_rotates_with_the_body():
     s = suite(noise=False)
     bn, be, bd = s.field.ned
     m0 = s.sample(4000, rest_truth(yaw=0.0)).mag
-    assert m0 == pytest.approx((bn, be, bd))
+    assert m0 == pytest.approx((bn, be, bd), abs=2e-10)  # clean + dither
     s.reset()
     m90 = s.sample(4000, rest_truth(yaw=math.pi / 2)).mag  # nose east: body y points south
-    assert m90 == pytest.approx((be, -bn, bd), abs=1e-12)
+    assert m90 == pytest.approx((be, -bn, bd), abs=2e-10)
 
 
 def test_sensor_rates():

@@ -14,6 +14,7 @@ from octo_sitl.cli.common import (
     parse_signing_key,
     settle_for_loop,
 )
+from octo_sitl.errors import ConfigError
 
 
 def register(subparsers) -> None:
@@ -27,6 +28,12 @@ def register(subparsers) -> None:
     c.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
                    help="actuators: SET_ACTUATOR_CONTROL_TARGET (whole cascade here; octo-sitl's "
                    "autopilot); attitude: SET_ATTITUDE_TARGET (real PX4 >= 1.14)")
+    c.add_argument("--no-feedforward", action="store_true",
+                   help="attitude level: no reference-acceleration feedforward on tilt and "
+                   "thrust (the paper's navigation law alone)")
+    c.add_argument("--extra-latency", type=float, default=0.0, metavar="S",
+                   help="hold each setpoint back S seconds of sim time (a slower link or "
+                   "computer; default 0)")
     c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
     c.add_argument("--timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for the autopilot (default 30)")
@@ -43,12 +50,16 @@ def cmd_companion(args: argparse.Namespace) -> int:
     from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
     from octo_sitl.sim.companion import CompanionConfig, fly_companion
 
-    airframe, scenario, gain_set, notes = load_flight(args)
+    if not 0.0 <= args.extra_latency <= 1.0:  # also NaN
+        raise ConfigError(f"--extra-latency must be in [0, 1] s, got {args.extra_latency}")
+    airframe, scenario, gain_set, notes = load_flight(args, level=args.output)
     for n in notes:
         print(f"octo-sitl companion: {n}", file=sys.stderr)
     out = make_run_dir(args.out, "companion")
     config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
-                             heartbeat_timeout=args.timeout)
+                             heartbeat_timeout=args.timeout,
+                             acc_feedforward=0.0 if args.no_feedforward else 1.0,
+                             extra_latency_s=args.extra_latency)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
     settle_for_loop()

@@ -44,6 +44,10 @@ def register(subparsers) -> None:
     s.add_argument("--output", choices=("actuators", "attitude"), default=None,
                    help="companion output level (default: actuators with our autopilot, "
                    "attitude with PX4, which ignores actuator setpoints)")
+    s.add_argument("--extra-latency", type=float, metavar="S",
+                   help="the companion holds each setpoint back S s of sim time (default 0)")
+    s.add_argument("--no-feedforward", action="store_true",
+                   help="attitude level: no reference-acceleration feedforward")
     s.add_argument("--seed", type=int, metavar="N", help="sensor noise seed")
     s.add_argument("--no-noise", action="store_true", help="clean sensors")
     s.add_argument("--gcs-port", type=int, metavar="P", help="GCS UDP port")
@@ -221,7 +225,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
         autopilot.append("--deterministic")
     companion = ["companion", "--connect", f"udpin:127.0.0.1:{api_port}", "--output",
                  args.output, "--out", str(out / "companion"), *common, *key]
-    for opt in ("scenario", "duration", "gain_set", "disturbance"):
+    if args.no_feedforward:
+        companion.append("--no-feedforward")
+    for opt in ("scenario", "duration", "gain_set", "disturbance", "extra_latency"):
         v = getattr(args, opt)
         if v is not None:
             companion += [f"--{opt.replace('_', '-')}", str(v)]

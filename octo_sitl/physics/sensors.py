@@ -251,6 +251,17 @@ _K = 25  # normals drawn per IMU step (see SensorSuite._draw)
 _BLOCK = 256  # IMU steps per block of normals
 
 
+# With noise off, every reading still alternates by a few float32 steps around the truth:
+# PX4's sensor voter (src/lib/sensor/... DataValidator, VALUE_EQUAL_COUNT_DEFAULT = 100)
+# flags a sensor whose value repeats exactly 100 times as STALE and switches away from it (seen
+# with a clean barometer and magnetometer at rest: "BARO #0 failed: STALE!", and a 0.3 m height
+# error in EKF2). Real sensors never repeat; these amplitudes are far below any noise model.
+DITHER_ACCEL = 1e-5  # m/s^2 (float32 step at 9.81: 9.5e-7)
+DITHER_GYRO = 1e-6  # rad/s
+DITHER_MAG = 1e-10  # T (1e-6 gauss; float32 step at 0.5 G: 3e-8 G)
+DITHER_BARO = 0.05  # Pa (4 mm; float32 step at 955 hPa: 0.006 Pa)
+
+
 class SensorSuite:
     """All sensors of the vehicle, sampled once per lockstep step.
 
@@ -305,6 +316,7 @@ class SensorSuite:
             self._b_acc = [0.0, 0.0, 0.0]
             self._b_gyr = [0.0, 0.0, 0.0]
             self._e_gps = [0.0, 0.0, 0.0]
+        self._dither = self._dither_mag = self._dither_baro = 1.0  # signs, noise off
         self._next_mag_us: int | None = None
         self._next_baro_us: int | None = None
         self._next_gps_us: int | None = None
@@ -343,9 +355,11 @@ class SensorSuite:
             for i in range(3):
                 ba[i] = pa * ba[i] + da * n[3 + i]
                 bg[i] = pg * bg[i] + dg * n[9 + i]
-        else:
-            accel = (float(f[0]), float(f[1]), float(f[2]))
-            gyro = (float(w[0]), float(w[1]), float(w[2]))
+        else:  # the truth, dithered so that PX4 never sees a repeating value
+            self._dither = -self._dither
+            da, dg = DITHER_ACCEL * self._dither, DITHER_GYRO * self._dither
+            accel = (float(f[0]) + da, float(f[1]) + da, float(f[2]) + da)
+            gyro = (float(w[0]) + dg, float(w[1]) + dg, float(w[2]) + dg)
 
         p = truth.position
         self._history.append((time_usec, tuple(p), tuple(truth.velocity)))
@@ -374,13 +388,18 @@ class SensorSuite:
         if self.noise:
             n, s = self._row_now, self._sig_mag
             return mx + s * n[12], my + s * n[13], mz + s * n[14]
-        return mx, my, mz
+        self._dither_mag = -self._dither_mag
+        d = DITHER_MAG * self._dither_mag
+        return mx + d, my + d, mz + d
 
     def _barometer(self, down: float) -> None:
         alt = self.home.altitude_m - down
         p = isa_pressure(alt) + self.config.baro_bias
         if self.noise:
             p += self.config.baro_noise * self._row_now[15]
+        else:
+            self._dither_baro = -self._dither_baro
+            p += DITHER_BARO * self._dither_baro
         self._pressure = p
         self._pressure_alt = isa_altitude(p)
         self._temperature = isa_temperature(alt)

@@ -6,7 +6,8 @@ Two output levels:
   normalised motor commands (octo-sitl's autopilot; PX4 >= 1.14 ignores this message).
 - `attitude`: navigation and altitude layers run here; SET_ATTITUDE_TARGET carries
   (phi_d, theta_d, psi_d) and the normalised collective thrust f_T / f_T,max; the autopilot's
-  attitude controller and allocator do the rest (the level a real PX4 accepts).
+  attitude controller and allocator do the rest (the level a real PX4 accepts). The
+  reference's acceleration is fed forward to tilt and thrust (`acc_feedforward`).
 
 Every setpoint is stamped with the time of the telemetry sample it answers, so a lockstep
 autopilot can wait for it and two runs with the same seed are identical.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,6 +25,7 @@ import numpy as np
 
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import cascade as ctl
+from octo_sitl.control.feedforward import add_acceleration_feedforward
 from octo_sitl.log import FlightLog
 from octo_sitl.mavlink.offboard_client import (
     PX4_CUSTOM_MODE_AUTO_LAND,
@@ -52,7 +55,7 @@ from octo_sitl.sim.loop import (
     L_VREF,
     L_W,
 )
-from octo_sitl.sim.references import N_REF, reference_at
+from octo_sitl.sim.references import N_REF, acceleration_at, reference_at
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import collective_thrust_max
 
@@ -77,6 +80,15 @@ class CompanionConfig:
     disarm_wait_s: float = 3.0  # sim s on the ground before asking to disarm (PX4 auto-disarms
     #                            after COM_DISARM_LAND, 2 s)
     crash_tilt: float = math.radians(60.0)  # rad: a tilt past this ends the flight as a crash
+    # Attitude level: weight of the reference acceleration fed forward to tilt and thrust
+    # (control/feedforward.py; PX4's attitude loop is slower than the paper's inner PIV, so
+    # the navigation gains are lower and would lag an accelerating reference); 0: off. The
+    # actuator level flies the paper's cascade as `fly` does, without it.
+    acc_feedforward: float = 1.0
+    # Extra latency (sim s) between a telemetry sample and the setpoint computed from it, to
+    # test a slower link or computer: each setpoint is held back this long and then answers
+    # the sample of that time (so a deterministic autopilot still gets one per sample).
+    extra_latency_s: float = 0.0
     health_timeout_s: float = 60.0  # sim seconds to wait for a home position / pre-arm health
 
 
@@ -185,9 +197,31 @@ def fly_companion(
     ref = np.zeros(N_REF)
     att_sp = np.zeros(ctl.N_ATT_SP)
     gamma, w_cmd, aux = np.zeros(4), np.zeros(8), np.zeros(4)
+    acc = np.zeros(3)
+    ff = config.acc_feedforward if config.output == "attitude" else 0.0
     rows: list[list[float]] = []
     t0_usec = sample.time_usec
     end_usec = t0_usec + int(scenario.duration * 1e6)
+
+    delay_line: deque[tuple[int, tuple]] = deque()  # (due time_usec, setpoint)
+    latency_usec = int(round(config.extra_latency_s * 1e6))
+    held: list[tuple | None] = [None]  # the setpoint in force while the delay line fills
+
+    def send(sample: VehicleSample, setpoint: tuple) -> None:
+        """Send `setpoint` ('actuators', motors) or ('attitude', q, thrust) as the answer to
+        `sample`, `extra_latency_s` after it was computed."""
+        if latency_usec > 0:
+            delay_line.append((sample.time_usec + latency_usec, setpoint))
+            while delay_line and delay_line[0][0] <= sample.time_usec:
+                held[0] = delay_line.popleft()[1]
+            setpoint = held[0]
+            if setpoint is None:
+                _send_hold(client, config, sample)
+                return
+        if setpoint[0] == "actuators":
+            client.send_actuators(sample.time_usec, setpoint[1])
+        else:
+            client.send_attitude(sample.time_usec, setpoint[1], setpoint[2])
 
     def control(sample: VehicleSample, t: float, dt: float) -> None:
         """The cascade on one sample at scenario time t; sends its setpoint."""
@@ -200,15 +234,17 @@ def fly_companion(
             ctl.attitude_control(t, meas, att_sp, dt, True, cm.params, cm.pinv, cm.fuzzy_inputs,
                                  cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ,
                                  gains, gamma, w_cmd, aux)
-            client.send_actuators(sample.time_usec, amap.controls(w_cmd))
+            send(sample, ("actuators", amap.controls(w_cmd)))
         else:
+            if ff != 0.0:
+                acceleration_at(t, r_axis, r_t0, r_delta, scenario.transition_duration, acc)
+                add_acceleration_feedforward(meas, acc, ff, cm.params, att_sp)
             gamma[:] = (att_sp[ctl.AS_THRUST], math.nan, math.nan, math.nan)
             w_cmd[:] = math.nan
             aux[:] = (att_sp[ctl.AS_PHI], att_sp[ctl.AS_THETA], 0.0, math.nan)
-            client.send_attitude(sample.time_usec,
-                                 _quaternion(att_sp[ctl.AS_PHI], att_sp[ctl.AS_THETA],
-                                             att_sp[ctl.AS_PSI]),
-                                 min(1.0, att_sp[ctl.AS_THRUST] / f_max))
+            send(sample, ("attitude", _quaternion(att_sp[ctl.AS_PHI], att_sp[ctl.AS_THETA],
+                                                  att_sp[ctl.AS_PSI]),
+                          min(1.0, att_sp[ctl.AS_THRUST] / f_max)))
 
     failure = ""
     last_usec = sample.time_usec
@@ -337,6 +373,9 @@ def _warm_up(cm: ctl.ControllerModel) -> None:
                          gamma, w_cmd, aux)
     reference_at(0.0, np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1), np.zeros(4), 1.0,
                  ref)
+    acc = np.zeros(3)
+    acceleration_at(0.0, np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1), 1.0, acc)
+    add_acceleration_feedforward(meas, acc, 1.0, cm.params, att_sp)
 
 
 def _send_hold(client: OffboardClient, config: CompanionConfig,

@@ -26,6 +26,27 @@ def transition(tau: float, duration: float) -> tuple[float, float]:
 
 
 @nb.njit(cache=True, nogil=True)
+def transition_acceleration(tau: float, duration: float) -> float:
+    """Second time derivative (1/s^2) of the quintic `transition` (0 for a step: its
+    acceleration is an impulse, which feedforward cannot use)."""
+    if tau < 0.0 or duration <= 0.0 or tau >= duration:
+        return 0.0
+    u = tau / duration
+    return 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (duration * duration)
+
+
+@nb.njit(cache=True, nogil=True)
+def acceleration_at(t, axis, t0, delta, duration, acc):
+    """Fill `acc` (3) with the reference's NED acceleration (m/s^2) at time t (s)."""
+    for a in range(3):
+        acc[a] = 0.0
+    for i in range(axis.shape[0]):
+        a = axis[i]
+        if a < 3:
+            acc[a] += delta[i] * transition_acceleration(t - t0[i], duration)
+
+
+@nb.njit(cache=True, nogil=True)
 def reference_at(t, axis, t0, delta, base, duration, ref):
     """Fill `ref` (7) at time t (s) from the change arrays and the initial values `base` (4)."""
     for a in range(4):
