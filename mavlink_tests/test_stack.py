@@ -136,26 +136,17 @@ class Gcs:
 # -- the paper's flight over the stack -------------------------------------------------------
 
 
-@pytest.mark.parametrize("output", ["actuators", "attitude"])
-def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe, output):
-    """Both companion output levels: SET_ACTUATOR_CONTROL_TARGET (the whole cascade in the
-    companion: the same flight as `fly`) and SET_ATTITUDE_TARGET (the autopilot runs PX4's
-    attitude and rate law, compared with real PX4 in test_px4_attitude_law.py; the paper's
-    cascade is no reference for it, and the companion's navigation gains for PX4's attitude
-    loop are issue 7's item 1: here it must fly the scenario to the end, hold altitude, land
-    and exit 0)."""
+def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe):
+    """The actuator level (SET_ACTUATOR_CONTROL_TARGET: the whole cascade in the companion)
+    flies the same trajectory as `octo-sitl fly` at the same rates and gains."""
     out = tmp_path / "stack"
-    res = run_stack(out, "--no-noise", "--output", output)
+    res = run_stack(out, "--no-noise", "--output", "actuators")
     assert res.returncode == 0, res.stdout + res.stderr
     stack = FlightLog.read_csv(out / "log.csv")
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["run"]["gain_set"] == "px4_250hz"
-    assert metrics["run"]["output"] == output
+    assert metrics["run"]["output"] == "actuators"
     assert stack["t"][-1] > 29.9
-    if output == "attitude":
-        assert metrics["rmse_m"]["z"] <= 0.05
-        assert all(np.isfinite(metrics["rmse_m"][a]) for a in "xy")
-        return
 
     # The same scenario, rates and gains in process.
     _, af, _ = select_gain_set(airframe, 250.0, 0.02, None)
@@ -171,6 +162,22 @@ def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe, output):
     # And it tracks the references itself.
     for axis in "xyz":
         assert metrics["rmse_m"][axis] <= 0.05
+
+
+def test_attitude_level_stack_tracks_the_paper_scenario(tmp_path):
+    """The attitude level (SET_ATTITUDE_TARGET: the companion's navigation and altitude layers
+    with gain set px4_attitude and acceleration feedforward; the autopilot runs PX4's attitude
+    and rate law, compared with real PX4 in test_px4_attitude_law.py, and allocation): the
+    scenario tracked within 5 cm per axis (truth), no rotor saturated."""
+    out = tmp_path / "stack"
+    res = run_stack(out, "--no-noise", "--output", "attitude")
+    assert res.returncode == 0, res.stdout + res.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["run"]["gain_set"] == "px4_attitude"
+    assert metrics["run"]["output"] == "attitude"
+    for axis in "xyz":
+        assert metrics["rmse_m"][axis] <= 0.05, metrics["rmse_m"]
+    assert metrics["rotor_saturated_fraction"] < 0.01
 
 
 def test_deterministic_stack_runs_are_identical(tmp_path):
