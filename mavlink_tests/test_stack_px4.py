@@ -20,6 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from real_px4 import px4_instance
 
@@ -43,6 +44,12 @@ def px4_flight(px4_build, tmp_path_factory):
         res = _stack(out, "--autopilot", "px4", "--px4-build", str(px4_build), "--instance",
                      str(n), "--extra-latency", LATENCY)
     return n, out, res
+
+
+@pytest.fixture(scope="module")
+def our_flight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ours") / "stack"
+    return out, _stack(out, "--realtime", "--output", "attitude", "--extra-latency", LATENCY)
 
 
 def test_stack_with_real_px4_flies_lands_and_writes_the_run_folder(px4_flight):
@@ -72,4 +79,21 @@ def test_companion_through_real_px4_tracks_the_paper_scenario(px4_flight):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["run"]["state_source"].startswith("plant truth")
     rmse = metrics["rmse_m"]
+    print(f"companion through real PX4, truth RMSE (cm): "
+          f"{ {a: round(100 * rmse[a], 2) for a in 'xyz'} }")
     assert max(rmse[a] for a in "xyz") <= RMSE_LIMIT, rmse
+
+
+def test_our_autopilot_flies_the_companion_like_real_px4(px4_flight, our_flight):
+    _, px4_out, px4_res = px4_flight
+    our_out, our_res = our_flight
+    assert px4_res.returncode == 0, px4_res.stdout + px4_res.stderr
+    assert our_res.returncode == 0, our_res.stdout + our_res.stderr
+    px4 = FlightLog.read_csv(px4_out / "log.csv")  # truth on the scenario clock
+    ours = FlightLog.read_csv(our_out / "log.csv")
+    t = np.arange(0.0, min(px4["t"][-1], ours["t"][-1]), 0.01)
+    diff = {a: np.sqrt(np.mean((np.interp(t, px4["t"], px4[a])
+                                - np.interp(t, ours["t"], ours[a])) ** 2)) for a in "xyz"}
+    print(f"ours vs real PX4, truth RMS per axis (cm): "
+          f"{ {a: round(100 * float(v), 2) for a, v in diff.items()} }")
+    assert max(diff.values()) <= SAME_LIMIT, diff
