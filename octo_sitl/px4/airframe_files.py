@@ -336,16 +336,8 @@ def parse_params(text: str) -> dict[str, float]:
 def px4_effectiveness(params: dict[str, float]) -> np.ndarray:
     """PX4's multicopter effectiveness (6 x n: moments x, y, z; forces x, y, z) from CA_
     parameters (SPEC §10): thrust CT axis, moment CT (r x axis) - CT KM axis, axis (0, 0, -1)."""
-    n = int(params["CA_ROTOR_COUNT"])
-    e = np.zeros((6, n))
-    axis = np.array([0.0, 0.0, -1.0])
-    for i in range(n):
-        r = np.array([params.get(f"CA_ROTOR{i}_P{a}", 0.0) for a in "XYZ"])
-        ct = params[f"CA_ROTOR{i}_CT"]
-        km = params[f"CA_ROTOR{i}_KM"]
-        e[0:3, i] = ct * np.cross(r, axis) - ct * km * axis
-        e[3:6, i] = ct * axis
-    return e
+    from octo_sitl.control.px4_multicopter import effectiveness_matrix
+    return effectiveness_matrix(params)
 
 
 def default_out_dir(airframe: Any) -> Path:
