@@ -78,6 +78,7 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
     sysid = conn.target_system
     period = 1.0 / rate_hz
     sim_t = [None]
+    recv_wall = [0.0]  # monotonic time of the last ATTITUDE
     armed = [False]
     landed_state = [0]
     texts: list[str] = []
@@ -92,6 +93,7 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
                 continue
             if k == "ATTITUDE":
                 sim_t[0] = m.time_boot_ms * 1e-3
+                recv_wall[0] = time.monotonic()
             elif k == "HEARTBEAT" and m.get_srcComponent() == 1:
                 armed[0] = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif k == "EXTENDED_SYS_STATE":
@@ -99,6 +101,11 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
             elif k == "STATUSTEXT":
                 texts.append(m.text)
                 log(m.text)
+
+    def now() -> float:
+        """Sim time now: the last ATTITUDE stamp advanced by the wall clock since (the
+        stamps come every 10 ms; the sim runs at real time here)."""
+        return sim_t[0] + min(time.monotonic() - recv_wall[0], 0.02)
 
     def send(roll: float, pitch: float, yaw: float, thrust: float) -> None:
         ms = int((sim_t[0] or 0.0) * 1e3) & 0xFFFFFFFF
@@ -139,8 +146,8 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
     stream_until(offboard_armed, "arming in OFFBOARD", idle, timeout)
     start = sim_t[0]
     log(f"sequence starts at sim time {start:.3f} s")
-    stream_until(lambda: sim_t[0] - start >= DURATION, "the end of the sequence",
-                 lambda: sequence(sim_t[0] - start, hover), timeout)
+    stream_until(lambda: now() - start >= DURATION, "the end of the sequence",
+                 lambda: sequence(now() - start, hover), timeout)
     t_mode = 0.0
 
     def landing() -> bool:
