@@ -89,9 +89,9 @@ class Vehicle:
 
 
 def test_px4_takes_off_hovers_tight_and_lands(px4_build, tmp_path):
-    """Take-off to 2.5 m, hover: truth altitude mean within 5 cm of 2.5 m and RMS about it
-    <= 5 cm, horizontal drift (largest distance from the position at the start of the
-    window) within DRIFT_MAX over 10 s; PX4 lands and disarms by itself."""
+    """Take-off to 2.5 m, hover: truth altitude RMS about 2.5 m <= 5 cm, horizontal drift
+    (largest distance from the position at the start of the window) within DRIFT_MAX over
+    10 s; PX4 lands and disarms by itself."""
     run = tmp_path / "run"
     with px4_instance() as n, Px4Sitl(px4_build, run, n, args=["--speed", "2"]) as sitl:
         v = Vehicle(sitl.api_port)
@@ -135,7 +135,6 @@ def test_px4_takes_off_hovers_tight_and_lands(px4_build, tmp_path):
           f"{TAKEOFF_ALT} m {alt_rms * 100:.1f} cm, drift {drift * 100:.1f} cm over "
           f"{HOVER_S:g} s, max tilt "
           f"{math.degrees(np.max(np.hypot(log['phi'][w], log['theta'][w]))):.2f} deg")
-    assert abs(alt.mean() - TAKEOFF_ALT) <= 0.05
-    assert alt_rms <= 0.05
+    assert alt_rms <= 0.05  # (so the mean is within 5 cm of 2.5 m too)
     assert drift <= DRIFT_MAX
     assert -log["z"][-1] < 0.05  # back on the ground
