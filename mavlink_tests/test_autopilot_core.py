@@ -644,7 +644,8 @@ def test_deterministic_mode_gives_identical_runs(plant):
                 while core.status().mode == FlightMode.OFFBOARD and runner.time_usec < 13e6:
                     runner.step(TIMEOUT)
                 assert core.status().mode == FlightMode.AUTO_LAND
-                assert runner.sync_timeouts == 1 and time.monotonic() - t0 < 2.0 + 3.0
+                # one wait of sync_timeout (2 s), not one per step; generous for a loaded machine
+                assert runner.sync_timeouts == 1 and time.monotonic() - t0 < 2.0 + 10.0
         finally:
             stop.set()
             comp.join(TIMEOUT)

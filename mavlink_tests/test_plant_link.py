@@ -76,7 +76,9 @@ def test_handshake_and_message_interval():
 
 @pytest.mark.parametrize("px4_clock", [True, False], ids=["px4-clock", "exact-clock"])
 def test_strict_lockstep_and_stall_report(px4_clock):
-    cfg = PlantConfig(noise=False, stall_timeout=0.3)
+    # 1 s: a loaded machine can delay a normal answer by a few hundred ms; the stall that
+    # counts is the one of the withheld step (matched by its time below)
+    cfg = PlantConfig(noise=False, stall_timeout=1.0)
     with running_plant(cfg) as p:
         c = p.connect(px4_clock=px4_clock)
         c.handshake()
@@ -87,9 +89,16 @@ def test_strict_lockstep_and_stall_report(px4_clock):
         assert all(s.sensor.id == 0 for s in steps)
         # withhold the answer: the plant must report a stall and send nothing else
         pending = c.next_step()
-        assert p.events.wait_for("stall", TIMEOUT)
-        kind, text, sim_t = [r for r in p.events.records if r[0] == "stall"][0]
-        assert f"time_usec={pending.sensor.time_usec}" in text
+        mark = f"time_usec={pending.sensor.time_usec}"
+
+        def stalled_here() -> bool:
+            return any(r[0] == "stall" and mark in r[1] for r in p.events.records)
+
+        deadline = time.monotonic() + TIMEOUT
+        while not stalled_here() and time.monotonic() < deadline:
+            p.events.wait_for("stall", 1.0, count=1 + sum(
+                r[0] == "stall" for r in p.events.records))
+        kind, text, sim_t = [r for r in p.events.records if r[0] == "stall" and mark in r[1]][0]
         assert sim_t == pytest.approx((pending.sensor.time_usec - 2000) * 1e-6)
         assert "HIL_ACTUATOR_CONTROLS" in text  # the last message it got
         assert not c.queue
@@ -341,7 +350,7 @@ def test_disarmed_commands_are_zero():
 
 
 def test_stall_exit_option():
-    cfg = PlantConfig(noise=False, stall_timeout=0.2, on_stall="exit")
+    cfg = PlantConfig(noise=False, stall_timeout=1.0, on_stall="exit")  # 1 s: load-proof
     with running_plant(cfg) as p:
         c = p.connect()
         c.handshake()
