@@ -170,19 +170,21 @@ px4:
 gain_sets:
   px4_250hz:
     description: >-
-      PX4-like 250 Hz loop with 20 ms first-order motor lag. Attitude loops (Z-level gains
-      proportional to inertia): rate loop kv/J = 45 rad/s, sqrt(kp/J) = 28 rad/s, ki/kp = 12.5 1/s,
-      integral sized for the 4 N m command disturbance. x/y: outer velocity loop g kv = 4 rad/s.
+      PX4-like 250 Hz loop with 20 ms first-order motor lag, robust to 2-3 extra control steps
+      of transport delay (docs/gain_sets.md). Attitude Z-level gains proportional to inertia:
+      sampled chain (y, roll, lag, delay) damping >= 0.18 at 20 ms lag with 0-3 extra steps
+      and at 30 ms with 0-2; roll integral ki = 27.7 N m/(rad s) keeps the 4 N m command
+      disturbance inside the Z plateau. x/y: sqrt(g kp) = 6.8 rad/s, g kv = 2.1 rad/s.
       z: the paper's kp and kv halved.
     control_rate_hz: 250           # the loop rate it was designed for
     motor_time_constant_s: 0.02    # the motor lag it was designed for
     scale:                         # factors on the paper's output universes (Tables 2-5)
-      x:     {kp: 1.0,    kv: 0.3,    ki: 1.0}
-      y:     {kp: 1.0,    kv: 0.3,    ki: 1.0}
+      x:     {kp: 1.06,   kv: 0.153,  ki: 1.0}
+      y:     {kp: 1.06,   kv: 0.153,  ki: 1.0}
       z:     {kp: 0.5,    kv: 0.5,    ki: 1.0}
-      roll:  {kp: 0.075,  kv: 0.0425, ki: 100.0}
-      pitch: {kp: 0.0797, kv: 0.0452, ki: 106.0}   # roll x Jyy / Jxx
-      yaw:   {kp: 0.0889, kv: 0.0171, ki: 119.0}   # roll's Z-level gains x Jzz / Jxx
+      roll:  {kp: 0.0405, kv: 0.0337, ki: 58.8}
+      pitch: {kp: 0.0430, kv: 0.0358, ki: 62.4}    # roll x Jyy / Jxx
+      yaw:   {kp: 0.0480, kv: 0.0136, ki: 69.8}    # roll's Z-level gains x Jzz / Jxx
   px4_attitude:
     description: >-
       Navigation and altitude layers of the attitude-level companion (SET_ATTITUDE_TARGET) over
@@ -193,10 +195,12 @@ gain_sets:
       as px4_250hz (unused at the attitude level, where the autopilot's own attitude law flies).
     control_rate_hz: 250
     motor_time_constant_s: 0.02
+    layer: attitude                # navigation and altitude layers only: never chosen for a loop
+    #                                flying our attitude layer (gain_sets.LAYERS)
     scale:
       x:     {kp: 0.2,    kv: 0.3,    ki: 0.05}
       y:     {kp: 0.2,    kv: 0.3,    ki: 0.05}
       z:     {kp: 0.12,   kv: 0.25,   ki: 20.0}
-      roll:  {kp: 0.075,  kv: 0.0425, ki: 100.0}
-      pitch: {kp: 0.0797, kv: 0.0452, ki: 106.0}
-      yaw:   {kp: 0.0889, kv: 0.0171, ki: 119.0}
+      roll:  {kp: 0.0405, kv: 0.0337, ki: 58.8}
+      pitch: {kp: 0.0430, kv: 0.0358, ki: 62.4}
+      yaw:   {kp: 0.0480, kv: 0.0136, ki: 69.8}

@@ -9,6 +9,7 @@ import pytest
 
 from octo_sitl.control import cascade as ctl
 from octo_sitl.control.stability import stability_warnings, velocity_loop_margins
+from octo_sitl.errors import ConfigError
 from octo_sitl.scenario import Disturbance, ReferenceChange, Scenario
 from octo_sitl.sim.loop import FlightConfig, fly
 
@@ -52,11 +53,12 @@ def test_anti_windup_holds_integrators_in_saturation(airframe):
     meas[6] = 1.2
     integ, *_ = _run(cm, meas, ref, 1000)
     assert integ[ctl.AX_ROLL] == 0.0
-    # The same axis with a small error integrates e * t.
+    # The same axis with a small error integrates ki e t (the integral term itself).
     meas[6] = 0.001
     meas[2] = -1.0
     integ, *_ = _run(cm, meas, ref, 1000)
-    assert integ[ctl.AX_ROLL] == pytest.approx(-0.001 * 0.1, rel=1e-9)
+    ki = airframe.fixed_gains[ctl.AX_ROLL, ctl.KI]
+    assert integ[ctl.AX_ROLL] == pytest.approx(-ki * 0.001 * 0.1, rel=1e-9)
     # The navigation integrators stop while the tilt limit is active.
     meas[:] = 0.0
     meas[2] = -1.0
@@ -188,3 +190,97 @@ def test_acceleration_feedforward_tilts_toward_the_acceleration():
     assert att[ctl.AS_THRUST] == pytest.approx(af.mass * (af.gravity + 2.0))
     add_acceleration_feedforward(meas, np.array([0.0, 100.0, 0.0]), 1.0, cm.params, att)
     assert att[ctl.AS_PHI] == pytest.approx(cm.params[ctl.C_TILT_MAX])
+
+
+def _attitude_step(cm, meas, att_sp, integ, gains, dt=4e-3, schedule=False):
+    gamma, w, aux = np.zeros(4), np.zeros(8), np.zeros(4)
+    ctl.attitude_control(0.0, meas, att_sp, dt, schedule, cm.params, cm.pinv, cm.fuzzy_inputs,
+                         cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max, integ, gains,
+                         gamma, w, aux)
+    return gamma
+
+
+def test_a_gain_change_does_not_kick_the_stored_integral(airframe):
+    """The integrator holds the integral term ki int(e) (N m), not int(e): when the scheduler
+    moves ki (Z -> SP: x3.4), the torque the integral carries (here the 4 N m that cancels the
+    paper's disturbance) stays where it is instead of jumping with ki."""
+    cm = ctl.ControllerModel.build(airframe, fuzzy=False)
+    meas = np.zeros(12)
+    att_sp = np.zeros(ctl.N_ATT_SP)
+    att_sp[ctl.AS_THRUST] = airframe.mass * 9.81
+    integ, gains = np.zeros(ctl.N_INTEG), cm.initial_gains()
+    integ[ctl.AX_ROLL] = -4.0  # N m, no attitude error, at rest
+    low = _attitude_step(cm, meas, att_sp, integ.copy(), gains)[1]
+    gains[ctl.AX_ROLL, ctl.KI] *= 3.4
+    high = _attitude_step(cm, meas, att_sp, integ.copy(), gains)[1]
+    assert low == pytest.approx(-4.0) and high == pytest.approx(-4.0)
+
+
+def _roll_kv_after(airframe, p_meas, phi_d_rate, steps=250, dt=4e-3, jitter=0.0):
+    """kv of the roll scheduler after `steps` steps with the roll setpoint ramping at
+    `phi_d_rate` rad/s and the vehicle's roll rate p = p_meas (+ a +-jitter square wave)."""
+    cm = ctl.ControllerModel.build(airframe)
+    meas = np.zeros(12)
+    att_sp = np.zeros(ctl.N_ATT_SP)
+    att_sp[ctl.AS_THRUST] = airframe.mass * 9.81
+    integ, gains = np.zeros(ctl.N_INTEG), cm.initial_gains()
+    for k in range(steps):
+        att_sp[ctl.AS_PHI] = phi_d_rate * k * dt
+        meas[6] = att_sp[ctl.AS_PHI]  # tracking the setpoint exactly
+        meas[9] = p_meas + (jitter if k % 2 else -jitter)
+        _attitude_step(cm, meas, att_sp, integ, gains, dt, schedule=True)
+    return gains[ctl.AX_ROLL, ctl.KV]
+
+
+def test_roll_scheduler_reads_the_rate_error_against_the_setpoint_rate(airframe):
+    """A manoeuvre tracked at 0.3 rad/s is no error: the scheduler stays at Z (the paper's
+    Omega_ref = 0 would read |p| = 0.3 as BP). Vehicle at rest while the setpoint moves at
+    0.3 rad/s: a real rate error, scheduled up."""
+    kv_z, kv_bp_side = (airframe.fuzzy.evaluate("roll", 0.0, r)[1] for r in (0.0, 0.3))
+    assert _roll_kv_after(airframe, 0.3, 0.3) == pytest.approx(kv_z, rel=1e-6)
+    assert _roll_kv_after(airframe, 0.0, 0.3) == pytest.approx(kv_bp_side, rel=1e-3)
+    assert kv_bp_side > 1.5 * kv_z
+
+
+def test_roll_scheduler_low_passes_ringing(airframe):
+    """+-0.5 rad/s of 125 Hz ringing (or gyro noise) on p does not move the gains off Z; the
+    unfiltered input would read it as BP."""
+    kv_z = airframe.fuzzy.evaluate("roll", 0.0, 0.0)[1]
+    assert _roll_kv_after(airframe, 0.0, 0.0, jitter=0.5) == pytest.approx(kv_z, rel=1e-6)
+    assert airframe.fuzzy.evaluate("roll", 0.0, 0.5)[1] > 3.0 * kv_z
+
+
+def test_extra_delay_steps_hold_the_rotors_back(airframe):
+    """`extra_delay_steps` n: the command computed at step k reaches the motors at step k + n;
+    before the first command the rotors idle (ideal motors: the logged speed is the applied)."""
+    sc = _x_step(0.05)
+    base = dict(control_rate=250.0, physics_rate=1000.0, log_rate=250.0, schedule_rate=250.0)
+    w0 = fly(airframe, sc, FlightConfig(**base)).log["w1"]
+    w2 = fly(airframe, sc, FlightConfig(**base, extra_delay_steps=2)).log["w1"]
+    assert w0[0] > 2 * airframe.rotor_speed_min
+    np.testing.assert_allclose(w2[:2], airframe.rotor_speed_min, rtol=1e-9)
+    assert w2[2] > 2 * airframe.rotor_speed_min
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="extra-delay-steps"):
+            fly(airframe, sc, FlightConfig(**base, extra_delay_steps=bad))
+
+
+def test_gyro_noise_is_seeded_and_the_log_keeps_truth(airframe):
+    """White noise on the controller's p, q, r: one seed one flight; the log stays the truth."""
+    from octo_sitl.control.gain_sets import select_gain_set
+
+    flown = select_gain_set(airframe, 250.0, 0.02, "px4_250hz")[1]
+    sc = _x_step(1.0)
+    base = dict(control_rate=250.0, physics_rate=1000.0, log_rate=250.0, schedule_rate=250.0,
+                motor_time_constant=0.02)
+    a = fly(flown, sc, FlightConfig(**base, gyro_noise_density=8.7e-4, noise_seed=3)).log
+    b = fly(flown, sc, FlightConfig(**base, gyro_noise_density=8.7e-4, noise_seed=3)).log
+    c = fly(flown, sc, FlightConfig(**base, gyro_noise_density=8.7e-4, noise_seed=4)).log
+    np.testing.assert_array_equal(a["p"], b["p"])
+    assert not np.array_equal(a["p"], c["p"])
+    # Logged p is the body rate itself (sigma of the noise: 0.014 rad/s): it matches the
+    # central difference of the logged roll angle.
+    dphi = (a["phi"][2:] - a["phi"][:-2]) * 250.0 / 2.0
+    assert np.max(np.abs(a["p"][1:-1] - dphi)) < 2e-3
+    with pytest.raises(ConfigError, match="gyro-noise-density"):
+        fly(flown, sc, FlightConfig(**base, gyro_noise_density=-1.0))

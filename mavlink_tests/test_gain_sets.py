@@ -1,4 +1,5 @@
 """Gain sets for real loop rates (docs/gain_sets.md): the 250 Hz set flies the paper's scenario,
+also with one and two extra control steps of transport delay and gyro noise (issue 7 item 5),
 the paper's tables do not, and the YAML section is validated."""
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from octo_sitl.control.gain_sets import (
 )
 from octo_sitl.control.stability import velocity_loop_margins
 from octo_sitl.errors import ConfigError
+from octo_sitl.physics.sensors import SensorConfig
 from octo_sitl.scenario import load_scenario
 from octo_sitl.sim.loop import FlightConfig, FlightResult, fly
 from octo_sitl.vehicle.airframe import Airframe
@@ -28,10 +30,10 @@ RATE = 250.0  # Hz
 LAG = 0.02  # s
 
 
-def _config() -> FlightConfig:
+def _config(**kw) -> FlightConfig:
     """250 Hz control, physics at 1 kHz, log and scheduling at the control rate, 20 ms lag."""
     return FlightConfig(control_rate=RATE, physics_rate=1000.0, log_rate=RATE,
-                        schedule_rate=RATE, motor_time_constant=LAG)
+                        schedule_rate=RATE, motor_time_constant=LAG, **kw)
 
 
 def _rmse(result: FlightResult, axis: str) -> float:
@@ -64,13 +66,18 @@ def _set_doc(**scale_overrides) -> dict:
 # --------------------------------------------------------------------------------------------
 
 
-def test_gain_set_flies_the_paper_scenario_at_250_hz(gain_set_flight):
-    r = gain_set_flight
+def _assert_tracks(r: FlightResult) -> None:
+    """Issue 7 item 5: no crash, truth RMSE <= 2 cm per axis, rotors at a limit < 1 %."""
     assert r.crash_time is None and r.flip_time is None
     assert r.log["t"][-1] == pytest.approx(30.0 - 1.0 / RATE)
     for axis in "xyz":
-        assert _rmse(r, axis) <= 0.05, axis
+        assert _rmse(r, axis) <= 0.02, axis
     assert r.saturated_fraction < 0.01
+
+
+def test_gain_set_flies_the_paper_scenario_at_250_hz(gain_set_flight):
+    r = gain_set_flight
+    _assert_tracks(r)
     # The 4 N m disturbance really was in the commanded roll torque at 9 s.
     i = int(round(9.0 * RATE))
     assert r.log["dist_phi_cmd"][i] == pytest.approx(4.0, rel=1e-9)
@@ -87,6 +94,38 @@ def test_paper_gains_at_250_hz_are_far_worse(airframe, gain_set_flight):
     worst = max(_rmse(r, a) for a in "xyz")
     assert failed or (r.saturated_fraction > 0.3 and worst > 0.2)
     assert r.saturated_fraction > 30 * max(gain_set_flight.saturated_fraction, 0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# Transport delay and gyro noise (docs/gain_sets.md, "Delay robustness"; tools/gain_margin.py
+# prints the full table)
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def set_airframe(airframe: Airframe) -> Airframe:
+    return select_gain_set(airframe, RATE, LAG, SET)[1]
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_extra_steps_of_delay_keep_the_figures(set_airframe, delay):
+    """One and two extra 4 ms steps between the state and the rotors (a real-time stack or a
+    real link). Before the structural fixes (integral term ki e, scheduler rate input against
+    the setpoint's rate and low-passed), one step saturated the rotors ~60 % of the time."""
+    r = fly(set_airframe, load_scenario(), _config(extra_delay_steps=delay))
+    _assert_tracks(r)
+    # The attitude schedulers stay near their Z level: no manoeuvre or ringing read as BP.
+    kv_z = set_airframe.fuzzy.evaluate("roll", 0.0, 0.0)[1]
+    assert np.max(r.log["kv_phi"]) < 1.5 * kv_z
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_two_steps_of_delay_with_gyro_noise(airframe, set_airframe, seed):
+    """Two extra steps with white gyro noise at the plant's default density on p, q, r."""
+    density = SensorConfig.from_airframe(airframe).gyro_noise_density
+    r = fly(set_airframe, load_scenario(),
+            _config(extra_delay_steps=2, gyro_noise_density=density, noise_seed=seed))
+    _assert_tracks(r)
 
 
 # --------------------------------------------------------------------------------------------

@@ -50,7 +50,13 @@ C_DIST_C = 14  # s
 C_NAV_SIGN = 15  # +1: Eq. (26) corrected for NED (SPEC §4); -1: as printed (diverges)
 C_REALLOC = 16  # 1: rotors switched off, allocation.allocate_reduced (control/allocation.py)
 C_ROTOR_OFF = 17  # 17..27: allocation.remove_rotor's tail (off mask 8, yaw row 3)
-N_CPARAMS = 28
+C_SCHED_TAU = 28  # s, low-pass time constant of the attitude schedulers' rate-error input
+N_CPARAMS = 29
+
+# Time constant of the low-pass on the attitude schedulers' rate-error input (docs/gain_sets.md,
+# "Delay robustness"): the scheduler follows manoeuvre-scale errors (quintic transitions of
+# 2 s, the 1 s disturbance) but not the loop's own ringing or gyro noise.
+SCHEDULE_RATE_FILTER = 0.3  # s
 
 # Indices into integ / gains (fuzzy system order).
 AX_X, AX_Y, AX_Z, AX_ROLL, AX_PITCH, AX_YAW = 0, 1, 2, 3, 4, 5
@@ -58,10 +64,15 @@ KP, KV, KI = 0, 1, 2
 
 A_PHI_D, A_THETA_D, A_DIST_CMD, A_N_SAT = 0, 1, 2, 3
 
-# Controller state `integ` (N_INTEG): the six integrals, then the number of rotors at a limit
-# in the last allocation (for anti-windup of the outer layer).
+# Controller state `integ` (N_INTEG): the six integral terms ki int(e) (each integrates its
+# scheduled ki times the error, so a gain change never rescales what is stored), the number of
+# rotors at a limit in the last allocation (for anti-windup of the outer layer), then the
+# attitude schedulers' state: a flag, the last attitude setpoint and the low-passed rate errors.
 I_ROTOR_SAT = 6
-N_INTEG = 7
+I_RATE_INIT = 7  # 0: fresh, 1: last step had an attitude setpoint, 2: a body-rate setpoint
+I_PREV_SP = 8  # 3: phi_d, theta_d, psi_d of the last step (rad)
+I_SCHED_RATE = 11  # 3: low-passed rate errors Omega_ref - Omega read by the roll, pitch, yaw
+N_INTEG = 14  # schedulers (rad/s)
 
 # Attitude setpoint `att_sp` (N_ATT_SP) between the layers: phi_d, theta_d, psi_d (rad),
 # f_T (N), body-rate setpoint p_d, q_d, r_d (rad/s), rates-only flag.
@@ -92,9 +103,11 @@ class ControllerModel:
         tilt_max: float | None = None,
         disturbance: Disturbance | None = None,
         printed_eq26: bool = False,
+        schedule_rate_filter: float = SCHEDULE_RATE_FILTER,
     ) -> ControllerModel:
         """Controller for `airframe`; the disturbance enters here only when placed in the
-        command. `printed_eq26` selects the paper's printed (inverted) Eq. (26) signs."""
+        command. `printed_eq26` selects the paper's printed (inverted) Eq. (26) signs;
+        `schedule_rate_filter` (s) is the low-pass on the attitude schedulers' rate input."""
         c = np.zeros(N_CPARAMS)
         c[C_MASS] = airframe.mass
         c[C_G] = airframe.gravity
@@ -112,6 +125,9 @@ class ControllerModel:
         c[C_DIST_CMD] = 1.0 if d.placement == "command" else 0.0
         c[C_DIST_A], c[C_DIST_B], c[C_DIST_C] = d.amplitude, d.peak_time, d.width
         c[C_NAV_SIGN] = -1.0 if printed_eq26 else 1.0
+        if not (math.isfinite(schedule_rate_filter) and schedule_rate_filter >= 0.0):
+            raise ConfigError(f"schedule rate filter must be >= 0 s, got {schedule_rate_filter!r}")
+        c[C_SCHED_TAU] = schedule_rate_filter
         f = airframe.fuzzy
         return cls(
             params=c,
@@ -157,7 +173,7 @@ def position_control(meas, ref, dt, do_schedule, cp, fz_in, fz_out, rules, in_ma
                      att_sp):
     """Outer layer: navigation PIV (Eq. 24-26) and altitude PIV with thrust compensation
     (Eq. 15-18) -> attitude setpoint `att_sp` (phi_d, theta_d after the tilt limit, psi_d,
-    f_T, zero rate feedforward). Updates the x, y, z integrators."""
+    f_T, zero rate feedforward). Updates the x, y, z integral terms (integ += ki e dt)."""
     x, y, z = meas[0], meas[1], meas[2]
     vx, vy, vz = meas[3], meas[4], meas[5]
     phi, theta, psi = meas[6], meas[7], meas[8]
@@ -170,9 +186,9 @@ def position_control(meas, ref, dt, do_schedule, cp, fz_in, fz_out, rules, in_ma
         _schedule_axis(AX_X, ex, evx, fz_in, fz_out, rules, in_max, gains)
         _schedule_axis(AX_Y, ey, evy, fz_in, fz_out, rules, in_max, gains)
         _schedule_axis(AX_Z, ez, evz, fz_in, fz_out, rules, in_max, gains)
-    fx = gains[AX_X, KP] * ex + gains[AX_X, KV] * evx + gains[AX_X, KI] * integ[AX_X]
-    fy = gains[AX_Y, KP] * ey + gains[AX_Y, KV] * evy + gains[AX_Y, KI] * integ[AX_Y]
-    fz = gains[AX_Z, KP] * ez + gains[AX_Z, KV] * evz + gains[AX_Z, KI] * integ[AX_Z]
+    fx = gains[AX_X, KP] * ex + gains[AX_X, KV] * evx + integ[AX_X]
+    fy = gains[AX_Y, KP] * ey + gains[AX_Y, KV] * evy + integ[AX_Y]
+    fz = gains[AX_Z, KP] * ez + gains[AX_Z, KV] * evz + integ[AX_Z]
 
     # Eq. (26) with the NED-corrected signs (SPEC §4 erratum), then the tilt limit.
     sg = cp[C_NAV_SIGN]
@@ -192,11 +208,11 @@ def position_control(meas, ref, dt, do_schedule, cp, fz_in, fz_out, rules, in_ma
     # Integrators (forward Euler) with anti-windup; rotor saturation from the last allocation.
     rotors_sat = integ[I_ROTOR_SAT] > 0.0
     if not _frozen(tilt_limited, ex, fx):
-        integ[AX_X] += ex * dt
+        integ[AX_X] += gains[AX_X, KI] * ex * dt
     if not _frozen(tilt_limited, ey, fy):
-        integ[AX_Y] += ey * dt
+        integ[AX_Y] += gains[AX_Y, KI] * ey * dt
     if not (_frozen(fz_sat != fz, ez, fz) or _frozen(rotors_sat, ez, fz)):
-        integ[AX_Z] += ez * dt
+        integ[AX_Z] += gains[AX_Z, KI] * ez * dt
 
     att_sp[AS_PHI] = phi_d
     att_sp[AS_THETA] = theta_d
@@ -231,35 +247,68 @@ def allocate(gamma, cp, pinv, w_cmd):
 
 
 @nb.njit(**_JIT)
+def _schedule_rates(att_sp, dt, cp, integ, meas, rates_only):
+    """Update the attitude schedulers' rate inputs in `integ` (I_SCHED_RATE).
+
+    Each reads the rate error against a rate reference, Omega_ref - Omega, low-passed with
+    C_SCHED_TAU. Omega_ref is the rate of change of the attitude setpoint (small angles: Euler
+    rates as body rates), or the body-rate setpoint itself: the derivative of the error the
+    scheduler classifies, so a tracked manoeuvre is not read as a big error (SPEC §4 allows
+    Omega_ref != 0 when justified; docs/gain_sets.md). The low-pass keeps the loop's own
+    ringing and gyro noise out of the schedule. The control law's kv term is unchanged.
+    """
+    tau = cp[C_SCHED_TAU]
+    a = dt / (tau + dt) if tau > 0.0 else 1.0
+    first = integ[I_RATE_INIT] == 0.0  # nothing to filter from yet
+    no_prev = integ[I_RATE_INIT] != 1.0  # no attitude setpoint in the last step
+    for i in range(3):
+        if rates_only:
+            ref = att_sp[AS_P + i]
+        elif no_prev:
+            ref = 0.0
+        else:
+            d = att_sp[AS_PHI + i] - integ[I_PREV_SP + i]
+            ref = (_wrap_pi(d) if i == 2 else d) / dt
+        integ[I_PREV_SP + i] = att_sp[AS_PHI + i]
+        e_rate = ref - meas[9 + i]
+        if first:
+            integ[I_SCHED_RATE + i] = e_rate
+        else:
+            integ[I_SCHED_RATE + i] += a * (e_rate - integ[I_SCHED_RATE + i])
+    integ[I_RATE_INIT] = 2.0 if rates_only else 1.0
+
+
+@nb.njit(**_JIT)
 def attitude_control(t, meas, att_sp, dt, do_schedule, cp, pinv, fz_in, fz_out, rules, in_max,
                      integ, gains, gamma, w_cmd, aux):
     """Inner layer: attitude PIV (Eq. 19-23) on `att_sp` -> Gamma -> allocation.
 
     With att_sp[AS_RATES_ONLY] set, only the velocity term acts: tau = kv (Omega_d - Omega)
-    (a body-rate setpoint); otherwise tau = kp eta~ + kv (Omega_d - Omega) + ki int(eta~).
+    (a body-rate setpoint); otherwise tau = kp eta~ + kv Omega~ + ki int(eta~), Omega~ = -Omega.
+    The schedulers read |eta~| and the low-passed rate error (`_schedule_rates`).
     """
     phi, theta, psi = meas[6], meas[7], meas[8]
-    ep, eq, er = att_sp[AS_P] - meas[9], att_sp[AS_Q] - meas[10], att_sp[AS_R] - meas[11]
-    fuzzy = do_schedule and cp[C_FUZZY] != 0.0
     rates_only = att_sp[AS_RATES_ONLY] != 0.0
+    _schedule_rates(att_sp, dt, cp, integ, meas, rates_only)
+    ep, eq, er = att_sp[AS_P] - meas[9], att_sp[AS_Q] - meas[10], att_sp[AS_R] - meas[11]
     if rates_only:
         e_phi = e_theta = e_psi = 0.0
     else:
         e_phi = att_sp[AS_PHI] - phi
         e_theta = att_sp[AS_THETA] - theta
         e_psi = _wrap_pi(att_sp[AS_PSI] - psi)
+    fuzzy = do_schedule and cp[C_FUZZY] != 0.0
     if fuzzy:
-        _schedule_axis(AX_ROLL, e_phi, ep, fz_in, fz_out, rules, in_max, gains)
-        _schedule_axis(AX_PITCH, e_theta, eq, fz_in, fz_out, rules, in_max, gains)
-        _schedule_axis(AX_YAW, e_psi, er, fz_in, fz_out, rules, in_max, gains)
+        sr = I_SCHED_RATE
+        _schedule_axis(AX_ROLL, e_phi, integ[sr], fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_PITCH, e_theta, integ[sr + 1], fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_YAW, e_psi, integ[sr + 2], fz_in, fz_out, rules, in_max, gains)
     ki_on = 0.0 if rates_only else 1.0
     t_lo, t_hi = cp[C_TAU_LO], cp[C_TAU_HI]
-    tau_phi = (gains[AX_ROLL, KP] * e_phi + gains[AX_ROLL, KV] * ep
-               + ki_on * gains[AX_ROLL, KI] * integ[AX_ROLL])
+    tau_phi = gains[AX_ROLL, KP] * e_phi + gains[AX_ROLL, KV] * ep + ki_on * integ[AX_ROLL]
     tau_theta = (gains[AX_PITCH, KP] * e_theta + gains[AX_PITCH, KV] * eq
-                 + ki_on * gains[AX_PITCH, KI] * integ[AX_PITCH])
-    tau_psi = (gains[AX_YAW, KP] * e_psi + gains[AX_YAW, KV] * er
-               + ki_on * gains[AX_YAW, KI] * integ[AX_YAW])
+                 + ki_on * integ[AX_PITCH])
+    tau_psi = gains[AX_YAW, KP] * e_psi + gains[AX_YAW, KV] * er + ki_on * integ[AX_YAW]
     tau_phi_sat = _sat(tau_phi, t_lo, t_hi)
     tau_theta_sat = _sat(tau_theta, t_lo, t_hi)
     tau_psi_sat = _sat(tau_psi, t_lo, t_hi)
@@ -277,11 +326,11 @@ def attitude_control(t, meas, att_sp, dt, do_schedule, cp, pinv, fz_in, fz_out, 
     rotors_sat = n_sat > 0
 
     if not (_frozen(tau_phi_sat != tau_phi or rotors_sat, e_phi, tau_phi)):
-        integ[AX_ROLL] += e_phi * dt
+        integ[AX_ROLL] += gains[AX_ROLL, KI] * e_phi * dt
     if not (_frozen(tau_theta_sat != tau_theta or rotors_sat, e_theta, tau_theta)):
-        integ[AX_PITCH] += e_theta * dt
+        integ[AX_PITCH] += gains[AX_PITCH, KI] * e_theta * dt
     if not (_frozen(tau_psi_sat != tau_psi or rotors_sat, e_psi, tau_psi)):
-        integ[AX_YAW] += e_psi * dt
+        integ[AX_YAW] += gains[AX_YAW, KI] * e_psi * dt
     integ[I_ROTOR_SAT] = n_sat
 
     aux[A_PHI_D] = att_sp[AS_PHI]

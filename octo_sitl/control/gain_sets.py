@@ -14,6 +14,7 @@ Gain sets are data, in the airframe YAML (derivation: `docs/gain_sets.md`)::
         control_rate_hz: 250         # the loop rate it was designed for, Hz
         motor_time_constant_s: 0.02  # the motor lag it was designed for, s
         tilt_max_deg: 20             # optional: tilt limit to fly it with, deg
+        layer: actuators             # optional: actuators (default) or attitude (see LAYERS)
         scale:                       # factors on the paper's output universes, per system
           roll: {kp: ..., kv: ..., ki: ...}
           ...                        # all six systems of SYSTEMS
@@ -38,7 +39,12 @@ from octo_sitl.vehicle.airframe import Airframe
 
 PAPER = "paper"  # the unscaled tables of the paper
 SECTION = "gain_sets"
-_KEYS = ("description", "control_rate_hz", "motor_time_constant_s", "tilt_max_deg", "scale")
+_KEYS = ("description", "control_rate_hz", "motor_time_constant_s", "tilt_max_deg", "layer",
+         "scale")
+# What a set drives: "actuators", the whole cascade down to the rotors (our attitude loop and
+# allocation); "attitude", only the navigation and altitude layers, whose attitude setpoint and
+# thrust an external attitude controller (PX4's mc_att_control / mc_rate_control) flies.
+LAYERS = ("actuators", "attitude")
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,6 +54,7 @@ class GainSet:
     `scale` (6, 3): factor on kp, kv, ki (columns, `OUTPUTS`) of each system (rows, `SYSTEMS`).
     `control_rate` (Hz) and `motor_time_constant` (s) are what the set was designed for;
     `tilt_max` (rad) is the tilt limit to fly it with, None to keep the airframe's.
+    `layer` is what it drives (`LAYERS`): only "actuators" sets are chosen automatically.
     """
 
     name: str
@@ -56,8 +63,11 @@ class GainSet:
     motor_time_constant: float  # s
     scale: np.ndarray  # (6, 3), dimensionless
     tilt_max: float | None = None  # rad
+    layer: str = "actuators"
 
     def __post_init__(self) -> None:
+        if self.layer not in LAYERS:
+            raise ValueError(f"GainSet.layer: {self.layer!r}, expected one of {LAYERS}")
         s = np.array(self.scale, dtype=np.float64)
         if s.shape != (len(SYSTEMS), len(OUTPUTS)):
             raise ValueError(f"GainSet.scale: shape {s.shape}, expected (6, 3)")
@@ -102,6 +112,10 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
         if tilt_deg >= 90.0:
             raise ConfigError(f"{where}: {key}.tilt_max_deg must be < 90, got {tilt_deg:g}")
         tilt = math.radians(tilt_deg)
+    layer = m.get("layer", LAYERS[0])
+    if layer not in LAYERS:
+        raise ConfigError(f"{where}: {key}.layer must be one of {', '.join(LAYERS)}, "
+                          f"got {layer!r}")
     desc = m.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError(f"{where}: {key}.description must be text, got {desc!r}")
@@ -125,7 +139,7 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
             if output not in sm:
                 raise ConfigError(f"{where}: missing key {skey}.{output}")
             scale[s, o] = _number(where, f"{skey}.{output}", sm[output], positive=True)
-    return GainSet(name, desc.strip(), rate, tau, scale, tilt)
+    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer)
 
 
 def load_gain_sets(airframe: Airframe) -> dict[str, GainSet]:
@@ -198,9 +212,9 @@ def select_gain_set(
     `velocity_loop_margins` at the largest kv each table can produce (`fuzzy`: the fuzzy
     universes, else the fixed gains):
     1. the paper's tables when all six velocity loops are stable at `control_rate`;
-    2. else the set designed for the highest rate not above `control_rate` (a set designed at
-       250 Hz keeps its margins when run faster, but loses them when run slower) whose loops
-       are stable there; ties go to the set whose design motor lag is closest;
+    2. else the "actuators" set designed for the highest rate not above `control_rate` (a set
+       designed at 250 Hz keeps its margins when run faster, but loses them when run slower)
+       whose loops are stable there; ties go to the set whose design motor lag is closest;
     3. else the paper's tables, with a warning naming each unstable axis, its kv T / J and
        the rate it needs.
     The kv T / J check does not see the motor lag: a set used with a motor lag other than its
@@ -245,7 +259,7 @@ def select_gain_set(
         return PAPER, airframe, notes
     candidates = [
         gs for gs in sets.values()
-        if gs.control_rate <= control_rate * (1.0 + 1e-9)
+        if gs.layer == "actuators" and gs.control_rate <= control_rate * (1.0 + 1e-9)
         and not _unstable(velocity_loop_margins(apply_gain_set(airframe, gs), control_rate,
                                                 fuzzy))
     ]

@@ -66,6 +66,15 @@ class FlightConfig:
     rotor_faults: tuple[RotorFault, ...] = ()  # injected in the plant (physics/faults.py)
     reallocation: bool = True  # False: a named rotor stays in the allocation (the baseline)
 
+    # Transport delay: rotor commands computed at step k are applied over step k + n (a
+    # real-time stack or a real link adds 1-2 steps); 0 applies them at once (the paper).
+    extra_delay_steps: int = 0
+    # White noise of this density (rad/s/sqrt(Hz)) on the body rates the controller reads, sigma
+    # density sqrt(control_rate); the plant's default is the airframe's sensors.gyroscope. 0:
+    # truth feedback. Drawn from numpy's default_rng(noise_seed).
+    gyro_noise_density: float = 0.0
+    noise_seed: int = 1
+
     @classmethod
     def at_rate(cls, control_rate: float, **kw) -> FlightConfig:
         """The rates `octo-sitl fly` uses for `control_rate` Hz: physics at the control rate
@@ -102,6 +111,12 @@ class FlightConfig:
         if per_row % sched:
             raise ConfigError(f"schedule rate ({self.schedule_rate:g} Hz) must be an integer "
                               f"multiple of the log rate ({self.log_rate:g} Hz)")
+        d = self.extra_delay_steps
+        if isinstance(d, bool) or not isinstance(d, int) or not 0 <= d <= 1000:
+            raise ConfigError(f"extra-delay-steps must be an integer in [0, 1000], got {d!r}")
+        g = self.gyro_noise_density
+        if not (isinstance(g, int | float) and math.isfinite(g) and g >= 0):
+            raise ConfigError(f"gyro-noise-density must be a number >= 0, got {g!r}")
         return phys, per_row, sched
 
 
@@ -124,18 +139,24 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
              s, pp, inertia, inertia_inv, torque_map,
              cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
              r_axis, r_t0, r_delta, r_base, r_duration, log, events,
-             c_a, dp, ds, realloc, fs, air):
+             c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise):
     """Fly log rows row0 .. row0 + n_rows - 1 (control step step0 at the first); returns the
     number of rows written (fewer after a crash). Each control step first runs the failure
     detector on the last commands and the measured rates; a rotor it names is taken out of
     the allocation when `realloc`, and with two named the vehicle lands (control/failsafe.py).
     `air` (rows, 3): air velocity (m/s NED) per log row for the drag model, or empty.
+    `w_delay` (n, 8): ring of the last n rotor commands (transport delay of n control steps;
+    n = 0: none); the command of step k is applied over step k + n. `gyro_noise` (m, 3): added
+    to the controller's p, q, r at the row's control steps (m = n_rows per_row), or m = 0.
     """
+    n_delay = w_delay.shape[0]
+    noisy = gyro_noise.shape[0] > 0
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
     att_sp = np.zeros(ctl.N_ATT_SP)
     gamma = np.zeros(4)
     w_cmd = np.zeros(8)
+    w_out = np.zeros(8)
     aux = np.zeros(4)
     work = np.zeros((6, dyn.N_STATE))
     u_mean = np.zeros(8)
@@ -161,6 +182,10 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             t = k * dt_c
             ctl.measurement_from_state(s, meas)
             reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
+            if noisy:
+                jj = i * per_row + j
+                for a in range(3):
+                    meas[9 + a] += gyro_noise[jj, a]
             sched = k % sched_every == 0
             named = fd.detect(t, meas, w_cmd, dt_c, sched, c_a, inertia, dp, ds)
             if named > 0:
@@ -181,7 +206,7 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                     log[row, L_POS + a] = meas[a]
                     log[row, L_VEL + a] = meas[3 + a]
                     log[row, L_EULER + a] = meas[6 + a]
-                    log[row, L_RATES + a] = meas[9 + a]
+                    log[row, L_RATES + a] = s[dyn.OMEGA + a]
                     log[row, L_REF + a] = ref[a]
                     log[row, L_VREF + a] = ref[4 + a]
                 log[row, L_PSI_REF] = ref[3]
@@ -204,7 +229,14 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             if n_sat > 0:
                 events[E_SAT_STEPS] += 1.0
             events[E_STEPS] += 1.0
-            code = dyn.physics_steps(t, s, w_cmd, dt_p, phys_per_ctrl, pp, inertia, inertia_inv,
+            w_apply = w_cmd
+            if n_delay > 0:
+                slot = k % n_delay
+                for m in range(8):
+                    w_out[m] = w_delay[slot, m]
+                    w_delay[slot, m] = w_cmd[m]
+                w_apply = w_out
+            code = dyn.physics_steps(t, s, w_apply, dt_p, phys_per_ctrl, pp, inertia, inertia_inv,
                                      torque_map, work, u_mean, u_sum)
             qx, qy = s[dyn.QUAT + 1], s[dyn.QUAT + 2]
             if math.isnan(events[E_FLIP]) and 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0:
@@ -265,16 +297,23 @@ def fly(
     log = np.full((n_rows, N_COLUMNS), np.nan)
     events = np.array([np.nan, np.nan, 0.0, 0.0])
     chunk = max(1, int(round(chunk_seconds * config.log_rate)))
+    # Before the first command arrives the rotors idle (the commands "in flight" at t = 0).
+    w_delay = np.full((config.extra_delay_steps, 8), airframe.rotor_speed_min)
+    sigma = config.gyro_noise_density * math.sqrt(config.control_rate)
+    rng = np.random.default_rng(config.noise_seed) if sigma > 0.0 else None
+    no_noise = np.zeros((0, 3))
     start = time.perf_counter()
     row = 0
     while row < n_rows:
         n = min(chunk, n_rows - row)
+        noise = no_noise if rng is None else rng.normal(0.0, sigma, (n * per_row, 3))
         done = fly_rows(row * per_row, row, n, per_row, phys_per_ctrl, sched_every, dt_c,
                         s, pm.params, pm.inertia, pm.inertia_inv, pm.torque_map,
                         cm.params, cm.pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules,
                         cm.fuzzy_input_max, integ, gains,
                         r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
-                        log, events, c_a, dm.params, ds, config.reallocation, fs, air)
+                        log, events, c_a, dm.params, ds, config.reallocation, fs, air,
+                        w_delay, noise)
         row += done
         if progress is not None:
             progress(row / config.log_rate, scenario.duration)
