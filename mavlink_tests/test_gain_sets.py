@@ -229,6 +229,8 @@ def test_shipped_set(airframe):
          "gain_sets.a.motor_time_constant_s must be >= 0"),
         ({"a": {**_set_doc(), "tilt_max_deg": 95}}, "gain_sets.a.tilt_max_deg must be < 90"),
         ({"a": {**_set_doc(), "gains": 1}}, "gain_sets.a: unknown key(s) gains"),
+        ({"a": {**_set_doc(), "layer": "rotors"}},
+         "gain_sets.a.layer must be one of actuators, attitude, got 'rotors'"),
         ({"a": {k: v for k, v in _set_doc().items() if k != "control_rate_hz"}},
          "missing key gain_sets.a.control_rate_hz"),
         ({"paper": _set_doc()}, "gain_sets.paper: the name is reserved"),
