@@ -203,6 +203,7 @@ def test_apply_uses_the_set_tilt_limit(airframe):
 def test_shipped_set(airframe):
     sets = load_gain_sets(airframe)
     assert list(sets) == [SET, "px4_attitude"]  # px4_250hz first: it wins rate ties
+    assert sets[SET].layer == "actuators" and sets["px4_attitude"].layer == "attitude"
     gs = sets[SET]
     assert gs.control_rate == 250.0 and gs.motor_time_constant == 0.02 and gs.description
     assert gs.scale.shape == (6, 3) and np.all(gs.scale > 0)
