@@ -9,8 +9,13 @@ white gyro noise at the plant's default density on the controller's p, q, r:
     python tools/gain_margin.py noise  [--set NAME] [--seeds 10]      (flights passing, per cell)
     python tools/gain_margin.py margins [--set NAME]                  (linear sampled model)
     python tools/gain_margin.py fly --delay 2 --lag 0.02 [--noise --seed 3] [--scale roll.kv=0.02]
+    python tools/gain_margin.py attitude [--set px4_attitude]   (companion over PX4's loop)
 
-Without --set, every gain set of the airframe that flies the cascade's own attitude loop.
+Without --set, every gain set of the airframe that flies the cascade's own attitude loop
+(`attitude`: every set of layer "attitude"). `attitude` flies `sim/over_px4.py` (with the
+companion's acceleration feedforward) with PX4's parameters from the airframe file and with
+PX4 v1.15's default MC_* gains, telemetry at 250 and 50 Hz, 0, 20 and 40 ms of extra latency,
+with and without noise (OVER_PX4_NOISE).
 "Passing" is the acceptance of issue 7 item 5: no crash or flip, truth RMSE <= 2 cm on x, y and
 z, rotors at a limit in < 1 % of the control steps.
 """
@@ -27,15 +32,24 @@ from scipy.linalg import expm
 
 from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
 from octo_sitl.control.gain_sets import GainSet, apply_gain_set, load_gain_sets
+from octo_sitl.control.px4_multicopter import PX4_DEFAULTS
 from octo_sitl.physics.sensors import SensorConfig
 from octo_sitl.scenario import Scenario, load_scenario
 from octo_sitl.sim.loop import FlightConfig, fly
+from octo_sitl.sim.over_px4 import OverPx4Config, fly_over_px4
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
 LAGS = (0.01, 0.02, 0.03)  # s
 DELAYS = (0, 1, 2)  # extra control steps
 RMSE_MAX = 0.02  # m, per axis
 SAT_MAX = 0.01  # fraction of control steps
+# The attitude-level check: besides the airframe file's tuning, PX4 v1.15's default MC_* gains
+# (a vehicle flown without our airframe's tuning), and the noise of the reported estimate
+# (docs/gain_sets.md, px4_attitude).
+PX4_DEFAULT_MC = tuple((k, v) for k, v in PX4_DEFAULTS.items() if k.startswith("MC_"))
+OVER_PX4_NOISE = {"gyro_noise_density": 8.7e-4, "position_noise": 0.05,
+                  "velocity_noise": 0.05, "attitude_noise": 0.005}
+ATT_RMSE_MAX = (0.05, 0.10)  # m per axis: clean, noisy
 # Representative inputs (|error|, |rate error|) of each fuzzy level of roll/pitch (Table 2).
 LEVELS = {"Z": (0.0, 0.0), "SP": (0.0, 0.3), "BP": (0.3, 0.3)}
 
@@ -180,6 +194,31 @@ def print_margins(af: Airframe, rate: float) -> None:
                 print(f"  {lag * 1e3:6g}  {delay:5d}  {zz:7.3f} {wz:5.1f}  {zs:8.3f} {zb:8.3f}")
 
 
+def print_over_px4(af: Airframe, scenario: Scenario, seed: int) -> None:
+    """The px4_attitude acceptance table (docs/gain_sets.md)."""
+    print("| PX4 params | telemetry Hz | extra latency ms | noise | RMSE x cm | RMSE y cm | "
+          "RMSE z cm | motors at 0/1 % | tilt-limit switches | at limit % | max roll, pitch ° | "
+          "outcome |\n|" + "---|" * 12)
+    for pname, overrides in (("airframe file", ()), ("PX4 defaults", PX4_DEFAULT_MC)):
+        for rate in (250.0, 50.0):
+            for extra in (0.0, 0.02, 0.04):
+                for noisy in (False, True):
+                    cfg = OverPx4Config(telemetry_rate=rate, extra_latency=extra,
+                                        px4_overrides=overrides, seed=seed,
+                                        **(OVER_PX4_NOISE if noisy else {}))
+                    r = fly_over_px4(af, scenario, cfg)
+                    rmse = r.rmse
+                    ok = (r.crash_time is None and r.tilt_limit_switches() == 0
+                          and float(np.max(rmse)) <= ATT_RMSE_MAX[noisy])
+                    tilt = math.degrees(float(np.max(np.abs(r.euler[:, :2]))))
+                    print(f"| {pname} | {rate:g} | {extra * 1e3:g} | {'yes' if noisy else 'no'} "
+                          f"| {100 * rmse[0]:.2f} | {100 * rmse[1]:.2f} | {100 * rmse[2]:.2f} | "
+                          f"{100 * r.saturated:.2f} | {r.tilt_limit_switches()} | "
+                          f"{100 * float(np.mean(r.tilt_limited)):.1f} | {tilt:.1f} | "
+                          f"{'ok' if ok else ('crash' if r.crash_time else 'FAIL')} |",
+                          flush=True)
+
+
 # ---------------------------------------------------------------------------------------------
 # Command line
 # ---------------------------------------------------------------------------------------------
@@ -213,7 +252,7 @@ HEAD = ("| extra delay (steps) | lag ms | RMSE x cm | RMSE y cm | RMSE z cm | sa
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=("table", "fly", "noise", "margins"))
+    p.add_argument("what", choices=("table", "fly", "noise", "margins", "attitude"))
     p.add_argument("--set", action="append", help="gain set(s) of the airframe (default: all "
                    "sets flying the cascade's attitude loop)")
     p.add_argument("--scale", nargs="*", metavar="SYSTEM.OUTPUT=V",
@@ -229,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     base = load_airframe()
     sets = load_gain_sets(base)
-    names = args.set or [n for n, gs in sets.items() if gs.layer == "actuators"]
+    layer = "attitude" if args.what == "attitude" else "actuators"
+    names = args.set or [n for n, gs in sets.items() if gs.layer == layer]
     scenario = load_scenario()
     density = SensorConfig.from_airframe(base).gyro_noise_density
     noise = density if args.noise else 0.0
@@ -239,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
         rate = gs.control_rate
         print(f"\n{name} at {rate:g} Hz" + (f" (overrides {' '.join(args.scale)})"
                                           if args.scale else ""))
+        if args.what == "attitude":
+            print_over_px4(af, scenario, args.seed)
+            continue
         if args.what == "fly":
             print(HEAD)
             print(_row(fly_delayed(af, scenario, rate, delay=args.delay, lag=args.lag,
