@@ -48,6 +48,11 @@ from octo_sitl.errors import ConfigError
 from octo_sitl.physics.sensors import GpsSample, SensorConfig, SensorSample
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
+# MAV_CMD_INJECT_FAILURE (PX4 vehicle_command FAILURE_UNIT_* / FAILURE_TYPE_*)
+FAILURE_UNIT_MOTOR = 101
+FAILURE_TYPE_OK = 0
+FAILURE_TYPE_OFF = 1
+
 CONTROL_RATE = 250.0  # Hz, one step per HIL_SENSOR
 # per-axis gain scale parameters: name prefix -> systems (SYSTEMS indices)
 SCALE_GROUPS = {"XY": (0, 1), "Z": (2,), "RP": (3, 4), "YAW": (5,)}
@@ -151,6 +156,7 @@ class AutopilotCore:
         self.gain_set = auto_name
         self._apply_params()
         self._controls: tuple[float, ...] = self.fc.off()
+        self.failed_motors = 0  # bit k-1: motor k's output held at 0 (failure injection)
         self._last_t: int | None = None
         self._dt = 0.004  # s, the period of the last step (set by estimate)
         self._status: VehicleStatus | None = None
@@ -168,6 +174,8 @@ class AutopilotCore:
         d("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0,
           description="take-off altitude above home, m")
         d("MPC_TKO_SPEED", 1.5, minimum=0.2, maximum=5.0, description="take-off climb rate, m/s")
+        d("SYS_FAILURE_EN", 0, kind=i, minimum=0, maximum=1,
+          description="accept MAV_CMD_INJECT_FAILURE (failure injection for testing)")
         d("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0,
           description="offboard setpoint loss timeout, s (sim time)")
         d("COM_OBL_RC_ACT", 4, kind=i, minimum=0, maximum=7,
@@ -410,6 +418,35 @@ class AutopilotCore:
         self._status = None
         return True
 
+    def inject_failure(self, unit: int, kind: int, instance: int) -> tuple[CommandResult, str]:
+        """MAV_CMD_INJECT_FAILURE as PX4 v1.15 takes it for motors (DENIED unless
+        SYS_FAILURE_EN = 1, mavlink_receiver.cpp; unit 101 motor, type 0 OK / 1 OFF, instance
+        1..8 or 0 = all, commander/failure_detector/FailureInjector.cpp). An OFF motor's
+        output goes to 0 in HIL_ACTUATOR_CONTROLS: that is how the failure reaches the plant
+        (its rotor runs down to the minimum speed)."""
+        if int(self.params.get("SYS_FAILURE_EN")) != 1:
+            return CommandResult.DENIED, "Failure injection disabled (SYS_FAILURE_EN)"
+        if unit != FAILURE_UNIT_MOTOR or kind not in (FAILURE_TYPE_OK, FAILURE_TYPE_OFF):
+            return CommandResult.UNSUPPORTED, ""
+        if not 0 <= instance <= len(self.amap.channels):
+            return CommandResult.DENIED, f"no motor {instance}"
+        bits = (1 << len(self.amap.channels)) - 1 if instance == 0 else 1 << (instance - 1)
+        if kind == FAILURE_TYPE_OFF:
+            self.failed_motors |= bits
+        else:
+            self.failed_motors &= ~bits
+        which = "all motors" if instance == 0 else f"motor {instance}"
+        self.emit(StatusText(SEV_WARNING if kind == FAILURE_TYPE_OFF else SEV_INFO,
+                             f"Failure injection: {which} {'off' if kind else 'ok'}"))
+        return CommandResult.ACCEPTED, ""
+
+    def _without_failed_motors(self, out: tuple[float, ...]) -> tuple[float, ...]:
+        c = list(out)
+        for k, ch in enumerate(self.amap.channels):
+            if self.failed_motors & (1 << k):
+                c[ch] = 0.0
+        return tuple(c)
+
     def control(self) -> tuple[float, ...]:
         """Second half of a step: the commander decides and flight control answers with the
         motor controls for the sample `estimate` took (setpoints received in between count)."""
@@ -431,6 +468,8 @@ class AutopilotCore:
             out = fc.idle()
         else:
             out = fc.off()
+        if self.failed_motors:
+            out = self._without_failed_motors(out)
         self._controls = out
         self.steps += 1
         self._status = None

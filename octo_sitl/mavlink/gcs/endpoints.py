@@ -6,6 +6,7 @@ from __future__ import annotations
 from octo_sitl.autopilot.interface import MissionReached, VehicleCore
 from octo_sitl.mavlink.gcs.commands import Commands
 from octo_sitl.mavlink.gcs.core import Dispatch
+from octo_sitl.mavlink.gcs.failure_injection import FailureInjection
 from octo_sitl.mavlink.gcs.ftp import Ftp
 from octo_sitl.mavlink.gcs.heartbeat import Heartbeat
 from octo_sitl.mavlink.gcs.ids import (
@@ -54,6 +55,7 @@ class GcsEndpoints(Dispatch):
         self.manual = ManualControl(self)
         self.ftp = Ftp(self)
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
+        self.failures = FailureInjection(self, self.commands)
         self.streams = self.telemetry
         self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
         self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)
