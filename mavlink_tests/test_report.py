@@ -495,3 +495,27 @@ def test_vectorised_scenario_reference_matches_scenario(profile: str):
     slow = np.array([scen.reference(float(x))[0] for x in t])
     np.testing.assert_allclose(fast, slow, atol=1e-12)
     assert np.ptp(fast[:, 0]) == pytest.approx(1.0)  # x does move
+
+
+def test_saturation_counts_the_airborne_part_only(paper_flight):
+    """Rotors at their minimum while sitting on the ground (idle after touchdown) are not
+    saturation: appending 2 s on the ground with every rotor at its minimum leaves the
+    fraction unchanged; the same rows in the air count."""
+    from octo_sitl.scenario import load_scenario
+
+    log = paper_flight.log
+    sc = load_scenario()
+    base = metrics_of(log, sc)["rotor_saturated_fraction"]
+    cols = list(log.columns)
+    last = log.data[-1].copy()
+    tail = np.repeat(last[None, :], 500, axis=0)
+    tail[:, cols.index("t")] = last[cols.index("t")] + 0.004 * np.arange(1, 501)
+    for k in range(1, 9):
+        tail[:, cols.index(f"w{k}")] = W_MIN
+    tail[:, cols.index("saturated")] = 1.0
+    tail[:, cols.index("z")] = 0.0
+    grounded = FlightLog(log.columns, np.vstack([log.data, tail]))
+    assert metrics_of(grounded, sc)["rotor_saturated_fraction"] == pytest.approx(base, abs=1e-9)
+    tail[:, cols.index("z")] = -1.0  # the same rows 1 m up: saturated
+    flying = FlightLog(log.columns, np.vstack([log.data, tail]))
+    assert metrics_of(flying, sc)["rotor_saturated_fraction"] > base + 0.01

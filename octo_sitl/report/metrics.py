@@ -19,10 +19,12 @@ Definitions (all windows are half-open [start, end) in log time t, s):
   first row of the last run of rows inside the 2 % band |s - to| <= 0.02 |to - from| that
   lasts to the end of the window; None if the window's last row is outside the band (the
   resolution is one log period). A change at or after the end of the log has None entries.
-- Airborne part (thrust extremes): from the first row with thrust > 0.1 N or altitude
-  > 0.05 m (the take-off thrust peak happens while still on the ground) to the last row with
-  altitude > 0.05 m (touchdown); rows on the ground after landing are excluded. If the vehicle
-  never climbs above 0.05 m, the rows with thrust > 0.1 N are used.
+- Airborne part (thrust extremes, rotor saturation): from the first row with thrust > 0.1 N or
+  altitude > 0.05 m (the take-off thrust peak happens while still on the ground) to the last
+  row with altitude > 0.05 m (touchdown); rows on the ground after landing are excluded. If
+  the vehicle never climbs above 0.05 m, the rows with thrust > 0.1 N are used. Rotor
+  saturation is the fraction of the airborne rows with a rotor at a speed limit: on the
+  ground before take-off and after touchdown a rotor at its minimum is idling, not saturated.
 - Hover window: the `HOVER_WINDOW_S` = 1 s before the second distinct reference-change time
   (the paper scenario: [5, 6) s, settled at 1 m before x moves); with fewer than two change
   times, the 1 s before the end of the log.
@@ -393,7 +395,8 @@ def compute_metrics(
         "rmse_rad": rmse_rad,
         "steps": _steps(log, scenario),
         "max_tilt_deg": _nanmax(tilt_deg),
-        "rotor_saturated_fraction": float(sat.mean()) if n else None,
+        "rotor_saturated_fraction": (float(sat[airborne].mean()) if airborne.any()
+                                     else float(sat.mean()) if n else None),
         "rotor_saturated_source": sat_source,
         "rotor_speed_rpm": {"min": _nanmin(w_rpm.ravel()), "max": _nanmax(w_rpm.ravel())},
         "thrust_N": {
