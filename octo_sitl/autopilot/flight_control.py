@@ -37,6 +37,7 @@ import numpy as np
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import cascade as ctl
 from octo_sitl.control import px4_multicopter as px4
+from octo_sitl.control.feedforward import add_acceleration_feedforward
 from octo_sitl.errors import ConfigError
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import collective_thrust_max
@@ -70,18 +71,7 @@ def position_step(t, meas, ref, acc, ff, dt, cp, pinv, fz_in, fz_out, rules, in_
     """Both layers with acceleration feedforward `acc` (NED m/s^2, weight ff) -> controls."""
     ctl.position_control(meas, ref, dt, True, cp, fz_in, fz_out, rules, in_max, integ, gains,
                          att_sp)
-    if ff != 0.0:
-        psi = meas[8]
-        g = cp[ctl.C_G]
-        s, c = math.sin(psi), math.cos(psi)
-        an, ae, ad = ff * acc[0], ff * acc[1], ff * acc[2]
-        tilt = cp[ctl.C_TILT_MAX]
-        th = att_sp[ctl.AS_THETA] + (-an * c - ae * s) / g
-        ph = att_sp[ctl.AS_PHI] + (-an * s + ae * c) / g
-        att_sp[ctl.AS_THETA] = min(tilt, max(-tilt, th))
-        att_sp[ctl.AS_PHI] = min(tilt, max(-tilt, ph))
-        cc = max(math.cos(meas[6]) * math.cos(meas[7]), cp[ctl.C_MIN_COS])
-        att_sp[ctl.AS_THRUST] = max(0.0, att_sp[ctl.AS_THRUST] - cp[ctl.C_MASS] * ad / cc)
+    add_acceleration_feedforward(meas, acc, ff, cp, att_sp)
     ctl.attitude_control(t, meas, att_sp, dt, True, cp, pinv, fz_in, fz_out, rules, in_max,
                          integ, gains, gamma, w_cmd, aux)
     _controls(w_cmd, amap, out)
