@@ -9,6 +9,7 @@ first, as PX4 does after COM_DISARM_LAND).
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -51,3 +52,20 @@ def test_flight_ending_in_the_air_lands_and_disarms(tmp_path, output):
     # disarmed only once on the ground: the last armed row is on the ground
     last_armed = np.flatnonzero(armed)[-1]
     assert alt[last_armed] < 0.05
+
+
+def test_body_disturbance_is_refused_and_the_attitude_level_says_it_drops_it(tmp_path):
+    """The companion cannot put a torque into the plant's body: `--disturbance body` is a
+    one-line error (exit 2) before anything flies, not a flight without disturbance; at the
+    attitude level the command-placed disturbance cannot be applied (the autopilot computes
+    the torques), which the companion says and metrics.json records."""
+    res = _stack(tmp_path / "s", "--disturbance", "body", "--duration", "2")
+    assert res.returncode != 0
+    out = (tmp_path / "s" / "companion.out").read_text()
+    assert "--disturbance body: the companion cannot" in out
+    assert out.count("error") == 1 and "Traceback" not in out
+    res = _stack(tmp_path / "a", "--output", "attitude", "--duration", "4")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "not applied in this flight" in (tmp_path / "a" / "companion.out").read_text()
+    run = json.loads((tmp_path / "a" / "companion" / "metrics.json").read_text())["run"]
+    assert run["disturbance_applied"] is False

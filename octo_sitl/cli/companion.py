@@ -53,6 +53,13 @@ def cmd_companion(args: argparse.Namespace) -> int:
     if not 0.0 <= args.extra_latency <= 1.0:  # also NaN
         raise ConfigError(f"--extra-latency must be in [0, 1] s, got {args.extra_latency}")
     airframe, scenario, gain_set, notes = load_flight(args, level=args.output)
+    dist = scenario.disturbance
+    if dist.placement == "body":
+        raise ConfigError("--disturbance body: the companion cannot put a torque into the "
+                          "plant's body; fly it in process (`octo-sitl fly --disturbance body`)")
+    if args.output == "attitude" and dist.placement == "command" and dist.amplitude != 0.0:
+        notes.append("note: the roll disturbance is placed in the commanded roll torque, which "
+                     "the autopilot computes at the attitude level: not applied in this flight")
     for n in notes:
         print(f"octo-sitl companion: {n}", file=sys.stderr)
     out = make_run_dir(args.out, "companion")
@@ -77,6 +84,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     run = {"command": "companion", "connect": args.connect, "output": args.output,
            "gain_set": gain_set, "scenario": scenario.name, "duration_s": scenario.duration,
            "events": result.events, "landed": result.landed, "failure": result.failure,
+           "disturbance_applied": args.output == "actuators" and dist.placement == "command",
            "start_time_usec": result.start_time_usec, "origin_m": list(result.origin),
            "state_source": "the autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE)"}
     outcome = FlightOutcome()

@@ -298,8 +298,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
         "position RMSE", "rotors saturated", "octo-sitl companion: failure"))]
     for line in tail:
         print(line)
-    if code == 0:
-        code = _merge_truth(out, args)
+    if code in (0, EXIT_FLIGHT) and (out / "companion" / "log.csv").is_file():
+        merged = _merge_truth(out, args)  # a failed flight too: the truth is wanted most then
+        code = code or merged
     print(f"octo-sitl stack: done in {wall:.1f} s wall (exit {code}); logs in {out}")
     return code
 
