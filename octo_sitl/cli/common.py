@@ -144,7 +144,7 @@ def add_sim_options(p: argparse.ArgumentParser, *, default_speed: float) -> None
                    help="log.csv rows per second (default: every 4 ms step)")
     p.add_argument("--quiet", action="store_true", help="do not echo events to stderr")
     # Rotor faults and the wind model of the plant (octo_sitl/sim/fault_wind_options.py).
-    from octo_sitl.sim.fault_wind_options import add_fault_wind_options
+    from octo_sitl.cli.fault_wind import add_fault_wind_options
 
     add_fault_wind_options(p, reallocation=False, wind=True)
 
@@ -158,7 +158,7 @@ def load_airframe_option(args: argparse.Namespace):
 
 def plant_config(args: argparse.Namespace):
     """The PlantConfig of the simulator options (ConfigError when invalid)."""
-    from octo_sitl.sim.fault_wind_options import plant_fault_wind_config
+    from octo_sitl.cli.fault_wind import plant_fault_wind_config
     from octo_sitl.sim.plant_runner import PlantConfig
 
     if not 0 <= args.instance <= 255:

@@ -62,7 +62,7 @@ def register(sub) -> None:
                    help="use the paper's printed Eq. (26) signs (diverges in NED; SPEC §4)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     # Rotor faults, reconfiguration and the wind model (octo_sitl/sim/fault_wind_options.py).
-    from octo_sitl.sim.fault_wind_options import add_fault_wind_options
+    from octo_sitl.cli.fault_wind import add_fault_wind_options
 
     add_fault_wind_options(p)
     p.set_defaults(func=cmd_fly)
@@ -71,13 +71,13 @@ def register(sub) -> None:
 def cmd_fly(args: argparse.Namespace) -> int:
     """`octo-sitl fly`."""
     # Imported here so that `octo-sitl --help` stays fast.
+    from octo_sitl.cli.fault_wind import fault_record, wind_config, wind_record
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.progress import Progress
     from octo_sitl.report.metrics import FlightOutcome
     from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
     from octo_sitl.scenario import load_scenario
-    from octo_sitl.sim.fault_wind_options import fault_record, wind_config, wind_record
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.vehicle.airframe import load_airframe
 
@@ -176,6 +176,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def _fault_config(args: argparse.Namespace) -> dict:
     """FlightConfig fields of the fault options (octo_sitl/sim/fault_wind_options.py)."""
-    from octo_sitl.sim.fault_wind_options import rotor_faults
+    from octo_sitl.cli.fault_wind import rotor_faults
 
     return {"rotor_faults": rotor_faults(args), "reallocation": not args.no_reallocation}

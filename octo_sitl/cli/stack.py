@@ -21,8 +21,8 @@ from octo_sitl.cli.common import (
     free_ports,
     load_flight,
 )
+from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv
 from octo_sitl.errors import ConfigError
-from octo_sitl.sim.fault_wind_options import add_fault_wind_options, fault_wind_argv
 
 
 def register(subparsers) -> None:

@@ -5,24 +5,14 @@ commands' own), shared by the commands that fly, and what they record in metrics
 from __future__ import annotations
 
 import argparse
-import math
 from typing import TYPE_CHECKING, Any
 
+from octo_sitl.cli.common import finite
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics.turbulence import INTENSITIES
 
 if TYPE_CHECKING:
     from octo_sitl.physics.faults import RotorFault
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return v
 
 
 def _fault(text: str) -> RotorFault:
@@ -39,7 +29,7 @@ def add_fault_wind_options(p: argparse.ArgumentParser, *, reallocation: bool = T
     """Add --rotor-failure (repeatable), --wind-model, --gust-intensity, with `wind` --wind,
     and for an in-process controller --no-reallocation."""
     if wind:
-        p.add_argument("--wind", type=_finite, nargs=3, metavar=("N", "E", "D"),
+        p.add_argument("--wind", type=finite, nargs=3, metavar=("N", "E", "D"),
                        help="constant wind force, N, NED; with --wind-model dryden the mean "
                             "wind velocity, m/s, NED")
     p.add_argument("--wind-model", choices=("constant", "dryden"), default="constant",
