@@ -69,3 +69,28 @@ def test_body_disturbance_is_refused_and_the_attitude_level_says_it_drops_it(tmp
     assert "not applied in this flight" in (tmp_path / "a" / "companion.out").read_text()
     run = json.loads((tmp_path / "a" / "companion" / "metrics.json").read_text())["run"]
     assert run["disturbance_applied"] is False
+
+
+def test_truth_log_starts_where_the_vehicle_stood_whatever_the_estimate_frame(tmp_path):
+    """PX4's local frame can start a metre off (seen: z +1.16 m at arming): the stack's truth
+    log is referred to the truth at arming, not to the autopilot's estimate of it. Re-merging
+    a real run with its recorded estimate origin moved by 1 m changes nothing."""
+    import argparse
+
+    from octo_sitl.cli.stack import _merge_truth
+
+    out = tmp_path / "s"
+    res = _stack(out, "--duration", "4")
+    assert res.returncode == 0, res.stdout + res.stderr
+    before = (out / "log.csv").read_bytes()
+    meta_path = out / "companion" / "metrics.json"
+    meta = json.loads(meta_path.read_text())
+    meta["run"]["origin_m"][2] += 1.0
+    meta_path.write_text(json.dumps(meta))
+    args = argparse.Namespace(airframe=None, scenario=None, duration=4.0, steps=False,
+                              disturbance=None, gain_set=None, fixed_gains=False,
+                              no_figures=True)
+    assert _merge_truth(out, args) == 0
+    assert (out / "log.csv").read_bytes() == before
+    truth = FlightLog.read_csv(out / "log.csv")
+    assert abs(truth["z"][0]) < 0.01 and -truth["z"].min() > 0.8

@@ -324,8 +324,12 @@ def _merge_truth(out: Path, args: argparse.Namespace) -> int:
         return EXIT_LINK
     airframe, scenario, _, _ = load_flight(args)
     t0 = meta["start_time_usec"] * 1e-6
-    origin = meta["origin_m"]
     t_truth = truth["t"] - t0
+    # The scenario's frame starts where the vehicle truly stood at arming. (The companion's
+    # origin is the autopilot's estimate of that point in the autopilot's local frame: PX4's
+    # local z can start a metre off, and the truth must not inherit that.)
+    j0 = min(int(np.searchsorted(t_truth, 0.0)), len(truth) - 1)
+    origin = [float(truth[a][j0]) for a in "xyz"]
     rows = []
     idx = np.searchsorted(t_truth, comp["t"] - 1e-9)
     state = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r"]
