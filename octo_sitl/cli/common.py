@@ -205,14 +205,12 @@ def add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
-ATTITUDE_LEVEL_GAIN_SET = "px4_attitude"  # the companion's set over an autopilot's attitude loop
-
-
 def load_flight(args: argparse.Namespace, level: str = "actuators"):
     """Airframe (with the gain set for the loop rate), scenario, gain-set name and notes.
 
     `level` "attitude" (the companion sending SET_ATTITUDE_TARGET): without --gain-set the
-    airframe's `px4_attitude` set flies, designed over PX4's attitude loop, if it has one."""
+    airframe's first gain set of layer "attitude" flies (px4_attitude, designed over PX4's
+    attitude loop), if it has one."""
     from dataclasses import replace
 
     from octo_sitl.control.gain_sets import load_gain_sets, select_gain_set
@@ -231,9 +229,9 @@ def load_flight(args: argparse.Namespace, level: str = "actuators"):
     if changes:
         scenario = scenario.with_options(**changes)
     requested = args.gain_set
-    if requested is None and level == "attitude" and \
-            ATTITUDE_LEVEL_GAIN_SET in load_gain_sets(airframe):
-        requested = ATTITUDE_LEVEL_GAIN_SET
+    if requested is None and level == "attitude":
+        requested = next((gs.name for gs in load_gain_sets(airframe).values()
+                          if gs.layer == "attitude"), None)
     name, airframe, notes = select_gain_set(airframe, 250.0, 0.02, requested,
                                             fuzzy=not args.fixed_gains)
     if requested is not None and args.gain_set is None:
