@@ -162,6 +162,11 @@ def test_stack_flies_the_paper_scenario_like_fly(tmp_path, airframe):
     # And it tracks the references itself.
     for axis in "xyz":
         assert metrics["rmse_m"][axis] <= 0.05
+    # The landing after the scenario (AUTO.LAND: the companion only watches) runs without
+    # the autopilot waiting for companion setpoints (it used to wait 5 s wall for one).
+    ap_events = (out / "autopilot" / "events.log").read_text()
+    assert "Landing detected" in ap_events
+    assert "deterministic mode: no setpoint" not in ap_events, ap_events
 
 
 def test_attitude_level_stack_tracks_the_paper_scenario(tmp_path):

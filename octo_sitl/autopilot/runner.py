@@ -20,7 +20,10 @@ answered and the heartbeat repeated meanwhile, bounded by `first_sync_timeout`);
 on every step waits (bounded by `sync_timeout` wall s; after a timeout it stops waiting
 until the companion sends again, and the normal sim-time loss handling, COM_OF_LOSS_T, runs
 at full speed). A companion that answers every telemetry sample exactly once then produces
-identical runs whatever the wall-clock timing.
+identical runs whatever the wall-clock timing. Once the vehicle has left OFFBOARD (the
+companion handed over, e.g. to AUTO.LAND, or a failsafe took it) the steps stop waiting
+until it is in OFFBOARD again: the autopilot flies on its own then, and a companion that
+only watches (as in its landing) is not asked for setpoints it does not send.
 
 SIGINT/SIGTERM (when run in the main thread) stop the loop; sockets are closed and the logs
 flushed. Exit codes: 0 stopped or the simulator left while disarmed (on_drop="exit"), 2 never
@@ -44,7 +47,7 @@ from typing import Any, Protocol, TextIO
 
 from octo_sitl.autopilot.core import AutopilotCore
 from octo_sitl.autopilot.flight_control import quaternion_to_euler
-from octo_sitl.autopilot.interface import MissionReached, StatusText
+from octo_sitl.autopilot.interface import FlightMode, MissionReached, StatusText
 from octo_sitl.mavlink.autopilot_link import PX4_SIM_PORT, AutopilotLink, LinkClosed, SimStep
 from octo_sitl.vehicle.airframe import load_airframe
 
@@ -210,6 +213,7 @@ class AutopilotRunner:
         self.sync_timeouts = 0
         self.connections = 0
         self._sync_suspended: int | None = None  # stamp at the last sync timeout
+        self._was_offboard = False  # deterministic mode: been in OFFBOARD on this connection
         self.exit_reason = ""  # one line: why serve() returned non-zero
 
     # -- lifecycle
@@ -302,6 +306,10 @@ class AutopilotRunner:
             if self._sync_suspended is None and self.steps > 0:
                 self._wait_for_companion(t)
             return
+        if core.commander.mode == FlightMode.OFFBOARD:
+            self._was_offboard = True
+        elif self._was_offboard:
+            return  # handed over (AUTO.LAND, a failsafe): the companion is not flying it
         want = t - self.config.sync_lag_steps * STEP_US
         stamp = core.last_setpoint_stamp_usec
         if stamp >= want:
@@ -314,6 +322,8 @@ class AutopilotRunner:
         assert ep is not None
         deadline = time.monotonic() + self.config.sync_timeout
         while core.last_setpoint_stamp_usec < want:
+            if self._was_offboard and core.commander.mode != FlightMode.OFFBOARD:
+                return  # the command that arrived meanwhile took the vehicle out of OFFBOARD
             left = deadline - time.monotonic()
             if left <= 0 or self._stop.is_set():
                 self.sync_timeouts += 1
@@ -400,6 +410,7 @@ class AutopilotRunner:
                     return EXIT_OK
                 self.exit_reason = ""
                 self.core.reset_vehicle()
+                self._was_offboard = False
                 self.log("vehicle state reset; reconnecting")
             return EXIT_OK
         finally:
