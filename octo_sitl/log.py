@@ -79,8 +79,11 @@ class FlightLog:
         """Read a log written by `write_csv` (empty cells read as NaN)."""
         with open(path, newline="") as f:
             header = next(csv.reader(f))
-        data = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float)
-        data = np.atleast_2d(data)
+        try:  # numpy's C reader, ten times genfromtxt's speed; it refuses empty cells
+            data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=float, ndmin=2)
+        except ValueError:
+            data = np.atleast_2d(np.genfromtxt(path, delimiter=",", skip_header=1,
+                                               dtype=float))
         if data.size == 0:
             data = np.empty((0, len(header)))
         return cls(tuple(header), data)

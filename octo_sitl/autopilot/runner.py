@@ -418,15 +418,19 @@ class AutopilotRunner:
 
 
 def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "default",
-                  core: AutopilotCore | None = None, reason: list[str] | None = None) -> int:
+                  core: AutopilotCore | None = None, reason: list[str] | None = None,
+                  on_ready: Callable[[], None] | None = None) -> int:
     """Run the fake autopilot until SIGINT/SIGTERM (or the plant leaves). `endpoints`:
     "default" creates `GcsEndpoints` (when `config.endpoints` and the module exists), None
     runs without, or pass an object / factory(core). A non-zero exit's one-line reason is
-    appended to `reason`."""
+    appended to `reason`. `on_ready` is called once the autopilot is built, before it
+    connects (the CLI moves the process to its loop CPU there)."""
     c = config or AutopilotConfig()
     if endpoints == "default":
         endpoints = _default_endpoints(c) if c.endpoints else None
     runner = AutopilotRunner(c, core=core, endpoints=endpoints)
+    if on_ready is not None:
+        on_ready()
     if threading.current_thread() is threading.main_thread():
         def _on_signal(signum, frame):  # noqa: ARG001
             runner.log(f"signal {signal.Signals(signum).name}: stopping")

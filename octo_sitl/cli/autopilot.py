@@ -63,8 +63,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         log_dir=Path(args.log_dir) if args.log_dir else None,
         quiet=args.quiet,
     )
-    settle_for_loop()
-    code = int(run_autopilot(config, reason=reason) or 0)
+    code = int(run_autopilot(config, reason=reason, on_ready=settle_for_loop) or 0)
     if code and reason:
         print(f"octo-sitl autopilot: error: {reason[0]}", file=sys.stderr)
     return code

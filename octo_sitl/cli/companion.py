@@ -69,11 +69,11 @@ def cmd_companion(args: argparse.Namespace) -> int:
                              extra_latency_s=args.extra_latency)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
-    settle_for_loop()
     wall0 = time.perf_counter()
     try:
         result = fly_companion(client, airframe, scenario, config, progress=progress,
-                               say=lambda t: print(f"companion: {t}", flush=True))
+                               say=lambda t: print(f"companion: {t}", flush=True),
+                               ready=settle_for_loop)
     except AutopilotTimeout as e:
         progress.close()
         print(f"octo-sitl companion: error: {e}", file=sys.stderr)

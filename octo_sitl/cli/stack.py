@@ -330,22 +330,17 @@ def _merge_truth(out: Path, args: argparse.Namespace) -> int:
     # local z can start a metre off, and the truth must not inherit that.)
     j0 = min(int(np.searchsorted(t_truth, 0.0)), len(truth) - 1)
     origin = [float(truth[a][j0]) for a in "xyz"]
-    rows = []
+    # each companion row gets the truth of the first plant row at or after its time (the
+    # rows after the plant's last are dropped: idx grows with t)
     idx = np.searchsorted(t_truth, comp["t"] - 1e-9)
-    state = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r"]
-    w = [f"w{k}" for k in range(1, 9)]
-    for i, j in enumerate(idx):
-        if j >= len(truth):
-            break
-        row = comp.data[i].copy()
-        for c in state:
-            row[comp.columns.index(c)] = truth[c][j]
-        for a, name in enumerate("xyz"):
-            row[comp.columns.index(name)] -= origin[a]
-        for c in w:
-            row[comp.columns.index(c)] = truth[c][j]
-        rows.append(row)
-    log = FlightLog(comp.columns, np.array(rows) if rows else np.empty((0, len(comp.columns))))
+    idx = idx[idx < len(truth)]
+    data = comp.data[:len(idx)].copy()
+    for c in ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
+              *(f"w{k}" for k in range(1, 9))):
+        data[:, comp.columns.index(c)] = truth[c][idx]
+    for a, name in enumerate("xyz"):
+        data[:, comp.columns.index(name)] -= origin[a]
+    log = FlightLog(comp.columns, data)
     run = dict(meta, command="stack", state_source="plant truth (plant/log.csv)")
     outcome = _plant_crash(out / "plant" / "events.log", t0)
     metrics, _ = write_run_folder(out, log, scenario, airframe, outcome, run,

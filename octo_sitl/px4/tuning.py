@@ -33,6 +33,23 @@ import numpy as np
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import px4_multicopter as px
 
+
+def _pmul(a, b) -> np.ndarray:
+    """Product of two polynomials (highest power first): numpy's polymul without its
+    poly1d round trip (tens of thousands of calls per design)."""
+    return np.convolve(a, b)
+
+
+def _padd(a, b) -> np.ndarray:
+    """Sum of two polynomials (highest power first), the shorter padded at the front."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if len(a) < len(b):
+        a, b = b, a
+    out = a.copy()
+    out[len(a) - len(b):] += b
+    return out
+
+
 RATE_HZ = 250.0  # PX4 SITL's gyro / control rate on our plant (one HIL_SENSOR per 4 ms)
 
 
@@ -89,21 +106,21 @@ class Tf:
     def __mul__(self, o: Tf | float) -> Tf:
         if not isinstance(o, Tf):
             return Tf(self.num * float(o), self.den)
-        return Tf(np.polymul(self.num, o.num), np.polymul(self.den, o.den))
+        return Tf(_pmul(self.num, o.num), _pmul(self.den, o.den))
 
     def __add__(self, o: Tf) -> Tf:
-        return Tf(np.polyadd(np.polymul(self.num, o.den), np.polymul(o.num, self.den)),
-                  np.polymul(self.den, o.den))
+        return Tf(_padd(_pmul(self.num, o.den), _pmul(o.num, self.den)),
+                  _pmul(self.den, o.den))
 
     def delayed(self, steps: int) -> Tf:
-        return Tf(self.num, np.polymul(self.den, np.r_[1.0, np.zeros(steps)]))
+        return Tf(self.num, _pmul(self.den, np.r_[1.0, np.zeros(steps)]))
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         return np.polyval(self.num, z) / np.polyval(self.den, z)
 
     def closed_loop_stable(self) -> bool:
         """Roots of den + num (unity negative feedback) inside the unit circle."""
-        char = np.polyadd(self.den, self.num)
+        char = _padd(self.den, self.num)
         char = np.trim_zeros(char, "f")
         return bool(np.all(np.abs(np.roots(char)) < 1.0 - 1e-9))
 
@@ -120,7 +137,7 @@ def plant_tf(s_torque: float, inertia: float, tau_m: float, ts: float) -> Tf:
     p = 1.0 / tau_m
     a = math.exp(-ts * p)
     c = (1.0 - a) / p
-    return Tf.of([k * (ts - c), k * (c - ts * a)], np.polymul([1.0, -1.0], [1.0, -a]))
+    return Tf.of([k * (ts - c), k * (c - ts * a)], _pmul([1.0, -1.0], [1.0, -a]))
 
 
 def gyro_filter_tf(rate_hz: float, cutoff_hz: float) -> Tf:
@@ -169,8 +186,8 @@ def rate_loop(p: float, i: float, d: float, s_torque: float, inertia: float, tau
     ce, cd = rate_controller_tfs(p, i, d, rate_hz, dgyro_hz)
     c = ce + cd
     open_loop = g * fg * c
-    pm = np.polymul
-    char = np.polyadd(pm(pm(g.den, fg.den), c.den), pm(pm(g.num, fg.num), c.num))
+    pm = _pmul
+    char = _padd(pm(pm(g.den, fg.den), c.den), pm(pm(g.num, fg.num), c.num))
     closed = Tf(pm(pm(pm(g.num, ce.num), fg.den), cd.den), char)
     return open_loop, closed
 
@@ -295,7 +312,7 @@ class PositionLoops:
 def attitude_closed(att_p: float, closed_rate: Tf, rate_hz: float = RATE_HZ) -> Tf:
     """Closed attitude loop: angle setpoint -> angle."""
     ol = attitude_open_loop(att_p, closed_rate, rate_hz)
-    return Tf(ol.num, np.polyadd(ol.den, ol.num))
+    return Tf(ol.num, _padd(ol.den, ol.num))
 
 
 def _velocity_design(inner: Tf, target_wc: float, spec: PositionDesign,
@@ -354,6 +371,21 @@ def _round(v: float, digits: int = 3) -> float:
 
 def derive_gains(airframe: Any, params: dict[str, float]) -> dict[str, float]:
     """MC_* gains for PX4 from the vehicle model (see the module docstring)."""
+    # Memoised on every number the design reads (the autopilot asks twice at start-up:
+    # its parameters and its PX4 attitude law; 0.3 s each).
+    tau_m = ActuatorMap.from_airframe(airframe).motor_time_constant
+    s, j = vehicle_axes(airframe, params)
+    key = (float(tau_m), tuple(map(float, s)), tuple(map(float, j)),
+           float(params["IMU_GYRO_CUTOFF"]), float(params["IMU_DGYRO_CUTOFF"]))
+    if key not in _GAINS:
+        _GAINS[key] = _derive_gains(airframe, params)
+    return dict(_GAINS[key])
+
+
+_GAINS: dict[tuple, dict[str, float]] = {}  # derive_gains' memo
+
+
+def _derive_gains(airframe: Any, params: dict[str, float]) -> dict[str, float]:
     loops = derive_axis_loops(airframe, params)
     out: dict[str, float] = {}
     for name, lp in zip(("ROLL", "PITCH", "YAW"), loops, strict=True):

@@ -9,7 +9,6 @@ from typing import Any
 
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
-from octo_sitl.report.figures import write_figures
 from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
 from octo_sitl.report.table import format_comparison, paper_comparison
 from octo_sitl.scenario import Scenario
@@ -49,9 +48,12 @@ def write_run_folder(out: Path, log: FlightLog, scenario: Scenario, airframe: Ai
     )
     metrics["run"] = run
     write_metrics(metrics, out / "metrics.json")
+    if not figures:
+        return metrics, []
+    from octo_sitl.report.figures import write_figures  # matplotlib: 0.7 s to import
+
     paths = write_figures(log, scenario, out, rotor_speed_min=airframe.rotor_speed_min,
-                          rotor_speed_max=airframe.rotor_speed_max,
-                          outcome=outcome) if figures else []
+                          rotor_speed_max=airframe.rotor_speed_max, outcome=outcome)
     return metrics, paths
 
 

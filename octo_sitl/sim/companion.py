@@ -117,9 +117,11 @@ def fly_companion(
     config: CompanionConfig,
     progress: Callable[[float, float], None] | None = None,
     say: Callable[[str], None] = print,
+    ready: Callable[[], None] | None = None,
 ) -> CompanionResult:
     """Wait for the autopilot, stream setpoints, switch to OFFBOARD, arm, fly `scenario`
-    (relative to where the vehicle stands), land and disarm."""
+    (relative to where the vehicle stands), land and disarm. `ready` is called once the
+    controller is built, before waiting for the autopilot."""
     if config.output not in OUTPUTS:
         raise ValueError(f"output must be one of {OUTPUTS}, got {config.output!r}")
     events: list[str] = []
@@ -134,6 +136,8 @@ def fly_companion(
     f_max = collective_thrust_max(airframe)
 
     _warm_up(cm)  # load the compiled kernels now, not while an autopilot waits on us
+    if ready is not None:
+        ready()
     hb = client.wait_heartbeat(config.heartbeat_timeout)
     note(f"autopilot {client.target_system}/{client.target_component} found "
          f"(autopilot type {hb.autopilot}, vehicle type {hb.type})")
