@@ -47,7 +47,8 @@ def cmd_companion(args: argparse.Namespace) -> int:
     from octo_sitl.mavlink.offboard_client import AutopilotTimeout, OffboardClient
     from octo_sitl.progress import Progress
     from octo_sitl.report.metrics import FlightOutcome
-    from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
+    from octo_sitl.report.run_folder import print_summary, write_run_folder
+    from octo_sitl.run_dir import make_run_dir
     from octo_sitl.sim.companion import CompanionConfig, fly_companion
 
     if not 0.0 <= args.extra_latency <= 1.0:  # also NaN

@@ -76,7 +76,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.progress import Progress
     from octo_sitl.report.metrics import FlightOutcome
-    from octo_sitl.report.run_folder import make_run_dir, print_summary, write_run_folder
+    from octo_sitl.report.run_folder import print_summary, write_run_folder
+    from octo_sitl.run_dir import make_run_dir
     from octo_sitl.scenario import load_scenario
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.vehicle.airframe import load_airframe

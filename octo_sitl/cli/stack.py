@@ -179,7 +179,7 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
 
 def cmd_stack(args: argparse.Namespace) -> int:
     """`octo-sitl stack`."""
-    from octo_sitl.report.run_folder import make_run_dir
+    from octo_sitl.run_dir import make_run_dir
 
     _check_autopilot_options(args)
     px4 = args.autopilot == "px4"

@@ -3,36 +3,14 @@ every command that flies (`fly`, `companion`, `stack`)."""
 
 from __future__ import annotations
 
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
 from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
 from octo_sitl.report.table import format_comparison, paper_comparison
 from octo_sitl.scenario import Scenario
 from octo_sitl.vehicle.airframe import Airframe
-
-
-def make_run_dir(out: str | None, prefix: str = "") -> Path:
-    """The run folder: `out`, or runs/[<prefix>-]<timestamp> (suffixed when it exists);
-    ConfigError when it cannot be created."""
-    if out:
-        path = Path(out)
-    else:
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        name = f"{prefix}-{stamp}" if prefix else stamp
-        path = Path("runs") / name
-        n = 1
-        while path.exists():
-            path = Path("runs") / f"{name}-{n}"
-            n += 1
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot create the run folder: {e.strerror}") from None
-    return path
 
 
 def write_run_folder(out: Path, log: FlightLog, scenario: Scenario, airframe: Airframe,
