@@ -185,6 +185,41 @@ def test_attitude_level_stack_tracks_the_paper_scenario(tmp_path):
     assert metrics["rotor_saturated_fraction"] < 0.01
 
 
+def test_attitude_companion_at_its_own_setpoint_rate(tmp_path):
+    """--setpoint-rate 50: the companion asks for ATTITUDE + LOCAL_POSITION_NED every 20 ms
+    and answers each; the deterministic autopilot waits only on the steps that sent one
+    (no sync timeout), runs repeat exactly, and the flight still tracks."""
+    merged = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        res = run_stack(out, "--no-noise", "--output", "attitude", "--setpoint-rate", "50",
+                        "--duration", "8")
+        assert res.returncode == 0, res.stdout + res.stderr
+        ap_events = (out / "autopilot" / "events.log").read_text()
+        assert "deterministic mode: no setpoint" not in ap_events, ap_events
+        comp = FlightLog.read_csv(out / "companion" / "log.csv")
+        dt = np.diff(comp["t"])
+        np.testing.assert_allclose(dt, 0.02, atol=1e-6)  # one setpoint per 20 ms sample
+        metrics = json.loads((out / "metrics.json").read_text())
+        for axis in "xyz":
+            assert metrics["rmse_m"][axis] <= 0.05, metrics["rmse_m"]
+        merged.append((out / "log.csv").read_bytes())
+    assert merged[0] == merged[1]
+
+
+@pytest.mark.parametrize("args, why", [
+    (("--setpoint-rate", "50"), "the actuator level runs the paper's attitude loop"),
+    (("--output", "attitude", "--setpoint-rate", "1"), "must be in [2, 250] Hz"),
+    (("--output", "attitude", "--setpoint-rate", "nan"), "must be in [2, 250] Hz"),
+    (("--autopilot", "px4", "--px4-build", ".", "--setpoint-rate", "50"),
+     "--setpoint-rate is not for --autopilot px4"),
+])
+def test_bad_setpoint_rate_is_a_one_line_error(tmp_path, args, why):
+    res = run_stack(tmp_path / "out", *args)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert why in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
 def test_deterministic_stack_runs_are_identical(tmp_path):
     """Same seed (sensor noise on), two runs: identical logs, however the processes are
     scheduled; another seed gives another flight."""

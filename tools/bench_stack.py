@@ -5,8 +5,9 @@ as separate processes in lockstep over loopback) and prints, per run, the flight
 arming to the end of the scenario, as the companion measures it: the "scenario done at t = ...
 (... s wall)" line of <out>/companion.out, so process start-up, imports and log writing are
 excluded): sim seconds, wall seconds, real-time factor and lockstep steps per second (4 ms
-steps), and the total wall time of the command including start-up. With several runs it also
-prints the best and the median.
+steps), and the wall time of the whole command (start-up, the landing after the scenario and
+the logs included) with its real-time factor (scenario sim time / whole wall time). With
+several runs it also prints the best and the median.
 
     .venv/bin/python tools/bench_stack.py [--runs 3] [--noise] [--duration S] [--keep DIR]
         [--profile DIR] [-- extra stack options]
@@ -54,14 +55,15 @@ def run_once(out: Path, noise: bool, extra: list[str], profile: Path | None) -> 
     sim, wall = float(m.group(1)), float(m.group(2))
     cpu = re.search(r"lockstep on CPU (\d+)", res.stdout)
     return {"sim": sim, "wall": wall, "rtf": sim / wall, "steps_s": sim / STEP_S / wall,
-            "total": total, "cpu": f"CPU {cpu.group(1)}" if cpu else "no CPU pinning"}
+            "total": total, "whole": sim / total,
+            "cpu": f"CPU {cpu.group(1)}" if cpu else "no CPU pinning"}
 
 
 def _line(label: str, r: dict) -> str:
     return (f"{label:>8}: flight {r['sim']:.2f} s sim in {r['wall']:.2f} s wall = "
-            f"{r['rtf']:5.2f}x real time, {r['steps_s']:6.0f} steps/s; "
-            f"total {r['total']:.2f} s wall with start-up" + (f" ({r['cpu']})" if "cpu" in r
-                                                                else ""))
+            f"{r['rtf']:5.2f}x real time, {r['steps_s']:6.0f} steps/s; whole command "
+            f"{r['total']:.2f} s wall = {r['whole']:5.2f}x real time (start-up, landing and "
+            f"logs included)" + (f" ({r['cpu']})" if "cpu" in r else ""))
 
 
 def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | None) -> None:
@@ -78,6 +80,7 @@ def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | 
         print(_line("best", best))
         med = {key: statistics.median(r[key] for r in results) for key in best if key != "cpu"}
         med["rtf"] = med["sim"] / med["wall"]
+        med["whole"] = med["sim"] / med["total"]
         med["steps_s"] = med["sim"] / STEP_S / med["wall"]
         print(_line("median", med))
 

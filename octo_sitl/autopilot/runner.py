@@ -14,6 +14,10 @@ Deterministic mode (`deterministic=True`, for a companion tied to sim time):
         -> wait for the companion's setpoint stamped >= t - `sync_lag_steps` steps
         -> core.control -> HIL_ACTUATOR_CONTROLS(t)
 
+(with a companion at its own setpoint rate, i.e. state samples, LOCAL_POSITION_NED, on its
+link less often than every step: the answer to the latest sample sent, so a step without a
+sample does not wait; endpoints.companion_sample_usec() says which)
+
 so a setpoint computed from the state at t acts on [t, t + 4 ms], as in `octo-sitl fly`.
 Sim time is held at the first step until the companion's first setpoint (its commands are
 answered and the heartbeat repeated meanwhile, bounded by `first_sync_timeout`); from then
@@ -310,7 +314,12 @@ class AutopilotRunner:
             self._was_offboard = True
         elif self._was_offboard:
             return  # handed over (AUTO.LAND, a failsafe): the companion is not flying it
-        want = t - self.config.sync_lag_steps * STEP_US
+        # The answer to the latest state sample sent to the companion (every step, or at the
+        # companion's own setpoint rate: a step without a sample has nothing to wait for).
+        ep = self.endpoints
+        sample_of = getattr(ep, "companion_sample_usec", None)
+        sample = sample_of() if sample_of is not None else None
+        want = (t if sample is None else min(t, sample)) - self.config.sync_lag_steps * STEP_US
         stamp = core.last_setpoint_stamp_usec
         if stamp >= want:
             return
@@ -318,7 +327,6 @@ class AutopilotRunner:
             if stamp <= self._sync_suspended:
                 return  # the companion went quiet: no waiting until it sends again
             self._sync_suspended = None
-        ep = self.endpoints
         assert ep is not None
         deadline = time.monotonic() + self.config.sync_timeout
         while core.last_setpoint_stamp_usec < want:

@@ -16,6 +16,8 @@ from octo_sitl.cli.common import (
 )
 from octo_sitl.errors import ConfigError
 
+SAMPLE_RATE_HZ = 250.0  # the lockstep step rate (4 ms)
+
 
 def register(subparsers) -> None:
     """Add `companion` to an argparse subparsers object."""
@@ -34,6 +36,10 @@ def register(subparsers) -> None:
     c.add_argument("--extra-latency", type=float, default=0.0, metavar="S",
                    help="hold each setpoint back S seconds of sim time (a slower link or "
                    "computer; default 0)")
+    c.add_argument("--setpoint-rate", type=float, default=SAMPLE_RATE_HZ, metavar="HZ",
+                   help="attitude level: state samples asked of the autopilot and setpoints "
+                   f"sent per second of sim time (default {SAMPLE_RATE_HZ:g}: every 4 ms step; "
+                   "the actuator level needs every step)")
     c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
     c.add_argument("--timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for the autopilot (default 30)")
@@ -53,6 +59,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.extra_latency <= 1.0:  # also NaN
         raise ConfigError(f"--extra-latency must be in [0, 1] s, got {args.extra_latency}")
+    interval_us = setpoint_interval_us(args.setpoint_rate, args.output)
     airframe, scenario, gain_set, notes = load_flight(args, level=args.output)
     dist = scenario.disturbance
     if dist.placement == "body":
@@ -67,7 +74,8 @@ def cmd_companion(args: argparse.Namespace) -> int:
     config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
                              heartbeat_timeout=args.timeout,
                              acc_feedforward=0.0 if args.no_feedforward else 1.0,
-                             extra_latency_s=args.extra_latency)
+                             extra_latency_s=args.extra_latency,
+                             telemetry_interval_us=interval_us)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
     wall0 = time.perf_counter()
@@ -98,3 +106,16 @@ def cmd_companion(args: argparse.Namespace) -> int:
         print(f"octo-sitl companion: {result.failure}", file=sys.stderr)
         return EXIT_FLIGHT
     return 0
+
+
+def setpoint_interval_us(rate_hz: float, output: str) -> int:
+    """--setpoint-rate as the state sample interval asked of the autopilot, us; ConfigError
+    for a rate outside [2, 250] Hz (PX4's offboard needs > 2 Hz; the plant samples at 250 Hz)
+    or below 250 Hz at the actuator level (its attitude PIV is designed for every step)."""
+    if not 2.0 <= rate_hz <= SAMPLE_RATE_HZ:  # also NaN
+        raise ConfigError(f"--setpoint-rate must be in [2, {SAMPLE_RATE_HZ:g}] Hz, got {rate_hz}")
+    if output == "actuators" and rate_hz != SAMPLE_RATE_HZ:
+        raise ConfigError(f"--setpoint-rate {rate_hz:g} with --output actuators: the actuator "
+                          f"level runs the paper's attitude loop, designed for every 4 ms step "
+                          f"({SAMPLE_RATE_HZ:g} Hz); use --output attitude")
+    return int(round(1e6 / rate_hz))

@@ -46,6 +46,9 @@ def register(subparsers) -> None:
                    "attitude with PX4, which ignores actuator setpoints)")
     s.add_argument("--extra-latency", type=float, metavar="S",
                    help="the companion holds each setpoint back S s of sim time (default 0)")
+    s.add_argument("--setpoint-rate", type=float, metavar="HZ",
+                   help="attitude level: the companion's state samples and setpoints per "
+                   "second of sim time (default 250: every 4 ms step)")
     s.add_argument("--no-feedforward", action="store_true",
                    help="attitude level: no reference-acceleration feedforward")
     s.add_argument("--seed", type=int, metavar="N", help="sensor noise seed")
@@ -165,7 +168,7 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
         if args.output == "actuators":
             raise ConfigError("--output actuators with --autopilot px4: PX4 >= 1.14 ignores "
                               "SET_ACTUATOR_CONTROL_TARGET (SPEC §8); use --output attitude")
-        for opt in ("signing_key", "api_port", "cpu"):
+        for opt in ("signing_key", "api_port", "cpu", "setpoint_rate"):
             if getattr(args, opt):
                 raise ConfigError(f"--{opt.replace('_', '-')} is not for --autopilot px4")
         args.output = "attitude"
@@ -175,6 +178,10 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
             if getattr(args, opt) is not None:
                 raise ConfigError(f"--{opt.replace('_', '-')} needs --autopilot px4")
         args.output = args.output or "actuators"
+    if args.setpoint_rate is not None:
+        from octo_sitl.cli.companion import setpoint_interval_us
+
+        setpoint_interval_us(args.setpoint_rate, args.output)  # its one-line error, up front
 
 
 def cmd_stack(args: argparse.Namespace) -> int:
@@ -227,7 +234,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
                  args.output, "--out", str(out / "companion"), *common, *key]
     if args.no_feedforward:
         companion.append("--no-feedforward")
-    for opt in ("scenario", "duration", "gain_set", "disturbance", "extra_latency"):
+    for opt in ("scenario", "duration", "gain_set", "disturbance", "extra_latency",
+                "setpoint_rate"):
         v = getattr(args, opt)
         if v is not None:
             companion += [f"--{opt.replace('_', '-')}", str(v)]

@@ -121,6 +121,12 @@ class Dispatch:
         self.ticks: list[Callable[[], None]] = []  # per service(), before the streams
         self.event_handlers: dict[type, Callable] = {StatusText: self._on_text_event}
         self.streams: Streams | None = None
+        # Deterministic lockstep (autopilot/runner.py): the link the latest offboard setpoint
+        # came from (set by the offboard service) and, per link, the sim time (us) of the
+        # latest state sample sent on it (ATTITUDE + LOCAL_POSITION_NED of one step, by the
+        # telemetry streams).
+        self.setpoint_link: str | None = None
+        self.sample_usec: dict[str, int] = {name: -1 for name in self.links}
 
     # -- what the microservices use
 
@@ -240,6 +246,13 @@ class Dispatch:
             for lk in links:
                 lk.expire_peers(wall)
                 lk.read_drops()
+
+    def companion_sample_usec(self) -> int | None:
+        """Sim time (us) of the latest state sample sent on the link the offboard setpoints
+        come from since its first setpoint: the sample a companion tied to sim time answers
+        (-1: none yet; None before any setpoint)."""
+        name = self.setpoint_link
+        return None if name is None else self.sample_usec.get(name, -1)
 
     def close(self) -> None:
         """Close both sockets (idempotent)."""

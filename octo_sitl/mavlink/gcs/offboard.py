@@ -40,6 +40,16 @@ class Offboard:
         ep.on(mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, self._on_attitude_target)
         ep.on(mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, self._on_actuator_target)
 
+    def _setpoint(self, lk: Link,
+                  setpoint: ActuatorSetpoint | AttitudeSetpoint | PositionSetpoint) -> None:
+        """A valid setpoint to the core; `lk` becomes the link the setpoints come from
+        (taking over: the state samples it was sent before are not owed an answer)."""
+        ep = self.ep
+        if ep.setpoint_link != lk.name:
+            ep.setpoint_link = lk.name
+            ep.sample_usec[lk.name] = -1
+        ep.core.offboard_setpoint(setpoint)
+
     def _on_position_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         ep = self.ep
         if not ep.for_us(lk, m):
@@ -72,7 +82,7 @@ class Offboard:
                 pos = (px + c * pos[0] - sn * pos[1], py + sn * pos[0] + c * pos[1], pz + pos[2])
             if vel is not None:
                 vel = (c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2])
-        ep.core.offboard_setpoint(PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
+        self._setpoint(lk, PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
 
     def _on_global_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         ep = self.ep
@@ -110,7 +120,7 @@ class Offboard:
         if (vel is not None and not finite(*vel)) or (yaw is not None and not math.isfinite(yaw)):
             lk.stats.invalid += 1
             return
-        ep.core.offboard_setpoint(PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
+        self._setpoint(lk, PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
 
     def _on_attitude_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m):
@@ -137,7 +147,7 @@ class Offboard:
         if (q is None and rates is None) or not math.isfinite(thrust):
             lk.stats.invalid += 1
             return
-        self.ep.core.offboard_setpoint(AttitudeSetpoint(
+        self._setpoint(lk, AttitudeSetpoint(
             int(m.time_boot_ms) * 1000, q, rates, min(1.0, max(0.0, thrust))))
 
     def _on_actuator_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
@@ -150,5 +160,5 @@ class Offboard:
         if not all(map(math.isfinite, motors)):
             lk.stats.invalid += 1
             return
-        self.ep.core.offboard_setpoint(ActuatorSetpoint(
+        self._setpoint(lk, ActuatorSetpoint(
             int(m.time_usec), tuple([min(1.0, max(0.0, v)) for v in motors])))

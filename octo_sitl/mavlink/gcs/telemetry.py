@@ -51,6 +51,7 @@ ONBOARD_RATES: dict[int, float] = {
 }
 STREAMABLE = frozenset(NORMAL_RATES)
 _KINEMATIC_STREAMS = frozenset({ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED})
+_SAMPLE_STREAMS = frozenset({ATTITUDE, LOCAL_POSITION_NED})  # what a companion's sample is
 
 # SYS_STATUS bits (MAV_SYS_STATUS_SENSOR)
 _SENSOR_BITS = {
@@ -136,8 +137,12 @@ class Telemetry:
             hz = sched.default_rates.get(msg_id, 0.0)
             interval_us = int(round(1e6 / hz)) if hz > 0 else -1
         now = self.ep.now
-        sched.interval[msg_id] = int(interval_us)
-        sched.due[msg_id] = now
+        interval_us = int(interval_us)
+        sched.interval[msg_id] = interval_us
+        # Due now, then on the sim-time grid of the interval: streams given the same interval
+        # go out at the same steps whenever each was set (a companion pairs ATTITUDE and
+        # LOCAL_POSITION_NED by time_boot_ms).
+        sched.due[msg_id] = now - now % interval_us if interval_us > 0 else now
         sched.next_due = min(sched.next_due, now)
         return True
 
@@ -170,6 +175,7 @@ class Telemetry:
         s = None
         nxt = now + 3_600_000_000
         due = sched.due
+        pair = 0
         for mid, interval in sched.interval.items():
             if interval <= 0:
                 continue
@@ -183,6 +189,8 @@ class Telemetry:
                     msg = builders[mid](s)
                 if msg is not None:
                     lk.emit(msg)
+                    if mid in _SAMPLE_STREAMS:
+                        pair += 1
                     if mid in after:
                         after[mid](lk)
                 d += interval
@@ -192,6 +200,8 @@ class Telemetry:
             if d < nxt:
                 nxt = d
         sched.next_due = nxt
+        if pair == 2:  # a companion's state sample (ATTITUDE + LOCAL_POSITION_NED) went out
+            ep.sample_usec[lk.name] = now
 
     # -- commands
 
