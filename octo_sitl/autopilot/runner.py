@@ -14,9 +14,10 @@ Deterministic mode (`deterministic=True`, for a companion tied to sim time):
         -> wait for the companion's setpoint stamped >= t - `sync_lag_steps` steps
         -> core.control -> HIL_ACTUATOR_CONTROLS(t)
 
-(with a companion at its own setpoint rate, i.e. state samples, LOCAL_POSITION_NED, on its
-link less often than every step: the answer to the latest sample sent, so a step without a
-sample does not wait; endpoints.companion_sample_usec() says which)
+(more exactly: for the answer to the latest state sample, ATTITUDE + LOCAL_POSITION_NED of
+one step, sent on the link the setpoints come from, `endpoints.companion_sample_usec()`; a
+companion at its own setpoint rate gets samples less often than every step, and the steps
+without one do not wait)
 
 so a setpoint computed from the state at t acts on [t, t + 4 ms], as in `octo-sitl fly`.
 Sim time is held at the first step until the companion's first setpoint (its commands are
