@@ -212,7 +212,7 @@ def test_attitude_companion_at_its_own_setpoint_rate(tmp_path):
     (("--output", "attitude", "--setpoint-rate", "1"), "must be in [2, 250] Hz"),
     (("--output", "attitude", "--setpoint-rate", "nan"), "must be in [2, 250] Hz"),
     (("--autopilot", "px4", "--px4-build", ".", "--setpoint-rate", "50"),
-     "--setpoint-rate is not for --autopilot px4"),
+     "--setpoint-rate below 250 Hz is not for --autopilot px4"),
 ])
 def test_bad_setpoint_rate_is_a_one_line_error(tmp_path, args, why):
     res = run_stack(tmp_path / "out", *args)

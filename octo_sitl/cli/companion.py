@@ -39,7 +39,8 @@ def register(subparsers) -> None:
     c.add_argument("--setpoint-rate", type=float, default=SAMPLE_RATE_HZ, metavar="HZ",
                    help="attitude level: state samples asked of the autopilot and setpoints "
                    f"sent per second of sim time (default {SAMPLE_RATE_HZ:g}: every 4 ms step; "
-                   "the actuator level needs every step)")
+                   "the actuator level needs every step; for octo-sitl's autopilot: real PX4 "
+                   "stamps the two messages apart below 250 Hz)")
     c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
     c.add_argument("--timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for the autopilot (default 30)")

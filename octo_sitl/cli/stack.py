@@ -168,9 +168,14 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
         if args.output == "actuators":
             raise ConfigError("--output actuators with --autopilot px4: PX4 >= 1.14 ignores "
                               "SET_ACTUATOR_CONTROL_TARGET (SPEC §8); use --output attitude")
-        for opt in ("signing_key", "api_port", "cpu", "setpoint_rate"):
+        for opt in ("signing_key", "api_port", "cpu"):
             if getattr(args, opt):
                 raise ConfigError(f"--{opt.replace('_', '-')} is not for --autopilot px4")
+        if args.setpoint_rate is not None and args.setpoint_rate != 250.0:
+            raise ConfigError("--setpoint-rate below 250 Hz is not for --autopilot px4: PX4 "
+                              "v1.15.4 stamps ATTITUDE and LOCAL_POSITION_NED apart at a "
+                              "lower rate, so the companion would pair a sample only about "
+                              "every 40 ms (measured at 50 Hz)")
         args.output = "attitude"
         args.realtime = True  # PX4 does not wait for the companion: real time only
     else:
