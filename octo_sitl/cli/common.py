@@ -82,6 +82,17 @@ def settle_for_loop() -> None:
             pass
 
 
+def leave_loop() -> None:
+    """After the step loop (the companion once its flight is over): back on every CPU, so
+    that writing the logs does not share the loop CPU with the plant and autopilot, which
+    run on until `stack` stops them."""
+    if os.environ.get(CPU_ENV):
+        try:
+            os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        except (AttributeError, OSError, ValueError):
+            pass
+
+
 def parse_signing_key(text: str | None) -> bytes | None:
     """The --signing-key option (64 hex digits, or a passphrase hashed with SHA-256)."""
     if text is None:

@@ -10,6 +10,7 @@ from octo_sitl.cli.common import (
     EXIT_FLIGHT,
     EXIT_LINK,
     add_flight_options,
+    leave_loop,
     load_flight,
     parse_signing_key,
     settle_for_loop,
@@ -91,6 +92,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     finally:
         progress.close()
         client.close()
+        leave_loop()
     run = {"command": "companion", "connect": args.connect, "output": args.output,
            "gain_set": gain_set, "scenario": scenario.name, "duration_s": scenario.duration,
            "events": result.events, "landed": result.landed, "failure": result.failure,

@@ -276,8 +276,11 @@ def cmd_stack(args: argparse.Namespace) -> int:
     procs.append(_spawn("companion", companion, out, env))
     wall0 = time.perf_counter()
     code = 0
+    flight = None  # (airframe, scenario) for the truth merge, loaded while the vehicle flies
     try:
         while True:
+            if flight is None and (out / "plant" / "log.csv").exists():
+                flight = _prepare_merge(args)  # on the CPU the lockstep chain does not use
             comp = procs[-1].popen.poll()
             if comp is not None:
                 code = comp
@@ -312,15 +315,29 @@ def cmd_stack(args: argparse.Namespace) -> int:
     for line in tail:
         print(line)
     if code in (0, EXIT_FLIGHT) and (out / "companion" / "log.csv").is_file():
-        merged = _merge_truth(out, args)  # a failed flight too: the truth is wanted most then
+        merged = _merge_truth(out, args, flight)  # a failed flight too: the truth is wanted
+        #                                             most then
         code = code or merged
     print(f"octo-sitl stack: done in {wall:.1f} s wall (exit {code}); logs in {out}")
     return code
 
 
-def _merge_truth(out: Path, args: argparse.Namespace) -> int:
+def _prepare_merge(args: argparse.Namespace) -> tuple:
+    """What the truth merge needs, imported and loaded ahead (numba, the report, the airframe
+    and scenario: about 0.4 s); () when loading fails (the merge then says why)."""
+    import octo_sitl.report.run_folder  # noqa: F401 - imported now, used by _merge_truth
+
+    try:
+        airframe, scenario, _, _ = load_flight(args)
+    except ConfigError:
+        return ()
+    return airframe, scenario
+
+
+def _merge_truth(out: Path, args: argparse.Namespace, flight: tuple | None = None) -> int:
     """Top-level log.csv and metrics.json from the plant's truth, on the companion's clock
-    (t = 0 at arming), with the companion's references, gains and commands."""
+    (t = 0 at arming), with the companion's references, gains and commands (`flight`: the
+    airframe and scenario from `_prepare_merge`, else loaded here)."""
     import json
 
     import numpy as np
@@ -335,7 +352,7 @@ def _merge_truth(out: Path, args: argparse.Namespace) -> int:
     except (OSError, KeyError, ValueError) as e:
         print(f"octo-sitl stack: cannot merge the logs: {e}", file=sys.stderr)
         return EXIT_LINK
-    airframe, scenario, _, _ = load_flight(args)
+    airframe, scenario = flight if flight else load_flight(args)[:2]
     t0 = meta["start_time_usec"] * 1e-6
     t_truth = truth["t"] - t0
     # The scenario's frame starts where the vehicle truly stood at arming. (The companion's
