@@ -271,6 +271,11 @@ def cmd_stack(args: argparse.Namespace) -> int:
     env.pop(CPU_ENV, None)
     if cpu is not None:
         env[CPU_ENV] = str(cpu)
+    # One BLAS thread per child (unless the user chose): their matrices are 3x3 to 8x8, and
+    # numpy's OpenBLAS starting a thread per CPU in each of three processes cost 0.25-0.3 s
+    # of CPU apiece at start-up (measured), on the two CPUs all three share then.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
     procs = ([_spawn("px4", autopilot, out, env)] if px4 else
              [_spawn("plant", plant, out, env), _spawn("autopilot", autopilot, out, env)])
     procs.append(_spawn("companion", companion, out, env))
