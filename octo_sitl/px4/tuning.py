@@ -26,10 +26,12 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from octo_sitl import _disk_memo
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import px4_multicopter as px
 
@@ -369,20 +371,28 @@ def _round(v: float, digits: int = 3) -> float:
     return float(f"{v:.{digits}g}")
 
 
-def derive_gains(airframe: Any, params: dict[str, float]) -> dict[str, float]:
-    """MC_* gains for PX4 from the vehicle model (see the module docstring)."""
-    # Memoised on every number the design reads (the autopilot asks twice at start-up:
-    # its parameters and its PX4 attitude law; 0.3 s each).
+def derive_gains(airframe: Any, params: dict[str, float],
+                 memo: Path | None | str = "default") -> dict[str, float]:
+    """MC_* gains for PX4 from the vehicle model (see the module docstring). Memoised on
+    every number the design reads, in this process and on disk (`memo`: the directory,
+    "default" the user's cache of this source version, None none; octo_sitl/_disk_memo.py):
+    the design takes 0.3 s and every autopilot start-up needs it."""
     tau_m = ActuatorMap.from_airframe(airframe).motor_time_constant
     s, j = vehicle_axes(airframe, params)
-    key = (float(tau_m), tuple(map(float, s)), tuple(map(float, j)),
-           float(params["IMU_GYRO_CUTOFF"]), float(params["IMU_DGYRO_CUTOFF"]))
-    if key not in _GAINS:
-        _GAINS[key] = _derive_gains(airframe, params)
-    return dict(_GAINS[key])
+    key = repr((float(tau_m), tuple(map(float, s)), tuple(map(float, j)),
+                float(params["IMU_GYRO_CUTOFF"]), float(params["IMU_DGYRO_CUTOFF"])))
+    gains = _GAINS.get(key)
+    if gains is None:
+        where = _disk_memo.default_dir() if memo == "default" else memo
+        gains = _disk_memo.load(where, "px4_gains", key)
+        if not isinstance(gains, dict):
+            gains = _derive_gains(airframe, params)
+            _disk_memo.store(where, "px4_gains", key, gains)
+        _GAINS[key] = gains
+    return dict(gains)
 
 
-_GAINS: dict[tuple, dict[str, float]] = {}  # derive_gains' memo
+_GAINS: dict[str, dict[str, float]] = {}  # derive_gains' in-process memo
 
 
 def _derive_gains(airframe: Any, params: dict[str, float]) -> dict[str, float]:
