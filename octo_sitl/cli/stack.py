@@ -110,7 +110,7 @@ def _allowed_cpus() -> set[int] | None:
         return None
 
 
-def _quiet_cpu(sample_s: float = 0.1) -> int | None:
+def _quiet_cpu(sample_s: float = 0.05) -> int | None:
     """The allowed CPU that was idle the most over `sample_s` (/proc/stat); None where
     affinity cannot be set (one CPU, not Linux). (Pinned beat unpinned when idle and was not
     worse on a loaded 2-CPU VM: tools/bench_stack.py.)"""
