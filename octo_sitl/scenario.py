@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from octo_sitl import yaml_io
 from octo_sitl.errors import ConfigError
 from octo_sitl.sim.references import N_REF, reference_at
 
@@ -136,7 +137,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         except OSError as e:
             raise ConfigError(f"{where}: cannot read scenario: {e.strerror}") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml_io.safe_load(text)
     except yaml.YAMLError as e:
         raise ConfigError(f"{where}: not valid YAML: {str(e).splitlines()[0]}") from None
     if not isinstance(doc, dict):

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from octo_sitl import yaml_io
 from octo_sitl.errors import ConfigError
 
 Check = Callable[[Any], bool]
@@ -254,7 +255,7 @@ def load_spec(path: str | Path | None) -> CampaignSpec:
         return CampaignSpec.from_doc(DEFAULT_SPEC, "default SPEC")
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text())
+        doc = yaml_io.safe_load(p.read_text())
     except OSError as e:
         raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
     except yaml.YAMLError as e:

@@ -13,8 +13,7 @@ import textwrap
 from importlib import resources
 from typing import Any
 
-import yaml
-
+from octo_sitl import yaml_io
 from octo_sitl.errors import ConfigError
 
 RESULTS_FILE = "paper_results.yaml"
@@ -24,7 +23,7 @@ _REQUIRED = ("key", "quantity", "paper", "unit", "measured", "note")
 def load_paper_results() -> list[dict[str, Any]]:
     """The entries of `paper_results.yaml`, validated (ConfigError names the entry and key)."""
     text = resources.files("octo_sitl.data").joinpath(RESULTS_FILE).read_text()
-    doc = yaml.safe_load(text)
+    doc = yaml_io.safe_load(text)
     entries = doc.get("quantities") if isinstance(doc, dict) else None
     if not isinstance(entries, list):
         raise ConfigError(f"{RESULTS_FILE}: expected a list under quantities")

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from octo_sitl import yaml_io
 from octo_sitl.control.fuzzy import SYSTEMS, FuzzyTables, parse_fuzzy
 from octo_sitl.errors import ConfigError
 
@@ -115,7 +116,7 @@ def load_airframe(path: str | Path | None = None) -> Airframe:
     except OSError as e:
         raise ConfigError(f"{where}: cannot read airframe: {e.strerror}") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml_io.safe_load(text)
     except yaml.YAMLError as e:
         raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
     if not isinstance(doc, dict):

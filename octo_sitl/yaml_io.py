@@ -1,0 +1,16 @@
+"""YAML documents read with libyaml's C parser where PyYAML has it (about ten times the pure-Python
+loader's speed: every process reads the airframe and the scenario at start-up), with the same
+safe semantics and the same yaml.YAMLError on bad input."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import yaml
+
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def safe_load(text: str) -> Any:
+    """As yaml.safe_load(text)."""
+    return yaml.load(text, Loader=_LOADER)  # noqa: S506 - a safe loader
