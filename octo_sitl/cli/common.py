@@ -83,12 +83,12 @@ def settle_for_loop() -> None:
 
 
 def leave_loop() -> None:
-    """After the step loop (the companion once its flight is over): back on every CPU, so
-    that writing the logs does not share the loop CPU with the plant and autopilot, which
-    run on until `stack` stops them."""
+    """After the step loop (the companion once its flight is over): back on the CPUs of
+    `stack` (the parent, which is not pinned), so that writing the logs does not share the
+    loop CPU with the plant and autopilot, which run on until `stack` stops them."""
     if os.environ.get(CPU_ENV):
         try:
-            os.sched_setaffinity(0, range(os.cpu_count() or 1))
+            os.sched_setaffinity(0, os.sched_getaffinity(os.getppid()))
         except (AttributeError, OSError, ValueError):
             pass
 
