@@ -172,10 +172,10 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
             if getattr(args, opt):
                 raise ConfigError(f"--{opt.replace('_', '-')} is not for --autopilot px4")
         if args.setpoint_rate is not None and args.setpoint_rate != 250.0:
-            raise ConfigError("--setpoint-rate below 250 Hz is not for --autopilot px4: PX4 "
-                              "v1.15.4 stamps ATTITUDE and LOCAL_POSITION_NED apart at a "
-                              "lower rate, so the companion would pair a sample only about "
-                              "every 40 ms (measured at 50 Hz)")
+            raise ConfigError("--setpoint-rate below 250 Hz is not for --autopilot px4: asked "
+                              "for 50 Hz, PX4 v1.15.4 sent LOCAL_POSITION_NED 32-40 ms apart "
+                              "and ATTITUDE stamped apart from it, so the companion paired a "
+                              "sample only about every 40 ms (measured)")
         args.output = "attitude"
         args.realtime = True  # PX4 does not wait for the companion: real time only
     else:
