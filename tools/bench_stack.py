@@ -6,8 +6,10 @@ arming to the end of the scenario, as the companion measures it: the "scenario d
 (... s wall)" line of <out>/companion.out, so process start-up, imports and log writing are
 excluded): sim seconds, wall seconds, real-time factor and lockstep steps per second (4 ms
 steps), and the wall time of the whole command (start-up, the landing after the scenario and
-the logs included) with its real-time factor (scenario sim time / whole wall time). With
-several runs it also prints the best and the median.
+the logs included) with its real-time factor (scenario sim time / whole wall time), and
+where the whole command's wall time went (start-up, to arming, flight, landing, logs and
+stopping, from the processes' events.log stamps). With several runs it also prints the best
+and the median.
 
     .venv/bin/python tools/bench_stack.py [--runs 3] [--noise] [--duration S] [--keep DIR]
         [--profile DIR] [-- extra stack options]
@@ -26,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from datetime import datetime
 from pathlib import Path
 
 STEP_S = 0.004  # lockstep period (250 Hz)
@@ -42,6 +45,7 @@ def run_once(out: Path, noise: bool, extra: list[str], profile: Path | None) -> 
     if profile is not None:
         profile.mkdir(parents=True, exist_ok=True)
         env["OCTO_SITL_PROFILE_DIR"] = str(profile)
+    epoch0 = time.time()
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     total = time.perf_counter() - t0
@@ -56,14 +60,50 @@ def run_once(out: Path, noise: bool, extra: list[str], profile: Path | None) -> 
     cpu = re.search(r"lockstep on CPU (\d+)", res.stdout)
     return {"sim": sim, "wall": wall, "rtf": sim / wall, "steps_s": sim / STEP_S / wall,
             "total": total, "whole": sim / total,
-            "cpu": f"CPU {cpu.group(1)}" if cpu else "no CPU pinning"}
+            "cpu": f"CPU {cpu.group(1)}" if cpu else "no CPU pinning",
+            **phases(out, epoch0, wall, total)}
+
+
+def _stamp(events_log: Path, pattern: str, epoch0: float) -> float | None:
+    """Wall seconds after `epoch0` of the first events.log line matching `pattern`."""
+    try:
+        for line in events_log.read_text().splitlines():
+            if re.search(pattern, line):
+                return datetime.fromisoformat(line.split(" ", 1)[0]).timestamp() - epoch0
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def phases(out: Path, epoch0: float, flight: float, total: float) -> dict:
+    """Where the whole command's time went, from the plant's and autopilot's events.log
+    (wall stamps, ms): start-up (to the autopilot connected to the plant), to arming, the
+    flight (the companion's own timing), the landing (to the autopilot's disarm) and the
+    wrap-up (logs, stopping, the truth merge). Empty when a stamp is missing."""
+    ap = out / "autopilot" / "events.log"
+    up = _stamp(ap, r"connected to the simulator", epoch0)
+    armed = _stamp(ap, r"\] Armed", epoch0)
+    disarmed = _stamp(ap, r"\] Disarmed", epoch0)
+    if None in (up, armed, disarmed):
+        return {}
+    done = armed + flight
+    return {"p_start": up, "p_arm": armed - up, "p_flight": flight,
+            "p_land": max(0.0, disarmed - done), "p_wrap": total - max(disarmed, done)}
+
+
+_PHASES = (("p_start", "start-up"), ("p_arm", "to arming"), ("p_flight", "flight"),
+           ("p_land", "landing"), ("p_wrap", "logs, stop and merge"))
 
 
 def _line(label: str, r: dict) -> str:
-    return (f"{label:>8}: flight {r['sim']:.2f} s sim in {r['wall']:.2f} s wall = "
+    text = (f"{label:>8}: flight {r['sim']:.2f} s sim in {r['wall']:.2f} s wall = "
             f"{r['rtf']:5.2f}x real time, {r['steps_s']:6.0f} steps/s; whole command "
             f"{r['total']:.2f} s wall = {r['whole']:5.2f}x real time (start-up, landing and "
             f"logs included)" + (f" ({r['cpu']})" if "cpu" in r else ""))
+    if all(k in r for k, _ in _PHASES):
+        text += "\n" + " " * 10 + "wall: " + ", ".join(f"{name} {r[k]:.2f} s"
+                                                      for k, name in _PHASES)
+    return text
 
 
 def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | None) -> None:
@@ -78,7 +118,8 @@ def bench(noise: bool, runs: int, root: Path, extra: list[str], profile: Path | 
     if runs > 1:
         best = min(results, key=lambda r: r["wall"])
         print(_line("best", best))
-        med = {key: statistics.median(r[key] for r in results) for key in best if key != "cpu"}
+        keys = [k for k in best if k != "cpu" and all(k in r for r in results)]
+        med = {key: statistics.median(r[key] for r in results) for key in keys}
         med["rtf"] = med["sim"] / med["wall"]
         med["whole"] = med["sim"] / med["total"]
         med["steps_s"] = med["sim"] / STEP_S / med["wall"]
