@@ -320,8 +320,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
     for line in tail:
         print(line)
     if code in (0, EXIT_FLIGHT) and (out / "companion" / "log.csv").is_file():
-        merged = _merge_truth(out, args, flight)  # a failed flight too: the truth is wanted
-        #                                             most then
+        # a failed flight too: the truth is wanted most then
+        merged = _merge_truth(out, args, flight)
         code = code or merged
     print(f"octo-sitl stack: done in {wall:.1f} s wall (exit {code}); logs in {out}")
     return code
