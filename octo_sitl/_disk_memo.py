@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from octo_sitl._numba_cache import source_digest
+from octo_sitl._numba_cache import package_digest
 
 
 @functools.cache
@@ -21,7 +21,7 @@ def default_dir() -> Path | None:
     """This source version's memo directory (None when the home has none)."""
     try:
         base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        return base / "octo-sitl" / f"memo-{source_digest(Path(__file__).resolve().parent)}"
+        return base / "octo-sitl" / f"memo-{package_digest()}"
     except (OSError, RuntimeError):
         return None
 

@@ -9,6 +9,7 @@ NUMBA_CACHE_DIR set by the user is respected.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
@@ -24,6 +25,17 @@ def source_digest(package_dir: Path) -> str:
     return h.hexdigest()[:16]
 
 
+@functools.lru_cache(maxsize=4)
+def _digest_once(package_dir: str) -> str:
+    return source_digest(Path(package_dir))
+
+
+def package_digest() -> str:
+    """`source_digest` of this package, computed once per process (the numba cache and the
+    disk memo, octo_sitl/_disk_memo.py, share it)."""
+    return _digest_once(str(Path(__file__).resolve().parent))
+
+
 def configure(package_dir: Path) -> None:
     """Set NUMBA_CACHE_DIR (unless set) before numba is imported."""
     if os.environ.get("NUMBA_CACHE_DIR"):
@@ -31,6 +43,6 @@ def configure(package_dir: Path) -> None:
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     try:
         os.environ["NUMBA_CACHE_DIR"] = str(base / "octo-sitl" /
-                                            f"numba-{source_digest(package_dir)}")
+                                            f"numba-{_digest_once(str(package_dir))}")
     except OSError:  # an unreadable source file: leave numba's own default
         pass

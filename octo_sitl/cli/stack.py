@@ -171,7 +171,9 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
         for opt in ("signing_key", "api_port", "cpu"):
             if getattr(args, opt):
                 raise ConfigError(f"--{opt.replace('_', '-')} is not for --autopilot px4")
-        if args.setpoint_rate is not None and args.setpoint_rate != 250.0:
+        from octo_sitl.cli.companion import SAMPLE_RATE_HZ
+
+        if args.setpoint_rate is not None and args.setpoint_rate != SAMPLE_RATE_HZ:
             raise ConfigError("--setpoint-rate below 250 Hz is not for --autopilot px4: asked "
                               "for 50 Hz, PX4 v1.15.4 sent LOCAL_POSITION_NED 32-40 ms apart "
                               "and ATTITUDE stamped apart from it, so the companion paired a "
