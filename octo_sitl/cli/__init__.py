@@ -3,6 +3,7 @@ stack. Bad options or files give one error line and exit code 2."""
 
 from __future__ import annotations
 
+import gc
 import sys
 
 from octo_sitl import __version__
@@ -36,3 +37,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"octo-sitl {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def run() -> None:
+    """The `octo-sitl` console script and `python -m octo_sitl.cli`: `main`, then exit with
+    its code. The objects left are frozen first: the interpreter's last garbage collection,
+    over numba's and numpy's objects, took about 0.2 s of every command's exit (measured), and
+    nothing of ours waits for it (files are closed by then)."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    gc.freeze()
+    sys.exit(code)

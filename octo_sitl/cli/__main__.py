@@ -1,7 +1,5 @@
 """`python -m octo_sitl.cli` = the `octo-sitl` console script."""
 
-import sys
+from octo_sitl.cli import run
 
-from octo_sitl.cli import main
-
-sys.exit(main())
+run()
