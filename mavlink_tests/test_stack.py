@@ -240,6 +240,25 @@ def test_deterministic_stack_runs_are_identical(tmp_path):
     np.testing.assert_array_equal(plant_a.data[:n], plant_b.data[:n])
 
 
+def test_forked_children_fly_as_new_interpreters_do(tmp_path):
+    """`stack` forks its children from itself after importing their modules once
+    (octo_sitl/cli/children.py); with a profile asked for (tools/bench_stack.py --profile)
+    each child is a new interpreter under cProfile. Same seed: the same flight, byte for byte,
+    and each profiled child leaves its profile."""
+    forked, spawned, prof = tmp_path / "forked", tmp_path / "spawned", tmp_path / "prof"
+    res = run_stack(forked, "--seed", "3", "--duration", "4")
+    assert res.returncode == 0, res.stdout + res.stderr
+    prof.mkdir()
+    res = subprocess.run([*CLI, "stack", "--out", str(spawned), "--no-figures", "--seed", "3",
+                          "--duration", "4"], capture_output=True, text=True,
+                         timeout=WALL_LIMIT, env=dict(os.environ, OCTO_SITL_PROFILE_DIR=str(prof)))
+    assert res.returncode == 0, res.stdout + res.stderr
+    for name in ("log.csv", "companion/log.csv"):
+        assert (forked / name).read_bytes() == (spawned / name).read_bytes(), name
+    assert sorted(p.name for p in prof.iterdir()) == ["autopilot.prof", "companion.prof",
+                                                       "plant.prof"]
+
+
 # -- offboard loss: the companion is killed mid-flight ---------------------------------------
 
 

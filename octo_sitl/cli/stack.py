@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import socket
-import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
+from octo_sitl.cli import children
 from octo_sitl.cli.common import (
     CPU_ENV,
     EXIT_FLIGHT,
@@ -64,25 +62,6 @@ def register(subparsers) -> None:
     # Rotor faults and the wind model, passed to the plant (octo_sitl/sim/fault_wind_options.py).
     add_fault_wind_options(s, reallocation=False, wind=True)
     s.set_defaults(func=cmd_stack)
-
-
-@dataclass
-class _Proc:
-    name: str
-    popen: subprocess.Popen
-    log: Path
-
-
-def _spawn(name: str, argv: list[str], out: Path, env: dict[str, str] | None = None) -> _Proc:
-    log = out / f"{name}.out"
-    f = open(log, "w")  # noqa: SIM115 - kept open for the child's lifetime
-    profile = os.environ.get("OCTO_SITL_PROFILE_DIR")  # tools/bench_stack.py --profile
-    prefix = ["-m", "cProfile", "-o", str(Path(profile) / f"{name}.prof")] if profile else []
-    popen = subprocess.Popen([sys.executable, *prefix, "-m", "octo_sitl.cli", *argv], stdout=f,
-                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             start_new_session=True, env=env)
-    f.close()
-    return _Proc(name, popen, log)
 
 
 def _parse_cpu(text: str | None, realtime: bool) -> int | None:
@@ -139,25 +118,6 @@ def _quiet_cpu(sample_s: float = 0.05) -> int | None:
     if not idle:
         return max(allowed)
     return max(idle, key=lambda c: idle[c])
-
-
-def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL, each process group; wait for all."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        alive = [p for p in procs if p.popen.poll() is None]
-        if not alive:
-            return
-        for p in alive:
-            try:
-                os.killpg(p.popen.pid, sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + grace
-        for p in alive:
-            try:
-                p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
 
 
 def _check_autopilot_options(args: argparse.Namespace) -> None:
@@ -278,9 +238,12 @@ def cmd_stack(args: argparse.Namespace) -> int:
     # of CPU apiece at start-up (measured), on the two CPUs all three share then.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
-    procs = ([_spawn("px4", autopilot, out, env)] if px4 else
-             [_spawn("plant", plant, out, env), _spawn("autopilot", autopilot, out, env)])
-    procs.append(_spawn("companion", companion, out, env))
+    roles = [("px4", autopilot)] if px4 else [("plant", plant), ("autopilot", autopilot)]
+    roles.append(("companion", companion))
+    fork = children.can_fork()
+    if fork:
+        children.preload({"plant", "companion"} | (set() if px4 else {"autopilot"}))
+    procs = [children.start(name, argv, out, env, fork) for name, argv in roles]
     wall0 = time.perf_counter()
     code = 0
     flight = None  # (airframe, scenario) for the truth merge, loaded while the vehicle flies
@@ -288,29 +251,26 @@ def cmd_stack(args: argparse.Namespace) -> int:
         while True:
             if flight is None and (out / "plant" / "log.csv").exists():
                 flight = _prepare_merge(args)  # on the CPU the lockstep chain does not use
-            comp = procs[-1].popen.poll()
+            comp = procs[-1].poll()
             if comp is not None:
                 code = comp
                 break
-            dead = [p for p in procs[:-1] if p.popen.poll() is not None]
+            dead = [p for p in procs[:-1] if p.poll() is not None]
             # both gone (the plant leaves cleanly when the autopilot drops): name the one
             # that failed
-            dead.sort(key=lambda p: p.popen.returncode == 0)
+            dead.sort(key=lambda p: p.poll() == 0)
             if dead:
                 print(f"octo-sitl stack: {dead[0].name} exited with code "
-                      f"{dead[0].popen.returncode} (see {dead[0].log}); stopping the others",
+                      f"{dead[0].poll()} (see {dead[0].log}); stopping the others",
                       file=sys.stderr)
                 code = EXIT_LINK
                 break
-            try:
-                procs[-1].popen.wait(timeout=0.5)
-            except subprocess.TimeoutExpired:
-                pass
+            procs[-1].wait(0.5)
     except KeyboardInterrupt:
         print("octo-sitl stack: interrupted, stopping", file=sys.stderr)
         code = 130
     finally:
-        _stop(procs, grace=15.0 if px4 else 5.0)
+        children.stop(procs, grace=15.0 if px4 else 5.0)
         if gcs_sink is not None:
             gcs_sink.close()
         if px4:
