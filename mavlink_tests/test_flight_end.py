@@ -77,6 +77,7 @@ def test_truth_log_starts_where_the_vehicle_stood_whatever_the_estimate_frame(tm
     a real run with its recorded estimate origin moved by 1 m changes nothing."""
     import argparse
 
+    from octo_sitl.cli.common import load_flight
     from octo_sitl.cli.stack import _merge_truth
 
     out = tmp_path / "s"
@@ -90,7 +91,7 @@ def test_truth_log_starts_where_the_vehicle_stood_whatever_the_estimate_frame(tm
     args = argparse.Namespace(airframe=None, scenario=None, duration=4.0, steps=False,
                               disturbance=None, gain_set=None, fixed_gains=False,
                               no_figures=True)
-    assert _merge_truth(out, args) == 0
+    assert _merge_truth(out, args, load_flight(args)[:2]) == 0
     assert (out / "log.csv").read_bytes() == before
     truth = FlightLog.read_csv(out / "log.csv")
     assert abs(truth["z"][0]) < 0.01 and -truth["z"].min() > 0.8

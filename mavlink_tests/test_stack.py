@@ -220,6 +220,28 @@ def test_bad_setpoint_rate_is_a_one_line_error(tmp_path, args, why):
     assert why in res.stderr and "Traceback" not in res.stderr, res.stderr
 
 
+def test_broken_airframe_is_one_line_error_before_any_process(tmp_path):
+    """A broken airframe YAML stops `stack` itself with one line (exit 2), before a run
+    folder or a process exists; the children would each have stopped on it, unseen."""
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("mass: [1,\n")
+    res = run_stack(tmp_path / "out", "--airframe", str(broken))
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert res.stderr.startswith("octo-sitl stack: error: ") and "not valid YAML" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_childs_own_error_reaches_the_stacks_stderr(tmp_path):
+    """An option only the companion refuses (it cannot put a torque into the plant's body):
+    the stack exits with the companion's code and repeats its one-line reason, which would
+    otherwise sit in companion.out only."""
+    res = run_stack(tmp_path / "out", "--disturbance", "body", "--duration", "2")
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "octo-sitl companion: error: --disturbance body" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+
+
 def test_deterministic_stack_runs_are_identical(tmp_path):
     """Same seed (sensor noise on), two runs: identical logs, however the processes are
     scheduled; another seed gives another flight."""

@@ -163,6 +163,13 @@ def cmd_stack(args: argparse.Namespace) -> int:
         build = Px4Build.find(args.px4_build)
         instance = free_instance() if args.instance is None else args.instance
     cpu = _parse_cpu(args.cpu, args.realtime)
+    fork = children.can_fork()
+    if fork:
+        children.preload({"plant", "companion"} | (set() if px4 else {"autopilot"}))
+        import octo_sitl.report.run_folder  # noqa: F401 - for the truth merge at the end
+    # The airframe and scenario, for the truth merge; a broken one is this command's one-line
+    # error before any process starts (each child would stop on it, with its own line).
+    flight = load_flight(args)[:2]
     out = make_run_dir(args.out, "stack")
     tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
     picked = free_ports(tcp, udp, udp, udp)  # plant, API, our GCS-local and API-local ports
@@ -240,17 +247,18 @@ def cmd_stack(args: argparse.Namespace) -> int:
         env.setdefault(var, "1")
     roles = [("px4", autopilot)] if px4 else [("plant", plant), ("autopilot", autopilot)]
     roles.append(("companion", companion))
-    fork = children.can_fork()
-    if fork:
-        children.preload({"plant", "companion"} | (set() if px4 else {"autopilot"}))
-    procs = [children.start(name, argv, out, env, fork) for name, argv in roles]
+    procs: list[children.Child] = []
     wall0 = time.perf_counter()
     code = 0
-    flight = None  # (airframe, scenario) for the truth merge, loaded while the vehicle flies
     try:
-        while True:
-            if flight is None and (out / "plant" / "log.csv").exists():
-                flight = _prepare_merge(args)  # on the CPU the lockstep chain does not use
+        for name, argv in roles:
+            try:
+                procs.append(children.start(name, argv, out, env, fork))
+            except OSError as e:  # no process left (EAGAIN, ENOMEM): stop those started
+                print(f"octo-sitl stack: cannot start the {name}: {e}", file=sys.stderr)
+                code = EXIT_LINK
+                break
+        while code == 0:
             comp = procs[-1].poll()
             if comp is not None:
                 code = comp
@@ -281,6 +289,10 @@ def cmd_stack(args: argparse.Namespace) -> int:
         "position RMSE", "rotors saturated", "octo-sitl companion: failure"))]
     for line in tail:
         print(line)
+    if code not in (0, EXIT_FLIGHT, 130):
+        for p in procs:
+            for line in _failure_lines(p):
+                print(line, file=sys.stderr)
     if code in (0, EXIT_FLIGHT) and (out / "companion" / "log.csv").is_file():
         # a failed flight too: the truth is wanted most then
         merged = _merge_truth(out, args, flight)
@@ -289,22 +301,25 @@ def cmd_stack(args: argparse.Namespace) -> int:
     return code
 
 
-def _prepare_merge(args: argparse.Namespace) -> tuple:
-    """What the truth merge needs, imported and loaded ahead (numba, the report, the airframe
-    and scenario: about 0.4 s); () when loading fails (the merge then says why)."""
-    import octo_sitl.report.run_folder  # noqa: F401 - imported now, used by _merge_truth
-
+def _failure_lines(child: children.Child) -> list[str]:
+    """What a failed child said about why, for the stack's own stderr: its one-line errors
+    ("octo-sitl <command>: error: ..."), or the last line of a traceback with where to find
+    the rest."""
     try:
-        airframe, scenario, _, _ = load_flight(args)
-    except ConfigError:
-        return ()
-    return airframe, scenario
+        lines = child.log.read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    said = [line for line in lines if line.startswith("octo-sitl ") and ": error: " in line]
+    if not said and any(line.startswith("Traceback (most recent call last)") for line in lines):
+        last = next((line for line in reversed(lines) if line.strip()), "")
+        said = [f"octo-sitl stack: the {child.name} failed: {last.strip()} (see {child.log})"]
+    return said
 
 
-def _merge_truth(out: Path, args: argparse.Namespace, flight: tuple | None = None) -> int:
+def _merge_truth(out: Path, args: argparse.Namespace, flight: tuple) -> int:
     """Top-level log.csv and metrics.json from the plant's truth, on the companion's clock
     (t = 0 at arming), with the companion's references, gains and commands (`flight`: the
-    airframe and scenario from `_prepare_merge`, else loaded here)."""
+    airframe and scenario)."""
     import json
 
     import numpy as np
@@ -319,7 +334,7 @@ def _merge_truth(out: Path, args: argparse.Namespace, flight: tuple | None = Non
     except (OSError, KeyError, ValueError) as e:
         print(f"octo-sitl stack: cannot merge the logs: {e}", file=sys.stderr)
         return EXIT_LINK
-    airframe, scenario = flight if flight else load_flight(args)[:2]
+    airframe, scenario = flight
     t0 = meta["start_time_usec"] * 1e-6
     t_truth = truth["t"] - t0
     # The scenario's frame starts where the vehicle truly stood at arming. (The companion's
