@@ -240,9 +240,10 @@ def cmd_stack(args: argparse.Namespace) -> int:
     env.pop(CPU_ENV, None)
     if cpu is not None:
         env[CPU_ENV] = str(cpu)
-    # One BLAS thread per child (unless the user chose): their matrices are 3x3 to 8x8, and
-    # numpy's OpenBLAS starting a thread per CPU in each of three processes cost 0.25-0.3 s
-    # of CPU apiece at start-up (measured), on the two CPUs all three share then.
+    # One BLAS thread per child started as a new interpreter (unless the user chose): their
+    # matrices are 3x3 to 8x8, and numpy's OpenBLAS starting a thread per CPU in each of three
+    # processes cost 0.25-0.3 s of CPU apiece at start-up (measured). A forked child has
+    # numpy loaded already, and none of OpenBLAS's threads (they do not survive the fork).
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
     roles = [("px4", autopilot)] if px4 else [("plant", plant), ("autopilot", autopilot)]
