@@ -145,6 +145,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"the machine slows the lockstep chain)", file=sys.stderr)
     except OSError:
         pass
+    if os.environ.get("PYTHONDONTWRITEBYTECODE"):
+        print("bench_stack: note: PYTHONDONTWRITEBYTECODE is set: the stack compiles its ~65 "
+              "modules from source at every start (about 0.08 s more start-up than with "
+              "Python's bytecode cache)", file=sys.stderr)
     profile = Path(a.profile).resolve() if a.profile else None
     with tempfile.TemporaryDirectory(prefix="bench_stack-") as tmp:
         root = Path(a.keep) if a.keep else Path(tmp)
