@@ -13,15 +13,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from octo_sitl._numba_cache import package_digest
+from octo_sitl._numba_cache import package_digest, user_cache_dir
 
 
 @functools.cache
 def default_dir() -> Path | None:
     """This source version's memo directory (None when the home has none)."""
     try:
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        return base / "octo-sitl" / f"memo-{package_digest()}"
+        return user_cache_dir() / f"memo-{package_digest()}"
     except (OSError, RuntimeError):
         return None
 

@@ -36,13 +36,19 @@ def package_digest() -> str:
     return _digest_once(str(Path(__file__).resolve().parent))
 
 
+def user_cache_dir() -> Path:
+    """octo-sitl's directory in the user's cache ($XDG_CACHE_HOME or ~/.cache): the compiled
+    kernels and the disk memo (octo_sitl/_disk_memo.py) live under it, one directory per
+    source version each. RuntimeError when there is no home directory."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "octo-sitl"
+
+
 def configure(package_dir: Path) -> None:
     """Set NUMBA_CACHE_DIR (unless set) before numba is imported."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    base = user_cache_dir()
     try:
-        os.environ["NUMBA_CACHE_DIR"] = str(base / "octo-sitl" /
-                                            f"numba-{_digest_once(str(package_dir))}")
+        os.environ["NUMBA_CACHE_DIR"] = str(base / f"numba-{_digest_once(str(package_dir))}")
     except OSError:  # an unreadable source file: leave numba's own default
         pass
