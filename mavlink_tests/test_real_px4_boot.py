@@ -6,11 +6,18 @@ OCTO_SITL_REQUIRE_PX4=1 (CI), where a missing PX4 fails.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import struct
+import subprocess
+import threading
 import time
+from pathlib import Path
 
 from real_px4 import Px4Sitl, px4_instance
+
+from octo_sitl.px4.launcher import instance_free
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -49,3 +56,73 @@ def test_px4_boots_our_airframe_and_is_ready(px4_build, tmp_path):
         assert sitl.stop() == 0, sitl.tail()
     assert (tmp_path / "run" / "log.csv").is_file()
     assert "Simulator connected" in (tmp_path / "run" / "px4.log").read_text()
+
+
+def _px4_pids(run_dir) -> list[int]:
+    """Pids of PX4 processes working in `run_dir` (from /proc)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if cmd and cmd[0].endswith(b"bin/px4") and str(run_dir).encode() in b" ".join(cmd):
+                pids.append(int(proc.name))
+    return pids
+
+
+def _wait(cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        threading.Event().wait(0.1)
+    return cond()
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def test_px4_stops_on_sigint_even_when_started_as_a_background_job(px4_build, tmp_path):
+    """A non-interactive shell's `octo-sitl px4 ... &` starts it with SIGINT ignored; SIGINT
+    must still stop it and PX4 (it used to run on until killed, and PX4 outlived it)."""
+    with px4_instance() as n:
+        run_dir = tmp_path / "run"
+        sitl = Px4Sitl(px4_build, run_dir, n)
+        proc = subprocess.Popen(sitl.argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=_ignore_sigint)
+        try:
+            assert _wait(lambda: bool(_px4_pids(run_dir)), 60), "PX4 did not start"
+            sitl.proc = proc
+            sitl.wait_console("Simulator connected", timeout=60)
+            os.kill(proc.pid, signal.SIGINT)
+            assert proc.wait(30) == 0
+            assert _wait(lambda: not _px4_pids(run_dir), 10), "PX4 outlived octo-sitl px4"
+            assert instance_free(n)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            for pid in _px4_pids(run_dir):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_px4_dies_with_a_killed_launcher(px4_build, tmp_path):
+    """SIGKILL of `octo-sitl px4` (nothing of it can run): PX4, in its own process group, gets
+    SIGTERM from Linux (PR_SET_PDEATHSIG) and frees its ports, instead of living on."""
+    with px4_instance() as n:
+        run_dir = tmp_path / "run"
+        sitl = Px4Sitl(px4_build, run_dir, n)
+        proc = subprocess.Popen(sitl.argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            assert _wait(lambda: bool(_px4_pids(run_dir)), 60), "PX4 did not start"
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+            assert _wait(lambda: not _px4_pids(run_dir), 20), "PX4 outlived octo-sitl px4"
+            assert _wait(lambda: instance_free(n), 10)
+        finally:
+            for pid in _px4_pids(run_dir):
+                os.kill(pid, signal.SIGKILL)

@@ -4,6 +4,7 @@ stack. Bad options or files give one error line and exit code 2."""
 from __future__ import annotations
 
 import gc
+import signal
 import sys
 
 from octo_sitl import __version__
@@ -43,7 +44,13 @@ def run() -> None:
     """The `octo-sitl` console script and `python -m octo_sitl.cli`: `main`, then exit with
     its code. The objects left are frozen first: the interpreter's last garbage collection,
     over numba's and numpy's objects, took about 0.2 s of every command's exit (measured), and
-    nothing of ours waits for it (files are closed by then)."""
+    nothing of ours waits for it (files are closed by then).
+
+    A SIGINT ignored from the start (a non-interactive shell's `cmd &` ignores it for the
+    job) is a stop request again, as documented for every long-running command: ignored, the
+    command ran on and whoever stopped it killed it a grace period later, orphaning PX4."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()

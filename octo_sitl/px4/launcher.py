@@ -236,7 +236,8 @@ class Px4Launcher:
         try:
             self.proc = proc = subprocess.Popen(
                 argv, cwd=rootfs, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, start_new_session=True)
+                stderr=subprocess.STDOUT, start_new_session=True,
+                preexec_fn=_die_with_parent())
         except OSError as e:
             runner.stop()
             plant_thread.join(10.0)
@@ -308,6 +309,29 @@ class Px4Launcher:
                     self.console.write(line.decode(errors="replace"))
                     self.console.flush()
         proc.stdout.close()
+
+
+def _die_with_parent():
+    """A preexec_fn asking Linux to send PX4 SIGTERM when the thread that starts it ends (a
+    launcher killed with SIGKILL cannot stop PX4, which runs in its own process group and
+    would keep its ports: seen after a SIGKILL of `octo-sitl px4`). Only from the main thread
+    (the death signal follows the parent thread) and only on Linux; None elsewhere. The libc
+    function is looked up before the fork, so the child only makes one system call."""
+    if not sys.platform.startswith("linux") or \
+            threading.current_thread() is not threading.main_thread():
+        return None
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig, sigterm = 1, int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(pr_set_pdeathsig, sigterm, 0, 0, 0)
+
+    return preexec
 
 
 def install_sigterm_as_interrupt() -> None:
