@@ -22,6 +22,7 @@ from octo_sitl.mavlink.gcs.metadata import ComponentMetadata
 from octo_sitl.mavlink.gcs.missions import Missions
 from octo_sitl.mavlink.gcs.offboard import Offboard
 from octo_sitl.mavlink.gcs.params import Parameters
+from octo_sitl.mavlink.gcs.shell import Shell
 from octo_sitl.mavlink.gcs.telemetry import NORMAL_RATES, ONBOARD_RATES, Telemetry
 
 
@@ -31,7 +32,7 @@ class GcsEndpoints(Dispatch):
     `service(time_usec)` once per sim step; `sockets()` for the runner's select; `close()`.
     `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
     The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
-    `missions`, `offboard`, `manual`, `ftp`, `metadata`.
+    `missions`, `offboard`, `manual`, `ftp`, `metadata`, `failures`, `shell`.
     """
 
     def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
@@ -56,6 +57,7 @@ class GcsEndpoints(Dispatch):
         self.ftp = Ftp(self)
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.failures = FailureInjection(self, self.commands)
+        self.shell = Shell(self)
         self.streams = self.telemetry
         self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
         self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)
