@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from octo_sitl.actuators import ActuatorMap
+from octo_sitl.autopilot.calibration import Calibration
 from octo_sitl.autopilot.commander import SEV_INFO, SEV_WARNING, Commander
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.flight_control import FlightControl
@@ -139,6 +140,7 @@ class AutopilotCore:
         self.control_rate = control_rate
         self.amap = ActuatorMap.from_airframe(self.airframe)
         self._events: deque[StatusText | MissionReached] = deque(maxlen=1000)
+        self.calibration = Calibration()
         self.event_hook: Callable[[StatusText | MissionReached], None] | None = None
         self.gain_set_names = ["auto", PAPER, *load_gain_sets(self.airframe)]
         auto_name, auto_af, _ = select_gain_set(self.airframe, control_rate,
@@ -415,8 +417,14 @@ class AutopilotCore:
         if self.params.revision != self._rev:
             self._apply_params()
         self.estimator.update(sample, gps)
+        for line in self.calibration.step(t, sample.accel):
+            self.emit(line)
         self._status = None
         return True
+
+    def calibrate(self, params: tuple[float, ...]) -> tuple[CommandResult, str]:
+        """MAV_CMD_PREFLIGHT_CALIBRATION (its seven params), run by `calibration`."""
+        return self.calibration.start(params, self._last_t or 0, self.armed)
 
     def inject_failure(self, unit: int, kind: int, instance: int) -> tuple[CommandResult, str]:
         """MAV_CMD_INJECT_FAILURE as PX4 v1.15 takes it for motors (DENIED unless

@@ -4,6 +4,7 @@ point of the GCS/API endpoints)."""
 from __future__ import annotations
 
 from octo_sitl.autopilot.interface import MissionReached, VehicleCore
+from octo_sitl.mavlink.gcs.calibration import SensorCalibration
 from octo_sitl.mavlink.gcs.commands import Commands
 from octo_sitl.mavlink.gcs.core import Dispatch
 from octo_sitl.mavlink.gcs.failure_injection import FailureInjection
@@ -32,7 +33,7 @@ class GcsEndpoints(Dispatch):
     `service(time_usec)` once per sim step; `sockets()` for the runner's select; `close()`.
     `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
     The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
-    `missions`, `offboard`, `manual`, `ftp`, `metadata`, `failures`, `shell`.
+    `missions`, `offboard`, `manual`, `ftp`, `metadata`, `failures`, `shell`, `calibration`.
     """
 
     def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
@@ -58,6 +59,7 @@ class GcsEndpoints(Dispatch):
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.failures = FailureInjection(self, self.commands)
         self.shell = Shell(self)
+        self.calibration = SensorCalibration(self, self.commands)
         self.streams = self.telemetry
         self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
         self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)

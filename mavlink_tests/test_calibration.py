@@ -1,0 +1,89 @@
+"""MAV_CMD_PREFLIGHT_CALIBRATION on our autopilot and on real PX4 v1.15.4, by one pymavlink
+client doing what MAVSDK's `calibration` example does: gyro, then at once the accelerometer,
+then the level horizon. Both must answer the same (COMMAND_ACK results) and say the same
+"[cal]" lines in the same order (PX4: src/modules/commander/Commander.cpp, gyro_calibration.cpp,
+accelerometer_calibration.cpp, level_calibration.cpp; measured on PX4 v1.15.4 SITL: the gyro
+takes 1.06 s, an accelerometer request at once after it is TEMPORARILY_REJECTED, a later one
+runs and fails after 26 s with "timeout: no motion" since nobody turns the vehicle over).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+from pymavlink import mavutil  # noqa: E402  (after the project's imports, as elsewhere)
+from real_px4 import OurSitl, Px4Sitl, px4_instance
+
+from octo_sitl.autopilot.interface import CommandResult
+
+GYRO, ACCEL, LEVEL = (1, 0, 0, 0, 0, 0, 0), (0, 0, 0, 0, 1, 0, 0), (0, 0, 0, 0, 2, 0, 0)
+TIMEOUT = 90.0  # wall s for one step, generous for a loaded machine
+
+
+class Client:
+    """A ground station on the API link: heartbeats, commands, the "[cal]" lines it saw."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245,
+                                               source_component=190)
+        assert self.conn.wait_heartbeat(timeout=240) is not None  # a cold start on a loaded machine
+        self.cal: list[str] = []
+        self._beat = 0.0
+
+    def _pump(self, timeout: float = 0.2):
+        if time.monotonic() - self._beat > 1.0:
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+            self._beat = time.monotonic()
+        m = self.conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True,
+                                 timeout=timeout)
+        if m is not None and m.get_type() == "STATUSTEXT" and m.text.startswith("[cal]"):
+            self.cal.append(m.text)
+        return m
+
+    def command(self, params: tuple) -> int:
+        self.conn.mav.command_long_send(self.conn.target_system, 1, 241, 0, *params)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            m = self._pump()
+            if m is not None and m.get_type() == "COMMAND_ACK" and m.command == 241:
+                return int(m.result)
+        raise AssertionError("no COMMAND_ACK for PREFLIGHT_CALIBRATION")
+
+    def until_text(self, start: str) -> None:
+        deadline = time.monotonic() + TIMEOUT
+        while not any(t.startswith(start) for t in self.cal):
+            assert time.monotonic() < deadline, f"no {start!r}; saw {self.cal[-5:]}"
+            self._pump()
+
+    def until_accepted(self, params: tuple) -> None:
+        deadline = time.monotonic() + TIMEOUT
+        while self.command(params) != CommandResult.ACCEPTED:
+            assert time.monotonic() < deadline, "calibration never accepted again"
+
+
+def calibration_flow(port: int) -> tuple[list[int], list[str]]:
+    c = Client(port)
+    try:
+        answers = [c.command(GYRO)]
+        c.until_text("[cal] calibration done: gyro")
+        answers.append(c.command(ACCEL))  # at once, as MAVSDK's example does
+        c.until_accepted(ACCEL)
+        c.until_text("[cal] calibration failed: accel")
+        c.until_accepted(LEVEL)
+        c.until_text("[cal] calibration done: level")
+        return answers, [re.sub(r"\[-?[\d.]+ -?[\d.]+ -?[\d.]+\]", "[...]", t) for t in c.cal]
+    finally:
+        c.conn.close()
+
+
+def test_calibration_matches_px4(px4_build, tmp_path):
+    with px4_instance() as n, Px4Sitl(px4_build, tmp_path / "px4", n) as sitl:
+        sitl.wait_console("Ready for takeoff", timeout=120)
+        px4 = calibration_flow(sitl.api_port)
+    with px4_instance() as n, OurSitl(tmp_path / "ours", n) as sitl:
+        ours = calibration_flow(sitl.api_port)
+    print("PX4:", px4, "\nours:", ours)
+    assert px4[0] == [CommandResult.ACCEPTED, CommandResult.TEMPORARILY_REJECTED], px4[0]
+    assert ours[0] == px4[0]
+    assert ours[1] == px4[1]
