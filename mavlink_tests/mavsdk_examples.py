@@ -56,6 +56,8 @@ APPLICABLE: dict[str, float] = {
     "failure_injection": 150, "calibration": 150, "ftp_list_dir": 40,
     "ftp_download_file": 40, "logfile_download": 240, "shell": 30,
 }
+# What a user types into the examples that read standard input (kept open until the bound).
+STDIN = {"shell": "ver all\n"}
 INSTANCE = 0  # the examples' connection string is PX4 instance 0's API link
 GCS_PORT = 14550  # PX4 (and ours) send every instance's GCS link here
 AFTER_S = 30.0  # wall s the vehicle is watched after the script ends, while still armed
@@ -183,9 +185,14 @@ def run_example(name: str, bound: float, py: Path, out: Path, instance: int = 0
     output goes to OUT/example.out, each line stamped with the wall seconds since its start."""
     script = example_copy(name, instance, out)
     t0 = time.monotonic()
+    typed = STDIN.get(name)
     proc = subprocess.Popen([str(py), "-u", str(script)], cwd=script.parent,
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, start_new_session=True)
+                            stdin=subprocess.PIPE if typed else subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    if typed:
+        proc.stdin.write(typed.encode())
+        proc.stdin.flush()
     lines: list[str] = []
 
     def pump() -> None:
@@ -211,6 +218,8 @@ def run_example(name: str, bound: float, py: Path, out: Path, instance: int = 0
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5)
     reader.join(5)
+    if proc.stdin is not None:
+        proc.stdin.close()
     text = "\n".join(lines)
     said = [ln for ln in lines if ln.strip() and not ln.startswith(("INFO:", "WARNING:", "  "))]
     return {"exit": code, "wall_s": round(time.monotonic() - t0, 1),
