@@ -15,6 +15,8 @@ What counts, per run:
   what they printed), what it printed (each line stamped with wall seconds), a traceback;
 - the vehicle: from the plant's truth log, the highest altitude, the farthest horizontal
   distance from the start, the final position, the largest tilt, crashes (plant events);
+- the start: as a user, once the vehicle says it is armable (SYS_STATUS pre-arm bit), so
+  an example's arming is not denied by a vehicle that is still starting;
 - the autopilot: the flight modes it reported (HEARTBEAT on the GCS link, UDP 14550, from
   instance 0's GCS port 18570), armed at the end, and its STATUSTEXT warnings. The vehicle is
   watched for up to AFTER_S after the script ends, until it disarms.
@@ -60,6 +62,8 @@ APPLICABLE: dict[str, float] = {
 STDIN = {"shell": "ver all\n"}
 INSTANCE = 0  # the examples' connection string is PX4 instance 0's API link
 GCS_PORT = 14550  # PX4 (and ours) send every instance's GCS link here
+PREARM_BIT = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+READY_S = 180.0  # wall s a fresh vehicle may take to become armable (a loaded machine)
 AFTER_S = 30.0  # wall s the vehicle is watched after the script ends, while still armed
 
 
@@ -89,6 +93,7 @@ class Watch:
 
     modes: list[str] = field(default_factory=list)
     armed: bool = False
+    ready: bool = False  # SYS_STATUS says armable (MAV_SYS_STATUS_PREARM_CHECK healthy)
     statustext: list[str] = field(default_factory=list)
 
 
@@ -123,6 +128,8 @@ def watch_gcs(stop: threading.Event, seen: Watch, instance: int) -> threading.Th
                         if not seen.modes or seen.modes[-1] != name:
                             seen.modes.append(name)
                         seen.armed = bool(m.base_mode & 128)
+                    elif m.get_type() == "SYS_STATUS":
+                        seen.ready = bool(m.onboard_control_sensors_health & PREARM_BIT)
                     elif m.get_type() == "STATUSTEXT" and m.severity <= 4:  # WARNING or worse
                         seen.statustext.append(m.text)
         finally:
@@ -270,6 +277,12 @@ def _fly_one(name: str, against: str, px4_build: Path | None, py: Path, out: Pat
     watcher = watch_gcs(stop, seen, instance)
     try:
         with vehicle:
+            # as a user: start the script once the vehicle is ready (PX4 says so on its
+            # console and in SYS_STATUS; a script started earlier has its arming denied)
+            deadline = time.monotonic() + READY_S
+            while not seen.ready and time.monotonic() < deadline:
+                stop.wait(0.2)
+            ready = seen.ready
             result = run_example(name, bound or APPLICABLE[name], py, out, instance)
             # what the vehicle does once the script is done also counts (lands? disarms?)
             deadline = time.monotonic() + after
@@ -279,6 +292,6 @@ def _fly_one(name: str, against: str, px4_build: Path | None, py: Path, out: Pat
         stop.set()
         watcher.join(2.0)
     result.update(truth_summary(log, events))
-    result.update(modes=seen.modes, armed_at_end=seen.armed,
+    result.update(ready_at_start=ready, modes=seen.modes, armed_at_end=seen.armed,
                   warnings=sorted(set(seen.statustext))[:6])
     return result
