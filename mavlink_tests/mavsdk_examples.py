@@ -41,6 +41,9 @@ from octo_sitl.autopilot.interface import FlightMode
 
 EXAMPLES = REPO.parent / "shared" / "mavsdk-python-examples"
 GRPC_VENV = REPO / ".venv-mavsdk-grpc"
+# What the examples import: the gRPC API and anyio (upload_params, offboard_from_csv).
+GRPC_PACKAGES = ("mavsdk<4", "anyio")
+GRPC_PACKAGES_LINE = " ".join(GRPC_PACKAGES) + "\n"
 
 # Examples that apply to this vehicle in SITL, with a wall-clock bound (s). Those that never
 # end by themselves (telemetry streams, shells) are stopped at their bound and judged on their
@@ -68,22 +71,24 @@ AFTER_S = 30.0  # wall s the vehicle is watched after the script ends, while sti
 
 
 def grpc_python(given: str | None = None) -> Path:
-    """A Python with MAVSDK-Python's gRPC API (`mavsdk<4`): `given`, or the repository's
+    """A Python with MAVSDK-Python's gRPC API (`mavsdk<4`, and anyio, which some examples
+    import): `given`, or the repository's
     .venv-mavsdk-grpc/, made on first use (under a lock: tests and the tool may race)."""
     if given:
         return Path(given)
     py = GRPC_VENV / "bin" / "python"
     ok = GRPC_VENV / ".installed"
-    if not ok.is_file():
+    if not ok.is_file() or ok.read_text() != GRPC_PACKAGES_LINE:
         import fcntl
 
         with open(REPO / ".venv-mavsdk-grpc.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
-            if not ok.is_file():
+            if not ok.is_file() or ok.read_text() != GRPC_PACKAGES_LINE:
                 subprocess.run([sys.executable, "-m", "venv", "--clear", str(GRPC_VENV)],
                                check=True)
-                subprocess.run([str(py), "-m", "pip", "install", "-q", "mavsdk<4"], check=True)
-                ok.write_text("mavsdk<4\n")
+                subprocess.run([str(py), "-m", "pip", "install", "-q", *GRPC_PACKAGES],
+                               check=True)
+                ok.write_text(GRPC_PACKAGES_LINE)
     return py
 
 
