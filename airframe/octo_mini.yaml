@@ -7,6 +7,10 @@ vehicle:
   mass_kg: 1.772                        # m, Table 6
   gravity_m_s2: 9.81                    # g, Table 6
   arm_length_m: 0.115                   # d, Table 6: centre of gravity to each rotor axis
+  # Not in the paper (Sec. 6 names 2205 2300 KV motors with eight-blade propellers, no size):
+  # assumed 5 inch (127 mm), the size such motors usually swing. The hull sphere below is
+  # arm_length_m + propeller_radius_m = 0.1785 m.
+  propeller_radius_m: 0.0635
   thrust_coefficient_N_s2: 4.8853e-7    # c_T, Table 6: f_k = c_T omega_k^2
   torque_coefficient_N_m_s2: 1.4181e-8  # c_Q, Table 6: Q_k = c_Q omega_k^2
   inertia_kg_m2:                        # J, Table 6 and Eq. (7), full symmetric matrix
@@ -97,6 +101,13 @@ fixed_gains:
 ground:
   crash_speed_m_s: 2.0     # touching the ground faster than this is a crash
   crash_tilt_deg: 60.0     # touching the ground tilted more than this is a crash
+
+# The hull that meets a world's walls, pipes and ceiling (octo_sitl/physics/collision.py;
+# docs/worlds.md). Not in the paper. Defaults: radius vehicle.arm_length_m +
+# vehicle.propeller_radius_m, crash speed ground.crash_speed_m_s.
+hull:
+  shape: sphere            # the only shape so far
+  crash_speed_m_s: 2.0     # hitting a surface faster than this (normal speed) is a crash
 
 # Aerodynamic drag (not in the paper): force rho C_D A |V_air - V| (V_air - V) / 2, used only by
 # the `dryden` wind model (octo_sitl/physics/turbulence.py). An assumed value for a 0.3 m frame.

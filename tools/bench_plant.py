@@ -6,7 +6,13 @@ encoded HIL_ACTUATOR_CONTROLS carrying the hover command. The plant runs in this
 its real code path (PlantRunner: sensors with noise, physics substeps, MAVLink encode/decode,
 HIL_GPS at 10 Hz, HIL_STATE_QUATERNION every 5 ms). Prints steps/s.
 
+With --world, the same run is made without a world and with it, alternately (--rounds times
+each, the best of each kept), and both figures and their ratio are printed. `--world 50boxes`
+is a generated world of 50 yawed 4 m walls in a ring 2 m around the vehicle, each near enough
+that the contact kernel runs its full box test every physics step (no early rejection).
+
     .venv/bin/python tools/bench_plant.py [--steps 20000] [--log] [--profile]
+        [--world 50boxes|NAME|FILE] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -75,13 +81,85 @@ def null_autopilot(port: int, hover: float, ready) -> None:
     sock.close()
 
 
+def ring_of_boxes(n: int = 50, radius: float = 2.0):
+    """A world of n yawed 4 m x 0.1 m x 2 m walls tangent to a circle of `radius` m."""
+    import math
+
+    from octo_sitl.physics.world import parse_world
+
+    walls = []
+    for k in range(n):
+        a = 2.0 * math.pi * k / n
+        walls.append({"name": f"w{k}", "centre_m": [radius * math.cos(a), radius * math.sin(a),
+                                                    -1.0],
+                      "size_m": [0.1, 4.0, 2.0], "yaw_deg": math.degrees(a)})
+    return parse_world({"name": f"{n}boxes", "positioning": "gps",
+                        "floor": {"height_m": 0.0}, "walls": walls}, f"{n}boxes")
+
+
+def run_once(args, world) -> tuple[float, int, float]:
+    """One plant session against the null autopilot: (steps/s, steps, wall s)."""
+    from octo_sitl.actuators import ActuatorMap
+    from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    af = load_airframe()
+    hover = ActuatorMap.from_airframe(af).control(af.hover_rotor_speed)
+    tmp = tempfile.TemporaryDirectory()
+    cfg = PlantConfig(port=0, once=True, duration=args.steps * 0.004, noise=not args.no_noise,
+                      boot_wait=10.0, log_dir=Path(tmp.name) if args.log else None,
+                      world=world)
+    runner = PlantRunner(af, cfg, EventLog(None, echo=None))
+    port = runner.open()
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    proc = ctx.Process(target=null_autopilot, args=(port, hover, ready), daemon=True)
+    proc.start()
+    try:
+        runner.serve()
+    finally:
+        runner.close()
+    proc.join(30)
+    if proc.is_alive():
+        proc.terminate()
+    tmp.cleanup()
+    res = runner.sessions[0]
+    return res.steps / res.wall_time, res.steps, res.wall_time
+
+
+def compare_worlds(args) -> int:
+    """Without and with the world, alternately; the best rate of each and the ratio."""
+    from octo_sitl.physics.world import load_world
+
+    world = ring_of_boxes() if args.world == "50boxes" else load_world(args.world)
+    n = len(world.primitive_names())
+    best = {"none": 0.0, "world": 0.0}
+    for r in range(args.rounds):
+        for key, w in (("none", None), ("world", world)):
+            rate, steps, wall = run_once(args, w)
+            print(f"round {r + 1} {'no world' if w is None else world.name:>9}: {steps} steps "
+                  f"in {wall:.2f} s: {rate:,.0f} steps/s", flush=True)
+            best[key] = max(best[key], rate)
+    ratio = best["world"] / best["none"]
+    print(f"best of {args.rounds}: without a world {best['none']:,.0f} steps/s, with "
+          f"'{world.name}' ({n} primitives) {best['world']:,.0f} steps/s: "
+          f"{ratio * 100:.1f} % (noise {'off' if args.no_noise else 'on'})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000, help="lockstep steps (4 ms each)")
     ap.add_argument("--log", action="store_true", help="also write log.csv (every step)")
     ap.add_argument("--no-noise", action="store_true")
     ap.add_argument("--profile", action="store_true", help="cProfile the plant side")
+    ap.add_argument("--world", metavar="50boxes|NAME|FILE",
+                   help="compare the plant without a world and with this one (50boxes: 50 "
+                   "walls in a ring around the vehicle)")
+    ap.add_argument("--rounds", type=int, default=3, help="with --world: runs of each")
     args = ap.parse_args(argv)
+    if args.world:
+        return compare_worlds(args)
 
     from octo_sitl.actuators import ActuatorMap
     from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner

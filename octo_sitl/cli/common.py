@@ -122,6 +122,27 @@ def free_ports(*kinds: int) -> list[int]:
     return ports
 
 
+# -- the world (`fly`, `plant`, `px4`, `stack`) ----------------------------------------------
+
+
+def add_world_option(p: argparse.ArgumentParser) -> None:
+    """--world FILE|NAME (docs/worlds.md)."""
+    p.add_argument("--world", metavar="FILE|NAME",
+                   help="world YAML or a built-in world (outdoor, room, pipe): the positioning "
+                   "available and the walls, pipes and ceiling the hull meets (default: outdoor, "
+                   "the ground only; docs/worlds.md)")
+
+
+def load_world_option(args: argparse.Namespace, airframe, start=(0.0, 0.0, 0.0)):
+    """The World of --world with its start pose checked (None without --world: outdoor)."""
+    spec = getattr(args, "world", None)
+    if spec is None:
+        return None
+    from octo_sitl.physics.world import world_option
+
+    return world_option(spec, airframe.hull_radius, start)
+
+
 # -- the plant's simulator options (`plant`, `px4`) ------------------------------------------
 
 
@@ -154,17 +175,30 @@ def add_sim_options(p: argparse.ArgumentParser, *, default_speed: float) -> None
     p.add_argument("--log-rate", type=float, metavar="HZ",
                    help="log.csv rows per second (default: every 4 ms step)")
     p.add_argument("--quiet", action="store_true", help="do not echo events to stderr")
+    add_world_option(p)
     # Rotor faults and the wind model of the plant (octo_sitl/sim/fault_wind_options.py).
     from octo_sitl.cli.fault_wind import add_fault_wind_options
 
     add_fault_wind_options(p, reallocation=False, wind=True)
 
 
-def load_airframe_option(args: argparse.Namespace):
-    """The airframe of --airframe (default: the repository's)."""
+def load_airframe_option(args: argparse.Namespace, cfg=None):
+    """The airframe of --airframe (default: the repository's); with the PlantConfig `cfg`,
+    its world's start pose is checked against the airframe's hull (ConfigError)."""
     from octo_sitl.vehicle.airframe import load_airframe
 
-    return load_airframe(args.airframe)
+    af = load_airframe(args.airframe)
+    if cfg is not None and cfg.world is not None:
+        cfg.world.check_start(cfg.initial_position, af.hull_radius)
+    return af
+
+
+def _load_world(spec: str | None):
+    if spec is None:
+        return None
+    from octo_sitl.physics.world import load_world
+
+    return load_world(spec)
 
 
 def plant_config(args: argparse.Namespace):
@@ -191,6 +225,7 @@ def plant_config(args: argparse.Namespace):
         log_rate=args.log_rate,
         once=getattr(args, "once", False),
         duration=getattr(args, "duration", None),
+        world=_load_world(getattr(args, "world", None)),
         **plant_fault_wind_config(args),
     )
     if args.seed is not None and args.seed < 0:

@@ -7,7 +7,7 @@ import math
 import sys
 
 from octo_sitl import __version__
-from octo_sitl.cli.common import finite, nonneg, positive
+from octo_sitl.cli.common import add_world_option, finite, nonneg, positive
 
 
 def register(sub) -> None:
@@ -61,6 +61,7 @@ def register(sub) -> None:
     p.add_argument("--printed-eq26", action="store_true",
                    help="use the paper's printed Eq. (26) signs (diverges in NED; SPEC §4)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_world_option(p)
     # Rotor faults, reconfiguration and the wind model (octo_sitl/sim/fault_wind_options.py).
     from octo_sitl.cli.fault_wind import add_fault_wind_options
 
@@ -74,6 +75,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from octo_sitl.cli.fault_wind import fault_record, wind_config, wind_record
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
+    from octo_sitl.physics.world import load_world
     from octo_sitl.progress import Progress
     from octo_sitl.report.metrics import FlightOutcome
     from octo_sitl.report.run_folder import print_summary, write_run_folder
@@ -84,6 +86,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)
+    world = load_world(args.world) if args.world is not None else None
+    if world is not None:  # its one-line error before anything flies
+        world.check_start((scenario.initial["x"], scenario.initial["y"], 0.0),
+                          airframe.hull_radius)
     changes = {}
     if args.steps:
         changes["profile"] = "step"
@@ -111,6 +117,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         tilt_max=math.radians(args.tilt_limit) if args.tilt_limit else None,
         motor_time_constant=args.motor_lag,
         printed_eq26=args.printed_eq26,
+        world=world,
         **_fault_config(args),
         **wind_config(args),
     )
@@ -166,13 +173,34 @@ def cmd_fly(args: argparse.Namespace) -> int:
         "stability_warnings": stability_warnings(airframe, control_rate, config.fuzzy),
         **fault_record(config.rotor_faults, result.detections, config.reallocation),
         **wind_record(config, airframe.drag_area),
+        **({} if world is None else world_record(world, airframe, result)),
     }
     metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
-                                        figures=not args.no_figures)
+                                        figures=not args.no_figures, world=world)
+    if result.contacts and not outcome.crashed:
+        print(f"contact: the hull touched the world's geometry {result.contacts} time(s), "
+              f"first at t = {result.first_contact_time:.3f} s, fastest "
+              f"{result.max_contact_speed:.2f} m/s (below the crash speed "
+              f"{airframe.hull_crash_speed:g} m/s)")
     print_summary(metrics, outcome, saturated_fraction=result.saturated_fraction,
                   simulated=result.log["t"][-1] if len(result.log) else 0.0,
                   wall_time=result.wall_time, n_figures=len(figures), out=out)
     return 0
+
+
+def world_record(world, airframe, result) -> dict:
+    """metrics.json's run entries of the world and the hull's contacts with it."""
+    return {
+        "world": world.name,
+        "world_source": world.source,
+        "positioning": list(world.positioning),
+        "hull_radius_m": airframe.hull_radius,
+        "hull_crash_speed_m_s": airframe.hull_crash_speed,
+        "world_contacts": result.contacts,
+        "first_contact_time_s": result.first_contact_time,
+        "max_contact_speed_m_s": result.max_contact_speed,
+        "last_contact": result.last_contact,
+    }
 
 
 def _fault_config(args: argparse.Namespace) -> dict:

@@ -47,7 +47,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
 
     cfg = plant_config(args)
-    af = load_airframe_option(args)
+    af = load_airframe_option(args, cfg)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir()
     log_dir.mkdir(parents=True, exist_ok=True)
     cfg.log_dir = log_dir

@@ -32,9 +32,9 @@ def cmd_px4(args: argparse.Namespace) -> int:
     """`octo-sitl px4 --px4-build PATH`."""
     from octo_sitl.px4.launcher import Px4Build, Px4Launcher, install_sigterm_as_interrupt
 
+    cfg = plant_config(args)  # options, airframe and world first: their errors need no build
+    af = load_airframe_option(args, cfg)
     build = Px4Build.find(args.px4_build)
-    cfg = plant_config(args)
-    af = load_airframe_option(args)
     launcher = Px4Launcher(build, af, cfg, instance=args.instance,
                            run_dir=Path(args.run_dir) if args.run_dir else None,
                            console=sys.stdout if args.console else None,

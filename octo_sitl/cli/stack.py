@@ -16,8 +16,10 @@ from octo_sitl.cli.common import (
     EXIT_FLIGHT,
     EXIT_LINK,
     add_flight_options,
+    add_world_option,
     free_ports,
     load_flight,
+    load_world_option,
 )
 from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv
 from octo_sitl.errors import ConfigError
@@ -59,6 +61,7 @@ def register(subparsers) -> None:
                    help="run the three processes' loops on CPU N (default auto: in lockstep "
                    "the quietest CPU, as the chain is serial; none: let the OS place them)")
     add_flight_options(s)
+    add_world_option(s)  # passed to the plant
     # Rotor faults and the wind model, passed to the plant (octo_sitl/sim/fault_wind_options.py).
     add_fault_wind_options(s, reallocation=False, wind=True)
     s.set_defaults(func=cmd_stack)
@@ -170,6 +173,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     # The airframe and scenario, for the truth merge; a broken one is this command's one-line
     # error before any process starts (each child would stop on it, with its own line).
     flight = load_flight(args)[:2]
+    world = load_world_option(args, flight[0])  # likewise its one-line error, before
     out = make_run_dir(args.out, "stack")
     tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
     picked = free_ports(tcp, udp, udp, udp)  # plant, API, our GCS-local and API-local ports
@@ -193,7 +197,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
         common += ["--airframe", args.airframe]
     key = ["--signing-key", args.signing_key] if args.signing_key else []
     sensors = ([] if args.seed is None else ["--seed", str(args.seed)]) + \
-        (["--no-noise"] if args.no_noise else [])
+        (["--no-noise"] if args.no_noise else []) + \
+        ([] if world is None else ["--world", args.world])
     plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
              "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors,
              *fault_wind_argv(args)]
@@ -356,8 +361,13 @@ def _merge_truth(out: Path, args: argparse.Namespace, flight: tuple) -> int:
     log = FlightLog(comp.columns, data)
     run = dict(meta, command="stack", state_source="plant truth (plant/log.csv)")
     outcome = _plant_crash(out / "plant" / "events.log", t0)
+    world = None
+    if getattr(args, "world", None) is not None:
+        from octo_sitl.physics.world import load_world
+
+        world = load_world(args.world)
     metrics, _ = write_run_folder(out, log, scenario, airframe, outcome, run,
-                                  figures=not args.no_figures)
+                                  figures=not args.no_figures, world=world)
     rmse = metrics.get("rmse_m", {})
     if all(rmse.get(a) is not None for a in "xyz"):
         print("truth RMSE: " + ", ".join(f"{a} {rmse[a] * 100:.2f} cm" for a in "xyz"))

@@ -19,6 +19,11 @@ holds the speed it had at the fault time whatever it is commanded.
 Ground: z = 0 is the ground; a vehicle on it that is pushed down rests (no sinking, no
 sliding, no rotation) and lifts off when thrust exceeds weight.
 
+World geometry (physics/world.py, physics/collision.py): after each step the hull sphere is
+pushed out of the walls, pipe and ceiling it reaches into and loses its velocity into them; a
+contact faster than the hull's crash speed is a crash (STEP_CRASH). The empty world array
+(the outdoor world) skips it.
+
 Parameters are a flat array `p` indexed by the P_* constants, so that the kernels compile
 once and run inside other compiled loops.
 """
@@ -29,6 +34,8 @@ import math
 
 import numba as nb
 import numpy as np
+
+from octo_sitl.physics import collision as col
 
 N_ROTORS = 8
 POS, VEL, QUAT, OMEGA, ROTOR = 0, 3, 6, 10, 13
@@ -60,7 +67,18 @@ P_N_STUCK = 54  # number of rotors stuck now
 # wind model) leaves it out.
 P_AIR = 55  # 55..57: air velocity at the vehicle, m/s NED (updated by the caller)
 P_DRAG = 58  # k, kg/m
-N_PARAMS = 59
+# The hull against the world (physics/collision.py owns these slots).
+P_HULL_RADIUS = col.P_HULL_RADIUS  # m
+P_HULL_CRASH_SPEED = col.P_HULL_CRASH_SPEED  # m/s
+P_IN_CONTACT = col.P_IN_CONTACT
+P_CONTACTS = col.P_CONTACTS
+P_WALL_CRASHES = col.P_WALL_CRASHES
+P_HIT_SPEED = col.P_HIT_SPEED
+P_HIT_INDEX = col.P_HIT_INDEX
+P_MAX_HIT_SPEED = col.P_MAX_HIT_SPEED
+P_FIRST_CONTACT_T = col.P_FIRST_CONTACT_T
+N_PARAMS = P_HULL_RADIUS + col.N_CONTACT_PARAMS
+assert P_HULL_RADIUS == P_DRAG + 1 and col.POS == POS and col.VEL == VEL
 
 # Step results.
 STEP_OK = 0
@@ -201,12 +219,13 @@ def derivative(t, s, w_cmd, p, inertia, inertia_inv, torque_map, ds, acc):
 
 
 @nb.njit(**_JIT)
-def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_mean):
+def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_mean, world):
     """Advance s by dt (classical RK4) holding the rotor commands w_cmd (rad/s).
 
     `work` is scratch of shape (6, N_STATE). `u_mean` receives the step's mean omega_k^2
-    (RK4 quadrature), which is exact for the forces and torques applied. Returns STEP_OK,
-    STEP_TOUCHDOWN (landed gently) or STEP_CRASH.
+    (RK4 quadrature), which is exact for the forces and torques applied. `world`: the
+    geometry array of physics/collision.py (0 rows: none). Returns STEP_OK, STEP_TOUCHDOWN
+    (landed gently) or STEP_CRASH (ground or world).
     """
     if p[P_MOTOR_TAU] <= 0.0:
         for k in range(N_ROTORS):
@@ -240,7 +259,10 @@ def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_m
     n = math.sqrt(s[QUAT] ** 2 + s[QUAT + 1] ** 2 + s[QUAT + 2] ** 2 + s[QUAT + 3] ** 2)
     for i in range(4):
         s[QUAT + i] /= n
-    return _ground(t + dt, s, p, inertia, inertia_inv, torque_map, acc, z_before)
+    code = _ground(t + dt, s, p, inertia, inertia_inv, torque_map, acc, z_before)
+    if world.shape[0] > 0 and col.world_contact(t + dt, s, world, p) == col.HIT_CRASH:
+        return STEP_CRASH
+    return code
 
 
 @nb.njit(**_JIT)
@@ -310,7 +332,7 @@ def _stuck_commands(w_cmd, p):
 
 @nb.njit(**_JIT)
 def physics_steps(t, s, w_cmd, dt, n, p, inertia, inertia_inv, torque_map, work, u_mean,
-                  u_sum):
+                  u_sum, world):
     """n physics steps of dt from time t holding w_cmd; u_sum accumulates the mean omega^2
     of every step (divide by n for the mean). Rotor faults due start at the step they fall in
     (`apply_faults`). Returns the first STEP_CRASH, else the last code."""
@@ -321,7 +343,8 @@ def physics_steps(t, s, w_cmd, dt, n, p, inertia, inertia_inv, torque_map, work,
         if ti >= p[P_NEXT_FAULT]:
             apply_faults(ti, s, p)
             w = _stuck_commands(w_cmd, p) if p[P_N_STUCK] > 0.0 else w_cmd
-        c = physics_step(ti, s, w, dt, p, inertia, inertia_inv, torque_map, work, u_mean)
+        c = physics_step(ti, s, w, dt, p, inertia, inertia_inv, torque_map, work, u_mean,
+                         world)
         for k in range(N_ROTORS):
             u_sum[k] += u_mean[k]
         if c == STEP_CRASH:

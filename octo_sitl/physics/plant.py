@@ -13,9 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from octo_sitl.errors import ConfigError
+from octo_sitl.physics import collision as col
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import isa_density
 from octo_sitl.physics.faults import RotorFault, write_faults
+from octo_sitl.physics.world import World
 from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
@@ -29,6 +31,8 @@ class PhysicsModel:
     inertia: np.ndarray  # J, (3, 3)
     inertia_inv: np.ndarray  # J^-1, (3, 3)
     torque_map: np.ndarray  # rows 2..4 of C_A: (tau_phi, tau_theta, tau_psi) = M u, (3, 8)
+    world: np.ndarray  # the geometry (physics/collision.py), (n, W_FIELDS); 0 rows: outdoor
+    world_names: tuple[str, ...] = ()  # the geometry's primitives, by row
 
     @classmethod
     def build(
@@ -40,11 +44,13 @@ class PhysicsModel:
         disturbance: Disturbance | None = None,
         rotor_faults: tuple[RotorFault, ...] = (),
         drag: bool = False,
+        world: World | None = None,
     ) -> PhysicsModel:
         """Model of `airframe`; the disturbance acts here only when placed in the body.
         `rotor_faults` start at their times (the params array then holds the fault state:
         build one model per flight). `drag`: the airframe's aerodynamic drag against the air
-        velocity in params[P_AIR:P_AIR+3] (the `dryden` wind model)."""
+        velocity in params[P_AIR:P_AIR+3] (the `dryden` wind model). `world`: the walls, pipes
+        and ceiling the hull meets (None: the outdoor world, the ground only)."""
         p = np.zeros(dyn.N_PARAMS)
         p[dyn.P_MASS] = airframe.mass
         p[dyn.P_G] = airframe.gravity
@@ -66,12 +72,18 @@ class PhysicsModel:
         write_faults(tuple(rotor_faults), p)
         if drag:
             p[dyn.P_DRAG] = 0.5 * isa_density(0.0) * airframe.drag_area
+        p[dyn.P_HULL_RADIUS] = airframe.hull_radius
+        p[dyn.P_HULL_CRASH_SPEED] = airframe.hull_crash_speed
+        p[dyn.P_HIT_INDEX] = -1.0
+        p[dyn.P_FIRST_CONTACT_T] = math.inf
         inertia = np.ascontiguousarray(airframe.inertia, dtype=np.float64)
         return cls(
             params=p,
             inertia=inertia,
             inertia_inv=np.linalg.inv(inertia),
             torque_map=np.ascontiguousarray(effectiveness(airframe)[1:4]),
+            world=col.no_world() if world is None else world.array(),
+            world_names=() if world is None else tuple(world.primitive_names()),
         )
 
 
@@ -129,6 +141,8 @@ class Plant:
         self.crashed = False
         self.crashes = 0
         self.impact = (0.0, 0.0)
+        self.wall_crash = False  # the last crash was the hull against the world's geometry
+        self._wall_crashes = 0.0
 
     def step(self, rotor_speed_cmd: np.ndarray, duration: float) -> int:
         """Advance `duration` s in whole physics steps holding the commands (rad/s, clipped to
@@ -137,7 +151,9 @@ class Plant:
         more tilted than crash_tilt) happened, once per impact. The simulation goes on after
         a crash (the vehicle lies where it hit and can fly again); `crashed` says whether any
         crash happened since reset, `crashes` counts them, `impact` is the (vertical speed
-        m/s, tilt rad) at the start of the step of the last crash."""
+        m/s, tilt rad) at the start of the step of the last crash; `wall_crash` whether that
+        crash was the hull against the world's geometry (faster than the hull's crash speed
+        into it: `last_contact`). Slower contacts count in `contacts`."""
         w = np.asarray(rotor_speed_cmd, dtype=np.float64)
         if w.shape != (dyn.N_ROTORS,):
             raise ValueError(f"expected {dyn.N_ROTORS} rotor speeds, got shape {w.shape}")
@@ -151,14 +167,29 @@ class Plant:
         vz, qx, qy = s[dyn.VEL + 2], s[dyn.QUAT + 1], s[dyn.QUAT + 2]
         code = dyn.physics_steps(self.t, s, self._w_cmd, duration / n, n, m.params,
                                  m.inertia, m.inertia_inv, m.torque_map, self._work,
-                                 self._u_mean, self._u_sum)
+                                 self._u_mean, self._u_sum, m.world)
         self.t += duration
         if code == dyn.STEP_CRASH:
+            p = m.params
+            self.wall_crash = p[dyn.P_WALL_CRASHES] > self._wall_crashes
+            self._wall_crashes = p[dyn.P_WALL_CRASHES]
             self.crashed = True
             self.crashes += 1
             self.impact = (float(vz), math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx
                                                                              + qy * qy)))))
         return code
+
+    @property
+    def contacts(self) -> int:
+        """Contacts of the hull with the world's geometry since reset (crashes included)."""
+        return int(self.model.params[dyn.P_CONTACTS])
+
+    def last_contact(self) -> tuple[str, float]:
+        """(primitive name, speed into its surface m/s) of the last contact."""
+        p = self.model.params
+        i = int(p[dyn.P_HIT_INDEX])
+        names = self.model.world_names
+        return (names[i] if 0 <= i < len(names) else "?"), float(p[dyn.P_HIT_SPEED])
 
     @property
     def mean_u(self) -> np.ndarray:

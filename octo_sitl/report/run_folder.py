@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from octo_sitl.log import FlightLog
+from octo_sitl.physics.world import World
 from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
 from octo_sitl.report.table import format_comparison, paper_comparison
 from octo_sitl.scenario import Scenario
@@ -15,8 +16,10 @@ from octo_sitl.vehicle.airframe import Airframe
 
 def write_run_folder(out: Path, log: FlightLog, scenario: Scenario, airframe: Airframe,
                      outcome: FlightOutcome, run: dict[str, Any], *,
-                     figures: bool = True) -> tuple[dict, list[Path]]:
-    """log.csv, metrics.json (with `run` under the key "run") and the figures in `out`."""
+                     figures: bool = True, world: World | None = None
+                     ) -> tuple[dict, list[Path]]:
+    """log.csv, metrics.json (with `run` under the key "run") and the figures in `out`;
+    with a `world` that has geometry also world.png (report/world_figure.py)."""
     log.write_csv(out / "log.csv")
     metrics = compute_metrics(
         log, scenario,
@@ -32,6 +35,12 @@ def write_run_folder(out: Path, log: FlightLog, scenario: Scenario, airframe: Ai
 
     paths = write_figures(log, scenario, out, rotor_speed_min=airframe.rotor_speed_min,
                           rotor_speed_max=airframe.rotor_speed_max, outcome=outcome)
+    if world is not None and world.has_geometry:
+        from octo_sitl.report.world_figure import WORLD_FIGURE, write_world_figure
+
+        paths.append(write_world_figure(
+            log, world, out / WORLD_FIGURE, hull_radius=airframe.hull_radius,
+            crash_time=outcome.crash_time if outcome.crashed else None))
     return metrics, paths
 
 

@@ -25,6 +25,7 @@ from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.faults import RotorFault
 from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.physics.turbulence import air_velocity
+from octo_sitl.physics.world import World
 from octo_sitl.scenario import Scenario
 from octo_sitl.sim.references import N_REF, reference_at
 from octo_sitl.vehicle.airframe import Airframe
@@ -65,6 +66,7 @@ class FlightConfig:
     printed_eq26: bool = False  # True: the paper's printed (inverted) Eq. (26) signs
     rotor_faults: tuple[RotorFault, ...] = ()  # injected in the plant (physics/faults.py)
     reallocation: bool = True  # False: a named rotor stays in the allocation (the baseline)
+    world: World | None = None  # walls, pipes, ceiling the hull meets (None: outdoor, ground)
 
     # Transport delay: rotor commands computed at step k are applied over step k + n (a
     # real-time stack or a real link adds 1-2 steps); 0 applies them at once (the paper).
@@ -132,6 +134,10 @@ class FlightResult:
     control_steps: int
     wall_time: float  # s
     detections: tuple[tuple[int, float], ...] = ()  # (rotor 1..8, time named s) by the detector
+    contacts: int = 0  # contacts of the hull with the world's geometry (a crash included)
+    first_contact_time: float | None = None  # s
+    max_contact_speed: float = 0.0  # m/s into the surface, the fastest contact
+    last_contact: str = ""  # the primitive of the last contact, e.g. "wall 'north'"
 
 
 @nb.njit(cache=True, nogil=True)
@@ -139,7 +145,7 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
              s, pp, inertia, inertia_inv, torque_map,
              cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
              r_axis, r_t0, r_delta, r_base, r_duration, log, events,
-             c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise):
+             c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise, world):
     """Fly log rows row0 .. row0 + n_rows - 1 (control step step0 at the first); returns the
     number of rows written (fewer after a crash). Each control step first runs the failure
     detector on the last commands and the measured rates; a rotor it names is taken out of
@@ -148,6 +154,7 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     `w_delay` (n, 8): ring of the last n rotor commands (transport delay of n control steps;
     n = 0: none); the command of step k is applied over step k + n. `gyro_noise` (m, 3): added
     to the controller's p, q, r at the row's control steps (m = n_rows per_row), or m = 0.
+    `world`: the geometry the hull meets (physics/collision.py; 0 rows: the ground only).
     """
     n_delay = w_delay.shape[0]
     noisy = gyro_noise.shape[0] > 0
@@ -237,7 +244,7 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                     w_delay[slot, m] = w_cmd[m]
                 w_apply = w_out
             code = dyn.physics_steps(t, s, w_apply, dt_p, phys_per_ctrl, pp, inertia, inertia_inv,
-                                     torque_map, work, u_mean, u_sum)
+                                     torque_map, work, u_mean, u_sum, world)
             qx, qy = s[dyn.QUAT + 1], s[dyn.QUAT + 2]
             if math.isnan(events[E_FLIP]) and 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0:
                 events[E_FLIP] = t + dt_c
@@ -276,7 +283,10 @@ def fly(
     pm = PhysicsModel.build(plant_airframe or airframe,
                             motor_time_constant=config.motor_time_constant,
                             wind_force=config.wind_force, disturbance=scenario.disturbance,
-                            rotor_faults=config.rotor_faults, drag=dryden)
+                            rotor_faults=config.rotor_faults, drag=dryden, world=config.world)
+    start_pos = (scenario.initial["x"], scenario.initial["y"], 0.0)
+    if config.world is not None:
+        config.world.check_start(start_pos, (plant_airframe or airframe).hull_radius)
     n_rows = int(round(scenario.duration * config.log_rate))
     air = (air_velocity(config.gust_intensity, config.mean_wind, scenario.duration,
                         1.0 / config.log_rate, config.seed)[: n_rows + 1]
@@ -284,8 +294,7 @@ def fly(
     cm = ctl.ControllerModel.build(airframe, fuzzy=config.fuzzy, tilt_max=config.tilt_max,
                                    disturbance=scenario.disturbance,
                                    printed_eq26=config.printed_eq26)
-    s = initial_state((scenario.initial["x"], scenario.initial["y"], 0.0),
-                      yaw=scenario.initial["psi"])
+    s = initial_state(start_pos, yaw=scenario.initial["psi"])
     integ = np.zeros(ctl.N_INTEG)
     gains = cm.initial_gains()
     c_a = np.ascontiguousarray(effectiveness(airframe))
@@ -313,7 +322,7 @@ def fly(
                         cm.fuzzy_input_max, integ, gains,
                         r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
                         log, events, c_a, dm.params, ds, config.reallocation, fs, air,
-                        w_delay, noise)
+                        w_delay, noise, pm.world)
         row += done
         if progress is not None:
             progress(row / config.log_rate, scenario.duration)
@@ -323,7 +332,14 @@ def fly(
     crash_t = None if math.isnan(events[E_CRASH]) else float(events[E_CRASH])
     flip_t = None if math.isnan(events[E_FLIP]) else float(events[E_FLIP])
     reason = ""
-    if crash_t is not None:
+    pp = pm.params
+    n_contacts = int(pp[dyn.P_CONTACTS])
+    hit = int(pp[dyn.P_HIT_INDEX])
+    last_hit = pm.world_names[hit] if 0 <= hit < len(pm.world_names) else ""
+    if crash_t is not None and pp[dyn.P_WALL_CRASHES] > 0:
+        reason = (f"the hull hit {last_hit} at {pp[dyn.P_HIT_SPEED]:.2f} m/s (crash above "
+                  f"{pp[dyn.P_HULL_CRASH_SPEED]:g} m/s)")
+    elif crash_t is not None:
         reason = ("hit the ground upside down or tilted" if flip_t is not None
                   else "hit the ground too fast or too tilted")
     steps = int(events[E_STEPS])
@@ -336,4 +352,8 @@ def fly(
         control_steps=steps,
         wall_time=wall,
         detections=tuple(fd.named_rotors(ds)),
+        contacts=n_contacts,
+        first_contact_time=float(pp[dyn.P_FIRST_CONTACT_T]) if n_contacts else None,
+        max_contact_speed=float(pp[dyn.P_MAX_HIT_SPEED]),
+        last_contact=last_hit,
     )

@@ -63,6 +63,7 @@ from octo_sitl.physics.faults import RotorFault, rotor_health
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
 from octo_sitl.physics.turbulence import AirStream
+from octo_sitl.physics.world import World
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
@@ -124,6 +125,7 @@ class PlantConfig:
     wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED (constant model)
     mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED (dryden)
     gust_intensity: str = "none"  # none | light | moderate | severe (dryden)
+    world: World | None = None  # walls, pipes, ceiling (physics/world.py); None: outdoor
 
     def validate(self) -> None:
         """ConfigError for inconsistent options."""
@@ -306,6 +308,7 @@ class _SessionState:
     reported_clamped: int = 0
     last_clamp_report: int = -10**9
     crashes: int = 0  # crashes reported in this session
+    contacts: int = 0  # hull contacts with the world's geometry reported in this session
 
 
 class PlantRunner:
@@ -325,7 +328,10 @@ class PlantRunner:
         dryden = config.wind_model == "dryden"
         self.model = PhysicsModel.build(airframe, motor_time_constant=tau,
                                         rotor_faults=config.rotor_faults,
-                                        wind_force=config.wind_force, drag=dryden)
+                                        wind_force=config.wind_force, drag=dryden,
+                                        world=config.world)
+        if config.world is not None:
+            config.world.check_start(config.initial_position, airframe.hull_radius)
         # The air the vehicle flies through, one sample per lockstep step (seeded by --seed).
         self._air = (AirStream(config.gust_intensity, config.mean_wind, config.step_us * 1e-6,
                                0 if config.seed is None else config.seed) if dryden else None)
@@ -371,6 +377,16 @@ class PlantRunner:
                                   f"(another simulator running? use --instance N)") from None
             self.events.emit("listening", f"waiting for the autopilot on TCP "
                                           f"{c.host}:{self.server.port}")
+            w = c.world
+            if w is not None:
+                n = len(w.primitive_names())
+                later = w.not_flown()
+                r = self.airframe.hull_radius
+                self.events.emit("world", f"world '{w.name}' ({w.source}): {n} primitives "
+                                          f"(walls, pipes, ceiling); hull sphere {r:g} m; "
+                                          f"positioning {', '.join(w.positioning)}"
+                                          + (f" (not served yet: {', '.join(later)}; the plant "
+                                             "sends GPS as outdoors)" if later else ""))
             self.ready.set()
         return self.server.port
 
@@ -620,16 +636,31 @@ class PlantRunner:
                      answer: ActuatorCommand | None, code: int, sim_t: float) -> None:
         """Crash, malformed input and clamped commands (rate limited: one per sim second)."""
         ev, n = self.events, ss.n
-        if code == dyn.STEP_CRASH:  # every impact (Plant.step: once per crash)
+        af = self.airframe
+        contacts = self.plant.contacts
+        if code == dyn.STEP_CRASH and self.plant.wall_crash:
+            ss.crashes += 1
+            ss.contacts = contacts
+            what, speed = self.plant.last_contact()
+            ev.emit("crash", f"crash {ss.crashes}: the hull hit {what} at {speed:.2f} m/s "
+                             f"(crash above {af.hull_crash_speed:g} m/s into a surface); the "
+                             f"simulation goes on (the vehicle stays against it)",
+                    sim_t + self.step)
+        elif code == dyn.STEP_CRASH:  # every impact (Plant.step: once per crash)
             ss.crashes += 1
             vz, tilt = self.plant.impact
-            af = self.airframe
             ev.emit("crash", f"crash {ss.crashes}: the vehicle hit the ground at "
                              f"{max(vz, 0.0):.1f} m/s, tilted {math.degrees(tilt):.0f} deg "
                              f"(crash above {af.crash_speed:g} m/s or "
                              f"{math.degrees(af.crash_tilt):.0f} deg); the simulation goes on "
                              f"(the vehicle lies where it hit and can take off again)",
                     sim_t + self.step)
+        if contacts > ss.contacts:  # contacts slower than the crash speed
+            ss.contacts = contacts
+            what, speed = self.plant.last_contact()
+            ev.emit("contact", f"contact {contacts}: the hull touched {what} at {speed:.2f} m/s "
+                               f"(below the crash speed {af.hull_crash_speed:g} m/s): it stops "
+                               f"moving into the surface and slides along it", sim_t + self.step)
         st = conn.stats
         bad = st.bad_frames + st.unknown + st.resyncs
         if bad > ss.reported_bad and n - ss.last_bad_report >= 250:

@@ -51,6 +51,9 @@ class Airframe:
     crash_speed: float  # m/s
     crash_tilt: float  # rad
     drag_area: float = 0.05  # C_D A, m^2 (not in the paper; used by the dryden wind model)
+    propeller_radius: float = 0.0  # m
+    hull_radius: float = 0.0  # m, the sphere that meets the world (arm + propeller radius)
+    hull_crash_speed: float = 2.0  # m/s into a wall, pipe or ceiling above which it is a crash
     document: dict[str, Any] = field(repr=False, default_factory=dict)  # the YAML as loaded
 
     @property
@@ -190,6 +193,23 @@ def parse_airframe(doc: dict, where: str) -> Airframe:
         for j_, k in enumerate(("kp", "kv", "ki")):
             fixed[i, j_] = r.number(f"fixed_gains.{name}.{k}", nonneg=True)
 
+    crash_speed = r.number("ground.crash_speed_m_s", 2.0, positive=True)
+    prop = r.number("vehicle.propeller_radius_m", 0.0, nonneg=True)
+    hull = r.get("hull", None)
+    if hull is not None:
+        if not isinstance(hull, dict):
+            raise ConfigError(f"{where}: hull must be a mapping (shape, radius_m, "
+                              "crash_speed_m_s)")
+        extra = sorted(str(k) for k in hull if k not in ("shape", "radius_m", "crash_speed_m_s"))
+        if extra:
+            raise ConfigError(f"{where}: unknown key hull.{extra[0]} (allowed: crash_speed_m_s, "
+                              "radius_m, shape)")
+        if hull.get("shape", "sphere") != "sphere":
+            raise ConfigError(f"{where}: hull.shape must be 'sphere' (the only hull shape so "
+                              f"far), got {hull.get('shape')!r}")
+    hull_radius = r.number("hull.radius_m", arm + prop, positive=True)
+    hull_crash = r.number("hull.crash_speed_m_s", crash_speed, positive=True)
+
     return Airframe(
         name=str(doc.get("name", Path(where).stem)),
         source=where,
@@ -210,8 +230,11 @@ def parse_airframe(doc: dict, where: str) -> Airframe:
         min_cos_tilt=min_cos,
         fuzzy=fuzzy,
         fixed_gains=fixed,
-        crash_speed=r.number("ground.crash_speed_m_s", 2.0, positive=True),
+        crash_speed=crash_speed,
         crash_tilt=math.radians(r.number("ground.crash_tilt_deg", 60.0, positive=True)),
         drag_area=r.number("aero.drag_area_m2", 0.05, positive=True),
+        propeller_radius=prop,
+        hull_radius=hull_radius,
+        hull_crash_speed=hull_crash,
         document=doc,
     )

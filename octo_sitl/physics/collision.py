@@ -1,0 +1,202 @@
+"""The hull against the world's geometry, compiled (called after every physics step).
+
+The hull is a sphere of radius P_HULL_RADIUS (m) around the centre of gravity. The world is a
+(n, W_FIELDS) float64 array of primitives (physics/world.py packs it), world NED, m:
+
+  W_BOX      [kind, cx, cy, cz, hx, hy, hz, cos yaw, sin yaw, bound, -, -]: a box of half sizes
+             (hx, hy, hz) along its own axes, yawed about z (down) by yaw from north
+  W_PIPE     [kind, cx, cy, cz, ax, ay, az, r_in, r_out, half_len, bound, -]: a cylindrical shell
+             (inner radius r_in, outer r_out) along the unit axis a, open at both ends
+  W_CEILING  [kind, z, ...]: the plane z (NED, < 0), solid above it
+
+`bound` is the radius of a sphere around the primitive's centre that holds it: a hull farther
+than bound + radius from the centre cannot touch it (one distance test per primitive).
+
+A hull that reaches into a primitive is pushed back out along the surface normal and loses its
+velocity into the surface (it slides along it, no friction, no bounce). A contact starts at the
+first step the hull reaches into a surface and lasts while it stays within CONTACT_MARGIN of
+one; its first step is classified by the speed into the surface: above P_HULL_CRASH_SPEED a
+crash, else a contact; params record the count, time, speed and primitive (P_CONTACTS ...).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+W_BOX, W_PIPE, W_CEILING = 0.0, 1.0, 2.0
+W_FIELDS = 12
+CONTACT_MARGIN = 1e-3  # m: a hull within this of a surface is still touching it
+
+# The state layout of physics/dynamics.py (which asserts it): position, velocity, m and m/s NED.
+POS, VEL = 0, 3
+# Slots of the dynamics params array (dynamics.N_PARAMS counts them).
+P_HULL_RADIUS = 59  # m
+P_HULL_CRASH_SPEED = 60  # m/s: a contact faster than this into a surface is a crash
+P_IN_CONTACT = 61  # 1 while the hull touches a primitive
+P_CONTACTS = 62  # contacts so far (crashes included)
+P_WALL_CRASHES = 63  # contacts faster than the crash speed so far
+P_HIT_SPEED = 64  # m/s into the surface at the start of the last contact
+P_HIT_INDEX = 65  # primitive (world row) of the last contact
+P_MAX_HIT_SPEED = 66  # m/s, the fastest contact so far
+P_FIRST_CONTACT_T = 67  # s, time of the first contact (inf: none yet)
+N_CONTACT_PARAMS = 9
+
+# Contact results.
+HIT_NONE = 0
+HIT_CONTACT = 1
+HIT_CRASH = 2
+
+_JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+
+
+def no_world() -> np.ndarray:
+    """The empty world array (no geometry but the ground)."""
+    return np.zeros((0, W_FIELDS))
+
+
+@nb.njit(**_JIT)
+def _box(w, x, y, z, r, out):
+    """Penetration depth (m, > 0 inside) and outward unit normal (out) of a sphere at (x, y, z)
+    of radius r against the box row w."""
+    dx, dy, dz = x - w[1], y - w[2], z - w[3]
+    c, s = w[7], w[8]
+    lx = c * dx + s * dy  # into the box frame (rotate by -yaw about z)
+    ly = -s * dx + c * dy
+    lz = dz
+    hx, hy, hz = w[4], w[5], w[6]
+    ox = abs(lx) - hx
+    oy = abs(ly) - hy
+    oz = abs(lz) - hz
+    if ox <= 0.0 and oy <= 0.0 and oz <= 0.0:  # centre inside: out through the nearest face
+        nx = ny = nz = 0.0
+        if ox >= oy and ox >= oz:
+            nx = 1.0 if lx >= 0.0 else -1.0
+            depth = r - ox
+        elif oy >= oz:
+            ny = 1.0 if ly >= 0.0 else -1.0
+            depth = r - oy
+        else:
+            nz = 1.0 if lz >= 0.0 else -1.0
+            depth = r - oz
+    else:
+        qx = max(ox, 0.0) * (1.0 if lx >= 0.0 else -1.0)
+        qy = max(oy, 0.0) * (1.0 if ly >= 0.0 else -1.0)
+        qz = max(oz, 0.0) * (1.0 if lz >= 0.0 else -1.0)
+        d = math.sqrt(qx * qx + qy * qy + qz * qz)
+        depth = r - d
+        if depth <= -CONTACT_MARGIN:
+            return depth
+        nx, ny, nz = qx / d, qy / d, qz / d
+    out[0] = c * nx - s * ny  # back to NED
+    out[1] = s * nx + c * ny
+    out[2] = nz
+    return depth
+
+
+@nb.njit(**_JIT)
+def _pipe(w, x, y, z, r, out):
+    """Penetration depth and outward normal of a sphere against the pipe shell row w."""
+    dx, dy, dz = x - w[1], y - w[2], z - w[3]
+    ax, ay, az = w[4], w[5], w[6]
+    along = dx * ax + dy * ay + dz * az
+    if abs(along) > w[9]:  # beyond an open end
+        return -math.inf
+    rx, ry, rz = dx - along * ax, dy - along * ay, dz - along * az
+    rho = math.sqrt(rx * rx + ry * ry + rz * rz)
+    r_in, r_out = w[7], w[8]
+    if rho < 1e-12:  # on the axis: the hull cannot reach the wall (checked when loading)
+        return r - r_in
+    ux, uy, uz = rx / rho, ry / rho, rz / rho
+    if rho <= 0.5 * (r_in + r_out):  # inside (or in the inner half of the shell)
+        depth = rho + r - r_in
+        sgn = -1.0  # pushed toward the axis
+    else:
+        depth = r_out + r - rho
+        sgn = 1.0
+    out[0] = sgn * ux
+    out[1] = sgn * uy
+    out[2] = sgn * uz
+    return depth
+
+
+@nb.njit(**_JIT)
+def penetration(world, x, y, z, r, normal):
+    """Deepest penetration (m; <= 0: clear) of a sphere at (x, y, z) NED of radius r into any
+    primitive, its normal in `normal` and the primitive's index (-1: none)."""
+    best = -math.inf
+    best_i = -1
+    n = np.zeros(3)
+    for i in range(world.shape[0]):
+        w = world[i]
+        kind = w[0]
+        if kind == W_CEILING:
+            d = w[1] + r - z  # the ceiling at z = w[1] (NED), normal down (+z)
+            n[0], n[1], n[2] = 0.0, 0.0, 1.0
+        else:
+            b = w[10] if kind == W_PIPE else w[9]
+            dx, dy, dz = x - w[1], y - w[2], z - w[3]
+            lim = b + r
+            if dx * dx + dy * dy + dz * dz > lim * lim:
+                continue
+            d = _box(w, x, y, z, r, n) if kind == W_BOX else _pipe(w, x, y, z, r, n)
+        if d > best:
+            best = d
+            best_i = i
+            normal[0], normal[1], normal[2] = n[0], n[1], n[2]
+    return best, best_i
+
+
+@nb.njit(**_JIT)
+def world_contact(t, s, world, p):
+    """Push the hull out of every primitive it reaches into, remove its velocity into the
+    surface and classify a new contact (HIT_NONE, HIT_CONTACT, HIT_CRASH); time t, s."""
+    r = p[P_HULL_RADIUS]
+    n = np.zeros(3)
+    touching = False
+    result = HIT_NONE
+    for i in range(world.shape[0]):
+        w = world[i]
+        x, y, z = s[POS], s[POS + 1], s[POS + 2]
+        kind = w[0]
+        if kind == W_CEILING:
+            d = w[1] + r - z
+            n[0], n[1], n[2] = 0.0, 0.0, 1.0
+        else:
+            b = w[10] if kind == W_PIPE else w[9]
+            dx, dy, dz = x - w[1], y - w[2], z - w[3]
+            lim = b + r
+            if dx * dx + dy * dy + dz * dz > lim * lim:
+                continue
+            d = _box(w, x, y, z, r, n) if kind == W_BOX else _pipe(w, x, y, z, r, n)
+        if d <= -CONTACT_MARGIN:
+            continue
+        if d <= 0.0:  # near the surface: a contact goes on, none starts
+            if p[P_IN_CONTACT] != 0.0:
+                touching = True
+            continue
+        touching = True
+        for a in range(3):
+            s[POS + a] += d * n[a]
+        vn = s[VEL] * n[0] + s[VEL + 1] * n[1] + s[VEL + 2] * n[2]
+        if vn < 0.0:
+            for a in range(3):
+                s[VEL + a] -= vn * n[a]
+        if p[P_IN_CONTACT] == 0.0 and result == HIT_NONE:
+            speed = max(-vn, 0.0)
+            p[P_CONTACTS] += 1.0
+            p[P_HIT_SPEED] = speed
+            p[P_HIT_INDEX] = i
+            if p[P_CONTACTS] == 1.0:
+                p[P_FIRST_CONTACT_T] = t
+            if speed > p[P_MAX_HIT_SPEED]:
+                p[P_MAX_HIT_SPEED] = speed
+            if speed > p[P_HULL_CRASH_SPEED]:
+                result = HIT_CRASH
+                p[P_WALL_CRASHES] += 1.0
+            else:
+                result = HIT_CONTACT
+    p[P_IN_CONTACT] = 1.0 if touching else 0.0
+    return result
