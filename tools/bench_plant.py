@@ -8,8 +8,8 @@ HIL_GPS at 10 Hz, HIL_STATE_QUATERNION every 5 ms). Prints steps/s.
 
 With --world, the same run is made without a world and with it, alternately (--rounds times
 each, the best of each kept), and both figures and their ratio are printed. `--world 50boxes`
-is a generated world of 50 yawed 4 m walls in a ring 2 m around the vehicle, each near enough
-that the contact kernel runs its full box test every physics step (no early rejection).
+is a generated world of 50 yawed 4 m walls in a ring 2 m around the vehicle, each within
+reach of the bounding-sphere test, so that every physics step runs the box test of all 50.
 
     .venv/bin/python tools/bench_plant.py [--steps 20000] [--log] [--profile]
         [--world 50boxes|NAME|FILE] [--rounds 3]

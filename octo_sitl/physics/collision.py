@@ -57,21 +57,22 @@ def no_world() -> np.ndarray:
     return np.zeros((0, W_FIELDS))
 
 
-@nb.njit(**_JIT)
-def _box(w, x, y, z, r, out):
-    """Penetration depth (m, > 0 inside) and outward unit normal (out) of a sphere at (x, y, z)
-    of radius r against the box row w."""
-    dx, dy, dz = x - w[1], y - w[2], z - w[3]
-    c, s = w[7], w[8]
+@nb.njit(inline="always", **_JIT)
+def _box(w, i, x, y, z, r):
+    """(depth m, > 0 inside; outward unit normal nx, ny, nz NED) of a sphere at (x, y, z) of
+    radius r against the box in row i of the world array w; depth -inf when it is farther than r."""
+    dx, dy, dz = x - w[i, 1], y - w[i, 2], z - w[i, 3]
+    c, s = w[i, 7], w[i, 8]
     lx = c * dx + s * dy  # into the box frame (rotate by -yaw about z)
     ly = -s * dx + c * dy
     lz = dz
-    hx, hy, hz = w[4], w[5], w[6]
-    ox = abs(lx) - hx
-    oy = abs(ly) - hy
-    oz = abs(lz) - hz
+    ox = abs(lx) - w[i, 4]
+    oy = abs(ly) - w[i, 5]
+    oz = abs(lz) - w[i, 6]
+    if ox > r or oy > r or oz > r:  # separated along one of the box's axes
+        return -math.inf, 0.0, 0.0, 0.0
+    nx = ny = nz = 0.0
     if ox <= 0.0 and oy <= 0.0 and oz <= 0.0:  # centre inside: out through the nearest face
-        nx = ny = nz = 0.0
         if ox >= oy and ox >= oz:
             nx = 1.0 if lx >= 0.0 else -1.0
             depth = r - ox
@@ -88,38 +89,43 @@ def _box(w, x, y, z, r, out):
         d = math.sqrt(qx * qx + qy * qy + qz * qz)
         depth = r - d
         if depth <= -CONTACT_MARGIN:
-            return depth
+            return depth, 0.0, 0.0, 0.0
         nx, ny, nz = qx / d, qy / d, qz / d
-    out[0] = c * nx - s * ny  # back to NED
-    out[1] = s * nx + c * ny
-    out[2] = nz
-    return depth
+    return depth, c * nx - s * ny, s * nx + c * ny, nz  # the normal back in NED
 
 
-@nb.njit(**_JIT)
-def _pipe(w, x, y, z, r, out):
-    """Penetration depth and outward normal of a sphere against the pipe shell row w."""
-    dx, dy, dz = x - w[1], y - w[2], z - w[3]
-    ax, ay, az = w[4], w[5], w[6]
+@nb.njit(inline="always", **_JIT)
+def _pipe(w, i, x, y, z, r):
+    """(depth, normal) of a sphere against the pipe shell in row i of w, as `_box`."""
+    dx, dy, dz = x - w[i, 1], y - w[i, 2], z - w[i, 3]
+    ax, ay, az = w[i, 4], w[i, 5], w[i, 6]
     along = dx * ax + dy * ay + dz * az
-    if abs(along) > w[9]:  # beyond an open end
-        return -math.inf
+    if abs(along) > w[i, 9]:  # beyond an open end
+        return -math.inf, 0.0, 0.0, 0.0
     rx, ry, rz = dx - along * ax, dy - along * ay, dz - along * az
     rho = math.sqrt(rx * rx + ry * ry + rz * rz)
-    r_in, r_out = w[7], w[8]
-    if rho < 1e-12:  # on the axis: the hull cannot reach the wall (checked when loading)
-        return r - r_in
-    ux, uy, uz = rx / rho, ry / rho, rz / rho
+    r_in, r_out = w[i, 7], w[i, 8]
+    if rho < 1e-12:  # on the axis: pushed out sideways (never, for a hull thinner than it)
+        return r - r_in, 0.0, 0.0, 1.0
     if rho <= 0.5 * (r_in + r_out):  # inside (or in the inner half of the shell)
-        depth = rho + r - r_in
-        sgn = -1.0  # pushed toward the axis
-    else:
-        depth = r_out + r - rho
-        sgn = 1.0
-    out[0] = sgn * ux
-    out[1] = sgn * uy
-    out[2] = sgn * uz
-    return depth
+        return rho + r - r_in, -rx / rho, -ry / rho, -rz / rho  # pushed toward the axis
+    return r_out + r - rho, rx / rho, ry / rho, rz / rho
+
+
+@nb.njit(inline="always", **_JIT)
+def _depth(w, i, x, y, z, r):
+    """(depth, normal) of a sphere against the primitive in row i of w: the bounding-sphere test
+    first, then the primitive's own."""
+    kind = w[i, 0]
+    if kind == W_CEILING:
+        return w[i, 1] + r - z, 0.0, 0.0, 1.0  # the ceiling at z = w[i, 1] (NED), normal down
+    dx, dy, dz = x - w[i, 1], y - w[i, 2], z - w[i, 3]
+    lim = (w[i, 10] if kind == W_PIPE else w[i, 9]) + r
+    if dx * dx + dy * dy + dz * dz > lim * lim:
+        return -math.inf, 0.0, 0.0, 0.0
+    if kind == W_BOX:
+        return _box(w, i, x, y, z, r)
+    return _pipe(w, i, x, y, z, r)
 
 
 @nb.njit(**_JIT)
@@ -128,24 +134,12 @@ def penetration(world, x, y, z, r, normal):
     primitive, its normal in `normal` and the primitive's index (-1: none)."""
     best = -math.inf
     best_i = -1
-    n = np.zeros(3)
     for i in range(world.shape[0]):
-        w = world[i]
-        kind = w[0]
-        if kind == W_CEILING:
-            d = w[1] + r - z  # the ceiling at z = w[1] (NED), normal down (+z)
-            n[0], n[1], n[2] = 0.0, 0.0, 1.0
-        else:
-            b = w[10] if kind == W_PIPE else w[9]
-            dx, dy, dz = x - w[1], y - w[2], z - w[3]
-            lim = b + r
-            if dx * dx + dy * dy + dz * dz > lim * lim:
-                continue
-            d = _box(w, x, y, z, r, n) if kind == W_BOX else _pipe(w, x, y, z, r, n)
+        d, nx, ny, nz = _depth(world, i, x, y, z, r)
         if d > best:
             best = d
             best_i = i
-            normal[0], normal[1], normal[2] = n[0], n[1], n[2]
+            normal[0], normal[1], normal[2] = nx, ny, nz
     return best, best_i
 
 
@@ -154,23 +148,10 @@ def world_contact(t, s, world, p):
     """Push the hull out of every primitive it reaches into, remove its velocity into the
     surface and classify a new contact (HIT_NONE, HIT_CONTACT, HIT_CRASH); time t, s."""
     r = p[P_HULL_RADIUS]
-    n = np.zeros(3)
     touching = False
     result = HIT_NONE
     for i in range(world.shape[0]):
-        w = world[i]
-        x, y, z = s[POS], s[POS + 1], s[POS + 2]
-        kind = w[0]
-        if kind == W_CEILING:
-            d = w[1] + r - z
-            n[0], n[1], n[2] = 0.0, 0.0, 1.0
-        else:
-            b = w[10] if kind == W_PIPE else w[9]
-            dx, dy, dz = x - w[1], y - w[2], z - w[3]
-            lim = b + r
-            if dx * dx + dy * dy + dz * dz > lim * lim:
-                continue
-            d = _box(w, x, y, z, r, n) if kind == W_BOX else _pipe(w, x, y, z, r, n)
+        d, nx, ny, nz = _depth(world, i, s[POS], s[POS + 1], s[POS + 2], r)
         if d <= -CONTACT_MARGIN:
             continue
         if d <= 0.0:  # near the surface: a contact goes on, none starts
@@ -178,12 +159,14 @@ def world_contact(t, s, world, p):
                 touching = True
             continue
         touching = True
-        for a in range(3):
-            s[POS + a] += d * n[a]
-        vn = s[VEL] * n[0] + s[VEL + 1] * n[1] + s[VEL + 2] * n[2]
+        s[POS] += d * nx
+        s[POS + 1] += d * ny
+        s[POS + 2] += d * nz
+        vn = s[VEL] * nx + s[VEL + 1] * ny + s[VEL + 2] * nz
         if vn < 0.0:
-            for a in range(3):
-                s[VEL + a] -= vn * n[a]
+            s[VEL] -= vn * nx
+            s[VEL + 1] -= vn * ny
+            s[VEL + 2] -= vn * nz
         if p[P_IN_CONTACT] == 0.0 and result == HIT_NONE:
             speed = max(-vn, 0.0)
             p[P_CONTACTS] += 1.0
