@@ -18,6 +18,7 @@ reach of the bounding-sphere test, so that every physics step runs the box test 
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing as mp
 import os
 import socket
@@ -97,8 +98,11 @@ def ring_of_boxes(n: int = 50, radius: float = 2.0):
                         "floor": {"height_m": 0.0}, "walls": walls}, f"{n}boxes")
 
 
-def run_once(args, world) -> tuple[float, int, float]:
-    """One plant session against the null autopilot: (steps/s, steps, wall s)."""
+def run_once(args, world) -> tuple[float, int, float, float]:
+    """One plant session against the null autopilot: (steps/s, steps, wall s, the plant
+    process's CPU s)."""
+    import time
+
     from octo_sitl.actuators import ActuatorMap
     from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
     from octo_sitl.vehicle.airframe import load_airframe
@@ -115,35 +119,82 @@ def run_once(args, world) -> tuple[float, int, float]:
     ready = ctx.Event()
     proc = ctx.Process(target=null_autopilot, args=(port, hover, ready), daemon=True)
     proc.start()
+    cpu0 = time.process_time()
     try:
         runner.serve()
     finally:
         runner.close()
+    cpu = time.process_time() - cpu0
     proc.join(30)
     if proc.is_alive():
         proc.terminate()
     tmp.cleanup()
     res = runner.sessions[0]
-    return res.steps / res.wall_time, res.steps, res.wall_time
+    return res.steps / res.wall_time, res.steps, res.wall_time, cpu
+
+
+def physics_step_cost(world, rounds: int = 20, steps: int = 4000) -> tuple[float, float]:
+    """The compiled physics step alone, hovering at 1 m (inside the ring of `ring_of_boxes`):
+    least s per step over `rounds` (without the world, with it)."""
+    import time
+
+    import numpy as np
+
+    from octo_sitl.physics import dynamics as dyn
+    from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
+    from octo_sitl.vehicle.airframe import load_airframe
+
+    af = load_airframe()
+    w = np.full(dyn.N_ROTORS, af.hover_rotor_speed)
+    s0 = initial_state((0.0, 0.0, -1.0))
+    s0[dyn.ROTOR:dyn.ROTOR + dyn.N_ROTORS] = af.hover_rotor_speed
+    plants = [Plant(af, PhysicsModel.build(af, world=x), physics_rate=1000.0, state=s0)
+              for x in (None, world)]
+    best = [math.inf, math.inf]
+    for _ in range(rounds):
+        for k, pl in enumerate(plants):
+            pl.reset()
+            m = pl.model
+            t0 = time.perf_counter()
+            dyn.physics_steps(0.0, pl.s, w, 0.001, steps, m.params, m.inertia, m.inertia_inv,
+                              m.torque_map, pl._work, pl._u_mean, pl._u_sum, m.world)
+            best[k] = min(best[k], (time.perf_counter() - t0) / steps)
+    return best[0], best[1]
 
 
 def compare_worlds(args) -> int:
-    """Without and with the world, alternately; the best rate of each and the ratio."""
+    """Without and with the world, alternately (`rounds` each); the best and median rates,
+    the plant process's CPU time per step, and the ratios. On a loaded machine the wall rates
+    scatter with the load; the CPU time per step is the steadier figure."""
+    import statistics
+
     from octo_sitl.physics.world import load_world
 
     world = ring_of_boxes() if args.world == "50boxes" else load_world(args.world)
     n = len(world.primitive_names())
-    best = {"none": 0.0, "world": 0.0}
+    run_once(args, world)  # compile (or load) every kernel first
+    rates: dict[str, list[float]] = {"none": [], "world": []}
+    cpus: dict[str, list[float]] = {"none": [], "world": []}
     for r in range(args.rounds):
         for key, w in (("none", None), ("world", world)):
-            rate, steps, wall = run_once(args, w)
+            rate, steps, wall, cpu = run_once(args, w)
             print(f"round {r + 1} {'no world' if w is None else world.name:>9}: {steps} steps "
-                  f"in {wall:.2f} s: {rate:,.0f} steps/s", flush=True)
-            best[key] = max(best[key], rate)
-    ratio = best["world"] / best["none"]
-    print(f"best of {args.rounds}: without a world {best['none']:,.0f} steps/s, with "
-          f"'{world.name}' ({n} primitives) {best['world']:,.0f} steps/s: "
-          f"{ratio * 100:.1f} % (noise {'off' if args.no_noise else 'on'})")
+                  f"in {wall:.2f} s: {rate:,.0f} steps/s, plant CPU {cpu / steps * 1e6:.1f} "
+                  f"us/step", flush=True)
+            rates[key].append(rate)
+            cpus[key].append(cpu / steps)
+    for what, f in (("best", max), ("median", statistics.median)):
+        a, b = f(rates["none"]), f(rates["world"])
+        print(f"{what} of {args.rounds}: without a world {a:,.0f} steps/s, with "
+              f"'{world.name}' ({n} primitives) {b:,.0f} steps/s: {b / a * 100:.1f} %")
+    a, b = physics_step_cost(world)
+    print(f"the physics step alone (least of 20 x 4000, hovering at 1 m): without a world "
+          f"{a * 1e9:.0f} ns, with {b * 1e9:.0f} ns (+{(b - a) * 1e9:.0f} ns, 4 steps per "
+          f"lockstep step)")
+    a, b = min(cpus["none"]), min(cpus["world"])
+    print(f"plant CPU per lockstep step (least of {args.rounds}): without {a * 1e6:.1f} us, "
+          f"with {b * 1e6:.1f} us: {a / b * 100:.1f} % of the steps/s it allows "
+          f"(noise {'off' if args.no_noise else 'on'})")
     return 0
 
 
