@@ -133,7 +133,7 @@ def run_once(args, world) -> tuple[float, int, float, float]:
     return res.steps / res.wall_time, res.steps, res.wall_time, cpu
 
 
-def physics_step_cost(world, rounds: int = 20, steps: int = 4000) -> tuple[float, float]:
+def physics_step_cost(world, rounds: int = 60, steps: int = 2000) -> tuple[float, float]:
     """The compiled physics step alone, hovering at 1 m (inside the ring of `ring_of_boxes`):
     least s per step over `rounds` (without the world, with it)."""
     import time
@@ -188,7 +188,7 @@ def compare_worlds(args) -> int:
         print(f"{what} of {args.rounds}: without a world {a:,.0f} steps/s, with "
               f"'{world.name}' ({n} primitives) {b:,.0f} steps/s: {b / a * 100:.1f} %")
     a, b = physics_step_cost(world)
-    print(f"the physics step alone (least of 20 x 4000, hovering at 1 m): without a world "
+    print(f"the physics step alone (least of 60 x 2000, hovering at 1 m): without a world "
           f"{a * 1e9:.0f} ns, with {b * 1e9:.0f} ns (+{(b - a) * 1e9:.0f} ns, 4 steps per "
           f"lockstep step)")
     a, b = min(cpus["none"]), min(cpus["world"])

@@ -83,6 +83,12 @@ class World:
         return self.ceiling is not None or bool(self.walls) or bool(self.pipes)
 
     @property
+    def label(self) -> str:
+        """"world 'room'" for a built-in world, "world 'x' (FILE)" for a file's."""
+        w = f"world '{self.name}'"
+        return w if self.source == w else f"{w} ({self.source})"
+
+    @property
     def has_gps(self) -> bool:
         return "gps" in self.positioning
 

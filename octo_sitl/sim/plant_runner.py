@@ -382,7 +382,7 @@ class PlantRunner:
                 n = len(w.primitive_names())
                 later = w.not_flown()
                 r = self.airframe.hull_radius
-                self.events.emit("world", f"world '{w.name}' ({w.source}): {n} primitives "
+                self.events.emit("world", f"{w.label}: {n} primitives "
                                           f"(walls, pipes, ceiling); hull sphere {r:g} m; "
                                           f"positioning {', '.join(w.positioning)}"
                                           + (f" (not served yet: {', '.join(later)}; the plant "
