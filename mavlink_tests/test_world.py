@@ -214,6 +214,42 @@ def test_pipe_inner_wall_is_hit_flying_sideways():
     assert rho.max() > 0.75 - HULL - 0.01  # it did reach the wall
 
 
+def test_ceiling_and_yawed_wall():
+    """The room's ceiling (3 m) stops a climb to 3.5 m at 3 m minus the hull radius; a wall
+    yawed 45 deg (its face normal pointing south-west) stops a flight north and the vehicle,
+    still pushed north by its reference, slides along the face."""
+    res = fly(AF, scenario([(0.0, "z", -3.5)], 5.0), FlightConfig(world=load_world("room")))
+    assert res.contacts >= 1 and res.last_contact == "the ceiling"
+    assert -res.log["z"].max() < 0.1 and res.log["z"].min() >= -(3.0 - HULL) - 1e-3
+    assert res.log["z"][-1] < -(3.0 - HULL) + 0.01  # held against it
+    c = math.cos(math.radians(45.0))
+    world = parse_world({"positioning": "gps", "floor": {"height_m": 0.0}, "walls": [
+        {"name": "slant", "centre_m": [1.0, 0.0, -2.0], "size_m": [0.2, 6.0, 4.0],
+         "yaw_deg": 45.0}]}, "test")
+    res = fly(AF, scenario([(0.0, "z", -1.0), (3.0, "x", 1.5)], 9.0), FlightConfig(world=world))
+    assert res.contacts >= 1 and res.last_contact == "wall 'slant'"
+    log = res.log
+    gap = -((log["x"] - 1.0) * c + log["y"] * c) - 0.1  # hull centre to the face, m
+    assert gap.min() >= HULL - 1e-3
+    # one contact, never left: the hull slid north-west along the face and back (the
+    # reference pulls both ways; at the end the x and y tilts both saturate and hold it)
+    assert res.contacts == 1 and gap[-1] < HULL + 2e-3
+    assert log["y"].min() < -0.3 and log["x"].max() > 1.0
+
+
+def test_stack_flies_in_a_world(tmp_path):
+    """`stack --world room`: the plant process gets the world (its `world` event), the flight
+    ends normally and the run folder has world.png."""
+    out = tmp_path / "stack"
+    r = cli("stack", "--world", "room", "--duration", "8", "--out", str(out), "--no-noise")
+    assert r.returncode == 0, r.stderr
+    events = (out / "plant" / "events.log").read_text()
+    assert "world: world 'room': 5 primitives" in events
+    assert "not served yet: mocap" in events
+    assert " crash: " not in events and " contact: " not in events
+    assert (out / "world.png").stat().st_size > 10_000
+
+
 # ---------------------------------------------------------------------------- the plant
 
 
