@@ -44,7 +44,19 @@ def _cell(r: dict) -> str:
     return f"exit {r['exit']}{' (error)' if r['error'] else ''}; {where}{crash}"
 
 
+def _stop_on_sigterm() -> None:
+    """SIGTERM (kill, a batch system) stops the run like Ctrl-C, so the vehicle in flight is
+    stopped by its context manager instead of living on as an orphan."""
+    import signal
+
+    def stop(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+
+
 def main() -> int:
+    _stop_on_sigterm()
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--px4-build", help="unpacked PX4 SITL build (default: the tests' .px4/)")
     ap.add_argument("--only", help="comma-separated example names")
