@@ -134,10 +134,12 @@ def _rotate_ned(x: np.ndarray, en: float, ee: float) -> None:
     q <- dq (x) q."""
     dx, dy = 0.5 * en, 0.5 * ee
     qw, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
+    # dq (x) q with dq = (1, dx, dy, 0): the rotation is about the NED axes (q (x) dq would
+    # rotate about the body axes, which turns the correction around when the vehicle yaws)
     nw = qw - dx * qx - dy * qy
-    nx = qx + dx * qw - dy * qz
-    ny = qy + dx * qz + dy * qw
-    nz = qz - dx * qy + dy * qx
+    nx = qx + dx * qw + dy * qz
+    ny = qy + dy * qw - dx * qz
+    nz = qz + dx * qy - dy * qx
     m = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = nw / m, nx / m, ny / m, nz / m
 
