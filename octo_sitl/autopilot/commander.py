@@ -37,8 +37,10 @@ Modes (PX4 custom_mode values, `FlightMode`):
   7 Disarm; without RC the fake autopilot maps 0-2 to Hold; 6 and 7 stop the motors; our
   default is 4, Land) with a STATUSTEXT. Position setpoints: position only -> smoothed toward
   it like an auto target; velocity only -> the reference velocity follows it (acceleration
-  limited) and the reference position integrates it; position and velocity -> tracked as given
-  (a trajectory from the companion). Attitude and actuator setpoints bypass the references.
+  limited) and the reference position integrates it; position and velocity -> PX4's position
+  loop (MPC_XY_P / MPC_Z_P) with the velocity as feedforward, limited to MPC_XY_VEL_MAX /
+  MPC_Z_VEL_MAX_* (PX4 PositionControl.cpp); a yaw rate without a yaw turns the yaw at that
+  rate (up to MC_YAWRATE_MAX). Attitude and actuator setpoints bypass the references.
 - MANUAL, STABILIZED, ALTCTL, POSCTL: flown from manual control input (MANUAL_CONTROL,
   RC_CHANNELS_OVERRIDE; `manual.py`): velocities in POSCTL/ALTCTL, attitude and thrust in
   MANUAL/STABILIZED; without fresh input (COM_RC_LOSS_T) they hold the position.
@@ -137,6 +139,8 @@ L_VXY, L_VUP, L_VDN, L_AXY, L_AUP, L_ADN, L_JERK, L_YAWRATE = range(8)
 N_L = 8
 K_POS = 1.0  # 1/s, position gain of the reference near its target
 K_VEL = 3.0  # 1/s, velocity gain of the reference
+PX4_XY_P = 0.95  # 1/s, PX4 MPC_XY_P (default): offboard position + velocity setpoints
+PX4_Z_P = 1.0  # 1/s, PX4 MPC_Z_P (default)
 BRAKE = 0.8  # fraction of the acceleration limit used by the braking curve
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -164,59 +168,96 @@ def _brake_speed(d: float, v: float, a_now: float, a: float, jerk: float) -> flo
 
 
 @nb.njit(**_JIT)
+def _constrain_xy(an: float, ae: float, bn: float, be: float, vmax: float
+                  ) -> tuple[float, float]:
+    """a + s b with the largest s in [0, 1] whose norm stays <= vmax; a alone scaled to
+    vmax if it is already longer (PX4 ControlMath::constrainXY: the first vector has
+    priority)."""
+    sn, se = an + bn, ae + be
+    if sn * sn + se * se <= vmax * vmax:
+        return sn, se
+    a2 = an * an + ae * ae
+    if a2 >= vmax * vmax:
+        k = vmax / math.sqrt(a2)
+        return an * k, ae * k
+    b2 = bn * bn + be * be
+    if b2 <= 0.0:
+        return an, ae
+    # |a + s b| = vmax: s^2 b.b + 2 s a.b + a.a - vmax^2 = 0, the positive root
+    ab = an * bn + ae * be
+    s = (-ab + math.sqrt(max(ab * ab - b2 * (a2 - vmax * vmax), 0.0))) / b2
+    return an + s * bn, ae + s * be
+
+
+@nb.njit(**_JIT)
 def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
     """Advance the reference `r` by dt toward target position `tp` (T_GOTO), velocity `tv`
-    (T_VELOCITY; T_DESCEND: horizontal go-to, vertical velocity tv[2]) or take them as given
-    (T_TRACK). `z_floor`: the reference z is kept <= it (NaN: no bound). Writes the cascade
-    reference `ref` (x, y, z, psi, vx, vy, vz) and the acceleration feedforward `acc`."""
+    (T_VELOCITY; T_DESCEND: horizontal go-to, vertical velocity tv[2]) or position with
+    velocity feedforward (T_TRACK: PX4's offboard position + velocity, velocity-limited).
+    `z_floor`: the reference z is kept <= it (NaN: no bound). Writes the cascade reference
+    `ref` (x, y, z, psi, vx, vy, vz) and the acceleration feedforward `acc`."""
+    # desired velocity
+    vd = np.zeros(3)
     if mode == T_TRACK:
-        for i in range(3):
-            nv = tv[i]
-            r[R_A + i] = (nv - r[R_V + i]) / dt if dt > 0.0 else 0.0
-            r[R_A + i] = _clamp(r[R_A + i], -5.0, 5.0)
-            r[R_P + i] = tp[i]
-            r[R_V + i] = nv
+        # PX4 PositionControl::_positionControl: the position error through MPC_XY_P /
+        # MPC_Z_P plus the velocity feedforward, limited to MPC_XY_VEL_MAX with the
+        # position part first (ControlMath::constrainXY), vertically to the climb/descent
+        # limits. The reference reaches it within the acceleration limits below, so the
+        # position part also keeps to the braking curve (PX4's velocity loop brakes harder
+        # than MPC_ACC_HOR and does not overshoot)
+        dn, de = tp[0] - r[R_P], tp[1] - r[R_P + 1]
+        d = math.sqrt(dn * dn + de * de)
+        pn = pe = 0.0
+        if d > 1e-9:
+            a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
+            s = min(PX4_XY_P * d, _brake_speed(d, math.hypot(r[R_V], r[R_V + 1]), a_now,
+                                               lim[L_AXY], lim[L_JERK]))
+            pn, pe = dn / d * s, de / d * s
+        vd[0], vd[1] = _constrain_xy(pn, pe, tv[0], tv[1], lim[L_VXY])
+        dz = tp[2] - r[R_P + 2]
+        a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]
+        a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
+        s = min(PX4_Z_P * abs(dz), _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake,
+                                                lim[L_JERK]))
+        vd[2] = _clamp(tv[2] + (s if dz > 0.0 else -s), -lim[L_VUP], lim[L_VDN])
+    elif mode == T_VELOCITY:
+        vd[0], vd[1] = tv[0], tv[1]
+        h = math.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
+        if h > lim[L_VXY]:
+            vd[0] *= lim[L_VXY] / h
+            vd[1] *= lim[L_VXY] / h
+        vd[2] = _clamp(tv[2], -lim[L_VUP], lim[L_VDN])
     else:
-        # desired velocity
-        vd = np.zeros(3)
-        if mode == T_VELOCITY:
-            vd[0], vd[1] = tv[0], tv[1]
-            h = math.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
-            if h > lim[L_VXY]:
-                vd[0] *= lim[L_VXY] / h
-                vd[1] *= lim[L_VXY] / h
+        dn, de = tp[0] - r[R_P], tp[1] - r[R_P + 1]
+        d = math.sqrt(dn * dn + de * de)
+        if d > 1e-9:
+            a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
+            s = min(lim[L_VXY], _brake_speed(d, math.hypot(r[R_V], r[R_V + 1]), a_now,
+                                             lim[L_AXY], lim[L_JERK]))
+            vd[0], vd[1] = dn / d * s, de / d * s
+        if mode == T_DESCEND:
             vd[2] = _clamp(tv[2], -lim[L_VUP], lim[L_VDN])
         else:
-            dn, de = tp[0] - r[R_P], tp[1] - r[R_P + 1]
-            d = math.sqrt(dn * dn + de * de)
-            if d > 1e-9:
-                a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
-                s = min(lim[L_VXY], _brake_speed(d, math.hypot(r[R_V], r[R_V + 1]), a_now,
-                                                 lim[L_AXY], lim[L_JERK]))
-                vd[0], vd[1] = dn / d * s, de / d * s
-            if mode == T_DESCEND:
-                vd[2] = _clamp(tv[2], -lim[L_VUP], lim[L_VDN])
-            else:
-                dz = tp[2] - r[R_P + 2]
-                a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]  # decelerating a climb: down
-                a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
-                s = _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake, lim[L_JERK])
-                vd[2] = _clamp(s if dz > 0.0 else -s, -lim[L_VUP], lim[L_VDN])
-        # desired acceleration, limited, then jerk-limited
-        an = K_VEL * (vd[0] - r[R_V])
-        ae = K_VEL * (vd[1] - r[R_V + 1])
-        h = math.sqrt(an * an + ae * ae)
-        if h > lim[L_AXY]:
-            an *= lim[L_AXY] / h
-            ae *= lim[L_AXY] / h
-        ad = _clamp(K_VEL * (vd[2] - r[R_V + 2]), -lim[L_AUP], lim[L_ADN])
-        dj = lim[L_JERK] * dt
-        r[R_A] += _clamp(an - r[R_A], -dj, dj)
-        r[R_A + 1] += _clamp(ae - r[R_A + 1], -dj, dj)
-        r[R_A + 2] += _clamp(ad - r[R_A + 2], -dj, dj)
-        for i in range(3):
-            r[R_P + i] += r[R_V + i] * dt + 0.5 * r[R_A + i] * dt * dt
-            r[R_V + i] += r[R_A + i] * dt
+            dz = tp[2] - r[R_P + 2]
+            a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]  # decelerating a climb: down
+            a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
+            s = _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake, lim[L_JERK])
+            vd[2] = _clamp(s if dz > 0.0 else -s, -lim[L_VUP], lim[L_VDN])
+    # desired acceleration, limited, then jerk-limited
+    an = K_VEL * (vd[0] - r[R_V])
+    ae = K_VEL * (vd[1] - r[R_V + 1])
+    h = math.sqrt(an * an + ae * ae)
+    if h > lim[L_AXY]:
+        an *= lim[L_AXY] / h
+        ae *= lim[L_AXY] / h
+    ad = _clamp(K_VEL * (vd[2] - r[R_V + 2]), -lim[L_AUP], lim[L_ADN])
+    dj = lim[L_JERK] * dt
+    r[R_A] += _clamp(an - r[R_A], -dj, dj)
+    r[R_A + 1] += _clamp(ae - r[R_A + 1], -dj, dj)
+    r[R_A + 2] += _clamp(ad - r[R_A + 2], -dj, dj)
+    for i in range(3):
+        r[R_P + i] += r[R_V + i] * dt + 0.5 * r[R_A + i] * dt * dt
+        r[R_V + i] += r[R_A + i] * dt
     if z_floor == z_floor and r[R_P + 2] > z_floor:
         r[R_P + 2] = z_floor
     # yaw slew
@@ -258,6 +299,7 @@ class Commander:
         self.tp = np.zeros(3)
         self.tv = np.zeros(3)
         self.tpsi = 0.0
+        self._yaw_rate_sp: float | None = None  # rad/s, an offboard yaw rate being flown
         self.tmode = T_GOTO
         self.z_floor = math.nan
         self.refresh_params()
@@ -307,6 +349,12 @@ class Commander:
         lim[L_ADN] = g("MPC_ACC_DOWN_MAX")
         lim[L_JERK] = g("MPC_JERK_AUTO")
         lim[L_YAWRATE] = math.radians(g("MPC_YAWRAUTO_MAX"))
+        # horizontal acceleration at the tilt limit (OCT_TILT_MAX), m/s^2
+        tilt = g("OCT_TILT_MAX") if "OCT_TILT_MAX" in self.p.params else 35.0
+        self.acc_tilt = 9.81 * math.tan(math.radians(min(tilt, 60.0)))
+        # the rate controller's yaw limit (PX4 mc_rate_control); absent: no limit
+        self.yawrate_max = (math.radians(g("MC_YAWRATE_MAX")) if "MC_YAWRATE_MAX" in
+                            self.p.params else math.inf)
         self.of_loss_t = g("COM_OF_LOSS_T")
         self.obl_action = int(g("COM_OBL_RC_ACT"))
         self.disarm_land = g("COM_DISARM_LAND")
@@ -660,9 +708,11 @@ class Commander:
             pos = sp.position if sp.position and all(map(math.isfinite, sp.position)) else None
             vel = sp.velocity if sp.velocity and all(map(math.isfinite, sp.velocity)) else None
             yaw = sp.yaw if sp.yaw is not None and math.isfinite(sp.yaw) else None
-            if pos is None and vel is None and yaw is None:
+            rate = (sp.yaw_rate if sp.yaw_rate is not None and math.isfinite(sp.yaw_rate)
+                    else None)
+            if pos is None and vel is None and yaw is None and rate is None:
                 return
-            sp = PositionSetpoint(sp.time_usec, pos, vel, yaw)
+            sp = PositionSetpoint(sp.time_usec, pos, vel, yaw, rate)
         elif isinstance(sp, AttitudeSetpoint):
             euler = None
             if sp.quaternion is not None:
@@ -1023,10 +1073,17 @@ class Commander:
         elif m == FlightMode.AUTO_RTL:
             self._rtl_step()
         elif m == FlightMode.OFFBOARD:
-            self._offboard_position()
+            self._offboard_position(dt)
         # vertical speed limits of the phase
         lim = self.lim
-        vup, vdn = lim[L_VUP], lim[L_VDN]
+        vup, vdn, yawrate, axy = lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY]
+        if m == FlightMode.OFFBOARD:
+            if self._yaw_rate_sp is not None:
+                lim[L_YAWRATE] = abs(self._yaw_rate_sp)  # the companion's rate, not the slew's
+            if self.tmode in (T_VELOCITY, T_TRACK):
+                # PX4 flies offboard velocity setpoints with its velocity loop, bounded by the
+                # tilt limit, not by MPC_ACC_HOR (which shapes its auto trajectories)
+                lim[L_AXY] = max(axy, self.acc_tilt)
         if self.phase == "takeoff":
             lim[L_VUP] = min(vup, self.takeoff_speed)
         descending = self.tmode == T_DESCEND
@@ -1038,17 +1095,29 @@ class Commander:
             self.z_floor = math.nan
         traj_step(self.r, self.tmode, self.tp, self.tv, self.tpsi, lim, dt, self.z_floor,
                   self.fc.ref, self.fc.acc)
-        lim[L_VUP], lim[L_VDN] = vup, vdn
+        lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY] = vup, vdn, yawrate, axy
         return FlightControl.POSITION
 
     # -- offboard
 
-    def _offboard_position(self) -> None:
+    def _offboard_position(self, dt: float) -> None:
+        """The offboard position/velocity setpoint as PX4 v1.15 flies it (mc_pos_control
+        PositionControl.cpp): a yaw angle is the yaw setpoint; a yaw rate without one turns
+        the yaw reference at that rate (PX4 holds the current yaw and feeds the rate forward),
+        limited to MC_YAWRATE_MAX; position + velocity: the velocity is a feedforward on the
+        position loop, with the velocity limits (`traj_step`, T_TRACK)."""
         sp = self.offboard_sp
+        self._yaw_rate_sp = None
         if not isinstance(sp, PositionSetpoint):
             return
         if sp.yaw is not None:
             self.tpsi = sp.yaw
+        elif sp.yaw_rate is not None:
+            lim = self.yawrate_max
+            rate = max(-lim, min(lim, sp.yaw_rate))
+            self._yaw_rate_sp = rate
+            psi = self.r[R_PSI] + rate * dt
+            self.tpsi = math.pi - (math.pi - psi) % (2.0 * math.pi)
         if sp.position is not None and sp.velocity is not None:
             self.tmode = T_TRACK
             self.tp[:] = sp.position

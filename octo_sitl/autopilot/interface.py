@@ -152,6 +152,7 @@ class PositionSetpoint:
     position: tuple[float, float, float] | None  # m, NED
     velocity: tuple[float, float, float] | None  # m/s, NED
     yaw: float | None  # rad
+    yaw_rate: float | None = None  # rad/s (used when no yaw is given, as PX4)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,9 @@
 degE7; altitude AMSL in MAV_FRAME_GLOBAL_INT, above home in the relative and terrain frames;
 converted to local NED by the core's `to_local`), SET_ATTITUDE_TARGET and
 SET_ACTUATOR_CONTROL_TARGET to the core's `offboard_setpoint`. PX4:
-src/modules/mavlink/mavlink_receiver.cpp `handle_message_set_*`.
+src/modules/mavlink/mavlink_receiver.cpp `handle_message_set_*`. The yaw rate (type_mask bit
+12 clear) goes along (MAVSDK's set_velocity_body sends one); MAV_FRAME_BODY_NED carries the
+velocity in the heading-rotated frame and no position (PX4 sets a BODY_NED position to NaN).
 
 Setpoints are stamped with the sender's time field (time_boot_ms * 1000 or time_usec); our
 companion stamps with the sim time of the sample it answered, which the runner's
@@ -23,6 +25,7 @@ from octo_sitl.mavlink.gcs.transport import Link
 PT_POS = 0x7
 PT_VEL = 0x38
 PT_YAW = 1024
+PT_YAW_RATE = 2048
 _GLOBAL_INT_FRAMES = (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                       mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 _AT_RATES = 0x7
@@ -62,6 +65,9 @@ class Offboard:
         use_pos = not mask & PT_POS
         use_vel = not mask & PT_VEL
         use_yaw = not mask & PT_YAW
+        use_rate = not mask & PT_YAW_RATE
+        if frame == mavlink.MAV_FRAME_BODY_NED:
+            use_pos = False  # PX4: BODY_NED carries velocity (and acceleration) only
         if ((mask & PT_POS) not in (0, PT_POS) or (mask & PT_VEL) not in (0, PT_VEL)
                 or not (use_pos or use_vel or use_yaw)):
             lk.stats.unsupported += 1  # per-axis masks cannot be expressed in the seam
@@ -69,20 +75,18 @@ class Offboard:
         pos = (m.x, m.y, m.z) if use_pos else None
         vel = (m.vx, m.vy, m.vz) if use_vel else None
         yaw = m.yaw if use_yaw else None
+        rate = m.yaw_rate if use_rate else None
         if ((pos is not None and not finite(*pos)) or (vel is not None and not finite(*vel))
-                or (yaw is not None and not math.isfinite(yaw))):
+                or (yaw is not None and not math.isfinite(yaw))
+                or (rate is not None and not math.isfinite(rate))):
             lk.stats.invalid += 1
             return
-        if frame == mavlink.MAV_FRAME_BODY_NED:  # offsets in the yaw-rotated body frame
-            s = ep.vehicle()
-            psi = s.attitude[2]
+        if frame == mavlink.MAV_FRAME_BODY_NED and vel is not None:
+            # forward/right/down about the current heading -> NED (PX4 rotates by the yaw)
+            psi = ep.vehicle().attitude[2]
             c, sn = math.cos(psi), math.sin(psi)
-            if pos is not None:
-                px, py, pz = s.position
-                pos = (px + c * pos[0] - sn * pos[1], py + sn * pos[0] + c * pos[1], pz + pos[2])
-            if vel is not None:
-                vel = (c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2])
-        self._setpoint(lk, PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
+            vel = (c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2])
+        self._setpoint(lk, PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw, rate))
 
     def _on_global_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         ep = self.ep
@@ -117,10 +121,12 @@ class Offboard:
                 return
         vel = (m.vx, m.vy, m.vz) if use_vel else None
         yaw = m.yaw if use_yaw else None
-        if (vel is not None and not finite(*vel)) or (yaw is not None and not math.isfinite(yaw)):
+        rate = m.yaw_rate if not mask & PT_YAW_RATE else None
+        if ((vel is not None and not finite(*vel)) or (yaw is not None and not math.isfinite(yaw))
+                or (rate is not None and not math.isfinite(rate))):
             lk.stats.invalid += 1
             return
-        self._setpoint(lk, PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw))
+        self._setpoint(lk, PositionSetpoint(int(m.time_boot_ms) * 1000, pos, vel, yaw, rate))
 
     def _on_attitude_target(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m):

@@ -1,0 +1,161 @@
+"""Offboard position/velocity setpoints flown as PX4 v1.15 flies them, through real sockets: a
+pymavlink companion on the API link (UDP) streams SET_POSITION_TARGET_LOCAL_NED as MAVSDK's
+offboard plugin does (20 Hz, its type masks), our autopilot flies the real plant (TCP
+lockstep, default sensor noise); the checks read the plant's ground truth.
+
+PX4 sources (v1.15): src/modules/mavlink/mavlink_receiver.cpp
+`handle_message_set_position_target_local_ned` (BODY_NED velocity rotated by the heading, yaw
+rate bit 12), src/modules/mc_pos_control/PositionControl/PositionControl.cpp
+`_positionControl` (velocity setpoint = MPC_XY_P x position error + velocity feedforward,
+limited to MPC_XY_VEL_MAX by ControlMath::constrainXY with the position part first; vertical
+limits MPC_Z_VEL_MAX_UP / _DN), and MulticopterPositionControl.cpp (the limits from the
+parameters when no flight task constrains them, as in offboard).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+from test_gcs_live import ACCEPTED, Live, plant  # noqa: F401  (the module fixture)
+
+from octo_sitl.autopilot.flight_control import quaternion_to_euler
+from octo_sitl.autopilot.interface import FlightMode
+from octo_sitl.physics.environment import PX4_HOME, LocalProjection
+
+# the type masks MAVSDK's offboard plugin sends
+MASK_VELOCITY_BODY_YAWSPEED = 0x1C7 | 0x400  # pos, accel and yaw ignored: velocity + yaw rate
+MASK_POSITION_VELOCITY_YAW = 0x1C0 | 0x800  # accel and yaw rate ignored
+STREAM_STEPS = 12  # 250 Hz / 12: MAVSDK's ~20 Hz
+PROJ = LocalProjection(PX4_HOME)
+
+
+def _truth(v: Live) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """Plant truth: NED position from the plant's home, NED velocity, yaw (rad)."""
+    s = v.runner.truth
+    assert s is not None
+    return (PROJ.to_ned(s.latitude_deg, s.longitude_deg, s.altitude_m), s.velocity,
+            quaternion_to_euler(s.quaternion)[2])
+
+
+def _target(v: Live, frame: int, mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0),
+            yaw: float = 0.0, yaw_rate: float = 0.0) -> Callable[[], None]:
+    def send() -> None:
+        v.api.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            int(v.t * 1000) & 0xFFFFFFFF, 1, 1, frame, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw,
+            yaw_rate))
+    return send
+
+
+def _fly(v: Live, seconds: float, send: Callable[[], None],
+         watch: Callable[[], bool | None] | None = None) -> bool:
+    """Stream `send` at 20 Hz for up to `seconds` of sim time; True once `watch()` is True."""
+    end, n = v.t + seconds, 0
+    while v.t < end:
+        if n % STREAM_STEPS == 0:
+            send()
+        n += 1
+        v.step()
+        if watch is not None and watch():
+            return True
+    return watch is None
+
+
+def _set_mode(v: Live, main: int, sub: int = 0) -> None:
+    v.api.send(mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, main, sub, 0, 0, 0, 0))
+
+
+def test_body_velocity_with_yaw_rate_flies_a_circle(plant):  # noqa: F811
+    """MAVSDK's offboard_velocity_body circle: 5 m/s forward (BODY_NED) with a 30 deg/s yaw
+    rate. PX4 turns the heading at the commanded rate and the body velocity, re-rotated by
+    the heading at every setpoint, bends the track into a circle of radius v / r = 9.5 m."""
+    with Live(plant) as v:
+        v.take_off(3.0)
+        rate = math.radians(30.0)
+        send = _target(v, mavlink.MAV_FRAME_BODY_NED, MASK_VELOCITY_BODY_YAWSPEED,
+                       vel=(0.0, 0.0, 0.0), yaw_rate=0.0)
+        _fly(v, 0.5, send)
+        _set_mode(v, 6)  # OFFBOARD
+        assert _fly(v, 2.0, send, lambda: v.core.status().mode == FlightMode.OFFBOARD)
+        send = _target(v, mavlink.MAV_FRAME_BODY_NED, MASK_VELOCITY_BODY_YAWSPEED,
+                       vel=(5.0, 0.0, 0.0), yaw_rate=rate)
+        track: list[tuple[float, tuple, tuple, float]] = []
+
+        def record() -> None:
+            p, vel, yaw = _truth(v)
+            track.append((v.t, p, vel, yaw))
+        _fly(v, 15.0, send, lambda: record())
+        t = np.array([s[0] for s in track])
+        yaw = np.unwrap([s[3] for s in track])
+        p = np.array([s[1] for s in track])
+        vel = np.array([s[2] for s in track])
+        late = t > t[0] + 3.0  # after the spin-up
+        yaw_rate = (yaw[late][-1] - yaw[late][0]) / (t[late][-1] - t[late][0])
+        course = np.unwrap(np.arctan2(vel[late, 1], vel[late, 0]))
+        turned = math.degrees(course[-1] - course[0])
+        speed = np.hypot(vel[late, 0], vel[late, 1])
+        spread = np.ptp(p[:, :2], axis=0)
+        print(f"\nbody velocity + yaw rate: heading rate {math.degrees(yaw_rate):.1f} deg/s "
+              f"(30), course turned {turned:.0f} deg in {t[late][-1] - t[late][0]:.1f} s, "
+              f"speed {speed.mean():.2f} m/s, track extent {spread.round(1)} m")
+        assert abs(yaw_rate - rate) < math.radians(3.0)
+        assert turned > 250.0  # the track curves with the heading (a line: 0)
+        assert np.all(spread < 2 * 5.0 / rate + 4.0)  # a circle's diameter, not 60 m of line
+        assert 4.0 < speed.mean() < 5.5
+
+
+def test_position_velocity_setpoint_50_m_away_flies_limited_and_holds(plant):  # noqa: F811
+    """MAVSDK's offboard_position_velocity_ned: climb to 10 m with 1 m/s up as feedforward
+    (PX4 settles 1 m higher: 1 m/s / MPC_Z_P), then position (50, 0, -10) with 1 m/s north
+    as feedforward. PX4 limits the velocity setpoint to MPC_XY_VEL_MAX (position error
+    first), arrives and settles where the feedforward balances the position loop
+    (x = 50 + 1 / MPC_XY_P); Hold then holds within +-0.3 m."""
+    crashes = plant.events.count("crash")
+    with Live(plant) as v:
+        vmax = v.core.params.get("MPC_XY_VEL_MAX")
+        vup = v.core.params.get("MPC_Z_VEL_MAX_UP")
+        v.take_off(3.0)
+        climb = _target(v, mavlink.MAV_FRAME_LOCAL_NED, MASK_POSITION_VELOCITY_YAW,
+                        pos=(0.0, 0.0, -10.0), vel=(0.0, 0.0, -1.0))
+        _fly(v, 0.5, climb)
+        _set_mode(v, 6)
+        assert _fly(v, 2.0, climb, lambda: v.core.status().mode == FlightMode.OFFBOARD)
+        peak = {"h": 0.0, "up": 0.0}
+
+        def watch_speed() -> None:
+            _, vel, _ = _truth(v)
+            peak["h"] = max(peak["h"], math.hypot(vel[0], vel[1]))
+            peak["up"] = max(peak["up"], -vel[2])
+        _fly(v, 10.0, climb, watch_speed)
+        # PX4 settles where the 1 m/s up feedforward balances MPC_Z_P 1.0: 1 m above -10 m
+        assert abs(v.core.status().position[2] + 11.0) < 0.3
+        go = _target(v, mavlink.MAV_FRAME_LOCAL_NED, MASK_POSITION_VELOCITY_YAW,
+                     pos=(50.0, 0.0, -10.0), vel=(1.0, 0.0, 0.0))
+        settle_x = 50.0 + 1.0 / 0.95  # PX4: 1 m/s feedforward against MPC_XY_P 0.95
+
+        def arrived() -> bool:
+            watch_speed()
+            p = v.core.status().position
+            return abs(p[0] - settle_x) < 0.3 and abs(p[1]) < 0.5
+        assert _fly(v, 40.0, go, arrived), v.core.status().position
+        _fly(v, 3.0, go, watch_speed)
+        p_arr = v.core.status().position
+        print(f"\nposition + velocity 50 m: peak horizontal speed {peak['h']:.2f} m/s "
+              f"(MPC_XY_VEL_MAX {vmax:g}), peak climb {peak['up']:.2f} m/s, settled at "
+              f"{np.round(p_arr, 2)} (PX4: x = {settle_x:.2f})")
+        assert peak["h"] < vmax + 0.5 and peak["up"] < vup + 0.5
+        assert abs(p_arr[0] - settle_x) < 0.3 and abs(p_arr[2] + 10.0) < 0.3
+        _set_mode(v, 4, 3)  # AUTO.LOITER (Hold)
+        assert v.run(2.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
+        v.run(3.0)
+        held = []
+        v.run(10.0, lambda: held.append(_truth(v)[0]) and False)
+        held_a = np.array(held)
+        dev = np.abs(held_a - held_a.mean(axis=0)).max(axis=0)
+        print(f"Hold: truth within {dev.round(3)} m of its mean over 10 s")
+        assert np.all(dev < 0.3)
+    assert plant.events.count("crash") == crashes
+
