@@ -122,7 +122,7 @@ def test_touchdown_at_every_heading(plant):
         worst_pos = np.zeros(3)
         for deg in range(-150, 181, 30):
             yaw = math.radians(deg)
-            if f.core.status().mode == FlightMode.AUTO_LAND:
+            if f.core.status().mode != FlightMode.AUTO_LOITER:  # after the disarm: Offboard
                 assert f.core.set_mode(FlightMode.AUTO_LOITER)[0] == CommandResult.ACCEPTED
             f.take_off()
             hold = f.core.status().position

@@ -305,6 +305,9 @@ class Commander:
         self.refresh_params()
         self.armed = False
         self.mode = FlightMode.AUTO_LOITER
+        # PX4 UserModeIntention: the last mode the user asked for that does not prevent
+        # arming (not Land or Return) is the mode after a disarm; AUTO.LOITER at boot
+        self.mode_after_disarm = FlightMode.AUTO_LOITER
         self.landed = True
         self.has_flown = False
         self.landed_since_us = 0
@@ -471,7 +474,18 @@ class Commander:
         self.armed = False
         self.emit(StatusText(SEV_INFO if self.landed else SEV_CRITICAL,
                              "Disarmed" + (f" ({why})" if why else "")))
+        # PX4 v1.15 Commander::disarm -> UserModeIntention::onDisarm: back to the user's mode
+        # (after an AUTO.LAND or RTL landing: Hold, or the mode they flew before)
+        if self.mode != self.mode_after_disarm:
+            self.mode = self.mode_after_disarm
+            self.phase = ""
         return CommandResult.ACCEPTED, ""
+
+    def _intend(self, mode: FlightMode) -> None:
+        """The user asked for `mode` (accepted): remember it for after the disarm unless it
+        prevents arming (PX4 UserModeIntention::change, modePreventsArming)."""
+        if mode not in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
+            self.mode_after_disarm = mode
 
     def set_mode(self, custom_mode: int) -> tuple[CommandResult, str]:
         try:
@@ -489,22 +503,26 @@ class Commander:
                 return CommandResult.DENIED, (f"Offboard denied: no offboard setpoint within "
                                               f"COM_OF_LOSS_T ({self.of_loss_t:g} s)")
             self._enter(FlightMode.OFFBOARD)
+            self._intend(mode)
             return CommandResult.ACCEPTED, ""
         if mode == FlightMode.AUTO_MISSION:
             why = self.mission_infeasible()
             if why:
                 return CommandResult.DENIED, why
             self._enter(mode)
+            self._intend(mode)
             if self.armed:
                 self._start_mission()
             return CommandResult.ACCEPTED, ""
         if mode == FlightMode.AUTO_TAKEOFF:
             self.takeoff_altitude = None
             self._enter(mode)
+            self._intend(mode)
             if self.armed:
                 self._start_takeoff(None)
             return CommandResult.ACCEPTED, ""
         self._enter(mode)
+        self._intend(mode)
         return CommandResult.ACCEPTED, ""
 
     def takeoff(self, altitude: float | None) -> tuple[CommandResult, str]:
@@ -514,6 +532,7 @@ class Commander:
             return CommandResult.DENIED, "Takeoff denied: no valid position estimate"
         self.takeoff_altitude = altitude
         self._enter(FlightMode.AUTO_TAKEOFF)
+        self._intend(FlightMode.AUTO_TAKEOFF)
         if self.armed:
             self._start_takeoff(altitude)
         return CommandResult.ACCEPTED, ""
@@ -569,6 +588,7 @@ class Commander:
         if self.mission_current < 0 or self.mission_current >= len(self.mission_items):
             self.mission_current = 0
         self._enter(FlightMode.AUTO_MISSION)
+        self._intend(FlightMode.AUTO_MISSION)
         if self.armed:
             self._start_mission()
         return CommandResult.ACCEPTED, ""
@@ -673,6 +693,7 @@ class Commander:
         if not self._position_ok() or self.est.projection is None or self.est.home is None:
             return CommandResult.DENIED, "Reposition denied: no valid position estimate"
         self._enter(FlightMode.AUTO_LOITER)
+        self._intend(FlightMode.AUTO_LOITER)
         if lat is not None and lon is not None:
             n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
             self.tp[0], self.tp[1] = n, e
@@ -698,6 +719,7 @@ class Commander:
         self.mission_current = start
         self._nav = None
         self._enter(FlightMode.AUTO_MISSION)
+        self._intend(FlightMode.AUTO_MISSION)
         self._mission_takeoff = False
         self._load_item()
         return CommandResult.ACCEPTED, ""
@@ -1067,6 +1089,8 @@ class Commander:
                     abs(self.r[R_P + 2] - self.tp[2]) < 0.01:
                 self.mode = FlightMode.AUTO_LOITER  # hold the take-off target
                 self.phase = ""
+                if self.mode_after_disarm == FlightMode.AUTO_TAKEOFF:
+                    self._intend(FlightMode.AUTO_LOITER)  # PX4 Commander: takeoff done -> Hold
                 self.emit(StatusText(SEV_INFO, "Takeoff complete"))
         elif m == FlightMode.AUTO_MISSION:
             self._mission_step()
