@@ -41,6 +41,11 @@ Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take
   rms 0.3 deg (the accelerometer bias, 0.05 m/s^2, tilts the gravity reference by 0.3 deg),
   yaw rms 0.84 deg (that tilt error reaches the heading through the field's 63 deg
   inclination).
+- yaw manoeuvres and touchdowns at any heading (`mavlink_tests/test_estimator_yaw.py`,
+  default noise): 20 random turns across +-180 deg, max attitude error 1.5 deg, position
+  0.44 m; touchdowns every 30 deg: 1.24 deg, 0.45 m. (The GPS tilt correction is a rotation
+  about the NED axes, dq (x) q; composed on the body side it reversed at heading 180 deg and
+  ran the attitude away on the ground.)
 """
 
 from __future__ import annotations
