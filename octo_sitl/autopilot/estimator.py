@@ -41,6 +41,11 @@ Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take
   rms 0.3 deg (the accelerometer bias, 0.05 m/s^2, tilts the gravity reference by 0.3 deg),
   yaw rms 0.84 deg (that tilt error reaches the heading through the field's 63 deg
   inclination).
+- yaw manoeuvres and touchdowns at any heading (`mavlink_tests/test_estimator_yaw.py`,
+  default noise): 20 random turns across +-180 deg, max attitude error 1.5 deg, position
+  0.44 m; touchdowns every 30 deg: 1.24 deg, 0.45 m. (The GPS tilt correction is a rotation
+  about the NED axes, dq (x) q; composed on the body side it reversed at heading 180 deg and
+  ran the attitude away on the ground.)
 """
 
 from __future__ import annotations
@@ -134,10 +139,12 @@ def _rotate_ned(x: np.ndarray, en: float, ee: float) -> None:
     q <- dq (x) q."""
     dx, dy = 0.5 * en, 0.5 * ee
     qw, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
+    # dq (x) q with dq = (1, dx, dy, 0): the rotation is about the NED axes (q (x) dq would
+    # rotate about the body axes, which turns the correction around when the vehicle yaws)
     nw = qw - dx * qx - dy * qy
-    nx = qx + dx * qw - dy * qz
-    ny = qy + dx * qz + dy * qw
-    nz = qz - dx * qy + dy * qx
+    nx = qx + dx * qw + dy * qz
+    ny = qy + dy * qw - dx * qz
+    nz = qz + dx * qy - dy * qx
     m = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = nw / m, nx / m, ny / m, nz / m
 
