@@ -48,6 +48,12 @@ limits:
 # each output's universe is [0, max of its terms].
 fuzzy:
   terms: [Z, SP, BP]
+  # What the roll, pitch and yaw schedulers read as rate error with these tables (a gain set
+  # may declare its own): rate_error, the paper's |Omega~| = |Omega_d - Omega| with Omega_d = 0
+  # at an attitude setpoint (for roll |p|), unfiltered; or filtered_setpoint_rate,
+  # |Omega_ref - Omega| against the attitude setpoint's rate, low-passed with 0.3 s
+  # (docs/gain_sets.md).
+  attitude_rate_input: rate_error
   # Table 1: rules[i][j] is the output term for error term i and rate-error term j.
   # The same rules for kp, kv and ki in all six systems.
   rules:
@@ -178,6 +184,8 @@ gain_sets:
       z: the paper's kp and kv halved.
     control_rate_hz: 250           # the loop rate it was designed for
     motor_time_constant_s: 0.02    # the motor lag it was designed for
+    attitude_rate_input: filtered_setpoint_rate   # schedulers against the setpoint's rate,
+    #                                low-passed 0.3 s (docs/gain_sets.md, delay robustness)
     scale:                         # factors on the paper's output universes (Tables 2-5)
       x:     {kp: 1.06,   kv: 0.153,  ki: 1.0}
       y:     {kp: 1.06,   kv: 0.153,  ki: 1.0}
@@ -195,6 +203,7 @@ gain_sets:
       as px4_250hz (unused at the attitude level, where the autopilot's own attitude law flies).
     control_rate_hz: 250
     motor_time_constant_s: 0.02
+    attitude_rate_input: filtered_setpoint_rate  # as px4_250hz
     layer: attitude                # navigation and altitude layers only: never chosen for a loop
     #                                flying our attitude layer (gain_sets.LAYERS)
     scale:

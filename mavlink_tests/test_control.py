@@ -216,6 +216,16 @@ def test_a_gain_change_does_not_kick_the_stored_integral(airframe):
     assert low == pytest.approx(-4.0) and high == pytest.approx(-4.0)
 
 
+def _filtered(airframe):
+    """The paper's tables with the attitude schedulers of the 250 Hz gain sets
+    (attitude_rate_input: filtered_setpoint_rate)."""
+    from octo_sitl.control.gain_sets import GainSet, apply_gain_set
+
+    gs = GainSet("t", "", 250.0, 0.02, np.ones((6, 3)),
+                 attitude_rate_input="filtered_setpoint_rate")
+    return apply_gain_set(airframe, gs)
+
+
 def _roll_kv_after(airframe, p_meas, phi_d_rate, steps=250, dt=4e-3, jitter=0.0):
     """kv of the roll scheduler after `steps` steps with the roll setpoint ramping at
     `phi_d_rate` rad/s and the vehicle's roll rate p = p_meas (+ a +-jitter square wave)."""
@@ -233,21 +243,45 @@ def _roll_kv_after(airframe, p_meas, phi_d_rate, steps=250, dt=4e-3, jitter=0.0)
 
 
 def test_roll_scheduler_reads_the_rate_error_against_the_setpoint_rate(airframe):
-    """A manoeuvre tracked at 0.3 rad/s is no error: the scheduler stays at Z (the paper's
-    Omega_ref = 0 would read |p| = 0.3 as BP). Vehicle at rest while the setpoint moves at
-    0.3 rad/s: a real rate error, scheduled up."""
-    kv_z, kv_bp_side = (airframe.fuzzy.evaluate("roll", 0.0, r)[1] for r in (0.0, 0.3))
-    assert _roll_kv_after(airframe, 0.3, 0.3) == pytest.approx(kv_z, rel=1e-6)
-    assert _roll_kv_after(airframe, 0.0, 0.3) == pytest.approx(kv_bp_side, rel=1e-3)
+    """filtered_setpoint_rate (px4_250hz, px4_attitude): a manoeuvre tracked at 0.3 rad/s is
+    no error, the scheduler stays at Z (the paper's Omega_d = 0 reads |p| = 0.3 as BP).
+    Vehicle at rest while the setpoint moves at 0.3 rad/s: a real rate error, scheduled up."""
+    af = _filtered(airframe)
+    kv_z, kv_bp_side = (af.fuzzy.evaluate("roll", 0.0, r)[1] for r in (0.0, 0.3))
+    assert _roll_kv_after(af, 0.3, 0.3) == pytest.approx(kv_z, rel=1e-6)
+    assert _roll_kv_after(af, 0.0, 0.3) == pytest.approx(kv_bp_side, rel=1e-3)
     assert kv_bp_side > 1.5 * kv_z
 
 
 def test_roll_scheduler_low_passes_ringing(airframe):
-    """+-0.5 rad/s of 125 Hz ringing (or gyro noise) on p does not move the gains off Z; the
-    unfiltered input would read it as BP."""
-    kv_z = airframe.fuzzy.evaluate("roll", 0.0, 0.0)[1]
-    assert _roll_kv_after(airframe, 0.0, 0.0, jitter=0.5) == pytest.approx(kv_z, rel=1e-6)
-    assert airframe.fuzzy.evaluate("roll", 0.0, 0.5)[1] > 3.0 * kv_z
+    """filtered_setpoint_rate: +-0.5 rad/s of 125 Hz ringing (or gyro noise) on p does not
+    move the gains off Z; the unfiltered input would read it as BP."""
+    af = _filtered(airframe)
+    kv_z = af.fuzzy.evaluate("roll", 0.0, 0.0)[1]
+    assert _roll_kv_after(af, 0.0, 0.0, jitter=0.5) == pytest.approx(kv_z, rel=1e-6)
+    assert af.fuzzy.evaluate("roll", 0.0, 0.5)[1] > 3.0 * kv_z
+
+
+def test_paper_tables_schedule_on_the_paper_inputs(airframe):
+    """The paper's tables (fuzzy.attitude_rate_input: rate_error, SPEC §5): the roll
+    scheduler reads |phi~| and |p~| = |p| (Omega_d = 0) of this very step, unfiltered: a
+    tracked 0.3 rad/s manoeuvre is read as a rate error of 0.3, and the last step's p alone
+    sets the gains (the filtered input would still be near 0 after one step)."""
+    assert airframe.fuzzy.attitude_rate_input == "rate_error"
+    kv_z, kv_03 = (airframe.fuzzy.evaluate("roll", 0.0, r)[1] for r in (0.0, 0.3))
+    assert _roll_kv_after(airframe, 0.3, 0.3) == pytest.approx(kv_03, rel=1e-12)
+    assert _roll_kv_after(airframe, 0.0, 0.0, jitter=0.5) == pytest.approx(
+        airframe.fuzzy.evaluate("roll", 0.0, 0.5)[1], rel=1e-12)
+    # one step: p = 0.2 and phi~ = 0.12 give exactly the tables' gains at (0.12, 0.2)
+    cm = ctl.ControllerModel.build(airframe)
+    meas, att_sp = np.zeros(12), np.zeros(ctl.N_ATT_SP)
+    att_sp[ctl.AS_THRUST] = airframe.mass * 9.81
+    att_sp[ctl.AS_PHI], meas[9] = 0.12, -0.2
+    integ, gains = np.zeros(ctl.N_INTEG), cm.initial_gains()
+    _attitude_step(cm, meas, att_sp, integ, gains, schedule=True)
+    np.testing.assert_allclose(gains[ctl.AX_ROLL], airframe.fuzzy.evaluate("roll", 0.12, 0.2),
+                               rtol=1e-12)
+    assert kv_03 > 1.5 * kv_z
 
 
 def test_extra_delay_steps_hold_the_rotors_back(airframe):

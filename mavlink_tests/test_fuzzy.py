@@ -460,3 +460,43 @@ def test_printed_oddities_are_accepted(tables: FuzzyTables) -> None:
     # Table 4 ki SP above BP and Table 5 kp BP [720 960 1200 2400] are valid data (SPEC §5).
     assert tables.outputs[0, 2, 1, 0] > tables.outputs[0, 2, 2, 3]
     assert tables.outputs[2, 0, 2, 3] == 2400.0
+
+
+# --------------------------------------------------------------------------------------------
+# The default flight schedules on the paper's inputs
+# --------------------------------------------------------------------------------------------
+
+
+def test_default_fly_logs_the_skfuzzy_gains_of_the_paper_inputs(paper_flight) -> None:
+    """The default `octo-sitl fly` (paper's tables, 10 kHz): its logged roll and pitch kp, kv,
+    ki equal an independent scikit-fuzzy evaluation of SPEC §5 (tools/skfuzzy_gains.py: the
+    YAML read with PyYAML, `skfuzzy.control` Mamdani, universe grid 2001 + vertices, about
+    2e-7 of range off the exact centroid) at the logged |phi~| = |phi_ref - phi| and |p~| =
+    |p| (Omega_d = 0), within 1e-6 of each gain's range. Checked on every 40th row and the
+    rows of the largest errors and rates. With the filtered rate reference of px4_250hz the
+    same check was off by 0.34 of the range."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("skfuzzy_gains",
+                                                  ROOT / "tools" / "skfuzzy_gains.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    log = paper_flight.log
+    n = len(log["t"])
+    assert n == 30_000
+    big = [np.argsort(np.abs(np.asarray(log[c])))[-20:] for c in ("p", "q")]
+    big += [np.argsort(np.abs(np.asarray(log[f"{a}_ref"]) - np.asarray(log[a])))[-20:]
+            for a in ("phi", "theta")]
+    rows = np.union1d(np.arange(0, n, 40), np.concatenate(big))
+    with open(AIRFRAME) as f:
+        doc = yaml.safe_load(f)["fuzzy"]
+    worst = tool.check_log(log, doc, rows)
+    assert set(worst) == {f"{g}_{a}" for g in OUTPUTS for a in ("phi", "theta")}
+    assert max(worst.values()) <= 1e-6, worst
+    # the flight does move the attitude gains (the check is not on constants)
+    kp = np.asarray(log["kp_phi"])
+    assert kp.max() - kp.min() > 0.2 * tables_max(doc, "roll", "kp")
+
+
+def tables_max(doc: dict, system: str, gain: str) -> float:
+    return max(max(v) for v in doc["systems"][system][gain].values())

@@ -210,6 +210,22 @@ def test_shipped_set(airframe):
     assert load_gain_sets(replace(airframe, document={})) == {}
 
 
+def test_the_scheduler_input_is_the_gain_sets(airframe):
+    """The paper's tables read the paper's inputs (SPEC §5); px4_250hz and px4_attitude
+    declare the filtered rate error against the setpoint's rate; a set without the key keeps
+    the tables'."""
+    sets = load_gain_sets(airframe)
+    assert airframe.fuzzy.attitude_rate_input == "rate_error"
+    for name in (SET, "px4_attitude"):
+        assert sets[name].attitude_rate_input == "filtered_setpoint_rate"
+        flown = select_gain_set(airframe, RATE, LAG, name)[1]
+        assert flown.fuzzy.attitude_rate_input == "filtered_setpoint_rate"
+    plain = load_gain_sets(_with_sets(airframe, {"a": _set_doc()}))["a"]
+    assert plain.attitude_rate_input is None
+    assert apply_gain_set(airframe, plain).fuzzy.attitude_rate_input == "rate_error"
+    assert select_gain_set(airframe, 10_000.0, 0.0, None)[0] == PAPER
+
+
 @pytest.mark.parametrize(
     ("sets", "key"),
     [
@@ -232,6 +248,10 @@ def test_shipped_set(airframe):
         ({"a": {**_set_doc(), "gains": 1}}, "gain_sets.a: unknown key(s) gains"),
         ({"a": {**_set_doc(), "layer": "rotors"}},
          "gain_sets.a.layer must be one of actuators, attitude, got 'rotors'"),
+        ({"a": {**_set_doc(), "attitude_rate_input": "gyro"}},
+         "gain_sets.a.attitude_rate_input must be one of rate_error, filtered_setpoint_rate, "
+         "got 'gyro'"),
+        ({"a": {**_set_doc(), "attitude_rate_input": 1}}, "gain_sets.a.attitude_rate_input"),
         ({"a": {k: v for k, v in _set_doc().items() if k != "control_rate_hz"}},
          "missing key gain_sets.a.control_rate_hz"),
         ({"paper": _set_doc()}, "gain_sets.paper: the name is reserved"),

@@ -24,7 +24,7 @@ import numba as nb
 import numpy as np
 
 from octo_sitl.control.allocation import allocate_reduced
-from octo_sitl.control.fuzzy import schedule
+from octo_sitl.control.fuzzy import ATTITUDE_RATE_INPUTS, schedule
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.scenario import Disturbance
@@ -51,7 +51,12 @@ C_NAV_SIGN = 15  # +1: Eq. (26) corrected for NED (SPEC §4); -1: as printed (di
 C_REALLOC = 16  # 1: rotors switched off, allocation.allocate_reduced (control/allocation.py)
 C_ROTOR_OFF = 17  # 17..27: allocation.remove_rotor's tail (off mask 8, yaw row 3)
 C_SCHED_TAU = 28  # s, low-pass time constant of the attitude schedulers' rate-error input
-N_CPARAMS = 29
+C_SCHED_INPUT = 29  # index in fuzzy.ATTITUDE_RATE_INPUTS of what the attitude schedulers read
+N_CPARAMS = 30
+
+# C_SCHED_INPUT values (fuzzy.ATTITUDE_RATE_INPUTS, the gain set's attitude_rate_input).
+SCHED_RATE_ERROR = 0.0  # the paper: |Omega~| = |Omega_d - Omega|, unfiltered (SPEC §5)
+SCHED_FILTERED_SETPOINT_RATE = 1.0  # |Omega_ref - Omega| low-passed with C_SCHED_TAU
 
 # Time constant of the low-pass on the attitude schedulers' rate-error input (docs/gain_sets.md,
 # "Delay robustness"): the scheduler follows manoeuvre-scale errors (quintic transitions of
@@ -107,7 +112,8 @@ class ControllerModel:
     ) -> ControllerModel:
         """Controller for `airframe`; the disturbance enters here only when placed in the
         command. `printed_eq26` selects the paper's printed (inverted) Eq. (26) signs;
-        `schedule_rate_filter` (s) is the low-pass on the attitude schedulers' rate input."""
+        the attitude schedulers read `airframe.fuzzy.attitude_rate_input` (the gain set's);
+        `schedule_rate_filter` (s) is the low-pass of its "filtered_setpoint_rate"."""
         c = np.zeros(N_CPARAMS)
         c[C_MASS] = airframe.mass
         c[C_G] = airframe.gravity
@@ -129,6 +135,7 @@ class ControllerModel:
             raise ConfigError(f"schedule rate filter must be >= 0 s, got {schedule_rate_filter!r}")
         c[C_SCHED_TAU] = schedule_rate_filter
         f = airframe.fuzzy
+        c[C_SCHED_INPUT] = float(ATTITUDE_RATE_INPUTS.index(f.attitude_rate_input))
         return cls(
             params=c,
             pinv=np.ascontiguousarray(allocation(effectiveness(airframe))),
@@ -285,7 +292,9 @@ def attitude_control(t, meas, att_sp, dt, do_schedule, cp, pinv, fz_in, fz_out, 
 
     With att_sp[AS_RATES_ONLY] set, only the velocity term acts: tau = kv (Omega_d - Omega)
     (a body-rate setpoint); otherwise tau = kp eta~ + kv Omega~ + ki int(eta~), Omega~ = -Omega.
-    The schedulers read |eta~| and the low-passed rate error (`_schedule_rates`).
+    The schedulers read |eta~| and, by C_SCHED_INPUT, the paper's |Omega~| (SCHED_RATE_ERROR)
+    or the low-passed rate error against the setpoint's rate (`_schedule_rates`, which runs
+    in both modes so that a switch of mode finds its filter state current).
     """
     phi, theta, psi = meas[6], meas[7], meas[8]
     rates_only = att_sp[AS_RATES_ONLY] != 0.0
@@ -299,10 +308,13 @@ def attitude_control(t, meas, att_sp, dt, do_schedule, cp, pinv, fz_in, fz_out, 
         e_psi = _wrap_pi(att_sp[AS_PSI] - psi)
     fuzzy = do_schedule and cp[C_FUZZY] != 0.0
     if fuzzy:
-        sr = I_SCHED_RATE
-        _schedule_axis(AX_ROLL, e_phi, integ[sr], fz_in, fz_out, rules, in_max, gains)
-        _schedule_axis(AX_PITCH, e_theta, integ[sr + 1], fz_in, fz_out, rules, in_max, gains)
-        _schedule_axis(AX_YAW, e_psi, integ[sr + 2], fz_in, fz_out, rules, in_max, gains)
+        if cp[C_SCHED_INPUT] == SCHED_RATE_ERROR:
+            rp, rq, rr = ep, eq, er
+        else:
+            rp, rq, rr = integ[I_SCHED_RATE], integ[I_SCHED_RATE + 1], integ[I_SCHED_RATE + 2]
+        _schedule_axis(AX_ROLL, e_phi, rp, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_PITCH, e_theta, rq, fz_in, fz_out, rules, in_max, gains)
+        _schedule_axis(AX_YAW, e_psi, rr, fz_in, fz_out, rules, in_max, gains)
     ki_on = 0.0 if rates_only else 1.0
     t_lo, t_hi = cp[C_TAU_LO], cp[C_TAU_HI]
     tau_phi = gains[AX_ROLL, KP] * e_phi + gains[AX_ROLL, KV] * ep + ki_on * integ[AX_ROLL]

@@ -36,6 +36,15 @@ INPUTS: tuple[str, ...] = ("error", "rate_error")
 OUTPUTS: tuple[str, ...] = ("kp", "kv", "ki")
 TERMS: tuple[str, ...] = ("Z", "SP", "BP")  # Eq. (29): zero, small positive, big positive
 
+# What the attitude (roll, pitch, yaw) schedulers read as their rate-error input, a property of
+# the tables flown (the YAML's fuzzy.attitude_rate_input and each gain set's):
+# "rate_error": the paper's |Omega~| = |Omega_d - Omega| with Omega_d = 0 at an attitude
+#   setpoint (SPEC §5), unfiltered;
+# "filtered_setpoint_rate": |Omega_ref - Omega| low-passed, Omega_ref the attitude setpoint's
+#   rate of change (docs/gain_sets.md, "The controller's structure").
+ATTITUDE_RATE_INPUTS: tuple[str, ...] = ("rate_error", "filtered_setpoint_rate")
+RATE_INPUT_KEY = "attitude_rate_input"
+
 # Breakpoints of one aggregated output: 0 and the universe max, 4 vertices per term, the two
 # sloped edges of each term against each of the 3 clip levels, and 4 edge-edge crossings for
 # each of the 3 pairs of terms: at most 2 + 12 + 18 + 12 = 44.
@@ -312,7 +321,8 @@ class FuzzyTables:
     inputs (6, 2, 3, 4): system x input [error, rate_error] x term [Z, SP, BP] x [a, b, c, d];
     outputs (6, 3, 3, 4): system x output [kp, kv, ki] x term x point; rules (3, 3) int64 term
     indices (Table 1); input_max (6, 2) and output_max (6, 3) the universe maxima. Systems are in
-    the order `SYSTEMS`. The arrays are read-only.
+    the order `SYSTEMS`. The arrays are read-only. `attitude_rate_input` (one of
+    `ATTITUDE_RATE_INPUTS`) is what the roll, pitch and yaw systems read as rate error.
     """
 
     inputs: np.ndarray
@@ -320,8 +330,12 @@ class FuzzyTables:
     rules: np.ndarray
     input_max: np.ndarray
     output_max: np.ndarray
+    attitude_rate_input: str = ATTITUDE_RATE_INPUTS[0]
 
     def __post_init__(self) -> None:
+        if self.attitude_rate_input not in ATTITUDE_RATE_INPUTS:
+            raise ValueError(f"FuzzyTables.attitude_rate_input: {self.attitude_rate_input!r}, "
+                             f"expected one of {ATTITUDE_RATE_INPUTS}")
         for name, shape, dtype in (
             ("inputs", (6, 2, 3, 4), np.float64),
             ("outputs", (6, 3, 3, 4), np.float64),
@@ -458,16 +472,25 @@ def _check_keys(where: str, key: str, m: Mapping[str, Any], expected: tuple[str,
                           f"(expected {', '.join(expected)})")
 
 
+def parse_attitude_rate_input(where: str, key: str, value: Any) -> str:
+    """The value of an `attitude_rate_input` key (`ATTITUDE_RATE_INPUTS`), else ConfigError."""
+    if not isinstance(value, str) or value not in ATTITUDE_RATE_INPUTS:
+        raise ConfigError(f"{where}: {key} must be one of {', '.join(ATTITUDE_RATE_INPUTS)}, "
+                          f"got {value!r}")
+    return value
+
+
 def parse_fuzzy(section: dict, where: str) -> FuzzyTables:
     """Validate the `fuzzy` section of an airframe file and build the tables.
 
     `section` is the mapping under `fuzzy:` (keys `terms`, optional, must be [Z, SP, BP];
     `rules`, 3x3 term names, Table 1; `systems`, one mapping per name in `SYSTEMS`, each with
-    `error`, `rate_error`, `kp`, `kv`, `ki` mapping term -> [a, b, c, d]). `where` names the
-    file in messages. Raises ConfigError naming the key path on any invalid entry.
+    `error`, `rate_error`, `kp`, `kv`, `ki` mapping term -> [a, b, c, d]; `attitude_rate_input`,
+    optional, default the paper's "rate_error"). `where` names the file in messages. Raises
+    ConfigError naming the key path on any invalid entry.
     """
     sec = _mapping(where, "fuzzy", section)
-    allowed = ("terms", "rules", "systems")
+    allowed = ("terms", "rules", "systems", RATE_INPUT_KEY)
     unknown = [str(k) for k in sec if k not in allowed]
     if unknown:
         raise ConfigError(f"{where}: fuzzy: unknown key(s) {', '.join(unknown)} "
@@ -520,10 +543,13 @@ def parse_fuzzy(section: dict, where: str) -> FuzzyTables:
         for v, vname in enumerate(INPUTS):
             _check_coverage(where, f"{skey}.{vname}", inputs[s, v], float(inputs[s, v].max()))
 
+    rate_input = parse_attitude_rate_input(where, f"fuzzy.{RATE_INPUT_KEY}",
+                                           sec.get(RATE_INPUT_KEY, ATTITUDE_RATE_INPUTS[0]))
     return FuzzyTables(
         inputs=inputs,
         outputs=outputs,
         rules=rules,
         input_max=inputs.max(axis=(2, 3)),
         output_max=outputs.max(axis=(2, 3)),
+        attitude_rate_input=rate_input,
     )

@@ -15,6 +15,9 @@ Gain sets are data, in the airframe YAML (derivation: `docs/gain_sets.md`)::
         motor_time_constant_s: 0.02  # the motor lag it was designed for, s
         tilt_max_deg: 20             # optional: tilt limit to fly it with, deg
         layer: actuators             # optional: actuators (default) or attitude (see LAYERS)
+        attitude_rate_input: filtered_setpoint_rate  # optional: what the roll, pitch and yaw
+                                     # schedulers read (fuzzy.ATTITUDE_RATE_INPUTS); default:
+                                     # the tables' (fuzzy.attitude_rate_input, the paper's)
         scale:                       # factors on the paper's output universes, per system
           roll: {kp: ..., kv: ..., ki: ...}
           ...                        # all six systems of SYSTEMS
@@ -32,7 +35,13 @@ from typing import Any
 
 import numpy as np
 
-from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS, FuzzyTables
+from octo_sitl.control.fuzzy import (
+    OUTPUTS,
+    RATE_INPUT_KEY,
+    SYSTEMS,
+    FuzzyTables,
+    parse_attitude_rate_input,
+)
 from octo_sitl.control.stability import LoopMargin, velocity_loop_margins
 from octo_sitl.errors import ConfigError
 from octo_sitl.vehicle.airframe import Airframe
@@ -40,7 +49,7 @@ from octo_sitl.vehicle.airframe import Airframe
 PAPER = "paper"  # the unscaled tables of the paper
 SECTION = "gain_sets"
 _KEYS = ("description", "control_rate_hz", "motor_time_constant_s", "tilt_max_deg", "layer",
-         "scale")
+         RATE_INPUT_KEY, "scale")
 # What a set drives: "actuators", the whole cascade down to the rotors (our attitude loop and
 # allocation); "attitude", only the navigation and altitude layers, whose attitude setpoint and
 # thrust an external attitude controller (PX4's mc_att_control / mc_rate_control) flies.
@@ -55,6 +64,8 @@ class GainSet:
     `control_rate` (Hz) and `motor_time_constant` (s) are what the set was designed for;
     `tilt_max` (rad) is the tilt limit to fly it with, None to keep the airframe's.
     `layer` is what it drives (`LAYERS`): only "actuators" sets are chosen automatically.
+    `attitude_rate_input` is what its attitude schedulers read (fuzzy.ATTITUDE_RATE_INPUTS),
+    None to keep the tables' (the paper's `rate_error`).
     """
 
     name: str
@@ -64,8 +75,11 @@ class GainSet:
     scale: np.ndarray  # (6, 3), dimensionless
     tilt_max: float | None = None  # rad
     layer: str = "actuators"
+    attitude_rate_input: str | None = None
 
     def __post_init__(self) -> None:
+        if self.attitude_rate_input is not None:
+            parse_attitude_rate_input("GainSet", "attitude_rate_input", self.attitude_rate_input)
         if self.layer not in LAYERS:
             raise ValueError(f"GainSet.layer: {self.layer!r}, expected one of {LAYERS}")
         s = np.array(self.scale, dtype=np.float64)
@@ -116,6 +130,10 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
     if layer not in LAYERS:
         raise ConfigError(f"{where}: {key}.layer must be one of {', '.join(LAYERS)}, "
                           f"got {layer!r}")
+    rate_input = None
+    if RATE_INPUT_KEY in m:
+        rate_input = parse_attitude_rate_input(where, f"{key}.{RATE_INPUT_KEY}",
+                                               m[RATE_INPUT_KEY])
     desc = m.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError(f"{where}: {key}.description must be text, got {desc!r}")
@@ -139,7 +157,7 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
             if output not in sm:
                 raise ConfigError(f"{where}: missing key {skey}.{output}")
             scale[s, o] = _number(where, f"{skey}.{output}", sm[output], positive=True)
-    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer)
+    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer, rate_input)
 
 
 def load_gain_sets(airframe: Airframe) -> dict[str, GainSet]:
@@ -167,7 +185,8 @@ def load_gain_sets(airframe: Airframe) -> dict[str, GainSet]:
 def apply_gain_set(airframe: Airframe, gain_set: GainSet) -> Airframe:
     """A new Airframe flying `gain_set`: every term point of each system's kp, kv and ki output
     universe, and the fixed gains, multiplied by the set's factors; inputs and rules unchanged.
-    The set's tilt limit, if it has one, replaces the airframe's."""
+    The set's tilt limit and attitude schedulers' rate input, if it has them, replace the
+    airframe's."""
     f = airframe.fuzzy
     scale = gain_set.scale
     fuzzy = FuzzyTables(
@@ -176,6 +195,7 @@ def apply_gain_set(airframe: Airframe, gain_set: GainSet) -> Airframe:
         rules=f.rules,
         input_max=f.input_max,
         output_max=f.output_max * scale,
+        attitude_rate_input=gain_set.attitude_rate_input or f.attitude_rate_input,
     )
     tilt = airframe.tilt_max if gain_set.tilt_max is None else gain_set.tilt_max
     return replace(airframe, fuzzy=fuzzy, fixed_gains=airframe.fixed_gains * scale,
