@@ -131,3 +131,30 @@ def test_attitude_level_flies_the_px4_attitude_set():
     assert load_flight(args(), level="attitude")[2] == "px4_attitude"
     assert load_flight(args(), level="actuators")[2] == "px4_250hz"
     assert load_flight(args(gain_set="px4_250hz"), level="attitude")[2] == "px4_250hz"
+
+
+@pytest.mark.parametrize("where", ["fuzzy", "px4_250hz"])
+def test_unknown_scheduler_input_is_one_line_exit_2(tmp_path, where):
+    """An unknown `attitude_rate_input` (the fuzzy tables' or a gain set's): one error line
+    naming the file and the key, exit 2, before anything flies."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "airframe" / "octo_mini.yaml").read_text()
+    if where == "fuzzy":
+        old, new = "attitude_rate_input: rate_error", "attitude_rate_input: gyro"
+    else:
+        old = "attitude_rate_input: filtered_setpoint_rate   #"
+        new = "attitude_rate_input: gyro   #"
+    assert text.count(old) == 1
+    bad = tmp_path / "octo.yaml"
+    bad.write_text(text.replace(old, new))
+    res = run_cli("fly", "--airframe", str(bad), "--control-rate", "250", "--duration", "1",
+                  "--out", str(tmp_path / "x"), timeout=120)
+    assert res.returncode == 2, (res.stdout, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    key = "fuzzy.attitude_rate_input" if where == "fuzzy" else \
+        "gain_sets.px4_250hz.attitude_rate_input"
+    assert str(bad) in lines[0] and f"{key} must be one of rate_error, " \
+        f"filtered_setpoint_rate, got 'gyro'" in lines[0]
+    assert not (tmp_path / "x").exists()
