@@ -9,18 +9,27 @@ from pathlib import Path
 from octo_sitl.errors import ConfigError
 
 
+def absolute(path: str | Path) -> Path:
+    """`path` with ~ expanded, made absolute against the current directory (symlinks and
+    `..` kept as given)."""
+    return Path(path).expanduser().absolute()
+
+
 def make_run_dir(out: str | None, prefix: str = "") -> Path:
-    """The run folder: `out`, or runs/[<prefix>-]<timestamp> (suffixed when it exists);
-    ConfigError when it cannot be created."""
+    """The run folder, absolute: `out` (relative to the current directory), or
+    ./runs/[<prefix>-]<timestamp> (suffixed when it exists); ConfigError when it cannot be
+    created. Absolute, so that a child process started in another directory (PX4 in its
+    rootfs) finds it too."""
     if out:
-        path = Path(out)
+        path = absolute(out)
     else:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         name = f"{prefix}-{stamp}" if prefix else stamp
-        path = Path("runs") / name
+        root = absolute("runs")
+        path = root / name
         n = 1
         while path.exists():
-            path = Path("runs") / f"{name}-{n}"
+            path = root / f"{name}-{n}"
             n += 1
     try:
         path.mkdir(parents=True, exist_ok=True)

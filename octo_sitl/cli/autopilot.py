@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from octo_sitl.cli.common import parse_signing_key, settle_for_loop
 
@@ -44,14 +43,15 @@ def register(subparsers) -> None:
 def cmd_autopilot(args: argparse.Namespace) -> int:
     """`octo-sitl autopilot`."""
     from octo_sitl.autopilot.runner import AutopilotConfig, run_autopilot
+    from octo_sitl.run_dir import absolute
 
     reason: list[str] = []  # run_autopilot appends why it returned non-zero
 
     config = AutopilotConfig(
         host=args.plant_host,
         port=args.plant_port if args.plant_port is not None else 4560 + args.instance,
-        airframe=Path(args.airframe) if args.airframe else None,
-        param_file=Path(args.params) if args.params else None,
+        airframe=absolute(args.airframe) if args.airframe else None,
+        param_file=absolute(args.params) if args.params else None,
         gcs_port=args.gcs_port,
         api_port=args.api_port,
         gcs_local_port=args.gcs_local_port,
@@ -60,7 +60,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         signing_key=parse_signing_key(args.signing_key),
         deterministic=args.deterministic,
         on_drop=args.on_drop,
-        log_dir=Path(args.log_dir) if args.log_dir else None,
+        log_dir=absolute(args.log_dir) if args.log_dir else None,
         quiet=args.quiet,
     )
     code = int(run_autopilot(config, reason=reason, on_ready=settle_for_loop) or 0)

@@ -40,7 +40,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from octo_sitl.campaign.spec import load_spec
 
     spec = load_spec(args.spec)
-    run = run_campaign(spec, args.flights, Path(args.out), engine=args.engine,
+    # Absolute: Ray's and Dask's workers need not share this process's current directory.
+    run = run_campaign(spec, args.flights, Path(args.out).absolute(), engine=args.engine,
                        workers=args.workers, address=args.address, plots=not args.no_plots)
     s = run.summary
     counts = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items() if v)

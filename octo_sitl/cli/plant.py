@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from octo_sitl.cli.common import (
     add_sim_options,
@@ -44,11 +43,12 @@ def register(subparsers) -> None:
 def cmd_plant(args: argparse.Namespace) -> int:
     """`octo-sitl plant`."""
     from octo_sitl.px4.launcher import install_sigterm_as_interrupt
+    from octo_sitl.run_dir import absolute
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
 
     cfg = plant_config(args)
     af = load_airframe_option(args)
-    log_dir = Path(args.log_dir) if args.log_dir else default_log_dir()
+    log_dir = absolute(args.log_dir) if args.log_dir else default_log_dir()
     log_dir.mkdir(parents=True, exist_ok=True)
     cfg.log_dir = log_dir
     events = EventLog(log_dir / "events.log", echo=None if args.quiet else sys.stderr)

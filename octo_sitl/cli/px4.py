@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from octo_sitl.cli.common import add_sim_options, load_airframe_option, plant_config
 
@@ -21,7 +20,7 @@ def register(subparsers) -> None:
                    help="PX4 build directory (build/px4_sitl_default) or PX4-Autopilot checkout")
     add_sim_options(x, default_speed=1.0)
     x.add_argument("--run-dir", metavar="DIR", help="fresh directory for this run (default "
-                   "runs/px4-YYYYmmdd-HHMMSS)")
+                   "runs/px4-YYYYmmdd-HHMMSS in the current directory)")
     x.add_argument("--log-dir", metavar="DIR", help="the plant's log.csv and events.log "
                    "(default: the run directory)")
     x.add_argument("--console", action="store_true", help="also echo PX4's console here")
@@ -31,14 +30,15 @@ def register(subparsers) -> None:
 def cmd_px4(args: argparse.Namespace) -> int:
     """`octo-sitl px4 --px4-build PATH`."""
     from octo_sitl.px4.launcher import Px4Build, Px4Launcher, install_sigterm_as_interrupt
+    from octo_sitl.run_dir import absolute
 
     build = Px4Build.find(args.px4_build)
     cfg = plant_config(args)
     af = load_airframe_option(args)
     launcher = Px4Launcher(build, af, cfg, instance=args.instance,
-                           run_dir=Path(args.run_dir) if args.run_dir else None,
+                           run_dir=absolute(args.run_dir) if args.run_dir else None,
                            console=sys.stdout if args.console else None,
                            echo_events=not args.quiet,
-                           plant_log_dir=Path(args.log_dir) if args.log_dir else None)
+                           plant_log_dir=absolute(args.log_dir) if args.log_dir else None)
     install_sigterm_as_interrupt()
     return launcher.run()

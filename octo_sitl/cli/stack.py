@@ -153,7 +153,7 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
 
 def cmd_stack(args: argparse.Namespace) -> int:
     """`octo-sitl stack`."""
-    from octo_sitl.run_dir import make_run_dir
+    from octo_sitl.run_dir import absolute, make_run_dir
 
     _check_autopilot_options(args)
     px4 = args.autopilot == "px4"
@@ -189,8 +189,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
         gcs_sink.bind(("127.0.0.1", 0))
         gcs_port = gcs_sink.getsockname()[1]
     common = []
-    if args.airframe:
-        common += ["--airframe", args.airframe]
+    if args.airframe:  # absolute, as every path handed to a child
+        common += ["--airframe", str(absolute(args.airframe))]
     key = ["--signing-key", args.signing_key] if args.signing_key else []
     sensors = ([] if args.seed is None else ["--seed", str(args.seed)]) + \
         (["--no-noise"] if args.no_noise else [])
@@ -212,7 +212,8 @@ def cmd_stack(args: argparse.Namespace) -> int:
                 "setpoint_rate"):
         v = getattr(args, opt)
         if v is not None:
-            companion += [f"--{opt.replace('_', '-')}", str(v)]
+            companion += [f"--{opt.replace('_', '-')}",
+                          str(absolute(v) if opt == "scenario" else v)]
     # figures once, in the top-level folder from the plant's truth (_merge_truth); the
     # companion's own folder keeps its log and metrics (the autopilot's estimate)
     companion.append("--no-figures")

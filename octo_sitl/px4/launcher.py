@@ -29,6 +29,7 @@ from typing import Any, TextIO
 
 from octo_sitl.errors import ConfigError
 from octo_sitl.px4.airframe_files import Px4Ids, airframe_files
+from octo_sitl.run_dir import absolute
 from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
 
 # Environment variables that would make PX4 start another simulator or look elsewhere.
@@ -149,8 +150,9 @@ def free_instance(first: int = 0, last: int = 99) -> int:
 
 
 def default_run_dir(root: Path = Path("runs")) -> Path:
-    """runs/px4-YYYYmmdd-HHMMSS[-n] (fresh)."""
-    base = root / datetime.now().strftime("px4-%Y%m%d-%H%M%S")
+    """runs/px4-YYYYmmdd-HHMMSS[-n] (fresh), absolute (`root` relative to the current
+    directory)."""
+    base = absolute(root) / datetime.now().strftime("px4-%Y%m%d-%H%M%S")
     path, n = base, 1
     while path.exists():
         n += 1
@@ -171,13 +173,15 @@ class Px4Launcher:
         self.build = build
         self.airframe = airframe
         self.instance = instance
-        self.run_dir = run_dir or default_run_dir()
+        # Absolute: PX4 runs in <run>/rootfs and is handed paths inside the run directory.
+        self.run_dir = absolute(run_dir) if run_dir is not None else default_run_dir()
         if self.run_dir.exists() and any(self.run_dir.iterdir()):
             raise ConfigError(f"--run-dir {self.run_dir} is not empty (each run needs a "
                               f"fresh directory)")
         self.ids = Px4Ids.from_airframe(airframe)
         plant_config.port = 4560 + instance
-        self.plant_log_dir = plant_config.log_dir = plant_log_dir or self.run_dir
+        self.plant_log_dir = plant_config.log_dir = (absolute(plant_log_dir) if plant_log_dir
+                                                     else self.run_dir)
         plant_config.once = True
         self.plant_config = plant_config
         self.console = console

@@ -768,5 +768,6 @@ def _fmt_controls(cmd: ActuatorCommand | None) -> str:
 
 
 def default_log_dir(root: Path = Path("runs")) -> Path:
-    """runs/plant-YYYYmmdd-HHMMSS (a fresh directory per run)."""
-    return root / datetime.now().strftime("plant-%Y%m%d-%H%M%S")
+    """runs/plant-YYYYmmdd-HHMMSS (a fresh directory per run), absolute (`root` relative to
+    the current directory)."""
+    return Path(root).absolute() / datetime.now().strftime("plant-%Y%m%d-%H%M%S")
