@@ -87,6 +87,7 @@ class AutopilotConfig:
     gcs_local_port: int = 18570  # our end of the GCS link (PX4 SITL's)
     api_local_port: int = 14580  # our end of the API link (PX4 SITL's)
     gcs_host: str = "127.0.0.1"
+    system_id: int = 1  # MAV_SYS_ID (PX4 SITL instance N: N + 1)
     signing_key: bytes | None = None
     endpoints: bool = True  # create the GCS/API endpoints (False: none)
     deterministic: bool = False
@@ -106,6 +107,8 @@ class AutopilotConfig:
             raise ConfigError(f"--on-drop must be exit or reconnect, got {self.on_drop!r}")
         if not 0 <= self.port <= 65535:
             raise ConfigError(f"port must be in [0, 65535], got {self.port}")
+        if not 1 <= self.system_id <= 255:
+            raise ConfigError(f"system id must be in [1, 255], got {self.system_id}")
         if not self.sync_timeout > 0:
             raise ConfigError(f"--sync-timeout must be > 0 s, got {self.sync_timeout}")
 
@@ -464,5 +467,5 @@ def _default_endpoints(c: AutopilotConfig):
     def make(core: AutopilotCore):
         return GcsEndpoints(core, gcs_port=c.gcs_port, api_port=c.api_port, host=c.gcs_host,
                             gcs_local_port=c.gcs_local_port, api_local_port=c.api_local_port,
-                            signing_key=c.signing_key)
+                            signing_key=c.signing_key, system_id=c.system_id)
     return make

@@ -7,6 +7,20 @@ import sys
 from pathlib import Path
 
 from octo_sitl.cli.common import parse_signing_key, settle_for_loop
+from octo_sitl.errors import ConfigError
+
+MAX_INSTANCE = 254  # MAV_SYS_ID = N + 1 must fit 1..255
+
+
+def instance_ports(n: int) -> dict[str, int]:
+    """The ports of PX4 SITL instance `n` (PX4 v1.15 ROMFS init.d-posix/px4-rc.mavlink and
+    px4-rc.simulator): simulator TCP 4560+n, GCS link local 18570+n sending to 14550 (every
+    instance's GCS link goes to 14550), API link local 14580+n sending to 14540+n (14549 for
+    n > 9, where PX4 avoids overlapping ports). ConfigError outside 0..MAX_INSTANCE."""
+    if not 0 <= n <= MAX_INSTANCE:
+        raise ConfigError(f"--instance must be in [0, {MAX_INSTANCE}] (system id N+1), got {n}")
+    return {"plant_port": 4560 + n, "gcs_port": 14550, "api_port": 14540 + n if n <= 9 else 14549,
+            "gcs_local_port": 18570 + n, "api_local_port": 14580 + n}
 
 
 def register(subparsers) -> None:
@@ -19,15 +33,20 @@ def register(subparsers) -> None:
         "(docs/autopilot.md).")
     a.add_argument("--plant-host", default="127.0.0.1", help="plant address (default 127.0.0.1)")
     a.add_argument("--plant-port", type=int, metavar="P", help="plant TCP port (default 4560+N)")
-    a.add_argument("--instance", type=int, default=0, metavar="N", help="instance (port 4560+N)")
+    a.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="PX4 SITL instance N: every port and the system id as PX4 instance N "
+                   "(plant 4560+N, GCS local 18570+N, API local 14580+N, API remote "
+                   "14540+N, GCS remote 14550, system id N+1); port options override")
     a.add_argument("--host", default="127.0.0.1",
                    help="address the GCS/API links send to and bind (default 127.0.0.1)")
-    a.add_argument("--gcs-port", type=int, default=14550, metavar="P", help="GCS UDP port")
-    a.add_argument("--api-port", type=int, default=14540, metavar="P", help="API UDP port")
-    a.add_argument("--gcs-local-port", type=int, default=18570, metavar="P",
-                   help="our UDP port of the GCS link (default 18570, as PX4 SITL)")
-    a.add_argument("--api-local-port", type=int, default=14580, metavar="P",
-                   help="our UDP port of the API link (default 14580, as PX4 SITL)")
+    a.add_argument("--gcs-port", type=int, metavar="P",
+                   help="GCS UDP port we send to (default 14550, for every instance as PX4)")
+    a.add_argument("--api-port", type=int, metavar="P",
+                   help="API UDP port we send to (default 14540+N; 14549 for N > 9, as PX4)")
+    a.add_argument("--gcs-local-port", type=int, metavar="P",
+                   help="our UDP port of the GCS link (default 18570+N, as PX4 SITL)")
+    a.add_argument("--api-local-port", type=int, metavar="P",
+                   help="our UDP port of the API link (default 14580+N, as PX4 SITL)")
     a.add_argument("--airframe", metavar="FILE", help="airframe YAML")
     a.add_argument("--params", metavar="FILE", help="parameter file (persisted on change)")
     a.add_argument("--signing-key", metavar="KEY",
@@ -46,16 +65,26 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
     from octo_sitl.autopilot.runner import AutopilotConfig, run_autopilot
 
     reason: list[str] = []  # run_autopilot appends why it returned non-zero
+    ports = instance_ports(args.instance)
+    for name, value in (("plant_port", args.plant_port), ("gcs_port", args.gcs_port),
+                        ("api_port", args.api_port), ("gcs_local_port", args.gcs_local_port),
+                        ("api_local_port", args.api_local_port)):
+        if value is not None:
+            if not 0 <= value <= 65535:
+                opt = "--" + name.replace("_", "-")
+                raise ConfigError(f"{opt} must be in [0, 65535], got {value}")
+            ports[name] = value
 
     config = AutopilotConfig(
         host=args.plant_host,
-        port=args.plant_port if args.plant_port is not None else 4560 + args.instance,
+        port=ports["plant_port"],
         airframe=Path(args.airframe) if args.airframe else None,
         param_file=Path(args.params) if args.params else None,
-        gcs_port=args.gcs_port,
-        api_port=args.api_port,
-        gcs_local_port=args.gcs_local_port,
-        api_local_port=args.api_local_port,
+        gcs_port=ports["gcs_port"],
+        api_port=ports["api_port"],
+        gcs_local_port=ports["gcs_local_port"],
+        api_local_port=ports["api_local_port"],
+        system_id=args.instance + 1,
         gcs_host=args.host,
         signing_key=parse_signing_key(args.signing_key),
         deterministic=args.deterministic,
