@@ -273,6 +273,10 @@ def test_param_set_read_back_and_persist(h, tmp_path):
     assert echo.param_value == 7.25
     h.wait(h.api, lambda m: m.get_type() == "PARAM_VALUE" and m.param_value == 7.25,
            start=0)  # the API link hears the change too
+    # saved deferred, as PX4's param_autosave (src/lib/parameters/parameters.cpp): 300 ms
+    # of sim time after the change
+    assert not store_path.exists()
+    h.step(80)  # 0.32 s
     assert json.loads(store_path.read_text())["MPC_XY_VEL_MAX"] == 7.25
     # INT32 set bytewise, read back by name and by index
     h.gcs.send(mavlink.MAVLink_param_set_message(
@@ -651,6 +655,7 @@ def test_real_core_parameters_modes_missions(real_core_factory, tmp_path):
         echo = h.wait(h.gcs, lambda m: m.get_type() == "PARAM_VALUE"
                       and m.param_id == "OCT_FUZZY")
         assert struct.unpack("<i", _raw_value(echo))[0] == 0
+        h.step(80)  # saved 300 ms (sim) after the change, as PX4's param_autosave
         assert json.loads((tmp_path / "params.json").read_text())["OCT_FUZZY"] == 0
         hb = h.wait(h.api, _is("HEARTBEAT"))
         assert hb.custom_mode == int(core.status().mode) and hb.type == 14

@@ -191,15 +191,30 @@ class Param:
     minimum: float = -math.inf
     maximum: float = math.inf
     description: str = ""
+    default: float = math.nan  # the value it was defined with (the firmware default)
+
+
+SAVE_DELAY_S = 0.3  # PX4 param_autosave: a save waits 300 ms after a change ...
+SAVE_INTERVAL_S = 2.0  # ... and saves at most once per 2 s (parameters.cpp)
 
 
 @dataclass
 class ParamStore:
     """The autopilot's parameter set in a fixed order (the index of PARAM_VALUE), persisted
-    as JSON to `path` on every change (written atomically)."""
+    as JSON to `path` (written atomically). As PX4's param_autosave
+    (src/lib/parameters/parameters.cpp) a change is saved deferred and rate-limited: `set`
+    marks the store dirty and `autosave(now_s)` (called by the owner's loop, any monotonic
+    clock in s) writes the file SAVE_DELAY_S after the first unsaved change, at most once per
+    SAVE_INTERVAL_S; `flush()` writes what is unsaved at once (at exit). A store nobody
+    autosaves (`autosave` never called) saves on every `set`, as before."""
 
     params: dict[str, Param] = field(default_factory=dict)
     path: Path | None = None
+    deferred: bool = False  # set by the first autosave(): from then on set() only marks
+    dirty_since: float | None = None  # autosave clock of the first unsaved change
+    last_save: float = -math.inf  # autosave clock of the last write
+    saves: int = 0  # files written
+    _clock: float = 0.0  # the latest autosave() time
 
     def define(self, name: str, value: float, *, kind: int = PARAM_REAL32,
                minimum: float = -math.inf, maximum: float = math.inf,
@@ -209,7 +224,8 @@ class ParamStore:
             raise ValueError(f"parameter name {name!r} must have 1..16 characters")
         if name in self.params:
             raise ValueError(f"parameter {name} defined twice")
-        self.params[name] = Param(name, float(value), kind, minimum, maximum, description)
+        self.params[name] = Param(name, float(value), kind, minimum, maximum, description,
+                                  float(value))
 
     def index(self, name: str) -> int:
         return list(self.params).index(name)
@@ -234,8 +250,42 @@ class ParamStore:
         if not p.minimum <= v <= p.maximum:
             raise ValueError(f"{name}: {v:g} outside [{p.minimum:g}, {p.maximum:g}]")
         p.value = v
-        self.save()
+        if self.deferred:
+            self.dirty = True
+        else:
+            self.save()
         return p
+
+    @property
+    def dirty(self) -> bool:
+        """Changes not written to `path` yet."""
+        return self.dirty_since is not None
+
+    @dirty.setter
+    def dirty(self, value: bool) -> None:
+        if not value:
+            self.dirty_since = None
+        elif self.dirty_since is None:
+            self.dirty_since = self._clock
+
+    def autosave(self, now_s: float) -> bool:
+        """Write the file when a deferred save is due (True when written). OSError when
+        writing fails (the values stay set and dirty; the next call tries again)."""
+        self.deferred = True
+        self._clock = now_s
+        since = self.dirty_since
+        if since is None or self.path is None:
+            return False
+        if now_s - since < SAVE_DELAY_S or now_s - self.last_save < SAVE_INTERVAL_S:
+            return False
+        self.last_save = now_s
+        self.save()
+        return True
+
+    def flush(self) -> None:
+        """Write unsaved changes now (at exit)."""
+        if self.dirty_since is not None:
+            self.save()
 
     def load(self) -> list[str]:
         """Apply the values persisted at `path`; returns warnings for entries it skipped."""
@@ -260,7 +310,10 @@ class ParamStore:
         return warnings
 
     def save(self) -> None:
+        """Write every value to `path` now (atomically; OSError when that fails, the changes
+        then stay unsaved)."""
         if self.path is None:
+            self.dirty_since = None
             return
         data = json.dumps({n: p.value for n, p in self.params.items()}, indent=1)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -268,6 +321,8 @@ class ParamStore:
         with os.fdopen(fd, "w") as f:
             f.write(data)
         os.replace(tmp, self.path)
+        self.saves += 1
+        self.dirty_since = None
 
 
 # -- what endpoints may ask of the core ------------------------------------------------------

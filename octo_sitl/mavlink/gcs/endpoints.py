@@ -78,5 +78,11 @@ class GcsEndpoints(Dispatch):
             if lk.out:
                 lk.flush()
 
+    def close(self) -> None:
+        """Write the unsaved parameters, then close both sockets (idempotent)."""
+        if not self.closed and hasattr(self, "params"):
+            self.params.flush()
+        super().close()
+
     def __enter__(self) -> GcsEndpoints:
         return self

@@ -10,9 +10,19 @@ answer) gets the same reply again (PX4 keeps its last small reply for this). Wha
 asks for on connect (ArduPilot's `@PARAM/param.pck`) does not exist here, as on PX4: it gets
 FileNotFound at once and falls back to the parameter protocol.
 
-Files are added by other microservices (`files.add(path, producer)`, the producer called
-when the file is opened). Paths are relative to the root; "/" and "" name the root, "."
-and ".." components are refused (FileNotFound).
+Files are added by other microservices (`files.add(path, producer, version)`): with a
+`version` (a cheap callable) the file is built once per version and cached with its size and
+CRC-32 (ListDirectory, OpenFileRO and CalcFileCRC32 then cost no rebuild; a flood of them
+cannot stall the simulation), without one the producer is called when the file is used.
+Paths are relative to the root; "/" and "" name the root, "." and ".." components are refused
+(FileNotFound).
+
+Idle sessions close as PX4's do: PX4 v1.15 `MavlinkFTP::send()` closes its session after 10 s
+without FTP activity ("Session was closed without activity"; its hrt clock is sim time in
+SITL). Ours close each session SESSION_TIMEOUT_US of sim time after its own last request
+(or burst chunk), with PX4's text as STATUSTEXT, so four sessions left open block a later
+client for 10 s at most. The last reply kept per sender for retries is dropped after the same
+idle time, and at most MAX_SENDERS senders are remembered (the oldest is forgotten first).
 """
 
 from __future__ import annotations
@@ -38,6 +48,8 @@ ERR_EOF, ERR_UNKNOWN, ERR_EXISTS, ERR_PROTECTED, ERR_NOT_FOUND = 6, 7, 8, 9, 10
 
 MAX_DATA = 239  # payload bytes after the 12-byte header
 MAX_SESSIONS = 4
+SESSION_TIMEOUT_US = 10_000_000  # PX4 v1.15 mavlink_ftp.cpp send(): 10_s without activity
+MAX_SENDERS = 16  # last replies kept for retries (one per sender)
 BURST_BYTES = 35_000  # PX4: a burst ends after ~35 kB (burst_complete), the client asks again
 _HEADER = struct.Struct("<HBBBBBxI")  # seq, session, opcode, size, req_opcode, burst, offset
 _WRITES = frozenset({OP_CREATE, OP_WRITE, OP_REMOVE, OP_MKDIR, OP_RMDIR, OP_OPEN_WO,
@@ -54,10 +66,13 @@ class FtpError(Exception):
 
 
 class FileStore:
-    """Read-only files by path; a file's bytes come from its producer when opened."""
+    """Read-only files by path; a file's bytes come from its producer (cached per version when
+    the file has a version callable)."""
 
     def __init__(self) -> None:
-        self._files: dict[str, Callable[[], bytes]] = {}
+        self._files: dict[str, tuple[Callable[[], bytes], Callable[[], object] | None]] = {}
+        self._cache: dict[str, tuple[object, bytes, int]] = {}  # path -> (version, data, crc)
+        self.builds = 0  # producer calls (a flood of requests must not raise this)
 
     @staticmethod
     def normalise(path: str) -> str:
@@ -68,16 +83,38 @@ class FileStore:
             raise FtpError(ERR_NOT_FOUND)
         return "/".join(parts)
 
-    def add(self, path: str, producer: Callable[[], bytes]) -> None:
-        """Serve `producer()` as the file `path`."""
-        self._files[self.normalise(path)] = producer
+    def add(self, path: str, producer: Callable[[], bytes],
+            version: Callable[[], object] | None = None) -> None:
+        """Serve `producer()` as the file `path` (built once per `version()` when given)."""
+        key = self.normalise(path)
+        self._files[key] = (producer, version)
+        self._cache.pop(key, None)
+
+    def _entry(self, key: str) -> tuple[bytes, int | None]:
+        """(bytes, CRC-32 or None when not computed) of the file at normalised `key`."""
+        found = self._files.get(key)
+        if found is None:
+            raise FtpError(ERR_NOT_FOUND)
+        producer, version = found
+        if version is None:
+            self.builds += 1
+            return bytes(producer()), None
+        v = version()
+        cached = self._cache.get(key)
+        if cached is None or cached[0] != v:
+            self.builds += 1
+            data = bytes(producer())
+            cached = self._cache[key] = (v, data, zlib.crc32(data) & 0xFFFFFFFF)
+        return cached[1], cached[2]
 
     def read(self, path: str) -> bytes:
         """The bytes of `path` (FtpError FileNotFound when there is no such file)."""
-        producer = self._files.get(self.normalise(path))
-        if producer is None:
-            raise FtpError(ERR_NOT_FOUND)
-        return bytes(producer())
+        return self._entry(self.normalise(path))[0]
+
+    def crc32(self, path: str) -> int:
+        """CRC-32 (zlib, as PX4's crc32part) of `path` (cached with the file)."""
+        data, crc = self._entry(self.normalise(path))
+        return zlib.crc32(data) & 0xFFFFFFFF if crc is None else crc
 
     def listing(self, path: str) -> list[tuple[str, str, int]]:
         """(kind "F"/"D", name, size) of a directory's entries, sorted (FileNotFound when it
@@ -86,14 +123,14 @@ class FileStore:
         prefix = base + "/" if base else ""
         dirs: set[str] = set()
         files: list[tuple[str, str, int]] = []
-        for p, producer in self._files.items():
+        for p in self._files:
             if not p.startswith(prefix):
                 continue
             rest = p[len(prefix):].split("/")
             if len(rest) > 1:
                 dirs.add(rest[0])
             else:
-                files.append(("F", rest[0], len(producer())))
+                files.append(("F", rest[0], len(self._entry(p)[0])))
         if not dirs and not files and base:
             raise FtpError(ERR_NOT_FOUND)
         return sorted([("D", d, 0) for d in dirs] + files, key=lambda e: (e[0], e[1]))
@@ -102,6 +139,7 @@ class FileStore:
 @dataclass
 class _Session:
     data: bytes
+    last_used: int  # sim time of its last request or burst chunk, us
     burst: _Burst | None = None
 
 
@@ -121,16 +159,35 @@ class Ftp:
         self.ep = ep
         self.files = FileStore()
         self.sessions: dict[int, _Session] = {}
-        # sender -> (last request, its reply)
-        self._last: dict[tuple[Link, int, int], tuple[bytes, bytes]] = {}
+        # sender -> (last request, its reply, sim time us), oldest first
+        self._last: dict[tuple[Link, int, int], tuple[bytes, bytes, int]] = {}
+        self.expired = 0  # sessions closed for inactivity
+        self._next_expiry = 0  # sim time of the next idle check, us
         ep.on(mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL, self._on_ftp)
         ep.ticks.append(self.tick)
 
     def tick(self) -> None:
-        """Send the chunks of the burst reads in progress."""
+        """Send the chunks of the burst reads in progress; close idle sessions."""
+        now = self.ep.now
         for sid, s in list(self.sessions.items()):
             if s.burst is not None:
+                s.last_used = now
                 self._burst(sid, s)
+        if now >= self._next_expiry or now < self._next_expiry - 1_000_000:
+            self._next_expiry = now + 100_000  # every 0.1 s of sim time
+            self._expire(now)
+
+    def _expire(self, now: int) -> None:
+        """Close the sessions and forget the senders idle for SESSION_TIMEOUT_US."""
+        for sid, s in list(self.sessions.items()):
+            if not 0 <= now - s.last_used <= SESSION_TIMEOUT_US:
+                del self.sessions[sid]
+                self.expired += 1
+                self.ep.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                   "Session was closed without activity")
+        for sender, last in list(self._last.items()):
+            if not 0 <= now - last[2] <= SESSION_TIMEOUT_US:
+                del self._last[sender]
 
     # -- the protocol
 
@@ -156,8 +213,16 @@ class Ftp:
             except FtpError as e:
                 reply = self._nak(seq, session, opcode, e.code, e.err, offset)
         if reply is not None:
-            self._last[sender] = (raw, reply)
+            self._remember(sender, raw, reply)
             self._send(lk, sender[1:], reply)
+
+    def _remember(self, sender: tuple[Link, int, int], raw: bytes, reply: bytes) -> None:
+        """Keep the sender's last reply (for a retry), MAX_SENDERS senders at most."""
+        last = self._last
+        last.pop(sender, None)
+        if len(last) >= MAX_SENDERS:
+            del last[next(iter(last))]  # the least recently heard sender
+        last[sender] = (raw, reply, self.ep.now)
 
     def _handle(self, lk: Link, target: tuple[int, int], seq: int, session: int, opcode: int,
                 offset: int, data: bytes) -> bytes | None:
@@ -170,7 +235,7 @@ class Ftp:
                 raise FtpError(ERR_NO_SESSIONS)
             content = self.files.read(_cstr(data))
             sid = next(k for k in range(256) if k not in self.sessions)
-            self.sessions[sid] = _Session(content)
+            self.sessions[sid] = _Session(content, self.ep.now)
             return self._ack(seq, sid, opcode, 0, struct.pack("<I", len(content)))
         if opcode == OP_READ:
             s = self._session(session)
@@ -190,7 +255,7 @@ class Ftp:
             self.sessions.clear()
             return self._ack(seq, session, opcode, 0, b"")
         if opcode == OP_CRC32:
-            crc = zlib.crc32(self.files.read(_cstr(data))) & 0xFFFFFFFF
+            crc = self.files.crc32(_cstr(data))
             return self._ack(seq, session, opcode, 0, struct.pack("<I", crc))
         if opcode in _WRITES:
             raise FtpError(ERR_ERRNO, errno.EROFS)
@@ -200,6 +265,7 @@ class Ftp:
         s = self.sessions.get(session)
         if s is None:
             raise FtpError(ERR_SESSION)
+        s.last_used = self.ep.now
         return s
 
     def _list(self, path: str, offset: int) -> bytes:

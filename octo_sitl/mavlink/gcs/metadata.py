@@ -8,6 +8,11 @@ mftp://etc/extras/component_general.json.xz) and src/lib/component_information/.
 COMPONENT_METADATA is in MAVLink's common.xml but not in this pymavlink's dialect: it is packed
 by hand (fields time_boot_ms u32, file_crc u32, uri char[100]; CRC extra 182). `file_crc` and
 each `fileCrc` are the CRC-32 (zlib, as PX4's crc32part) of the uncompressed JSON.
+
+The files describe the parameter definitions (names, types, defaults, bounds, texts), which
+change only when a parameter is defined, not when one is set: each JSON and each compressed
+file is built once per definition set and cached (~10 ms to build and compress), so neither
+PARAM_SET nor FTP requests rebuild them.
 """
 
 from __future__ import annotations
@@ -51,10 +56,11 @@ def parameter_json(params: dict[str, Param]) -> bytes:
     out = []
     for p in params.values():
         desc = p.description or p.name
+        default = p.default if math.isfinite(p.default) else p.value
         entry: dict = {
             "name": p.name,
             "type": "Int32" if p.kind == PARAM_INT32 else "Float",
-            "default": int(p.value) if p.kind == PARAM_INT32 else p.value,
+            "default": int(default) if p.kind == PARAM_INT32 else default,
             "group": p.name.split("_", 1)[0],
             "shortDesc": desc.split(",", 1)[0][:80],
             "longDesc": desc,
@@ -80,22 +86,42 @@ class ComponentMetadata:
         self._m = mavlink.MAVLink_message(COMPONENT_METADATA, "COMPONENT_METADATA")
         extra_crc(COMPONENT_METADATA, COMPONENT_METADATA_CRC)
         telemetry.requestable[COMPONENT_METADATA] = self.emit
-        ftp.files.add(GENERAL_PATH, lambda: lzma.compress(self.general_json()))
-        ftp.files.add(PARAMETERS_PATH, lambda: lzma.compress(self.parameters_json()))
+        self._memo: dict[str, tuple[object, bytes, int]] = {}  # name -> (version, json, crc)
+        self.builds = 0  # JSON documents built
+        ftp.files.add(GENERAL_PATH, lambda: lzma.compress(self.general_json()), self.version)
+        ftp.files.add(PARAMETERS_PATH, lambda: lzma.compress(self.parameters_json()),
+                      self.version)
+
+    def version(self) -> object:
+        """What the metadata depends on: the parameter definitions (their names, in order)."""
+        params = self.ep.core.params.params
+        return (id(params), len(params), tuple(params))
+
+    def _json(self, name: str, build) -> tuple[bytes, int]:
+        v = self.version()
+        memo = self._memo.get(name)
+        if memo is None or memo[0] != v:
+            self.builds += 1
+            data = build()
+            memo = self._memo[name] = (v, data, zlib.crc32(data) & 0xFFFFFFFF)
+        return memo[1], memo[2]
 
     def parameters_json(self) -> bytes:
-        return parameter_json(self.ep.core.params.params)
+        return self._json("parameters", lambda: parameter_json(self.ep.core.params.params))[0]
 
     def general_json(self) -> bytes:
         """component_general.json: where the parameter metadata is, with its CRC."""
-        crc = zlib.crc32(self.parameters_json()) & 0xFFFFFFFF
+        return self._json("general", self._general)[0]
+
+    def _general(self) -> bytes:
+        crc = self._json("parameters", lambda: parameter_json(self.ep.core.params.params))[1]
         return json.dumps({"version": 1, "metadataTypes": [
             {"type": COMP_METADATA_TYPE_PARAMETER, "uri": f"mftp://{PARAMETERS_PATH}",
              "fileCrc": crc}]}, indent=1).encode()
 
     def emit(self, lk: Link) -> None:
         """COMPONENT_METADATA (the answer to REQUEST_MESSAGE 397)."""
-        crc = zlib.crc32(self.general_json()) & 0xFFFFFFFF
+        crc = self._json("general", self._general)[1]
         payload = _PAYLOAD.pack((self.ep.now // 1000) & 0xFFFFFFFF, crc,
                                 f"mftp://{GENERAL_PATH}".encode())
         lk.emit_raw(self._m, COMPONENT_METADATA_CRC, payload)

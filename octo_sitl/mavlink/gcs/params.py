@@ -3,10 +3,16 @@ PARAM_SET -> PARAM_VALUE. PX4: src/modules/mavlink/mavlink_parameters.cpp.
 
 Parameters are PX4's: REAL32 as float, INT32 bytewise in the float field
 (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, which MAVSDK and QGC assume for PX4).
+
+A PARAM_SET changes the value at once; the parameter file is written deferred and
+rate-limited in sim time as PX4's param_autosave does (`ParamStore.autosave`: 300 ms after a
+change, at most once per 2 s; src/lib/parameters/parameters.cpp), so 10,000 PARAM_SET cost
+a handful of file writes, not 10,000; `flush()` (the endpoints' close) writes what is left.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 
 from octo_sitl.autopilot.interface import PARAM_INT32, PARAM_REAL32, Param
@@ -38,6 +44,9 @@ class Parameters:
         ep.on(mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, self._on_request_list)
         ep.on(mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ, self._on_request_read)
         ep.on(mavlink.MAVLINK_MSG_ID_PARAM_SET, self._on_set)
+        self._save_clock = 0.0
+        self._save_failed = False
+        ep.core.params.autosave(0.0)  # deferred saves from now on (tick() writes them)
 
     def names(self) -> list[str]:
         """The parameter names in index order."""
@@ -47,10 +56,32 @@ class Parameters:
         return self._names
 
     def tick(self) -> None:
-        """Send the next batch of each link's list download."""
+        """Send the next batch of each link's list download; save the file when due."""
         for lk, cur in self._cursor.items():
             if cur[0] < cur[1]:
                 self._send_batch(lk, cur)
+        store = self.ep.core.params
+        now = self.ep.now * 1e-6
+        if now < self._save_clock:  # the simulation restarted: sim time began again
+            store.last_save = -math.inf
+            if store.dirty:
+                store.dirty_since = now
+        self._save_clock = now
+        try:
+            store.autosave(now)
+        except OSError as e:  # the values are set; saving is tried again in 2 s
+            if not self._save_failed:
+                self.ep.statustext(mavlink.MAV_SEVERITY_ERROR, f"parameters not saved: {e}")
+            self._save_failed = True
+        else:
+            self._save_failed = False
+
+    def flush(self) -> None:
+        """Write the unsaved parameter changes now (at exit); a failure is reported."""
+        try:
+            self.ep.core.params.flush()
+        except OSError as e:
+            self.ep.statustext(mavlink.MAV_SEVERITY_ERROR, f"parameters not saved: {e}")
 
     def emit(self, lk: Link, p: Param, index: int, count: int) -> None:
         if p.kind == PARAM_INT32:

@@ -9,6 +9,12 @@ Robustness: every datagram is parsed on its own (a torn or forged frame cannot s
 next datagram); bad CRCs, garbage and unknown ids are counted and dropped; at most a budget of
 messages per call is decoded (the rest of an oversized datagram is dropped, counted) and the
 kernel's own drops on a full socket buffer are read through SO_MEMINFO (`kernel_drops`, Linux).
+The parsing cost per byte is bounded: a candidate frame whose length cannot be its message's
+(longer than the message's payload) is skipped without a CRC, garbage between frames is skipped
+by bytes.find, and after MAX_BAD_STARTS failed candidates the rest of the datagram is dropped
+(`truncated`), so no datagram costs more than ~MAX_BAD_STARTS CRCs of 263 bytes (a 65 kB
+datagram of 0xFE, every byte a candidate v1 frame, took ~0.1 s before this bound). Each call
+also reads at most `max_bytes` (the rest waits in the socket buffer, then the kernel drops it).
 
 Signing (`key`, 32 bytes): outgoing messages are signed (link id 0 GCS, 1 API; timestamps
 from the wall clock, 10 us since 2015-01-01); incoming messages must carry a valid signature
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import math
 import operator
 import socket
 import struct
@@ -53,6 +60,10 @@ _SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z
 _STALE_STREAM = 6_000_000  # 60 s in 10 us units
 _MAX_SIGNING_STREAMS = 64
 _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
+# the longest payload of each message (all fields with extensions): a frame claiming more is
+# no frame of that message, skipped without a CRC (ids added by extra_crc: 255)
+_MAX_LEN = {mid: cls.unpacker.size for mid, cls in mavlink.mavlink_map.items()}
+MAX_BAD_STARTS = 16  # failed frame candidates per datagram before its rest is dropped
 # simulator_link's fast codec (byte-identical to pymavlink's pack and equal to its decode;
 # mavlink_tests/test_fast_mavlink.py) for the messages of every step: the streams (classes
 # without array fields, so that every error is pymavlink's, plus ATTITUDE_QUATERNION, 100 Hz
@@ -95,6 +106,7 @@ def _signing_now() -> int:
 def extra_crc(msgid: int, crc_extra: int) -> None:
     """Let the parser accept a message id pymavlink's common dialect lacks (its CRC extra)."""
     _CRC_EXTRA.setdefault(msgid, bytes((crc_extra,)))
+    _MAX_LEN.setdefault(msgid, 255)
 
 
 @dataclass
@@ -118,6 +130,8 @@ class EndpointStats:
     unsupported: int = 0  # valid requests we cannot serve (frames, groups, type masks)
     ignored: int = 0  # valid messages that need no action (heartbeats, radio status, ...)
     dropped: int = 0  # messages dropped by the per-service bound
+    truncated: int = 0  # datagrams whose rest was dropped after MAX_BAD_STARTS bad candidates
+    deferred: int = 0  # service() calls that left datagrams in the socket (datagram/byte budget)
     kernel_drops: int = 0  # datagrams the kernel dropped on a full receive buffer
     commands: int = 0  # COMMAND_LONG / COMMAND_INT answered
 
@@ -219,12 +233,16 @@ class Link:
     # -- receiving
 
     def receive(self, view: memoryview, max_datagrams: int, max_messages: int,
-                deliver: Deliver) -> None:
-        """Read up to `max_datagrams` datagrams (at most `max_messages` messages) and hand each
-        accepted message to `deliver`."""
+                deliver: Deliver, max_bytes: int = 1 << 18,
+                deadline: float = math.inf) -> None:
+        """Read up to `max_datagrams` datagrams (at most `max_messages` messages, `max_bytes`
+        bytes, until the monotonic `deadline`) and hand each accepted message to `deliver`;
+        what is left waits in the socket for the next call (`deferred` counts such calls)."""
         st = self.stats
         recv = self.sock.recvfrom_into
         self.budget = max_messages
+        left = max_bytes
+        clock = time.monotonic
         for _ in range(max_datagrams):
             try:
                 n, addr = recv(view)
@@ -236,8 +254,10 @@ class Link:
             st.rx_datagrams += 1
             st.rx_bytes += n
             self.datagram(bytes(view[:n]), addr, deliver)
-            if self.budget <= 0:
+            left -= n
+            if self.budget <= 0 or left <= 0 or clock() > deadline:
                 break  # the rest waits in the socket for the next call
+        st.deferred += 1
         self.read_drops()  # a full batch: maybe a flood, see what the kernel dropped
 
     def datagram(self, data: bytes, addr: tuple[str, int], deliver: Deliver) -> None:
@@ -246,7 +266,11 @@ class Link:
         n = len(data)
         i = 0
         key = self.key
+        bad = 0  # failed frame candidates (each costs at most one CRC)
         while i < n:
+            if bad >= MAX_BAD_STARTS:
+                st.truncated += 1
+                return
             b = data[i]
             if b == 0xFD:
                 if n - i < 12:
@@ -256,6 +280,7 @@ class Link:
                 incompat = data[i + 2]
                 if incompat & 0xFE:
                     st.bad_frames += 1
+                    bad += 1
                     i = _resync(data, i + 1)
                     continue
                 signed = incompat & 1
@@ -277,16 +302,27 @@ class Link:
                 continue
             if i + total > n:
                 st.bad_frames += 1
+                bad += 1
                 i = _resync(data, i + 1)
                 continue
             extra = _CRC_EXTRA.get(msgid)
             if extra is None:
                 st.unknown += 1
                 i += total
+                self.budget -= 1  # skipped cheaply, but still work: within the budget
+                if self.budget <= 0:
+                    st.dropped += _count_frames(data, i)
+                    return
+                continue
+            if plen > _MAX_LEN[msgid]:  # no frame of this message: no CRC needed to know
+                st.bad_frames += 1
+                bad += 1
+                i = _resync(data, i + 1)
                 continue
             end = i + hdr + plen
             if _crc(data[i + 1:end], extra) != data[end] | (data[end + 1] << 8):
                 st.bad_crc += 1
+                bad += 1
                 i = _resync(data, i + 1)
                 continue
             if self.budget <= 0:
@@ -399,7 +435,7 @@ def _count_frames(data: bytes, i: int) -> int:
         elif b == 0xFE and i + 1 < n:
             i += 8 + data[i + 1]
         else:
-            i += 1
+            i = _resync(data, i + 1)
             continue
         k += 1
     return k
