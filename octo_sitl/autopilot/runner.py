@@ -210,6 +210,8 @@ class AutopilotRunner:
             from octo_sitl.errors import ConfigError
             raise ConfigError(f"cannot open the MAVLink endpoints: {e} (another autopilot "
                               f"running? choose other ports or --instance)") from None
+        if hasattr(self.endpoints, "on_report"):  # input over budget: events.log too
+            self.endpoints.on_report = lambda text: self.log(text, self.time_usec * 1e-6)
         self.link = AutopilotLink(c.host, c.port)
         self.est_log = (EstimateLog(c.log_dir / "estimate.csv",
                                     round(250.0 / max(c.estimate_log_rate, 1e-3)))

@@ -2,7 +2,11 @@
 vehicle status cache and the operator texts; the microservices plug into it.
 
 `service(time_usec)`, called once per lockstep step, reads the pending datagrams of both links
-(bounded), hands each message to the handler its microservice registered, forwards the core's
+(bounded: per link at most `max_datagrams` datagrams, `max_messages` messages and `max_bytes`
+bytes per call, and no further datagram once `rx_budget_s` of wall time went to input in this
+call; what is left waits in the socket, the kernel drops what overflows it, all counted and
+reported every REPORT_S wall s as a STATUSTEXT and to `on_report`), hands each message to
+the handler its microservice registered, forwards the core's
 events (STATUSTEXT, MISSION_ITEM_REACHED), lets each microservice advance its transfers
 (`tick`) and sends the telemetry due at sim time `time_usec`. A microservice is a class built
 with the core (`Service(endpoints)`) that registers its message handlers with `on()` and its
@@ -30,6 +34,7 @@ from octo_sitl.mavlink.gcs.ids import MISSION_PLANNER_COMPID, mavlink
 from octo_sitl.mavlink.gcs.transport import EndpointStats, Link
 
 _STATUSTEXT_MAX = 200
+REPORT_S = 5.0  # wall s between reports of input dropped over budget
 _STATUSTEXT_QUEUE = 256
 
 Handler = Callable[[Link, mavlink.MAVLink_message], None]
@@ -77,7 +82,8 @@ class Dispatch:
     def __init__(self, core: VehicleCore, *, host: str, gcs_port: int, api_port: int,
                  gcs_local_port: int, api_local_port: int, signing_key: bytes | None,
                  bind_host: str, system_id: int, component_id: int, max_datagrams: int,
-                 max_messages: int) -> None:
+                 max_messages: int, max_bytes: int = 1 << 18,
+                 rx_budget_s: float = 0.002) -> None:
         if signing_key is not None:
             signing_key = bytes(signing_key)
             if len(signing_key) != 32:
@@ -89,6 +95,11 @@ class Dispatch:
         self.component_id = component_id
         self.max_datagrams = max(1, int(max_datagrams))
         self.max_messages = max(1, int(max_messages))
+        self.max_bytes = max(1, int(max_bytes))
+        self.rx_budget_s = float(rx_budget_s)
+        self.on_report: Callable[[str], None] | None = None  # input-over-budget reports
+        self._reported = 0  # drops already reported
+        self._last_report = -math.inf
         self._key = signing_key
         self.links: dict[str, Link] = {}
         self.closed = False
@@ -225,10 +236,11 @@ class Dispatch:
         ready = self._poll.poll(0)
         if ready:
             fds = [fd for fd, _ in ready]
+            deadline = wall + self.rx_budget_s
             for lk in links:
                 if lk.fd in fds:  # (a link without input would only see EAGAIN)
                     lk.receive(self._rxview, self.max_datagrams, self.max_messages,
-                               self._deliver)
+                               self._deliver, self.max_bytes, deadline)
         events = self.core.drain_events()
         if events:
             self._handle_events(events)
@@ -246,6 +258,23 @@ class Dispatch:
             for lk in links:
                 lk.expire_peers(wall)
                 lk.read_drops()
+            if wall - self._last_report >= REPORT_S:
+                self._report_drops(wall)
+
+    def _report_drops(self, wall: float) -> None:
+        """One STATUSTEXT (and `on_report` line) when input was dropped since the last."""
+        st = self.stats
+        total = st.dropped + st.truncated + st.kernel_drops
+        if total <= self._reported:
+            return
+        new = total - self._reported
+        self._reported = total
+        self._last_report = wall
+        text = (f"MAVLink input over budget: {new} dropped (total: {st.dropped} messages, "
+                f"{st.truncated} datagrams cut, {st.kernel_drops} kernel drops)")
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+        if self.on_report is not None:
+            self.on_report(text)
 
     def companion_sample_usec(self) -> int | None:
         """Sim time (us) of the latest state sample sent on the link the offboard setpoints

@@ -39,12 +39,14 @@ class GcsEndpoints(Dispatch):
                  api_local_port: int = API_LOCAL_PORT, signing_key: bytes | None = None,
                  bind_host: str = "127.0.0.1", system_id: int = SYSTEM_ID,
                  component_id: int = COMPONENT_ID, max_datagrams: int = 64,
-                 max_messages: int = 256) -> None:
+                 max_messages: int = 64, max_bytes: int = 1 << 18,
+                 rx_budget_s: float = 0.002) -> None:
         super().__init__(core, host=host, gcs_port=gcs_port, api_port=api_port,
                          gcs_local_port=gcs_local_port, api_local_port=api_local_port,
                          signing_key=signing_key, bind_host=bind_host, system_id=system_id,
                          component_id=component_id, max_datagrams=max_datagrams,
-                         max_messages=max_messages)
+                         max_messages=max_messages, max_bytes=max_bytes,
+                         rx_budget_s=rx_budget_s)
         self.commands = Commands(self)
         self.telemetry = Telemetry(self, self.commands,
                                    {"gcs": NORMAL_RATES, "api": ONBOARD_RATES})
