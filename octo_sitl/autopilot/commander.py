@@ -46,7 +46,8 @@ Modes (PX4 custom_mode values, `FlightMode`):
   point (lat/lon, altitude, yaw; each optional), as PX4's navigator does.
 - Geofence (`geofence.py`, uploaded as mission type 1): leaving it triggers GF_ACTION once
   (PX4's values: 0 none, 1 warning, 2 Hold (default), 3 Return, 4 Terminate, 5 Land);
-  checked at 10 Hz in the air on the predicted stopping point (PX4's GF_PREDICT). Rally
+  checked at 10 Hz in the air on the predicted stopping point (PX4's GF_PREDICT); a
+  DO_REPOSITION to a point outside is not flown (Hold here, as PX4's navigator). Rally
   points (mission type 2) are RTL destinations.
 - Failsafe: losing the position estimate (no good GPS fix for 1 s) in flight switches to
   AUTO.LAND (the horizontal estimate then dead-reckons; the barometer keeps the height).
@@ -619,7 +620,8 @@ class Commander:
     def reposition(self, lat: float | None, lon: float | None, alt: float | None,
                    yaw: float | None) -> tuple[CommandResult, str]:
         """DO_REPOSITION: Hold at (lat, lon) deg, `alt` m above home, heading `yaw` rad (None:
-        keep each)."""
+        keep each). A point outside the geofence (GF_ACTION above warning) is not flown to:
+        Hold here, "Reposition is outside geofence" (PX4)."""
         if not self.armed or self.landed:
             return CommandResult.DENIED, "Reposition denied: not in the air"
         if not self._position_ok() or self.est.projection is None or self.est.home is None:
@@ -627,6 +629,12 @@ class Commander:
         self._enter(FlightMode.AUTO_LOITER)
         if lat is not None and lon is not None:
             n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
+            if self.gf_action not in (geofence.GF_NONE, geofence.GF_WARN) and \
+                    not self.fence.inside(n, e):
+                # PX4 navigator_main.cpp (geofence_allows_position): the point is ignored,
+                # the vehicle holds where it is; Commander has switched to Hold and accepts
+                self.emit(StatusText(SEV_CRITICAL, "Reposition is outside geofence"))
+                return CommandResult.ACCEPTED, ""
             self.tp[0], self.tp[1] = n, e
         if alt is not None:
             self.tp[2] = -alt

@@ -23,6 +23,8 @@ Params = tuple[float, float, float, float, float, float, float]
 CommandHandler = Callable[[Link, Params, "int | None", list], tuple[CommandResult, str]]
 
 FORCE_MAGIC = 21196.0  # COMPONENT_ARM_DISARM param2: bypass the checks (PX4)
+_INT32_MAX = float(2**31 - 1)  # COMMAND_INT x, y: "not set"
+_NAN_AS_INT = float(0x7FF80000)  # a float NaN's bits sent as int32 (PX4 denies it)
 _RELATIVE_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
@@ -124,9 +126,15 @@ class Commands:
             return CommandResult.UNSUPPORTED, ""
         lat, lon, alt = p[4], p[5], p[6]
         if frame is not None:  # COMMAND_INT: x, y in degE7
+            if p[4] == _NAN_AS_INT and p[5] == _NAN_AS_INT:
+                # PX4 mavlink_receiver.cpp handle_message_command_int: "looks like NAN was by
+                # accident sent as int": DENIED
+                return CommandResult.DENIED, "reposition: x/y invalid (NaN sent as int)"
             lat, lon = lat * 1e-7, lon * 1e-7
-            if p[4] == 0 and p[5] == 0:
-                lat = lon = math.nan  # PX4: 0, 0 in COMMAND_INT means "no position"
+            if (p[4] == 0 and p[5] == 0) or (p[4] == _INT32_MAX and p[5] == _INT32_MAX):
+                # PX4: INT32_MAX for x and y means "ignore it" (NaN, mavlink_receiver.cpp);
+                # 0, 0 "no position"
+                lat = lon = math.nan
         if math.isfinite(lat) != math.isfinite(lon):
             return CommandResult.DENIED, "reposition: latitude and longitude both or neither"
         if math.isfinite(lat) and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):

@@ -5,7 +5,9 @@ r yaw in [-1000, 1000], z throttle in [0, 1000]) and `handle_message_rc_channels
 with PX4 SITL's RC mapping (channel 1 roll, 2 pitch (reversed: low PWM = forward), 3
 throttle, 4 yaw; 1000..2000 us, centre 1500, throttle from 1000). An override channel of 0 or
 UINT16_MAX leaves that channel as it was. Messages to another system, or with a value out of
-range, are counted and dropped.
+range, are counted and dropped whole: a message is one sample, taken entirely or not at all
+(PX4 publishes one input_rc sample per valid message), so a rejected message leaves no
+channel behind for a later one to fly.
 """
 
 from __future__ import annotations
@@ -48,13 +50,12 @@ class ManualControl:
         if not self.ep.for_us(lk, m):
             return
         raw = (int(m.chan1_raw), int(m.chan2_raw), int(m.chan3_raw), int(m.chan4_raw))
-        for k, v in enumerate(raw):
-            if v in _IGNORE:
-                continue
-            if not 800 <= v <= 2200:
-                lk.stats.invalid += 1
-                return
-            self._rc[k] = min(2000, max(1000, v))
+        if any(v not in _IGNORE and not 800 <= v <= 2200 for v in raw):
+            lk.stats.invalid += 1
+            return  # nothing of it is stored
+        sample = [rc if v in _IGNORE else min(2000, max(1000, v))
+                  for rc, v in zip(self._rc, raw, strict=True)]
+        self._rc = sample
         f = self._sink(lk)
         if f is None:
             return

@@ -19,8 +19,12 @@ also reads at most `max_bytes` (the rest waits in the socket buffer, then the ke
 Signing (`key`, 32 bytes): outgoing messages are signed (link id 0 GCS, 1 API; timestamps
 from the wall clock, 10 us since 2015-01-01); incoming messages must carry a valid signature
 with a timestamp newer than the last one of their (link id, system, component) stream (a new
-stream may be at most 60 s behind our clock). Nothing unsigned is accepted except RADIO_STATUS
-(the signing spec's allowance for a local radio). Rejected messages are counted and never
+stream may be at most 60 s behind our wall clock) and at most 60 s (SIGNING_AHEAD) ahead of
+our wall clock: a frame stamped further ahead is rejected, so that one frame from a client
+with a wrong clock (a year ahead, say) cannot move the link's timestamp and lock every client
+with a correct clock out (the signing spec leaves the window to the implementation).
+Nothing unsigned is accepted except RADIO_STATUS (the signing spec's allowance for a local
+radio). Rejected messages are counted and never
 answered, and their sender is not added as a peer.
 """
 
@@ -58,6 +62,7 @@ ALLOWED_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 _SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
 _SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z
 _STALE_STREAM = 6_000_000  # 60 s in 10 us units
+SIGNING_AHEAD = 6_000_000  # 60 s in 10 us units: the most a signed frame may be ahead of us
 _MAX_SIGNING_STREAMS = 64
 _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()}
 # the longest payload of each message (all fields with extensions): a frame claiming more is
@@ -225,7 +230,7 @@ class Link:
         clock = _signing_now()
         if self.mav.signing.timestamp < clock:
             self.mav.signing.timestamp = clock
-        self.sign_clock = max(clock, self.mav.signing.timestamp)
+        self.sign_clock = clock  # the wall clock: what incoming timestamps are judged by
 
     def close(self) -> None:
         self.sock.close()
@@ -362,6 +367,8 @@ class Link:
             return False
         link_id = frame[-13]
         ts = int.from_bytes(frame[-12:-6], "little")
+        if ts > self.sign_clock + SIGNING_AHEAD:
+            return False  # from the future: it must not move any clock
         stream = (link_id, frame[hdr - 5], frame[hdr - 4])  # (link id, sysid, compid)
         streams = self.sign_streams
         last = streams.get(stream)
