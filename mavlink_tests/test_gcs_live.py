@@ -225,32 +225,104 @@ def test_manual_control_flies_posctl_and_rc_override_too(plant):
         assert v.run(10.0, east)
 
 
+def _upload_fence(v: Live, pts: list[tuple[float, float]]) -> None:
+    """An inclusion polygon (mission type 1) of (north, east) m from home."""
+    items = []
+    for k, (n, e) in enumerate(pts):
+        x, y = _north_east(v, n, e)
+        items.append(mavlink.MAVLink_mission_item_int_message(
+            1, 1, k, mavlink.MAV_FRAME_GLOBAL, 5001, 0, 1, len(pts), 0, 0, 0, x, y, 0.0, 1))
+    v.gcs.send(mavlink.MAVLink_mission_count_message(1, 1, len(pts), 1))
+    for _ in range(len(pts)):
+        req = v.wait(v.gcs, lambda m: m.get_type() == "MISSION_REQUEST_INT")
+        v.gcs.send(items[req.seq])
+    ack = v.wait(v.gcs, lambda m: m.get_type() == "MISSION_ACK")
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.mission_type == 1
+
+
+def _texts(v: Live) -> list[str]:
+    return [t.text for t in v.gcs.of("STATUSTEXT")]
+
+
 def test_geofence_breach_runs_gf_action_hold(plant):
     """PX4 geofence.cpp / navigator: leaving the uploaded inclusion polygon triggers GF_ACTION
-    (2: Hold) once, with a message."""
+    (2: Hold) once, with a message. Flown out with the sticks in POSCTL (a reposition out of
+    the fence is not flown at all: the next test)."""
     with Live(plant) as v:
         v.take_off(2.0)
-        pts = [(6.0, 6.0), (6.0, -6.0), (-6.0, -6.0), (-6.0, 6.0)]
-        items = []
-        for k, (n, e) in enumerate(pts):
-            x, y = _north_east(v, n, e)
-            items.append(mavlink.MAVLink_mission_item_int_message(
-                1, 1, k, mavlink.MAV_FRAME_GLOBAL, 5001, 0, 1, 4, 0, 0, 0, x, y, 0.0, 1))
-        v.gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 4, 1))
-        for _ in range(4):
-            req = v.wait(v.gcs, lambda m: m.get_type() == "MISSION_REQUEST_INT")
-            v.gcs.send(items[req.seq])
-        ack = v.wait(v.gcs, lambda m: m.get_type() == "MISSION_ACK")
-        assert ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.mission_type == 1
-        x, y = _north_east(v, 15.0, 0.0)  # a reposition out of the fence
-        v.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                      (-1, 1, 0, math.nan), x, y, 2.0)
-        assert v.run(20.0, lambda: any("Geofence breached" in t.text
-                                       for t in v.gcs.of("STATUSTEXT")))
+        _upload_fence(v, [(6.0, 6.0), (6.0, -6.0), (-6.0, -6.0), (-6.0, 6.0)])
+        v.gcs.send(mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))  # POSCTL
+        n = []
+
+        def breached() -> bool:
+            if len(n) % 5 == 0:
+                v.gcs.send(mavlink.MAVLink_manual_control_message(1, 1000, 0, 500, 0, 0))
+            n.append(1)
+            return any("Geofence breached" in t for t in _texts(v))
+        assert v.run(20.0, breached)
         v.run(5.0)
         p = _pos(v)
-        assert 5.0 < p[0] < 9.5, p  # held near the fence, not at 15 m
+        assert 3.0 < p[0] < 10.0, p  # held near the fence
         assert v.core.status().mode == FlightMode.AUTO_LOITER
+
+
+def test_reposition_outside_the_geofence_is_not_flown(plant):
+    """PX4 v1.15 navigator_main.cpp (DO_REPOSITION, geofence_allows_position): with GF_ACTION
+    above warning a reposition outside the fence is ignored with "Reposition is outside
+    geofence" (critical); Commander acknowledges the command (ACCEPTED, Hold). Issue 20: 40 m
+    outside a 12 m fence was flown until the breach. One inside is flown."""
+    with Live(plant) as v:
+        v.take_off(2.0)
+        _upload_fence(v, [(6.0, 6.0), (6.0, -6.0), (-6.0, -6.0), (-6.0, 6.0)])
+        p0 = _pos(v)
+        x, y = _north_east(v, 46.0, 0.0)  # 40 m beyond the fence
+        ack = v.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 1, 0, math.nan),
+                            x, y, 2.0)
+        assert ack.result == ACCEPTED
+        v.run(0.5)
+        assert "Reposition is outside geofence" in _texts(v)
+        v.run(5.0)
+        p = _pos(v)
+        assert math.hypot(p[0] - p0[0], p[1] - p0[1]) < 1.0, p  # held where it was
+        assert not any("Geofence breached" in t for t in _texts(v))
+        assert v.core.status().mode == FlightMode.AUTO_LOITER
+        x, y = _north_east(v, 4.0, 0.0)
+        assert v.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 1, 0, math.nan),
+                             x, y, 2.0).result == ACCEPTED
+        assert v.run(15.0, lambda: abs(_pos(v)[0] - 4.0) < 0.3)
+
+
+def test_do_reposition_without_a_position_keeps_it_and_applies_the_altitude(plant):
+    """PX4 v1.15 navigator_main.cpp DO_REPOSITION: lat/lon NaN with an altitude keeps the
+    position and applies the altitude; mavlink_receiver.cpp handle_message_command_int:
+    x = y = INT32_MAX means NaN ("ignore it"), x = y = 0x7ff80000 ("NAN was by accident sent
+    as int") is DENIED. Issue 20: NaN lat/lon with an altitude was DENIED."""
+    with Live(plant) as v:
+        v.take_off(2.0)
+        p0 = _pos(v)
+        big = 2**31 - 1
+        ack = v.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 1, 0, math.nan),
+                            big, big, 4.0)
+        assert ack.result == ACCEPTED
+        assert v.run(15.0, lambda: abs(_pos(v)[2] + 4.0) < 0.2)
+        p = _pos(v)
+        assert math.hypot(p[0] - p0[0], p[1] - p0[1]) < 0.5, (p0, p)
+        home_amsl = v.core.status().home[2]  # COMMAND_LONG: NaN lat/lon, AMSL altitude
+        ack = v.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, math.nan,
+                        math.nan, home_amsl + 3.0)
+        assert ack.result == ACCEPTED
+        assert v.run(15.0, lambda: abs(_pos(v)[2] + 3.0) < 0.2)
+        p = _pos(v)
+        assert math.hypot(p[0] - p0[0], p[1] - p0[1]) < 0.5, (p0, p)
+        nan_bits = 0x7FF80000
+        ack = v.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 1, 0, math.nan),
+                            nan_bits, nan_bits, 4.0)
+        assert ack.result == mavlink.MAV_RESULT_DENIED
 
 
 def _upload(v: Live, items: list) -> int:
