@@ -51,6 +51,7 @@ MAX_SESSIONS = 4
 SESSION_TIMEOUT_US = 10_000_000  # PX4 v1.15 mavlink_ftp.cpp send(): 10_s without activity
 MAX_SENDERS = 16  # last replies kept for retries (one per sender)
 BURST_BYTES = 35_000  # PX4: a burst ends after ~35 kB (burst_complete), the client asks again
+_FTP_CRC = mavlink.MAVLink_file_transfer_protocol_message.crc_extra
 _HEADER = struct.Struct("<HBBBBBxI")  # seq, session, opcode, size, req_opcode, burst, offset
 _WRITES = frozenset({OP_CREATE, OP_WRITE, OP_REMOVE, OP_MKDIR, OP_RMDIR, OP_OPEN_WO,
                      OP_TRUNCATE, OP_RENAME})
@@ -162,6 +163,8 @@ class Ftp:
         # sender -> (last request, its reply, sim time us), oldest first
         self._last: dict[tuple[Link, int, int], tuple[bytes, bytes, int]] = {}
         self.expired = 0  # sessions closed for inactivity
+        self._m_ftp = mavlink.MAVLink_message(mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+                                              "FILE_TRANSFER_PROTOCOL")
         self._next_expiry = 0  # sim time of the next idle check, us
         ep.on(mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL, self._on_ftp)
         ep.ticks.append(self.tick)
@@ -322,8 +325,10 @@ class Ftp:
         return self._reply(seq + 1, session, RSP_NAK, req, offset, data)
 
     def _send(self, lk: Link, target: tuple[int, int], payload: bytes) -> None:
-        lk.emit(mavlink.MAVLink_file_transfer_protocol_message(
-            0, target[0], target[1], list(payload.ljust(251, b"\0"))))
+        """One FILE_TRANSFER_PROTOCOL, packed from its bytes (target_network 0, system,
+        component, payload[251]; pymavlink's pack of the 251-element list costs ~5x more)."""
+        lk.emit_raw(self._m_ftp, _FTP_CRC,
+                    bytes((0, target[0] & 0xFF, target[1] & 0xFF)) + payload.ljust(251, b"\0"))
 
 
 def _cstr(data: bytes) -> str:
