@@ -21,6 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from real_px4 import REPO, px4_instance  # noqa: E402
 
+from octo_sitl.cli.autopilot import instance_ports  # noqa: E402
+
 EXE = str(Path(sys.executable).parent / "octo-sitl")
 WALL = 90.0
 
@@ -121,6 +123,9 @@ def test_instance_out_of_range_and_explicit_ports_override(tmp_path):
                          text=True, timeout=60)
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "--instance" in res.stderr
+    # above 9 PX4 sends every API link to 14549 (px4-rc.mavlink: "avoid port overlaps")
+    assert instance_ports(12) == {"plant_port": 4572, "gcs_port": 14550, "api_port": 14549,
+                                  "gcs_local_port": 18582, "api_local_port": 14592}
     with px4_instance(1, 9) as n:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             probe.bind(("127.0.0.1", 0))
