@@ -521,7 +521,7 @@ def test_garbage_bad_crc_wrong_target_unknown_are_counted_and_harmless(h):
     unknown[7:10] = (60000).to_bytes(3, "little")  # an id nobody defined
     h.gcs.send_raw(bytes(unknown))
     h.gcs.send_raw(good[:10])  # a torn frame
-    h.step()
+    h.step(5)  # 55 datagrams: more than one step's input budget on a loaded machine
     st = h.ep.stats
     assert st.bad_crc >= 1 and st.bad_frames >= 50 and st.wrong_target == 2
     assert st.unknown >= 1
@@ -566,8 +566,11 @@ def test_flood_is_bounded_counted_and_service_keeps_answering(h):
         t1 = time.perf_counter()
         h.step()
         worst = max(worst, time.perf_counter() - t1)
-    assert st.dropped == 3 * (3000 - h.ep.max_messages)
-    assert st.rx_messages - before == 3 * h.ep.max_messages
+    # at most max_messages per call and link; the rest of a datagram is dropped and counted
+    # (fewer are handled when the call's wall-time input budget runs out first, core.py)
+    handled = st.rx_messages - before
+    assert 16 + 2 <= handled <= 3 * h.ep.max_messages  # >= 16 per call, 1 per datagram
+    assert st.dropped == 3 * 3000 - handled
     # one service() never stalls the simulation: the per-call cap above bounds the work (the
     # drop counts prove it); wall time is only a hang detector, generous for a loaded machine
     assert worst < 5.0

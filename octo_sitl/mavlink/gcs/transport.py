@@ -69,6 +69,13 @@ _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.i
 # no frame of that message, skipped without a CRC (ids added by extra_crc: 255)
 _MAX_LEN = {mid: cls.unpacker.size for mid, cls in mavlink.mavlink_map.items()}
 MAX_BAD_STARTS = 16  # failed frame candidates per datagram before its rest is dropped
+# Read whatever the wall clock says, per link and call: the first MIN_DATAGRAMS datagrams, the
+# first message of each datagram read and MIN_MESSAGES messages (normal traffic, so that a
+# deterministic run stays deterministic on a loaded machine); beyond them the call's input
+# deadline stops reading datagrams (they wait in the socket) and cuts a datagram of many
+# messages (the rest counted as dropped).
+MIN_DATAGRAMS = 8
+MIN_MESSAGES = 16
 # simulator_link's fast codec (byte-identical to pymavlink's pack and equal to its decode;
 # mavlink_tests/test_fast_mavlink.py) for the messages of every step: the streams (classes
 # without array fields, so that every error is pymavlink's, plus ATTITUDE_QUATERNION, 100 Hz
@@ -190,6 +197,8 @@ class Link:
         self.sign_clock = self.mav.signing.timestamp
         self.out = bytearray()
         self.budget = 0
+        self.deadline = math.inf  # monotonic s: no further input work after it (a flood)
+        self.handled = 0  # messages accepted in this receive() call
 
     def address(self) -> tuple[str, int]:
         return self.sock.getsockname()
@@ -246,9 +255,11 @@ class Link:
         st = self.stats
         recv = self.sock.recvfrom_into
         self.budget = max_messages
+        self.deadline = deadline
+        self.handled = 0
         left = max_bytes
         clock = time.monotonic
-        for _ in range(max_datagrams):
+        for k in range(max_datagrams):
             try:
                 n, addr = recv(view)
             except (BlockingIOError, InterruptedError):
@@ -260,7 +271,7 @@ class Link:
             st.rx_bytes += n
             self.datagram(bytes(view[:n]), addr, deliver)
             left -= n
-            if self.budget <= 0 or left <= 0 or clock() > deadline:
+            if self.budget <= 0 or left <= 0 or (k + 1 >= MIN_DATAGRAMS and clock() > deadline):
                 break  # the rest waits in the socket for the next call
         st.deferred += 1
         self.read_drops()  # a full batch: maybe a flood, see what the kernel dropped
@@ -272,6 +283,7 @@ class Link:
         i = 0
         key = self.key
         bad = 0  # failed frame candidates (each costs at most one CRC)
+        first = self.handled  # a datagram's first message is never cut by the deadline
         while i < n:
             if bad >= MAX_BAD_STARTS:
                 st.truncated += 1
@@ -330,12 +342,14 @@ class Link:
                 bad += 1
                 i = _resync(data, i + 1)
                 continue
-            if self.budget <= 0:
+            if self.budget <= 0 or (first < self.handled and self.handled >= MIN_MESSAGES
+                                    and time.monotonic() > self.deadline):
                 st.dropped += _count_frames(data, i)
                 return
             frame = data[i:i + total]
             i += total
             self.budget -= 1
+            self.handled += 1
             trusted = True
             if key is not None:
                 if not signed:
