@@ -30,6 +30,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from test_stack import free_port, processes  # noqa: E402
@@ -51,6 +53,7 @@ class Listener:
         self.mav.robust_parsing = True
         self.attitude: list[tuple[float, int]] = []
         self.texts: list[str] = []
+        self.takeoff_alt: list[tuple[float, float]] = []  # (wall s, MIS_TAKEOFF_ALT echoed)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -70,6 +73,8 @@ class Listener:
                     self.attitude.append((now, m.time_boot_ms))
                 elif kind == "STATUSTEXT":
                     self.texts.append(m.text)
+                elif kind == "PARAM_VALUE" and m.param_id == "MIS_TAKEOFF_ALT":
+                    self.takeoff_alt.append((now, m.param_value))
 
     def sim_ms(self) -> int:
         return self.attitude[-1][1] if self.attitude else -1
@@ -178,11 +183,17 @@ def test_flood_mix_keeps_sim_speed_and_telemetry_and_saves_params_at_exit(tmp_pa
             assert sent["junk"] == 64 and sent["ftp"] == 1000 and sent["param_set"] == 10_000
             assert cpu_flood <= max(cpu_quiet / 0.9, 0.9), (cpu_quiet, cpu_flood)
             assert gap_ms <= 100, gap_ms
+            while time.monotonic() - listener.takeoff_alt[-1][0] < 1.0:  # the backlog done
+                assert time.monotonic() < deadline
+                time.sleep(0.1)
+            applied = listener.takeoff_alt[-1][1]  # the value the autopilot has (echoed)
             ap.send_signal(signal.SIGINT)
             assert ap.wait(30) == 0
-        # the value set last is saved: deferred saves lose nothing at a normal exit
-        assert json.loads(params.read_text())["MIS_TAKEOFF_ALT"] == \
-            struct.unpack("<f", struct.pack("<f", sent["last_value"]))[0]
+        # the value applied last is saved: deferred saves lose nothing at a normal exit (a
+        # PARAM_SET the kernel dropped from a full socket buffer was never applied)
+        assert json.loads(params.read_text())["MIS_TAKEOFF_ALT"] == pytest.approx(applied,
+                                                                                abs=1e-6)
+        print(f"last value sent {sent['last_value']:.3f}, applied and saved {applied:.3f}")
         events = (tmp_path / "ap" / "events.log").read_text()
         assert "MAVLink input over budget" in events  # the cut 0xFE datagrams, reported
         assert any("MAVLink input over budget" in t for t in listener.texts)

@@ -83,7 +83,7 @@ class Dispatch:
                  gcs_local_port: int, api_local_port: int, signing_key: bytes | None,
                  bind_host: str, system_id: int, component_id: int, max_datagrams: int,
                  max_messages: int, max_bytes: int = 1 << 18,
-                 rx_budget_s: float = 0.002) -> None:
+                 rx_budget_s: float = 0.001) -> None:
         if signing_key is not None:
             signing_key = bytes(signing_key)
             if len(signing_key) != 32:

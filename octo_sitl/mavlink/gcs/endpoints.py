@@ -40,7 +40,7 @@ class GcsEndpoints(Dispatch):
                  bind_host: str = "127.0.0.1", system_id: int = SYSTEM_ID,
                  component_id: int = COMPONENT_ID, max_datagrams: int = 64,
                  max_messages: int = 64, max_bytes: int = 1 << 18,
-                 rx_budget_s: float = 0.002) -> None:
+                 rx_budget_s: float = 0.001) -> None:
         super().__init__(core, host=host, gcs_port=gcs_port, api_port=api_port,
                          gcs_local_port=gcs_local_port, api_local_port=api_local_port,
                          signing_key=signing_key, bind_host=bind_host, system_id=system_id,
