@@ -273,6 +273,10 @@ def test_param_set_read_back_and_persist(h, tmp_path):
     assert echo.param_value == 7.25
     h.wait(h.api, lambda m: m.get_type() == "PARAM_VALUE" and m.param_value == 7.25,
            start=0)  # the API link hears the change too
+    # saved deferred, as PX4's param_autosave (src/lib/parameters/parameters.cpp): 300 ms
+    # of sim time after the change
+    assert not store_path.exists()
+    h.step(80)  # 0.32 s
     assert json.loads(store_path.read_text())["MPC_XY_VEL_MAX"] == 7.25
     # INT32 set bytewise, read back by name and by index
     h.gcs.send(mavlink.MAVLink_param_set_message(
@@ -517,7 +521,7 @@ def test_garbage_bad_crc_wrong_target_unknown_are_counted_and_harmless(h):
     unknown[7:10] = (60000).to_bytes(3, "little")  # an id nobody defined
     h.gcs.send_raw(bytes(unknown))
     h.gcs.send_raw(good[:10])  # a torn frame
-    h.step()
+    h.step(5)  # 55 datagrams: more than one step's input budget on a loaded machine
     st = h.ep.stats
     assert st.bad_crc >= 1 and st.bad_frames >= 50 and st.wrong_target == 2
     assert st.unknown >= 1
@@ -562,8 +566,11 @@ def test_flood_is_bounded_counted_and_service_keeps_answering(h):
         t1 = time.perf_counter()
         h.step()
         worst = max(worst, time.perf_counter() - t1)
-    assert st.dropped == 3 * (3000 - h.ep.max_messages)
-    assert st.rx_messages - before == 3 * h.ep.max_messages
+    # at most max_messages per call and link; the rest of a datagram is dropped and counted
+    # (fewer are handled when the call's wall-time input budget runs out first, core.py)
+    handled = st.rx_messages - before
+    assert 16 + 2 <= handled <= 3 * h.ep.max_messages  # >= 16 per call, 1 per datagram
+    assert st.dropped == 3 * 3000 - handled
     # one service() never stalls the simulation: the per-call cap above bounds the work (the
     # drop counts prove it); wall time is only a hang detector, generous for a loaded machine
     assert worst < 5.0
@@ -651,6 +658,7 @@ def test_real_core_parameters_modes_missions(real_core_factory, tmp_path):
         echo = h.wait(h.gcs, lambda m: m.get_type() == "PARAM_VALUE"
                       and m.param_id == "OCT_FUZZY")
         assert struct.unpack("<i", _raw_value(echo))[0] == 0
+        h.step(80)  # saved 300 ms (sim) after the change, as PX4's param_autosave
         assert json.loads((tmp_path / "params.json").read_text())["OCT_FUZZY"] == 0
         hb = h.wait(h.api, _is("HEARTBEAT"))
         assert hb.custom_mode == int(core.status().mode) and hb.type == 14
