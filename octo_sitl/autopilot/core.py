@@ -41,6 +41,7 @@ from octo_sitl.autopilot.interface import (
     VehicleKinematics,
     VehicleStatus,
 )
+from octo_sitl.autopilot.logger import define_params as define_logger_params
 from octo_sitl.control import px4_multicopter as px4
 from octo_sitl.control.fuzzy import SYSTEMS
 from octo_sitl.control.gain_sets import PAPER, load_gain_sets, select_gain_set
@@ -174,6 +175,7 @@ class AutopilotCore:
         d("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0,
           description="take-off altitude above home, m")
         d("MPC_TKO_SPEED", 1.5, minimum=0.2, maximum=5.0, description="take-off climb rate, m/s")
+        define_logger_params(self.params)  # SDLOG_MODE (autopilot/logger.py)
         d("SYS_FAILURE_EN", 0, kind=i, minimum=0, maximum=1,
           description="accept MAV_CMD_INJECT_FAILURE (failure injection for testing)")
         d("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0,

@@ -53,6 +53,7 @@ from typing import Any, Protocol, TextIO
 from octo_sitl.autopilot.core import AutopilotCore
 from octo_sitl.autopilot.flight_control import quaternion_to_euler
 from octo_sitl.autopilot.interface import FlightMode, MissionReached, StatusText
+from octo_sitl.autopilot.logger import AutopilotLogger, define_params
 from octo_sitl.mavlink.autopilot_link import PX4_SIM_PORT, AutopilotLink, LinkClosed, SimStep
 from octo_sitl.vehicle.airframe import load_airframe
 
@@ -198,6 +199,9 @@ class AutopilotRunner:
             af = load_airframe(c.airframe)
             core = AutopilotCore(af, param_file=c.param_file)
         self.core = core
+        define_params(core.params)  # SDLOG_MODE, before the endpoints list the parameters
+        # PX4's logger: ULog files under log_dir/log/ (served over the log protocol)
+        self.ulog = AutopilotLogger(c.log_dir, core.params) if c.log_dir else None
         self.on_event: Callable[[StatusText | MissionReached], None] | None = None
         self.time_usec = 0
         core.event_hook = self._event
@@ -207,6 +211,9 @@ class AutopilotRunner:
             from octo_sitl.errors import ConfigError
             raise ConfigError(f"cannot open the MAVLink endpoints: {e} (another autopilot "
                               f"running? choose other ports or --instance)") from None
+        logs = getattr(self.endpoints, "logs", None)
+        if logs is not None and self.ulog is not None:
+            logs.root = self.ulog.log_dir
         self.link = AutopilotLink(c.host, c.port)
         self.est_log = (EstimateLog(c.log_dir / "estimate.csv",
                                     round(250.0 / max(c.estimate_log_rate, 1e-3)))
@@ -255,6 +262,11 @@ class AutopilotRunner:
         if self.est_log is not None:
             self.est_log.close()
             self.est_log = None
+        if self.ulog is not None:
+            self.ulog.close()
+            if self.ulog.write_seconds:
+                self.log(f"wrote {len(self.ulog.write_seconds)} ULog file(s) in "
+                         f"{sum(self.ulog.write_seconds):.3f} s")
         self.log("autopilot stopped")
         self.log.close()
 
@@ -290,6 +302,8 @@ class AutopilotRunner:
             self.truth = s.truth
         if self.est_log is not None:
             self.est_log.add(core, s.truth)
+        if self.ulog is not None:
+            self.ulog.update(core, s)
         return s
 
     def _event(self, e: StatusText | MissionReached) -> None:
@@ -299,6 +313,8 @@ class AutopilotRunner:
         sim = self.time_usec * 1e-6
         if isinstance(e, StatusText):
             self.log(f"[{e.severity}] {e.text}", sim)
+            if self.ulog is not None:
+                self.ulog.message(self.time_usec, e.severity, e.text)
         else:
             self.log(f"mission item {e.seq} reached", sim)
 

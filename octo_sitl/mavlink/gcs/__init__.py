@@ -13,6 +13,7 @@ plugins are cut):
 - `manual`: MANUAL_CONTROL and RC_CHANNELS_OVERRIDE
 - `ftp`: MAVLink FTP over a read-only in-memory file system
 - `metadata`: COMPONENT_METADATA and the parameter metadata files it points to
+- `log_transfer`: the log protocol (LOG_REQUEST_LIST / LOG_REQUEST_DATA), the ULog files
 
 Two UDP links, as PX4 SITL has them (`px4-rc.mavlink`):
 

@@ -17,6 +17,7 @@ from octo_sitl.mavlink.gcs.ids import (
     GCS_PORT,
     SYSTEM_ID,
 )
+from octo_sitl.mavlink.gcs.log_transfer import LogTransfer
 from octo_sitl.mavlink.gcs.manual import ManualControl
 from octo_sitl.mavlink.gcs.metadata import ComponentMetadata
 from octo_sitl.mavlink.gcs.missions import Missions
@@ -31,7 +32,7 @@ class GcsEndpoints(Dispatch):
     `service(time_usec)` once per sim step; `sockets()` for the runner's select; `close()`.
     `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
     The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
-    `missions`, `offboard`, `manual`, `ftp`, `metadata`.
+    `missions`, `offboard`, `manual`, `ftp`, `metadata`, `logs`.
     """
 
     def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
@@ -56,6 +57,7 @@ class GcsEndpoints(Dispatch):
         self.ftp = Ftp(self)
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.failures = FailureInjection(self, self.commands)
+        self.logs = LogTransfer(self)  # its `root` set by the runner (the ULog folder)
         self.streams = self.telemetry
         self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
         self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)
