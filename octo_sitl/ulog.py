@@ -154,10 +154,10 @@ class ULogWriter:
 
     def topic(self, name: str, fmt: str, multi_id: int = 0) -> Topic:
         """Declare a topic instance (its format once per name)."""
-        known = self._formats.setdefault(name, fmt)
-        if known != fmt:
+        if self._formats.get(name, fmt) != fmt:
             raise ValueError(f"topic {name} declared with two formats")
-        t = Topic(name, fmt, len(self.topics), multi_id)
+        t = Topic(name, fmt, len(self.topics), multi_id)  # (checks the format)
+        self._formats[name] = fmt
         self.topics.append(t)
         return t
 
@@ -199,44 +199,38 @@ class ULogWriter:
         return bytes(out)
 
     def _data_section(self) -> bytes:
-        """Every 'D', 'L', 'P' (changed) and 'S' message, in timestamp order (stable)."""
-        blobs: list[np.ndarray] = []  # uint8 records of each source, concatenated
+        """Every 'D', 'L', 'P' (changed) and 'S' message, in timestamp order (stable: by
+        topic, then messages, at equal times). Each topic's records have one length, so they
+        are cut from one buffer per topic and joined in time order."""
+        recs: list[np.ndarray] = []  # (n, length) uint8 records of each topic
         stamps: list[np.ndarray] = []
-        lengths: list[np.ndarray] = []
         for t in self.topics:
             rows = t.rows
             if not len(rows):
                 continue
             raw = rows.view(np.uint8).reshape(len(rows), rows.dtype.itemsize)[:, :t.size]
-            head = np.frombuffer(struct.pack("<HcH", t.size + 2, b"D", t.msg_id), np.uint8)
             rec = np.empty((len(rows), 5 + t.size), np.uint8)
-            rec[:, :5] = head
+            rec[:, :5] = np.frombuffer(struct.pack("<HcH", t.size + 2, b"D", t.msg_id),
+                                       np.uint8)
             rec[:, 5:] = raw
-            blobs.append(rec.reshape(-1))
-            stamps.append(rows["timestamp"].astype(np.uint64))
-            lengths.append(np.full(len(rows), 5 + t.size, np.int64))
+            recs.append(rec)
+            stamps.append(rows["timestamp"].astype(np.int64))
         extra = [(ts, _msg(b"L", struct.pack("<BQ", 0x30 + lv, ts) + txt.encode()))
                  for ts, lv, txt in self.messages]
         extra += [(ts, _msg(b"P", _param(k, v))) for ts, k, v in self.changed_params]
         t_end = max([int(s[-1]) for s in stamps] + [ts for ts, _ in extra] + [self.start_us])
         extra += [(ts, _msg(b"S", SYNC_MAGIC))
                   for ts in range(self.start_us, t_end + 1, SYNC_PERIOD_US)]
-        if extra:
-            blobs.append(np.frombuffer(b"".join(m for _, m in extra), np.uint8))
-            stamps.append(np.array([ts for ts, _ in extra], np.uint64))
-            lengths.append(np.array([len(m) for _, m in extra], np.int64))
-        if not blobs:
+        if not recs and not extra:
             return b""
-        blob = np.concatenate(blobs)
-        stamp = np.concatenate(stamps)
-        length = np.concatenate(lengths)
-        start = np.concatenate(([0], np.cumsum(length)[:-1]))
-        order = np.argsort(stamp, kind="stable")
-        length, start = length[order], start[order]
-        # the byte index of every output byte: start of its record + its place in it
-        out_start = np.concatenate(([0], np.cumsum(length)[:-1]))
-        idx = np.repeat(start - out_start, length) + np.arange(int(length.sum()))
-        return blob[idx].tobytes()
+        stamp = np.concatenate(stamps + [np.array([ts for ts, _ in extra], np.int64)])
+        order = np.argsort(stamp, kind="stable").tolist()
+        items: list[bytes] = []  # every record as bytes (slices of one buffer per topic)
+        for rec in recs:
+            blob, n = rec.tobytes(), rec.shape[1]
+            items += [blob[i:i + n] for i in range(0, len(blob), n)]
+        items += [m for _, m in extra]
+        return b"".join([items[i] for i in order])
 
 
 def _msg(kind: bytes, payload: bytes) -> bytes:

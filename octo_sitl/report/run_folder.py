@@ -1,11 +1,13 @@
-"""Write a run folder (log.csv, metrics.json, figures) and print its summary: one function for
-every command that flies (`fly`, `companion`, `stack`)."""
+"""Write a run folder (log.csv, log.ulg, metrics.json, figures) and print its summary: one
+function for every command that flies (`fly`, `companion`, `stack`)."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
+from octo_sitl.flight_ulog import write_flight_ulog
 from octo_sitl.log import FlightLog
 from octo_sitl.report.metrics import FlightOutcome, compute_metrics, write_metrics
 from octo_sitl.report.table import format_comparison, paper_comparison
@@ -16,8 +18,16 @@ from octo_sitl.vehicle.airframe import Airframe
 def write_run_folder(out: Path, log: FlightLog, scenario: Scenario, airframe: Airframe,
                      outcome: FlightOutcome, run: dict[str, Any], *,
                      figures: bool = True) -> tuple[dict, list[Path]]:
-    """log.csv, metrics.json (with `run` under the key "run") and the figures in `out`."""
+    """log.csv, log.ulg (the same rows as PX4's topics, flight_ulog.py), metrics.json (with
+    `run` under the key "run") and the figures in `out`. `run["command"]` (default "fly")
+    names the source in the ULog; the state is the controller's feedback (an estimate's
+    topics too) except for "stack", where it is the plant's truth."""
     log.write_csv(out / "log.csv")
+    command = str(run.get("command", "fly"))
+    t0 = time.perf_counter()
+    write_flight_ulog(log, out / "log.ulg", source=f"OCTO_SITL_{command.upper()}",
+                      state_is_estimate=command != "stack")
+    run = dict(run, ulog_write_s=round(time.perf_counter() - t0, 4))
     metrics = compute_metrics(
         log, scenario,
         rotor_speed_min=airframe.rotor_speed_min, rotor_speed_max=airframe.rotor_speed_max,
@@ -48,5 +58,5 @@ def print_summary(metrics: dict, outcome: FlightOutcome, *, saturated_fraction: 
         print(f"FLIPPED at t = {outcome.flip_time:.3f} s")
     if outcome.crashed:
         print(f"CRASHED at t = {outcome.crash_time:.3f} s: {outcome.crash_reason}")
-    print(f"simulated {simulated:.2f} s in {wall_time:.2f} s; wrote log.csv, metrics.json and "
-          f"{n_figures} figures to {out}")
+    print(f"simulated {simulated:.2f} s in {wall_time:.2f} s; wrote log.csv, log.ulg, "
+          f"metrics.json and {n_figures} figures to {out}")

@@ -40,7 +40,8 @@ import numpy as np
 
 from octo_sitl.actuators import ActuatorCommand, ActuatorMap, Actuators, RotorCommand
 from octo_sitl.errors import ConfigError
-from octo_sitl.log import LOG_COLUMNS
+from octo_sitl.flight_ulog import write_flight_ulog
+from octo_sitl.log import LOG_COLUMNS, FlightLog
 from octo_sitl.mavlink.simulator_link import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
@@ -231,6 +232,8 @@ class _CsvLog:
         self._fmt = fmt
         self._rows: list[tuple] = []
         self._chunk = chunk
+        self.columns = columns
+        self.kept: list[tuple] = []  # every row, for log.ulg at the end
 
     def append(self, row: tuple) -> None:
         self._rows.append(row)
@@ -241,12 +244,30 @@ class _CsvLog:
         if self._rows:
             fmt = self._fmt
             self._f.write("".join([fmt % r for r in self._rows]))
-            self._rows.clear()
+            self.kept += self._rows
+            self._rows = []
             self._f.flush()
 
     def close(self) -> None:
         self.flush()
         self._f.close()
+
+    def write_ulog(self, path: Path) -> float:
+        """The rows as ULog (flight_ulog.py: truth as PX4's *_groundtruth topics, the controls
+        as actuator_motors, on the HIL clock); returns the wall time it took, s."""
+        t0 = time.perf_counter()
+        cells = self._fmt.strip().split(",")
+        var = [i for i, c in enumerate(cells) if c.startswith("%")]
+        data = np.full((len(self.kept), len(cells)), np.nan)
+        for i, c in enumerate(cells):
+            if not c.startswith("%"):
+                data[:, i] = float(c)
+        if self.kept:
+            data[:, var] = np.array(self.kept, np.float64)
+        write_flight_ulog(FlightLog(self.columns, data), path, source="OCTO_SITL_PLANT",
+                          time_column="time_usec", time_unit=1e-6)
+        self.kept = []
+        return time.perf_counter() - t0
 
 
 # One log.csv row (PLANT_LOG_COLUMNS): state (13), references (unknown), commanded Gamma (4),
@@ -436,6 +457,12 @@ class PlantRunner:
             conn.close()
             if log is not None:
                 log.close()
+                try:
+                    dt = log.write_ulog(log.path.with_suffix(".ulg"))
+                    ev.emit("ulog", f"wrote {log.path.with_suffix('.ulg').name} in "
+                                    f"{dt:.3f} s", res.sim_time)
+                except (OSError, ValueError) as e:
+                    ev.emit("ulog", f"could not write the ULog: {e}", res.sim_time)
             res.clamped = self.actuators.clamped_total
             st = conn.stats
             res.stats = {"bytes_received": st.bytes_received, "bytes_sent": st.bytes_sent,
