@@ -4,8 +4,8 @@ intervals (octo_sitl/ulog_topics.py), every parameter ('P', changes in flight to
 operator messages ('L', STATUSTEXT's). `<run folder>/log.ulg` links to the latest file.
 
 SDLOG_MODE as PX4's: -1 off, 0 from arming to disarming (PX4's default), 1 from the first
-sensor sample to disarming, 2 from the first sample until the autopilot stops. (3, AUX1, is
-not offered.)
+sensor sample to disarming (and again from each arming), 2 from the first sample until the
+autopilot stops. (3, AUX1, is not offered.) The mode is read at each step.
 
 Rows are buffered per topic (one tuple per row) and the file is written when the session ends,
 in a background thread (the lockstep loop does not wait for it; `close()` does).
@@ -242,7 +242,7 @@ class AutopilotLogger:
         armed = bool(core.armed)
         mode = self.mode
         if self.session is None:
-            if (mode == 0 and armed and not self._was_armed) or \
+            if (mode in (0, 1) and armed and not self._was_armed) or \
                     (mode in (1, 2) and not self._booted):
                 self._start(core, t)
         elif mode in (0, 1) and self._was_armed and not armed:

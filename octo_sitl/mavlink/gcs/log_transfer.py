@@ -94,8 +94,7 @@ class LogTransfer:
         last = min(end, n - 1)
         if last < first:
             last = first
-        self._listing = _Listing(lk, files, first, last)
-        self._send_entries()
+        self._listing = _Listing(lk, files, first, last)  # sent by tick(), this service()
 
     def _on_data(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m):
@@ -114,8 +113,7 @@ class LogTransfer:
         data = self._open[1]
         ofs, count = int(m.ofs), int(m.count)
         remaining = max(0, min(count, len(data) - ofs))
-        self._transfer = _Transfer(lk, int(m.id), data, ofs, remaining)
-        self._send_data()
+        self._transfer = _Transfer(lk, int(m.id), data, ofs, remaining)  # sent by tick()
 
     def _on_end(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m):
