@@ -17,7 +17,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 CHUNK = 90  # bytes, LOG_DATA.data
-WINDOW = 90 * 512  # bytes asked for by one LOG_REQUEST_DATA
 
 
 @dataclass
@@ -59,34 +58,33 @@ def list_logs(conn, timeout: float = 10.0) -> list[LogEntry]:
 
 def download(conn, entry: LogEntry, max_bytes: int | None = None,
              timeout: float = 300.0) -> bytes:
-    """The first `max_bytes` (default: all) bytes of the log `entry`, gaps re-requested."""
+    """The first `max_bytes` (default: all) bytes of the log `entry`: one request for the
+    rest of the file, then one per gap still missing after 0.3 s of silence."""
     size = entry.size if max_bytes is None else min(entry.size, max_bytes)
     buf = bytearray(size)
     have = bytearray(-(-size // CHUNK))  # 1 per received 90-byte chunk
     deadline = time.monotonic() + timeout
-    ofs = 0
-    while ofs < size:
+    missing = 0
+    while missing >= 0:
         if time.monotonic() > deadline:
-            raise TimeoutError(f"log {entry.id}: {ofs} of {size} bytes in {timeout} s")
-        count = min(WINDOW, size - ofs)
+            raise TimeoutError(f"log {entry.id}: {have.count(1)} of {len(have)} chunks "
+                               f"in {timeout} s")
+        gap_end = have.find(1, missing)
+        count = (size if gap_end < 0 else gap_end * CHUNK) - missing * CHUNK
         conn.mav.log_request_data_send(conn.target_system, conn.target_component, entry.id,
-                                       ofs, count)
-        end = ofs + count
+                                       missing * CHUNK, count)
         while True:
-            m = conn.recv_match(type="LOG_DATA", blocking=True, timeout=1.0)
+            m = conn.recv_match(type="LOG_DATA", blocking=True, timeout=0.3)
             if m is None:
                 break  # silence: ask again for the first gap
-            if m.id != entry.id or m.count == 0:
+            if m.id != entry.id or m.count == 0 or m.ofs % CHUNK or m.ofs >= size:
                 continue
             n = min(m.count, size - m.ofs)
-            if n <= 0 or m.ofs % CHUNK:
-                continue
             buf[m.ofs:m.ofs + n] = bytes(m.data[:n])
             have[m.ofs // CHUNK] = 1
-            if m.ofs + m.count >= end:
+            if m.ofs + n >= size and have.find(0) < 0:
                 break
         missing = have.find(0)
-        ofs = size if missing < 0 else missing * CHUNK
     conn.mav.log_request_end_send(conn.target_system, conn.target_component)
     return bytes(buf)
 

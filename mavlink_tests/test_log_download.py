@@ -234,11 +234,11 @@ def test_our_autopilot_logs_and_serves_its_ulog(tmp_path):
                                    rtol=1e-6, atol=1e-6, err_msg=col)
 
 
-def test_px4_log_download_by_the_same_script(px4_build, tmp_path):
-    """Real PX4 v1.15.4 (`octo-sitl px4`): arm, disarm; the pymavlink script of the test above
-    lists PX4's log and downloads its first 256 kB (the whole file takes about a minute):
-    identical to the file in PX4's rootfs/log/. PX4's formats of the topics we log are
-    octo_sitl/ulog_topics.py's, field by field."""
+def test_px4_log_download_by_pymavlink_and_mavsdk(px4_build, tmp_path):
+    """Real PX4 v1.15.4 (`octo-sitl px4`): arm, disarm; then on its API link the pymavlink
+    script of the test above lists PX4's log and downloads it, MAVSDK's log_files downloads
+    it: each identical to the file in PX4's rootfs/log/.
+    PX4's formats of the topics we log are octo_sitl/ulog_topics.py's, field by field."""
     run = tmp_path / "px4"
     with px4_instance() as n, Px4Sitl(px4_build, run, n, args=["--speed", "2"]) as sitl:
         v = Vehicle(sitl.api_port)
@@ -265,18 +265,25 @@ def test_px4_log_download_by_the_same_script(px4_build, tmp_path):
             logs = ld.list_logs(v.conn)
             assert logs, "PX4 listed no log"
             t0 = time.monotonic()
-            data = ld.download(v.conn, logs[-1], max_bytes=256_000)
+            data = ld.download(v.conn, logs[-1])  # ~1.3 MB: 2 s armed and the boot
             dt = time.monotonic() - t0
         finally:
             v.close()
+        files = sorted((run / "rootfs" / "log").glob("*/*.ulg"))
+        assert files, "PX4 wrote no log"
+        disk = files[-1].read_bytes()
+        assert logs[-1].size == len(disk)
+        assert data == disk
+        print(f"\nPX4, pymavlink: {len(data)} bytes in {dt:.1f} s "
+              f"({len(data) / dt / 1e3:.0f} kB/s)")
+        # (MAVProxy is not run here: on PX4's API link it fetches PX4's ~900 parameters while
+        # it downloads, and got 0.95 of a 1.15 MB log in 180 s in the one run tried.)
+        out = tmp_path / "mavsdk.ulg"
+        entries, dt = mavsdk_download(sitl.api_port, out)
+        assert [e.size_bytes for e in entries][-1] == len(disk)
+        assert out.read_bytes() == disk
+        print(f"PX4, MAVSDK: {len(disk)} bytes in {dt:.1f} s")
         assert sitl.stop() == 0, sitl.tail()
-    files = sorted((run / "rootfs" / "log").glob("*/*.ulg"))
-    assert files, "PX4 wrote no log"
-    disk = files[-1].read_bytes()
-    assert logs[-1].size == len(disk)
-    assert data == disk[:len(data)] and len(data) == min(256_000, len(disk))
-    print(f"\nPX4: {len(data)} of {len(disk)} bytes in {dt:.1f} s "
-          f"({len(data) / dt / 1e3:.0f} kB/s)")
     u = pyulog.ULog(str(files[-1]))
     for name in AUTOPILOT_TOPICS:
         f = u.message_formats[name]
