@@ -175,7 +175,6 @@ class AutopilotCore:
         d("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0,
           description="take-off altitude above home, m")
         d("MPC_TKO_SPEED", 1.5, minimum=0.2, maximum=5.0, description="take-off climb rate, m/s")
-        define_logger_params(self.params)  # SDLOG_MODE (autopilot/logger.py)
         d("SYS_FAILURE_EN", 0, kind=i, minimum=0, maximum=1,
           description="accept MAV_CMD_INJECT_FAILURE (failure injection for testing)")
         d("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0,
@@ -279,6 +278,7 @@ class AutopilotCore:
           description="battery capacity, mAh")
         d("BAT1_R_INTERNAL", 0.02, minimum=0.0, maximum=1.0,
           description="battery internal resistance, ohm")
+        define_logger_params(self.params)  # SDLOG_MODE (autopilot/logger.py), last
 
     def _define_px4_params(self) -> list[str]:
         """MC_* / IMU_*GYRO_CUTOFF / THR_MDL_FAC / CA_ROTOR* with the values of our generated

@@ -97,7 +97,7 @@ class AutopilotConfig:
     connect_timeout: float | None = None  # None: retry forever (as PX4)
     on_drop: str = "exit"  # exit | reconnect
     stall_timeout: float = 10.0  # wall s without HIL_SENSOR before a warning
-    log_dir: Path | None = None  # events.log and estimate.csv (None: no files)
+    log_dir: Path | None = None  # events.log, estimate.csv, log/*/*.ulg (None: no files)
     estimate_log_rate: float = 50.0  # Hz of estimate.csv rows
     quiet: bool = False  # no events on stderr
 

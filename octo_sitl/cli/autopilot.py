@@ -36,7 +36,8 @@ def register(subparsers) -> None:
                    help="wait each step for the offboard setpoint stamped with that step's time")
     a.add_argument("--on-drop", choices=("exit", "reconnect"), default="exit",
                    help="when the plant connection drops")
-    a.add_argument("--log-dir", metavar="DIR", help="events.log and estimate.csv here")
+    a.add_argument("--log-dir", metavar="DIR", help="events.log, estimate.csv and the ULog "
+                   "files (DIR/log/<date>/<time>.ulg, served over MAVLink) here")
     a.add_argument("--quiet", action="store_true", help="no events on stderr")
     a.set_defaults(func=cmd_autopilot)
 
