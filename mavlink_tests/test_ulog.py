@@ -210,3 +210,27 @@ def test_stack_writes_a_ulog_per_process_and_the_merged_truth(tmp_path):
         ln for ln in (out / "plant" / "events.log").read_text().splitlines() if "ulog:" in ln)
         + "; " + "; ".join(ln for ln in (out / "autopilot" / "events.log").read_text()
                            .splitlines() if "ULog" in ln))
+
+
+def test_rows_added_one_by_one_past_the_packing_threshold(tmp_path):
+    """`Topic.add` packs its tuples into numpy every PENDING_ROWS rows: 2.5 x that many rows
+    of two topics come back whole and in order."""
+    from octo_sitl.ulog import PENDING_ROWS
+    w = ULogWriter(tmp_path / "n.ulg")
+    a = w.topic("a", "uint64_t timestamp;float[2] v;uint8_t k;").bind("timestamp", "v", "k")
+    b = w.topic("b", "uint64_t timestamp;double x;").bind("timestamp", "x")
+    n = PENDING_ROWS * 5 // 2
+    for i in range(n):
+        a.add((4000 * i, i, -i, i % 200))
+        if i % 2:
+            b.add((4000 * i + 1, i * 1e-3))
+    w.close()
+    u = pyulog.ULog(str(tmp_path / "n.ulg"))
+    da, db = u.get_dataset("a").data, u.get_dataset("b").data
+    i = np.arange(n)
+    np.testing.assert_array_equal(da["timestamp"], 4000 * i)
+    np.testing.assert_array_equal(da["v[0]"], i.astype(np.float32))
+    np.testing.assert_array_equal(da["v[1]"], -i.astype(np.float32))
+    np.testing.assert_array_equal(da["k"], i % 200)
+    np.testing.assert_array_equal(db["timestamp"], 4000 * i[1::2] + 1)
+    np.testing.assert_array_equal(db["x"], i[1::2] * 1e-3)

@@ -30,6 +30,7 @@ MAGIC = b"ULog\x01\x12\x35"
 VERSION = 1
 SYNC_MAGIC = bytes((0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12))
 SYNC_PERIOD_US = 1_000_000
+PENDING_ROWS = 4096  # rows of `Topic.add` buffered as tuples before they are packed
 
 _TYPES: dict[str, str] = {
     "int8_t": "i1", "uint8_t": "u1", "int16_t": "<i2", "uint16_t": "<u2",
@@ -110,8 +111,12 @@ class Topic:
         return self
 
     def add(self, values: tuple) -> None:
-        """Buffer one row: the bound fields' values, flat (cheap: a tuple per row)."""
-        self._pending.append(values)
+        """Buffer one row: the bound fields' values, flat (cheap: a tuple per row; packed
+        into the numpy rows every PENDING_ROWS rows, so a long log holds no Python tuples)."""
+        pending = self._pending
+        pending.append(values)
+        if len(pending) >= PENDING_ROWS:
+            self._materialise()
 
     def _materialise(self) -> None:
         if not self._pending:

@@ -233,7 +233,7 @@ class _CsvLog:
         self._rows: list[tuple] = []
         self._chunk = chunk
         self.columns = columns
-        self.kept: list[tuple] = []  # every row, for log.ulg at the end
+        self.kept: list[np.ndarray] = []  # every row (float64 blocks), for log.ulg at the end
 
     def append(self, row: tuple) -> None:
         self._rows.append(row)
@@ -244,8 +244,8 @@ class _CsvLog:
         if self._rows:
             fmt = self._fmt
             self._f.write("".join([fmt % r for r in self._rows]))
-            self.kept += self._rows
-            self._rows = []
+            self.kept.append(np.array(self._rows, np.float64))
+            self._rows.clear()
             self._f.flush()
 
     def close(self) -> None:
@@ -258,12 +258,13 @@ class _CsvLog:
         t0 = time.perf_counter()
         cells = self._fmt.strip().split(",")
         var = [i for i, c in enumerate(cells) if c.startswith("%")]
-        data = np.full((len(self.kept), len(cells)), np.nan)
+        n = sum(len(b) for b in self.kept)
+        data = np.full((n, len(cells)), np.nan)
         for i, c in enumerate(cells):
             if not c.startswith("%"):
                 data[:, i] = float(c)
-        if self.kept:
-            data[:, var] = np.array(self.kept, np.float64)
+        if n:
+            data[:, var] = np.concatenate(self.kept)
         write_flight_ulog(FlightLog(self.columns, data), path, source="OCTO_SITL_PLANT",
                           time_column="time_usec", time_unit=1e-6)
         self.kept = []
