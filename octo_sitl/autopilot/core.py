@@ -42,6 +42,7 @@ from octo_sitl.autopilot.interface import (
     VehicleKinematics,
     VehicleStatus,
 )
+from octo_sitl.autopilot.logger import define_params as define_logger_params
 from octo_sitl.control import px4_multicopter as px4
 from octo_sitl.control.fuzzy import SYSTEMS
 from octo_sitl.control.gain_sets import PAPER, load_gain_sets, select_gain_set
@@ -279,6 +280,7 @@ class AutopilotCore:
           description="battery capacity, mAh")
         d("BAT1_R_INTERNAL", 0.02, minimum=0.0, maximum=1.0,
           description="battery internal resistance, ohm")
+        define_logger_params(self.params)  # SDLOG_MODE (autopilot/logger.py), last
 
     def _define_px4_params(self) -> list[str]:
         """MC_* / IMU_*GYRO_CUTOFF / THR_MDL_FAC / CA_ROTOR* with the values of our generated
