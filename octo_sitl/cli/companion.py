@@ -43,8 +43,9 @@ def register(subparsers) -> None:
                    "the actuator level needs every step; for octo-sitl's autopilot: real PX4 "
                    "stamps the two messages apart below 250 Hz)")
     c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
-    c.add_argument("--timeout", type=float, default=30.0, metavar="S",
-                   help="wall seconds to wait for the autopilot (default 30)")
+    c.add_argument("--timeout", type=float, default=180.0, metavar="S",
+                   help="wall seconds to wait for the autopilot's first HEARTBEAT (default "
+                        "180: its first start after an install compiles its kernels)")
     c.add_argument("--out", metavar="DIR", help="run folder (default runs/companion-<time>)")
     add_flight_options(c)
     c.set_defaults(func=cmd_companion)

@@ -73,7 +73,9 @@ class CompanionConfig:
     fuzzy: bool = True
     tilt_max: float | None = None  # rad; None: the airframe's
     preflight_s: float = 1.0  # sim seconds of setpoints before asking for OFFBOARD (> 2 Hz)
-    heartbeat_timeout: float = 30.0  # s wall
+    # s wall: the autopilot's first start after an install or update compiles its numba
+    # kernels (measured 33-70 s on a loaded 2-core machine, where 30 s failed the stack)
+    heartbeat_timeout: float = 180.0
     telemetry_timeout: float = 10.0  # s wall without a state sample: the link is dead
     telemetry_interval_us: int = 4000  # requested LOCAL_POSITION_NED / ATTITUDE interval
     land_timeout_s: float = 30.0  # sim seconds to wait for landing and disarm after the scenario
