@@ -129,7 +129,7 @@ def test_rerun_flies_only_what_is_missing(local_campaign, tmp_path):
     keep = [lines[0]] + [ln for ln in lines[1:] if ln.split(",")[0] in ("0", "2")]
     (resumed / RESULTS).write_text("".join(keep) + "3,0.98,1,0,4")
     run = run_campaign(CampaignSpec.from_doc(SPEC), 5, resumed, engine="local", workers=2)
-    assert run.summary["flown_this_run"] == 3  # 1, 3 and the new 4
+    assert run.flown == 3  # 1, 3 and the new 4
     after = _rows(resumed)
     assert sorted(after) == [0, 1, 2, 3, 4]
     for f in range(4):
@@ -150,3 +150,92 @@ def test_ray_and_dask_give_the_local_results(local_campaign, tmp_path, engine):
     run = run_campaign(CampaignSpec.from_doc(SPEC), 4, other, engine=engine, workers=2)
     assert run.summary["completed"] == 4
     assert _rows(other) == _rows(out)
+
+
+# -- checked before anything flies, resume checks, summary, plots ------------------------------
+
+
+def _main(capsys, *args: str) -> tuple[int, str]:
+    from octo_sitl.cli import main
+
+    code = main(["campaign", *args])
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("doc,key", [
+    ({"duration_s": 1.0, "inputs": {"gain_set": "no_such_set"}}, "inputs.gain_set"),
+    ({"duration_s": 1.0, "inputs": {"gain_set": {"choice": ["paper", "nope"]}}},
+     "inputs.gain_set"),
+    ({"scenario": "missing.yaml"}, "missing.yaml"),
+    ({"duration_s": 1.0e9}, "duration_s"),
+    ({"duration_s": 1.0, "inputs": {"control_rate_hz": 1500}}, "control rate"),
+])
+def test_what_every_flight_would_fail_on_is_refused_before_anything_flies(tmp_path, capsys,
+                                                                         doc, key):
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"seed": 1, **doc}))
+    out = tmp_path / "out"
+    code, err = _main(capsys, str(spec), "--flights", "5", "--out", str(out))
+    assert code == 2 and key in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("content,what", [(b"", "empty"), (b"\n# nothing\n", "empty"),
+                                          (b"\x89PNG\r\n\x1a\n\x00\x00", "not a text file"),
+                                          (b"seed: \xff\xfe", "not UTF-8")])
+def test_empty_or_binary_spec_is_one_line(tmp_path, capsys, content, what):
+    spec = tmp_path / "spec.yaml"
+    spec.write_bytes(content)
+    code, err = _main(capsys, str(spec), "--flights", "2", "--out", str(tmp_path / "o"))
+    assert code == 2 and what in err and len(err.strip().splitlines()) == 1, err
+
+
+SHORT = {"name": "short", "duration_s": 1.0, "changes": [{"t_s": 0.0, "z": -0.5}]}
+
+
+def test_scenario_relative_to_the_spec_and_resume_checks_its_content(tmp_path, capsys,
+                                                                    monkeypatch):
+    (tmp_path / "sc").mkdir()
+    scenario = tmp_path / "sc" / "short.yaml"
+    scenario.write_text(yaml.safe_dump(SHORT))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"seed": 2, "scenario": "sc/short.yaml", "inputs": {
+        "control_rate_hz": 1000, "mass_scale": {"uniform": [0.9, 1.1]},
+        "gust_intensity": {"choice": ["none", "light"]},
+        "failure_rotor": {"choice": [0, 3, 1]}}}))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    out = tmp_path / "out"
+    args = (str(spec), "--flights", "4", "--workers", "2", "--out", str(out))
+    code, err = _main(capsys, *args)
+    assert code == 0, err
+    rows = _rows(out)
+    assert sorted(rows) == [0, 1, 2, 3]
+    assert all(float(r["sim_time_s"]) <= 1.0 + 1e-9 for r in rows.values())
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["flown"] == 4 and len(summary["runs"]) == 1
+    assert summary["runs"][0]["engine"] == "local" and summary["runs"][0]["workers"] == 2
+    # The categorical inputs get their plots (bars), the rotor "none" before rotors 1, 3.
+    from octo_sitl.campaign.plots import _category_order, _label
+
+    assert (out / "crash_rate_vs_failure_rotor.png").exists()
+    assert (out / "crash_rate_vs_gust_intensity.png").exists()
+    assert [_label("failure_rotor", v) for v in _category_order(
+        "failure_rotor", ["3", "0", "1", "3"])] == ["none", "rotor 1", "rotor 3"]
+    # A rerun that flies nothing leaves summary.json as it was.
+    text = (out / "summary.json").read_text()
+    code, err = _main(capsys, *args)
+    assert code == 0, err
+    assert (out / "summary.json").read_text() == text
+    # More flights: a second run; the summary covers both.
+    code, err = _main(capsys, str(spec), "--flights", "5", "--workers", "2", "--out",
+                      str(out), "--no-plots")
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["flown"] == 5 and len(summary["runs"]) == 2
+    assert summary["wall_s"] == pytest.approx(sum(r["wall_s"] for r in summary["runs"]))
+    # The scenario file edited: the folder is refused (it would mix two scenarios).
+    scenario.write_text(yaml.safe_dump({**SHORT, "changes": [{"t_s": 0.0, "z": -0.7}]}))
+    code, err = _main(capsys, *args)
+    assert code == 2 and "another scenario file content" in err, err

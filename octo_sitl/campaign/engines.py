@@ -1,25 +1,58 @@
 """Where campaign flights run: a local process pool, a Ray cluster or a Dask cluster.
 
-Each engine runs `runner.fly_one(spec_json, flight)` for the given flights and calls
-`on_result(row)` in this process as each flight ends (in completion order). `--address`
-connects to a running cluster (Ray: `ray://host:10001` or `auto`; Dask: `tcp://host:8786`);
-without it Ray and Dask start a local cluster of `workers` single-threaded worker processes
-and stop it at the end. The workers need octo-sitl installed (the same version).
-Ray and Dask are optional (`pip install -e '.[ray]'`, `'.[dask]'`).
+An engine is opened (`open_engine`: it connects to the cluster, or starts a local one, or
+raises), runs `runner.fly_one(payload, flight)` for the given flights and calls
+`on_result(row)` in this process as each flight ends (completion order), then is closed.
+
+Faults:
+- a worker lost while flying (its process killed, its node gone) costs only that flight,
+  which runs again elsewhere; after MAX_ATTEMPTS losses it becomes a row with outcome
+  `error` naming why (`lost_row`). Finished flights are never flown again.
+- a cluster that cannot be reached at the start, or stops answering for LOST_AFTER_S during
+  the campaign, raises ClusterError (one line) within CONNECT_TIMEOUT_S + LOST_AFTER_S.
+
+`--address`: Ray `auto` or the head's `host:6379` (what `ray start --head` prints); Dask
+`tcp://host:8786`. Without it Ray and Dask start a local cluster of `workers`
+single-threaded worker processes and stop it at the end. Ray and Dask are optional
+(`pip install -e '.[ray]'`, `'.[dask]'`); the workers need the same octo-sitl installed.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Any
+import socket
+import sys
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, Protocol
+from urllib.parse import urlsplit
 
-from octo_sitl.campaign.runner import fly_one
 from octo_sitl.errors import ConfigError
 
 ENGINES = ("local", "ray", "dask")
+MAX_ATTEMPTS = 3  # a flight whose worker is lost this many times is an error row
+CONNECT_TIMEOUT_S = 10.0  # to reach a cluster at the start
+LOST_AFTER_S = 4.0  # a cluster that does not answer this long during a campaign is lost
 OnResult = Callable[[dict[str, Any]], None]
+ON_EXPIRE: list[Callable[[], None]] = []  # run by `deadline` before it exits the process
+
+
+class ClusterError(RuntimeError):
+    """The cluster cannot be reached or was lost; the message is one line."""
+
+
+class Engine(Protocol):
+    name: str
+
+    def info(self) -> dict[str, Any]:
+        """engine, address and the workers as the cluster reports them."""
+
+    def run(self, payload: str, flights: Sequence[int], on_result: OnResult) -> None:
+        """Fly `flights`; rows to `on_result` as they end."""
+
+    def close(self) -> None:
+        """Release the cluster (stop a local one)."""
 
 
 def default_workers() -> int:
@@ -30,83 +63,106 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-def run_local(spec_json: str, flights: Sequence[int], workers: int, on_result: OnResult) -> None:
-    """A process pool of `workers` processes on this machine."""
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(fly_one, spec_json, f) for f in flights]
-        try:
-            for fut in as_completed(futures):
-                on_result(fut.result())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+def lost_row(flight: int, reason: str) -> dict[str, Any]:
+    """The partial row of a flight not flown (the campaign adds its inputs)."""
+    return {"flight": flight, "outcome": "error",
+            "error": f"not flown: {reason} (a rerun flies it again)"}
 
 
-def run_ray(spec_json: str, flights: Sequence[int], workers: int, on_result: OnResult,
-            address: str | None = None) -> None:
-    """Ray tasks of one CPU each, on the cluster at `address` or a local one."""
+def host_port(address: str, default_port: int) -> tuple[str, int]:
+    """(host, port) of `tcp://host:port`, `host:port` or `host`."""
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
     try:
-        import ray
-    except ImportError:
-        raise ConfigError("--engine ray needs Ray: pip install -e '.[ray]'") from None
-    started = False
-    if not ray.is_initialized():
-        kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                              "configure_logging": False}
-        if address:
-            ray.init(address=address, **kw)
-        else:
-            ray.init(num_cpus=workers, **kw)
-        started = True
+        port = parts.port or default_port
+    except ValueError:
+        raise ConfigError(f"--address {address!r}: the port is not a number") from None
+    if not parts.hostname:
+        raise ConfigError(f"--address {address!r}: expected host:port")
+    return parts.hostname, port
+
+
+def probe(host: str, port: int, timeout: float = 2.0) -> str | None:
+    """None when something accepts TCP connections at host:port, else why not."""
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(fly_one)
-        pending = [task.remote(spec_json, f) for f in flights]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            on_result(ray.get(done[0]))
+        with socket.create_connection((host, port), timeout=timeout):
+            return None
+    except OSError as e:
+        return e.strerror or type(e).__name__
+
+
+class Watch:
+    """Tracks whether a cluster's head answers: `check()` raises ClusterError once it has not
+    answered for LOST_AFTER_S (probed at most every second)."""
+
+    def __init__(self, what: str, host: str, port: int) -> None:
+        import time
+
+        self._time = time.monotonic
+        self.what, self.host, self.port = what, host, port
+        self.last_ok = self.last_probe = self._time()
+
+    def check(self) -> None:
+        now = self._time()
+        if now - self.last_probe < 1.0:
+            return
+        self.last_probe = now
+        why = probe(self.host, self.port, timeout=1.0)
+        if why is None:
+            self.last_ok = now
+        elif now - self.last_ok >= LOST_AFTER_S:
+            raise ClusterError(f"lost the {self.what} at {self.host}:{self.port} ({why} for "
+                               f"{now - self.last_ok:.0f} s)")
+
+
+@contextmanager
+def deadline(seconds: float, message: str) -> Iterator[None]:
+    """Exit the process with `message` (one line, exit 3) if the block takes longer than
+    `seconds`: for a cluster client call that cannot be interrupted otherwise. Nothing is
+    written to the campaign folder inside such a block."""
+    def expire() -> None:
+        for hook in ON_EXPIRE:
+            try:
+                hook()
+            except Exception:  # noqa: BLE001, S110 - exiting anyway
+                pass
+        sys.stderr.write(f"octo-sitl campaign: error: {message}\n")
+        sys.stderr.flush()
+        os._exit(3)
+
+    timer = threading.Timer(seconds, expire)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
     finally:
-        if started:
-            ray.shutdown()
+        timer.cancel()
 
 
-def run_dask(spec_json: str, flights: Sequence[int], workers: int, on_result: OnResult,
-             address: str | None = None) -> None:
-    """Dask futures on the scheduler at `address` or a local cluster of processes."""
-    try:
-        from distributed import Client, LocalCluster
-        from distributed import as_completed as dask_completed
-    except ImportError:
-        raise ConfigError("--engine dask needs Dask: pip install -e '.[dask]'") from None
-    cluster = None
-    if address:
-        client = Client(address)
-    else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
-    try:
-        futures = client.map(fly_one, [spec_json] * len(flights), list(flights), pure=False)
-        for fut in dask_completed(futures):
-            on_result(fut.result())
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
-def run(engine: str, spec_json: str, flights: Sequence[int], workers: int,
-        on_result: OnResult, address: str | None = None) -> None:
-    """Fly `flights` on `engine`."""
-    if not flights:
-        return
+def open_engine(engine: str, workers: int, address: str | None = None) -> Engine:
+    """Connect to (or start) the engine; ConfigError for bad options, ClusterError for a
+    cluster that cannot be reached."""
     if engine == "local":
         if address:
             raise ConfigError("--address is for --engine ray or dask")
-        run_local(spec_json, flights, workers, on_result)
-    elif engine == "ray":
-        run_ray(spec_json, flights, workers, on_result, address)
-    elif engine == "dask":
-        run_dask(spec_json, flights, workers, on_result, address)
-    else:
-        raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
+        from octo_sitl.campaign.pool import LocalPool
+
+        return LocalPool(workers)
+    if engine == "ray":
+        from octo_sitl.campaign.ray_engine import RayEngine
+
+        return RayEngine.connect(workers, address)
+    if engine == "dask":
+        from octo_sitl.campaign.dask_engine import DaskEngine
+
+        return DaskEngine.connect(workers, address)
+    raise ConfigError(f"--engine must be one of {ENGINES}, got {engine!r}")
+
+
+def run(engine: str, payload: str, flights: Sequence[int], workers: int,
+        on_result: OnResult, address: str | None = None) -> None:
+    """Open `engine`, fly `flights`, close it."""
+    eng = open_engine(engine, workers, address)
+    try:
+        eng.run(payload, flights, on_result)
+    finally:
+        eng.close()

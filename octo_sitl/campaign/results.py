@@ -1,16 +1,18 @@
-"""A campaign's folder: results.csv (one row per flight, appended as each flight ends),
-campaign.json (the SPEC and flight count it belongs to), summary.json and the plots.
+"""A campaign's results: results.csv (one row per flight, appended as each flight ends) and
+summary.json (the whole campaign: every run into the folder). campaign.json and the lock:
+folder.py; the plots: plots.py.
 
 results.csv: the `runner.COLUMNS`, numbers with 17 significant digits (round-trip exact, so
 that engines can be compared row by row), NaN for a value that does not apply. A row is
 written and flushed as its flight ends; an interrupted write leaves at most a partial last
 line, which the next run drops. A rerun into the same folder with the same SPEC flies only
-the flights that have no row.
+the flights that have no row, and those whose row is an error (`drop_error_rows`).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from collections import Counter
@@ -19,12 +21,14 @@ from typing import Any
 
 import numpy as np
 
+from octo_sitl.campaign.folder import CAMPAIGN, write_atomic
 from octo_sitl.campaign.runner import COLUMNS, OUTCOMES
 from octo_sitl.errors import ConfigError
 
 RESULTS = "results.csv"
-CAMPAIGN = "campaign.json"
 SUMMARY = "summary.json"
+__all__ = ["CAMPAIGN", "RESULTS", "SUMMARY", "ResultsWriter", "drop_error_rows",
+           "read_results", "read_summary", "summarize"]
 
 
 def _cell(v: Any) -> str:
@@ -33,23 +37,6 @@ def _cell(v: Any) -> str:
     if isinstance(v, float | np.floating):
         return "nan" if math.isnan(v) else f"{float(v):.17g}"
     return str(v).replace("\n", " ")
-
-
-def claim_folder(out: Path, spec_doc: dict, flights: int) -> None:
-    """Create `out` for this campaign, or check that it holds the same SPEC."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"{out}: cannot create the campaign folder: {e.strerror}") from None
-    meta = out / CAMPAIGN
-    if meta.exists():
-        try:
-            old = json.loads(meta.read_text())
-        except (OSError, ValueError):
-            raise ConfigError(f"{meta}: unreadable; use a new --out") from None
-        if old.get("spec") != spec_doc:
-            raise ConfigError(f"{out} holds a campaign with another SPEC; use a new --out")
-    meta.write_text(json.dumps({"spec": spec_doc, "flights": flights}, indent=2) + "\n")
 
 
 def read_results(out: Path) -> list[dict[str, str]]:
@@ -67,107 +54,75 @@ def read_results(out: Path) -> list[dict[str, str]]:
     return [r for r in rows if r.get("error") is not None]
 
 
+def drop_error_rows(out: Path) -> int:
+    """Remove the error rows from results.csv (so that a rerun flies those flights again);
+    how many there were."""
+    rows = read_results(out)
+    keep = [r for r in rows if r["outcome"] != "error"]
+    if len(keep) == len(rows):
+        return 0
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\r\n")
+    w.writeheader()
+    w.writerows(keep)
+    write_atomic(out / RESULTS, buf.getvalue())
+    return len(rows) - len(keep)
+
+
 class ResultsWriter:
-    """Appends rows to results.csv, one flushed line per flight."""
+    """Appends rows to results.csv, one flushed line per flight (the file and its header are
+    created with the first row)."""
 
     def __init__(self, out: Path) -> None:
-        path = out / RESULTS
-        new = not path.exists() or path.stat().st_size == 0
-        self._f = open(path, "a", newline="")
-        self._w = csv.writer(self._f)
-        if new:
-            self._w.writerow(COLUMNS)
-            self._f.flush()
+        self._path = out / RESULTS
+        self._f: Any = None
+        self._w: Any = None
 
     def write(self, row: dict[str, Any]) -> None:
+        if self._f is None:
+            new = not self._path.exists() or self._path.stat().st_size == 0
+            self._f = open(self._path, "a", newline="")  # noqa: SIM115 - closed in close()
+            self._w = csv.writer(self._f)
+            if new:
+                self._w.writerow(COLUMNS)
         self._w.writerow([_cell(row.get(c, "")) for c in COLUMNS])
         self._f.flush()
 
     def close(self) -> None:
-        self._f.close()
+        if self._f is not None:
+            self._f.close()
 
 
-def summarize(rows: list[dict[str, str]], flights: int, wall_s: float,
-              flown: int) -> dict[str, Any]:
-    """summary.json: counts over every row in the folder, speed of this run."""
+def read_summary(out: Path) -> dict[str, Any] | None:
+    """summary.json as written, or None (absent or unreadable)."""
+    try:
+        doc = json.loads((out / SUMMARY).read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def summarize(rows: list[dict[str, str]], flights: int,
+              runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """summary.json: counts over every row in the folder; `runs`: each run into the folder
+    that flew something (engine, address, workers as the cluster reported them, flights
+    flown, wall time, how it ended); `wall_s` and `flights_per_s` over all of them."""
     counts = Counter(r["outcome"] for r in rows)
     failed = counts.get("error", 0)
+    flown = sum(int(r.get("flown", 0)) for r in runs)
+    wall = sum(float(r.get("wall_s", 0.0)) for r in runs)
+    last = runs[-1] if runs else {}
     return {
         "flights": flights,
         "completed": len(rows) - failed,
         "failed": failed,
         "missing": max(0, flights - len(rows)),
-        "flown_this_run": flown,
-        "wall_s": wall_s,
-        "flights_per_s": flown / wall_s if wall_s > 0 else None,
         "outcomes": {k: counts.get(k, 0) for k in OUTCOMES},
+        "flown": flown,
+        "wall_s": wall,
+        "flights_per_s": flown / wall if wall > 0 else None,
+        "runs": runs,
+        "engine": last.get("engine"),
+        "address": last.get("address"),
+        "workers": last.get("workers"),
     }
-
-
-def _floats(rows: list[dict[str, str]], key: str) -> np.ndarray:
-    return np.array([float(r[key]) for r in rows])
-
-
-def write_plots(out: Path, rows: list[dict[str, str]], varying: list[str]) -> list[Path]:
-    """Crash rate against each varying numeric input (binned), and the outcomes over the
-    first two varying numeric inputs. Returns the files written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [r for r in rows if r["outcome"] != "error"]
-    numeric = []
-    for k in varying:
-        try:
-            v = _floats(rows, k)
-        except ValueError:
-            continue
-        if len(np.unique(v)) > 1:
-            numeric.append(k)
-    paths = []
-    if not rows:
-        return paths
-    bad = np.array([r["outcome"] in ("crash", "flip") for r in rows])
-    for k in numeric:
-        v = _floats(rows, k)
-        edges = np.unique(np.quantile(v, np.linspace(0, 1, min(10, len(v)) + 1)))
-        if len(edges) < 2:
-            continue
-        idx = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, len(edges) - 2)
-        mid = 0.5 * (edges[:-1] + edges[1:])
-        rate = [bad[idx == i].mean() if np.any(idx == i) else np.nan for i in range(len(mid))]
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(mid, 100 * np.array(rate), "o-")
-        ax.set_xlabel(k)
-        ax.set_ylabel("crash or flip, % of flights")
-        ax.set_title(f"crash rate against {k} ({len(rows)} flights)")
-        ax.grid(True)
-        p = out / f"crash_rate_vs_{k}.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        paths.append(p)
-    if len(numeric) >= 2:
-        a, b = numeric[0], numeric[1]
-        for pair in (("disturbance_amplitude_N_m", "failure_time_s"),):
-            if all(k in numeric for k in pair):
-                a, b = pair
-        fig, ax = plt.subplots(figsize=(6, 5))
-        outcomes = np.array([r["outcome"] for r in rows])
-        for name, color in zip(OUTCOMES[:-1], ("tab:green", "tab:orange", "tab:purple",
-                                                "tab:red"), strict=True):
-            sel = outcomes == name
-            if np.any(sel):
-                ax.scatter(_floats(rows, a)[sel], _floats(rows, b)[sel], s=12, c=color,
-                           label=f"{name} ({sel.sum()})")
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
-        ax.legend()
-        ax.set_title("outcome of each flight")
-        p = out / "outcomes.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        paths.append(p)
-    return paths

@@ -4,14 +4,22 @@ function of picklable arguments, deterministic for a given (SPEC, flight).
 
 Outcome of a flight: `crash` (hit the ground too fast or too tilted), `flip` (turned over
 without a crash), `degraded` (completed, some axis' position RMSE above DEGRADED_RMSE_M),
-`ok`, or `error` (the flight raised; the message is in `error`).
+`ok`, or `error` (the flight raised, or its worker was lost too often; the message is in
+`error`). `check_flights` runs in the driver before anything flies and refuses, as one
+ConfigError, what would make every flight an error (a scenario that does not load, an unknown
+gain set, rates that do not nest, a log too large to hold).
+
+`OCTO_SITL_CAMPAIGN_TRACE=FILE` in a worker's environment appends `start|end FLIGHT PID` to
+FILE around each flight (how the tests see which flight a worker is flying).
 """
 
 from __future__ import annotations
 
 import functools
-import json
+import hashlib
 import math
+import os
+import tempfile
 import time
 import traceback
 from dataclasses import replace
@@ -20,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from octo_sitl.campaign.spec import INPUTS, CampaignSpec
+from octo_sitl.errors import ConfigError
 from octo_sitl.physics.faults import RotorFault
 from octo_sitl.report.fault_report import rmse, touchdown
 
@@ -31,17 +40,49 @@ METRICS = ("rmse_x", "rmse_y", "rmse_z", "max_tilt_deg", "saturated_fraction",
 COLUMNS = ("flight", *INPUTS, "outcome", *METRICS, "error")
 
 
-@functools.lru_cache(maxsize=4)
-def _spec(doc_json: str) -> CampaignSpec:
-    return CampaignSpec.from_doc(json.loads(doc_json))
+MAX_LOG_BYTES = 2 << 30  # one flight's log (and wind) arrays must fit in 2 GiB
+TRACE_ENV = "OCTO_SITL_CAMPAIGN_TRACE"
 
 
 @functools.lru_cache(maxsize=4)
-def _nominal(scenario: str):
+def _spec(payload: str) -> CampaignSpec:
+    return CampaignSpec.from_payload(payload)
+
+
+def _scenario_path(spec: CampaignSpec) -> str | None:
+    """A path holding the scenario text the driver read: its own file when that still holds
+    it (the driver's machine), else a copy in the temporary folder (a worker elsewhere)."""
+    if spec.scenario_text is None:
+        return None
+    own = spec.scenario_file
+    try:
+        if own and open(own, encoding="utf-8").read() == spec.scenario_text:
+            return own
+    except (OSError, UnicodeDecodeError):
+        pass
+    digest = hashlib.sha256(spec.scenario_text.encode()).hexdigest()[:16]
+    folder = os.path.join(tempfile.gettempdir(), f"octo-sitl-scenario-{digest}")
+    os.makedirs(folder, exist_ok=True)
+    stem = os.path.basename(own or spec.scenario) or "scenario.yaml"
+    path = os.path.join(folder, stem)
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}"
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(spec.scenario_text)
+        os.replace(tmp, path)
+    return path
+
+
+@functools.lru_cache(maxsize=4)
+def _nominal_at(path: str | None):
     from octo_sitl.scenario import load_scenario
     from octo_sitl.vehicle.airframe import load_airframe
 
-    return load_airframe(), load_scenario(None if scenario == "paper" else scenario)
+    return load_airframe(), load_scenario(path)
+
+
+def _nominal(spec: CampaignSpec):
+    return _nominal_at(_scenario_path(spec))
 
 
 def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
@@ -49,7 +90,7 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.sim.loop import FlightConfig
 
-    airframe, scenario = _nominal(spec.scenario)
+    airframe, scenario = _nominal(spec)
     dist = replace(scenario.disturbance, amplitude=float(inputs["disturbance_amplitude_N_m"]),
                    peak_time=float(inputs["disturbance_time_s"]),
                    placement=inputs["disturbance_placement"])
@@ -91,11 +132,66 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
     return airframe, plant, scenario, config
 
 
-def fly_one(doc_json: str, flight: int) -> dict[str, Any]:
-    """Fly flight `flight` of the SPEC given as JSON; the results row (COLUMNS)."""
+def check_flights(spec: CampaignSpec, flights: int) -> None:
+    """Set up (without flying) every distinct kind of flight among 0..flights-1; a
+    ConfigError naming the SPEC key when one would fail: the scenario file, the gain set,
+    the rates, the log's size."""
+    from octo_sitl.sim.loop import N_COLUMNS
+
+    _, scenario = _nominal(spec)
+    duration = spec.duration if spec.duration is not None else scenario.duration
+    seen: set[tuple] = set()
+    for f in range(flights):
+        inputs = spec.sample(f)
+        rate = float(inputs["control_rate_hz"])
+        key = (inputs["controller"], inputs["gain_set"], rate)
+        if key in seen:
+            continue
+        seen.add(key)
+        nbytes = duration * min(1000.0, rate) * (N_COLUMNS + 3) * 8
+        if nbytes > MAX_LOG_BYTES:
+            raise ConfigError(f"duration_s: {duration:g} s is a {nbytes / 2**30:.1f} GiB log "
+                              f"per flight at {min(1000.0, rate):g} Hz (at most "
+                              f"{MAX_LOG_BYTES / 2**30:g} GiB)")
+        try:
+            _, _, _, config = flight_setup(spec, {**inputs, "_flight": f})
+            config.ratios()
+        except ConfigError as e:
+            what = "inputs.gain_set" if "gain set" in str(e) else "SPEC"
+            raise ConfigError(f"{what}: flight {f} cannot fly: {e}") from None
+
+
+def error_row(spec: CampaignSpec, flight: int, message: str) -> dict[str, Any]:
+    """The row of a flight that did not fly (its worker lost too often)."""
+    row: dict[str, Any] = {"flight": flight, **spec.sample(flight)}
+    row.update({k: math.nan for k in METRICS})
+    row.update({"outcome": "error", "error": message})
+    return row
+
+
+def _trace(event: str, flight: int) -> None:
+    path = os.environ.get(TRACE_ENV)
+    if path:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, f"{event} {flight} {os.getpid()}\n".encode())
+        finally:
+            os.close(fd)
+
+
+def fly_one(payload: str, flight: int) -> dict[str, Any]:
+    """Fly flight `flight` of the SPEC given as `CampaignSpec.payload()`; the results row
+    (COLUMNS)."""
+    _trace("start", flight)
+    row = _fly(payload, flight)
+    _trace("end", flight)
+    return row
+
+
+def _fly(payload: str, flight: int) -> dict[str, Any]:
     from octo_sitl.sim.loop import fly
 
-    spec = _spec(doc_json)
+    spec = _spec(payload)
     inputs = spec.sample(flight)
     row: dict[str, Any] = {"flight": flight, **inputs}
     start = time.perf_counter()

@@ -2,7 +2,7 @@
 sampled, seeded per flight.
 
     seed: 0                  # campaign seed (int)
-    scenario: paper          # 'paper' or a scenario YAML path
+    scenario: paper          # 'paper' or a scenario YAML path (relative to the SPEC file)
     duration_s: 30           # optional: shorten the scenario
     inputs:                  # any of INPUTS; an input left out takes its default
       mass_scale: {uniform: [0.9, 1.1]}
@@ -17,14 +17,18 @@ input's distribution leaves the others' draws alone.
 
 Every flight's inputs are drawn and checked before anything flies: an unknown key, a
 distribution that cannot be sampled or a value outside its input's domain (a rotor index
-outside 0..8) is a ConfigError naming the key.
+outside 0..8) is a ConfigError naming the key. The scenario file is read by the driver and
+its text goes to the workers with the SPEC, so a flight on any engine flies the file the
+driver read (and `fingerprint` covers it).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -196,6 +200,40 @@ class CampaignSpec:
     duration: float | None
     inputs: dict[str, Distribution] = field(default_factory=dict)
     document: dict = field(default_factory=dict)  # as given (for campaign.json)
+    scenario_file: str | None = None  # the scenario YAML's resolved path (None: paper)
+    scenario_text: str | None = None  # its text, as the driver read it
+
+    def with_files(self, base: str | Path = ".") -> CampaignSpec:
+        """This SPEC with its scenario file read, a relative path taken from `base` (the
+        SPEC file's folder); ConfigError naming the file when it cannot be read."""
+        if self.scenario == "paper" or self.scenario_text is not None:
+            return self
+        p = Path(self.scenario).expanduser()
+        if not p.is_absolute():
+            p = Path(base) / p
+        text = read_text(p, f"scenario {self.scenario!r}")
+        return replace(self, scenario_file=str(p.resolve()), scenario_text=text)
+
+    def payload(self) -> str:
+        """What a worker needs to fly any flight of this SPEC (JSON: the SPEC and the text of
+        the files it names)."""
+        return json.dumps({"spec": self.document, "scenario_file": self.scenario_file,
+                           "scenario_text": self.scenario_text}, sort_keys=True)
+
+    @classmethod
+    def from_payload(cls, payload: str) -> CampaignSpec:
+        d = json.loads(payload)
+        return replace(cls.from_doc(d["spec"]), scenario_file=d["scenario_file"],
+                       scenario_text=d["scenario_text"])
+
+    def fingerprint(self) -> str:
+        """sha256 over everything that decides a flight: the SPEC and the content of the
+        files it names (not their paths' spelling)."""
+        files = {"scenario": None if self.scenario_text is None else
+                 hashlib.sha256(self.scenario_text.encode()).hexdigest()}
+        doc = {k: v for k, v in self.document.items() if k != "scenario"}
+        text = json.dumps({"spec": doc, "files": files}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
 
     @classmethod
     def from_doc(cls, doc: Any, where: str = "SPEC") -> CampaignSpec:
@@ -248,18 +286,41 @@ class CampaignSpec:
         """The inputs that vary between flights."""
         return [k for k, d in self.inputs.items() if d.varies]
 
+    def varying_kinds(self) -> dict[str, bool]:
+        """The inputs that vary -> whether they are categorical (a choice, or not a number)."""
+        return {k: d.kind == "choice" or not INPUTS[k].numeric
+                for k, d in self.inputs.items() if d.varies}
+
+
+def read_text(p: Path, what: str) -> str:
+    """The text of file `p`; ConfigError naming `what` when unreadable or not text."""
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read {what}: {e.strerror}") from None
+    if b"\0" in data:
+        raise ConfigError(f"{p}: {what} is not a text file")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: {what} is not UTF-8 text") from None
+
 
 def load_spec(path: str | Path | None) -> CampaignSpec:
-    """The SPEC at `path`, or DEFAULT_SPEC; ConfigError naming the file and key."""
+    """The SPEC at `path` (its scenario file read, relative to the SPEC's folder), or
+    DEFAULT_SPEC; ConfigError naming the file and key. An empty SPEC file is refused (it
+    would fly N identical flights)."""
     if path is None:
         return CampaignSpec.from_doc(DEFAULT_SPEC, "default SPEC")
     p = Path(path)
+    text = read_text(p, "the SPEC")
     try:
-        doc = yaml_io.safe_load(p.read_text())
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
+        doc = yaml_io.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" (line {mark.line + 1})" if mark is not None else ""
         raise ConfigError(f"{p}: not valid YAML{at}") from None
-    return CampaignSpec.from_doc(doc, str(p))
+    if doc is None or doc == {}:
+        raise ConfigError(f"{p}: the SPEC is empty (give seed, scenario, duration_s, inputs; "
+                          "without a SPEC the built-in default flies)")
+    return CampaignSpec.from_doc(doc, str(p)).with_files(p.parent)
