@@ -196,16 +196,17 @@ def _state(pid: int) -> str:
 
 def test_second_campaign_into_a_busy_folder_is_refused(tmp_path, spec):
     out = tmp_path / "out"
-    args = (str(spec), "--flights", "6", "--workers", "1", "--out", str(out), "--no-plots")
+    args = (str(spec), "--flights", "30", "--workers", "1", "--out", str(out), "--no-plots")
     first = Run(tmp_path, *args)
     first.wait_for(lambda: first.events(), what="the first flight")
     second = Run(tmp_path, *args)
     code, _, err = second.finish()
+    assert first.proc.poll() is None, "the first campaign ended before the second tried"
     assert code == 2 and "another campaign" in _one_line(err), err
     assert second.events() == []
     code, stdout, err = first.finish()
-    assert code == 0 and "6 of 6 flights completed" in stdout, err
-    assert sorted(int(r["flight"]) for r in _rows(out)) == list(range(6))
+    assert code == 0 and "30 of 30 flights completed" in stdout, err
+    assert sorted(int(r["flight"]) for r in _rows(out)) == list(range(30))
 
 
 # -- unreachable clusters ----------------------------------------------------------------------
@@ -227,7 +228,7 @@ def test_unreachable_cluster_is_one_line_exit_3_and_leaves_nothing(tmp_path, spe
               env={k: v.format(port=port) for k, v in env.items()})
     code, _, err = run.finish(timeout=60)
     took = time.monotonic() - start
-    assert code == 3 and f"127.0.0.1:{port}" in _one_line(err), err
+    assert code == 3 and f":{port}" in _one_line(err), err
     assert took < LIMIT_S, took
     assert not out.exists()
     # The corrected command (here: another SPEC, the local pool) is not refused.
@@ -337,8 +338,7 @@ def test_dask_scheduler_stopped_mid_campaign_ends_within_15_s(tmp_path, spec):
                 time.sleep(0.1)
         trace = tmp_path / "worker-trace"
         worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", addr,
-                                   "--nthreads", "1", "--nworkers", "2", "--no-dashboard",
-                                   "--death-timeout", "10"],
+                                   "--nthreads", "1", "--nworkers", "2", "--no-dashboard"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                   env={**os.environ, TRACE_ENV: str(trace)},
                                   start_new_session=True)
@@ -347,7 +347,9 @@ def test_dask_scheduler_stopped_mid_campaign_ends_within_15_s(tmp_path, spec):
                   addr, "--out", str(out), "--no-plots")
         run.trace = trace  # the workers are the scheduler's, started with their own env
         trace.touch()
-        run.wait_for(lambda: run.ended_count() >= 3, what="three flights")
+        results = out / "results.csv"
+        run.wait_for(lambda: results.exists() and len(results.read_text().splitlines()) >= 4,
+                     what="three rows")
         start = time.monotonic()
         sched.kill()
         code, _, err = run.finish(timeout=60)

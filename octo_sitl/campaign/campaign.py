@@ -153,7 +153,8 @@ def run_campaign(spec: CampaignSpec, flights: int, out: Path, *, engine: str = "
             folder.claim(spec, flights)
             started = True
             drop_error_rows(out)
-            bar.note(f"{engine} up: {info['workers']} workers on {info['nodes']} node(s)")
+            bar.note(f"{engine} up: {info['workers']} workers on {info['nodes']} node(s)"
+                     + ("; the flights wait for workers to join" if not info["workers"] else ""))
             bar.show()
             run = {"started": _now(), **info, "flown": 0}
             written: set[int] = set()

@@ -8,6 +8,7 @@ would fly again."""
 
 from __future__ import annotations
 
+import logging
 import queue
 import uuid
 from collections.abc import Sequence
@@ -32,6 +33,9 @@ class DaskEngine:
     name = "dask"
 
     def __init__(self, client: Any, cluster: Any, address: str | None) -> None:
+        # Our one-line errors say what was lost; the client's reconnect tracebacks do not.
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+        logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
         self.client, self.cluster, self.address = client, cluster, address
         scheduler = client.scheduler.address
         self.watch = Watch("Dask scheduler", *host_port(scheduler, 8786))
@@ -79,6 +83,8 @@ class DaskEngine:
                 "nodes": len(hosts)}
 
     def run(self, payload: str, flights: Sequence[int], on_result: OnResult) -> None:
+        from concurrent.futures import CancelledError
+
         from distributed import KilledWorker
 
         run_id = uuid.uuid4().hex[:8]
@@ -98,18 +104,22 @@ class DaskEngine:
                     continue
                 futures.pop(fut.key, None)
                 f = keys[fut.key]
-                if fut.status == "finished":
-                    row = fut.result(timeout=30)
-                elif fut.status == "cancelled":
-                    self._check(force=True)
-                    raise ClusterError(f"the Dask scheduler at {self.client.scheduler.address}"
-                                       f" cancelled flight {f}")
-                else:
-                    exc = fut.exception(timeout=30)
-                    if not isinstance(exc, KilledWorker):
-                        raise exc
-                    row = lost_row(f, f"its Dask worker was lost too often (KilledWorker: "
-                                      f"{str(exc).splitlines()[0][:160]})")
+                try:
+                    if fut.status == "cancelled":
+                        raise ConnectionError("the flight was cancelled")
+                    if fut.status == "finished":
+                        row = fut.result(timeout=30)
+                    else:
+                        exc = fut.exception(timeout=30)
+                        why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+                        row = lost_row(f, "its Dask worker was lost too often (" + why + ")"
+                                       if isinstance(exc, KilledWorker)
+                                       else "its Dask task failed (" + why + ")")
+                except (OSError, TimeoutError, CancelledError) as e:
+                    self.lost = True
+                    raise ClusterError(f"lost the Dask scheduler at "
+                                       f"{self.client.scheduler.address} ({type(e).__name__} "
+                                       f"fetching flight {f})") from None
                 fut.release()
                 on_result(row)
                 self._check()

@@ -54,7 +54,7 @@ def _bars(ax, x, width, groups: list[np.ndarray], labels: list[str] | None) -> N
     ax.set_ylabel("% of flights in the bin")
     if labels is not None:
         ax.set_xticks(x, labels, rotation=30 if len(labels) > 6 else 0)
-    ax.legend(fontsize=7, loc="lower right", framealpha=0.8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def write_plots(out: Path, rows: list[dict[str, str]],
