@@ -303,19 +303,30 @@ def test_ray_cluster_lost_mid_campaign_ends_within_15_s(tmp_path, spec):
 
 
 def test_dask_worker_killed_finished_flights_not_flown_again(tmp_path, spec):
+    """A worker's flight whose result it still held (ended, not yet fetched) may fly again
+    when it dies; a flight whose row is written never does (its future is released)."""
     pytest.importorskip("distributed")
     out = tmp_path / "out"
+    results = out / "results.csv"
     run = Run(tmp_path, str(spec), "--flights", "10", "--workers", "2", "--engine", "dask",
               "--out", str(out), "--no-plots")
-    run.wait_for(lambda: run.ended_count() >= 3 and run.running(), what="three flights")
-    # Kill a worker that has finished flights: the scheduler must not fly them again.
-    finished_on = {p for e, _, p in run.events() if e == "end"}
-    victims = [(f, p) for f, p in run.running() if p in finished_on] or run.running()
-    flight, pid = victims[0]
+    run.wait_for(lambda: results.exists() and len(results.read_text().splitlines()) >= 4
+                 and run.running(), what="three rows and a flight in progress")
+    written = {int(r["flight"]) for r in _rows(out)}
+    by_pid = {f: p for e, f, p in run.events() if e == "end"}
+    # Kill a worker whose flights have rows: the scheduler must not fly them again.
+    victims = [(f, p) for f, p in run.running() if p in {by_pid[w] for w in written}]
+    flight, pid = (victims or run.running())[0]
+    n_before = len(run.events())
     os.kill(pid, signal.SIGKILL)
     code, _, err = run.finish()
     assert code == 0, err
-    _assert_each_flight_once(out, run, 10, {flight})
+    rows = _rows(out)
+    assert sorted(int(r["flight"]) for r in rows) == list(range(10))
+    assert all(r["outcome"] != "error" for r in rows)
+    again = [f for e, f, _ in run.events()[n_before:] if e == "start" and f in written]
+    assert again == [], f"flights {again} flew again after their rows were written"
+    assert [f for e, f, _ in run.events()[n_before:] if e == "start"].count(flight) == 1
 
 
 def test_dask_scheduler_stopped_mid_campaign_ends_within_15_s(tmp_path, spec):
