@@ -176,6 +176,9 @@ def run_campaign(spec: CampaignSpec, flights: int, out: Path, *, engine: str = "
             try:
                 eng.run(payload, todo, on_result)
                 run["ended"] = "complete"
+                end = eng.info()  # an external cluster's workers may join after the start
+                for k in ("workers", "nodes"):
+                    run[k] = max(run[k], end[k])
             except engines.ClusterError as e:
                 run["ended"] = f"cluster lost: {e}"
                 raise engines.ClusterError(
