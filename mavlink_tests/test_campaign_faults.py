@@ -36,8 +36,21 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.fixture(scope="module")
+def warm_kernels() -> None:
+    """One flight in this process first: the numba kernels compiled (after an edit of the
+    package) and cached on disk before any worker needs them, so that no test waits on a
+    worker's compilation (or kills one compiling, which would leave the cache cold)."""
+    from octo_sitl.campaign.runner import fly_one
+    from octo_sitl.campaign.spec import CampaignSpec
+
+    row = fly_one(CampaignSpec.from_doc({"duration_s": 0.2, "inputs": {
+        "control_rate_hz": 1000}}).payload(), 0)
+    assert row["outcome"] != "error", row["error"]
+
+
 @pytest.fixture
-def spec(tmp_path) -> Path:
+def spec(tmp_path, warm_kernels) -> Path:
     """A SPEC of short flights whose scenario is `scenarios/short.yaml` next to it."""
     (tmp_path / "scenarios").mkdir()
     (tmp_path / "scenarios" / "short.yaml").write_text(yaml.safe_dump({
