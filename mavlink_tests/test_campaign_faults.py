@@ -74,7 +74,8 @@ class Run:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "octo_sitl.cli", "campaign", *args],
             cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, TRACE_ENV: str(self.trace), **(env or {})})
+            env={**os.environ, TRACE_ENV: str(self.trace), "PYTHONFAULTHANDLER": "1",
+                 **(env or {})})
 
     def events(self) -> list[tuple[str, int, int]]:
         return [(e, int(f), int(p)) for e, f, p in
@@ -96,7 +97,12 @@ class Run:
         return sum(e == "end" for e, _, _ in self.events())
 
     def finish(self, timeout: float = 180.0) -> tuple[int, str, str]:
-        out, err = self.proc.communicate(timeout=timeout)
+        try:
+            out, err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGABRT)  # faulthandler: where it hung
+            out, err = self.proc.communicate(timeout=30)
+            pytest.fail(f"campaign still running after {timeout:g} s:\n{err[-6000:]}")
         return self.proc.returncode, out, err
 
 
