@@ -5,7 +5,7 @@ driver killed takes its workers along; a second campaign into a busy folder is r
 cluster that cannot be reached, or whose head (Ray GCS, Dask scheduler) is SIGKILLed mid-run,
 ends the run with one line, exit 3, within 15 s, the folder resumable.
 
-Every flight is short (1 s of flight at 1 kHz). The workers append `start|end FLIGHT PID` to
+Every flight is short (1 s of flight at 4 kHz). The workers append `start|end FLIGHT PID` to
 a trace file (OCTO_SITL_CAMPAIGN_TRACE), which is how a test kills a worker mid-flight and
 checks that no finished flight flew again. The SPEC names its scenario by a path relative to
 the SPEC file, run from another folder: every engine must find it."""
@@ -45,7 +45,7 @@ def warm_kernels() -> None:
     from octo_sitl.campaign.spec import CampaignSpec
 
     row = fly_one(CampaignSpec.from_doc({"duration_s": 0.2, "inputs": {
-        "control_rate_hz": 1000}}).payload(), 0)
+        "control_rate_hz": 4000}}).payload(), 0)
     assert row["outcome"] != "error", row["error"]
 
 
@@ -58,7 +58,7 @@ def spec(tmp_path, warm_kernels) -> Path:
     p = tmp_path / "spec.yaml"
     p.write_text(yaml.safe_dump({
         "seed": 5, "scenario": "scenarios/short.yaml",
-        "inputs": {"control_rate_hz": 1000, "mass_scale": {"uniform": [0.9, 1.1]},
+        "inputs": {"control_rate_hz": 4000, "mass_scale": {"uniform": [0.9, 1.1]},
                    "failure_rotor": {"choice": [0, 1, 2]}}}))
     return p
 
@@ -91,7 +91,7 @@ class Run:
         while not cond():
             assert self.proc.poll() is None, f"campaign ended early: {self.finish()}"
             assert time.monotonic() < end, f"timed out waiting for {what}"
-            time.sleep(0.02)
+            time.sleep(0.005)
 
     def ended_count(self) -> int:
         return sum(e == "end" for e, _, _ in self.events())
@@ -189,7 +189,7 @@ def test_flight_whose_worker_always_dies_is_an_error_row_and_a_rerun_flies_it(tm
 
 def test_driver_killed_takes_its_workers_along_and_the_folder_resumes(tmp_path, spec):
     out = tmp_path / "out"
-    args = (str(spec), "--flights", "40", "--workers", "2", "--out", str(out), "--no-plots")
+    args = (str(spec), "--flights", "16", "--workers", "2", "--out", str(out), "--no-plots")
     run = Run(tmp_path, *args)
     run.wait_for(lambda: run.ended_count() >= 2, what="two flights")
     workers = {p for _, p in run.running()} | {p for _, _, p in run.events()}
@@ -203,7 +203,7 @@ def test_driver_killed_takes_its_workers_along_and_the_folder_resumes(tmp_path, 
     code, _, err = rerun.finish()
     assert code == 0, err
     rows = _rows(out)
-    assert sorted(int(r["flight"]) for r in rows) == list(range(40))
+    assert sorted(int(r["flight"]) for r in rows) == list(range(16))
 
 
 def _state(pid: int) -> str:
@@ -215,7 +215,7 @@ def _state(pid: int) -> str:
 
 def test_second_campaign_into_a_busy_folder_is_refused(tmp_path, spec):
     out = tmp_path / "out"
-    args = (str(spec), "--flights", "30", "--workers", "1", "--out", str(out), "--no-plots")
+    args = (str(spec), "--flights", "60", "--workers", "1", "--out", str(out), "--no-plots")
     first = Run(tmp_path, *args)
     first.wait_for(lambda: first.events(), what="the first flight")
     second = Run(tmp_path, *args)
@@ -224,8 +224,8 @@ def test_second_campaign_into_a_busy_folder_is_refused(tmp_path, spec):
     assert code == 2 and "another campaign" in _one_line(err), err
     assert second.events() == []
     code, stdout, err = first.finish()
-    assert code == 0 and "30 of 30 flights completed" in stdout, err
-    assert sorted(int(r["flight"]) for r in _rows(out)) == list(range(30))
+    assert code == 0 and "60 of 60 flights completed" in stdout, err
+    assert sorted(int(r["flight"]) for r in _rows(out)) == list(range(60))
 
 
 # -- unreachable clusters ----------------------------------------------------------------------
@@ -294,7 +294,7 @@ def test_ray_worker_killed_costs_only_its_flight(tmp_path, spec):
 def test_ray_cluster_lost_mid_campaign_ends_within_15_s(tmp_path, spec):
     pytest.importorskip("ray")
     out = tmp_path / "out"
-    args = (str(spec), "--flights", "200", "--workers", "2", "--out", str(out), "--no-plots")
+    args = (str(spec), "--flights", "400", "--workers", "2", "--out", str(out), "--no-plots")
     run = Run(tmp_path, *args, "--engine", "ray")
     run.wait_for(lambda: run.ended_count() >= 3, what="three flights")
     gcs = [p for p in _children(run.proc.pid)
@@ -308,7 +308,7 @@ def test_ray_cluster_lost_mid_campaign_ends_within_15_s(tmp_path, spec):
     assert took < LIMIT_S, took
     rows = _rows(out)
     done = sorted(int(r["flight"]) for r in rows)
-    assert len(done) == len(set(done)) < 200
+    assert len(done) == len(set(done)) < 400
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"][-1]["ended"].startswith("cluster lost")
     # Resumable: the same SPEC into the folder flies the next flights only.

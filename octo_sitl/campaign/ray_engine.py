@@ -55,6 +55,8 @@ class RayEngine:
         self.gcs = gcs
         self.watch = Watch("Ray cluster", *host_port(gcs, 6379)) if gcs else None
         self.lost = False
+        self._info: dict[str, Any] = {"engine": "ray", "address": address, "gcs": gcs,
+                                      "workers": 0, "nodes": 0}
 
     @classmethod
     def connect(cls, workers: int, address: str | None) -> RayEngine:
@@ -85,13 +87,16 @@ class RayEngine:
 
     def info(self) -> dict[str, Any]:
         ray = self._ray
+        if self.watch is not None and probe(self.watch.host, self.watch.port, 1.0):
+            return self._info  # ray.nodes() would wait on the dead GCS for ever
         try:
             nodes = [n for n in ray.nodes() if n.get("Alive")]
             cpus = ray.cluster_resources().get("CPU", 0)
         except Exception:  # noqa: BLE001 - a cluster that stopped answering
             nodes, cpus = [], 0
-        return {"engine": "ray", "address": self.address, "gcs": self.gcs,
-                "workers": int(cpus), "nodes": len(nodes)}
+        self._info = {"engine": "ray", "address": self.address, "gcs": self.gcs,
+                      "workers": int(cpus), "nodes": len(nodes)}
+        return self._info
 
     def run(self, payload: str, flights: Sequence[int], on_result: OnResult) -> None:
         ray = self._ray
