@@ -41,8 +41,8 @@ from octo_sitl.autopilot.interface import FlightMode
 
 EXAMPLES = REPO.parent / "shared" / "mavsdk-python-examples"
 GRPC_VENV = REPO / ".venv-mavsdk-grpc"
-# What the examples import: the gRPC API and anyio (upload_params, offboard_from_csv).
-GRPC_PACKAGES = ("mavsdk<4", "anyio")
+# What the examples import: the gRPC API, anyio (upload_params, offboard_from_csv), tqdm.
+GRPC_PACKAGES = ("mavsdk<4", "anyio", "tqdm")
 GRPC_PACKAGES_LINE = " ".join(GRPC_PACKAGES) + "\n"
 
 # Examples that apply to this vehicle in SITL, with a wall-clock bound (s). Those that never
