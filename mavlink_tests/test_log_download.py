@@ -160,13 +160,16 @@ def mavsdk_download(api_port: int, out: Path) -> tuple[list, float]:
 
 
 def test_our_autopilot_logs_and_serves_its_ulog(tmp_path):
-    """One flight on our autopilot, SDLOG_MODE 0 (PX4's default): one ULog file from arming to
+    """One flight on our autopilot, SDLOG_MODE 0 (set in its parameter file; PX4 SITL's
+    startup sets 1, the board default is 0): one ULog file from arming to
     disarming under autopilot/log/<date>/, with PX4's topics and formats (pyulog reads it
     without corruption), the parameters, the operator messages; vehicle_local_position equals
     estimate.csv (float32) where both have a sample. Downloaded by pymavlink, MAVProxy and
     MAVSDK: byte-identical to the file."""
     gcs_port = free_port()
     run = tmp_path / "ours"
+    run.mkdir()
+    (run / "params.json").write_text('{"SDLOG_MODE": 0}')
     with px4_instance() as n, OurSitl(run, n, plant_args=["--speed", "2"],
                                       autopilot_args=["--gcs-port", str(gcs_port)]) as sitl:
         v = Vehicle(sitl.api_port)
@@ -232,6 +235,36 @@ def test_our_autopilot_logs_and_serves_its_ulog(tmp_path):
     for col in ("x", "y", "z", "vx", "vy", "vz"):
         np.testing.assert_allclose(lpos[col][iu], est[col][ie].astype(np.float32),
                                    rtol=1e-6, atol=1e-6, err_msg=col)
+
+
+def test_a_fresh_vehicle_serves_the_log_being_written(tmp_path):
+    """SDLOG_MODE 1, PX4 SITL's default (ROMFS init.d-posix/rcS): logging starts at boot, and
+    the log being written is listed and downloadable before any arming, as PX4 lists its
+    open file (MAVSDK's logfile_download example on a fresh vehicle finds one log). The
+    download is a whole ULog of what was logged so far, of the listed size."""
+    with px4_instance() as n, OurSitl(tmp_path / "ours", n) as sitl:
+        v = Vehicle(sitl.api_port)
+        try:
+            v.conn.target_system, v.conn.target_component = 1, 1
+            t_end = v.t + 2.0
+            v.wait(lambda: v.t >= t_end, "2 s of sim time")
+            logs = ld.list_logs(v.conn)
+            assert len(logs) == 1, logs
+            data = ld.download(v.conn, logs[0])
+        finally:
+            v.close()
+        assert sitl.stop() == [0, 0], sitl.tail()
+    assert len(data) == logs[0].size > 1000
+    out = tmp_path / "snapshot.ulg"
+    out.write_bytes(data)
+    u = pyulog.ULog(str(out))
+    assert not u.file_corruption
+    assert u.initial_parameters["SDLOG_MODE"] == 1
+    status = u.get_dataset("vehicle_status").data
+    assert status["arming_state"][0] == 1  # disarmed: logged from boot
+    files = sorted((tmp_path / "ours" / "autopilot" / "log").glob("*/*.ulg"))
+    assert len(files) == 1  # written at the end, the same session
+    assert files[0].read_bytes()[:64] == data[:64]  # its header and formats
 
 
 def test_px4_log_download_by_pymavlink_and_mavsdk(px4_build, tmp_path):

@@ -174,8 +174,8 @@ def test_fly_writes_log_ulg_equal_to_log_csv(tmp_path):
 def test_stack_writes_a_ulog_per_process_and_the_merged_truth(tmp_path):
     """`octo-sitl stack` (5 s of the paper's scenario): the plant's log.ulg (truth as
     *_groundtruth on the HIL clock, the controls as actuator_motors) equals plant/log.csv; the
-    autopilot's ULog of the flight (arming to disarming) is under autopilot/log/; the merged
-    truth log.ulg equals the top-level log.csv (groundtruth topics only: the state is the
+    autopilot's ULog (boot to disarming, SDLOG_MODE 1 as PX4 SITL) is under autopilot/log/;
+    the merged truth log.ulg equals the top-level log.csv (groundtruth topics only: the state is the
     plant's truth there)."""
     out = tmp_path / "stack"
     t0 = time.monotonic()
@@ -199,8 +199,12 @@ def test_stack_writes_a_ulog_per_process_and_the_merged_truth(tmp_path):
     ua = pyulog.ULog(str(ap_logs[0]))
     assert not ua.file_corruption
     status = ua.get_dataset("vehicle_status").data
-    assert status["arming_state"][0] == 2 and status["arming_state"][-1] == 1
-    assert status["nav_state"][0] == 14 and status["nav_state"][-1] == 18  # OFFBOARD, LAND
+    # SDLOG_MODE 1, PX4 SITL's default: from boot (disarmed) through the flight to the disarm
+    assert status["arming_state"][0] == 1 and 2 in status["arming_state"]
+    assert status["arming_state"][-1] == 1
+    nav = list(status["nav_state"])
+    assert 14 in nav and 18 in nav[nav.index(14):]  # OFFBOARD, then LAND (then the mode
+    #                                                 after the disarm, as PX4's onDisarm)
 
     top = FlightLog.read_csv(out / "log.csv")
     ut = pyulog.ULog(str(out / "log.ulg"))

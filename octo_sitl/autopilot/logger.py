@@ -3,9 +3,11 @@ session under `<run folder>/log/<YYYY-MM-DD>/<HH_MM_SS>.ulg`, with PX4's topics,
 intervals (octo_sitl/ulog_topics.py), every parameter ('P', changes in flight too) and the
 operator messages ('L', STATUSTEXT's). `<run folder>/log.ulg` links to the latest file.
 
-SDLOG_MODE as PX4's: -1 off, 0 from arming to disarming (PX4's default), 1 from the first
-sensor sample to disarming (and again from each arming), 2 from the first sample until the
-autopilot stops. (3, AUX1, is not offered.) The mode is read at each step.
+SDLOG_MODE as PX4's: -1 off, 0 from arming to disarming (the parameter's default on a
+board), 1 from the first sensor sample to disarming (and again from each arming), 2 from the
+first sample until the autopilot stops. (3, AUX1, is not offered.) The mode is read at each
+step. Default 1, as PX4 SITL's startup sets it (ROMFS init.d-posix/rcS: `param set-default
+SDLOG_MODE 1`), so a fresh vehicle has a log to list and download, as PX4 SITL has.
 
 Rows are buffered per topic (one tuple per row) and the file is written when the session ends,
 in a background thread (the lockstep loop does not wait for it; `close()` does).
@@ -54,7 +56,7 @@ SDLOG_MODES = (-1, 0, 1, 2)
 def define_params(params: ParamStore) -> None:
     """SDLOG_MODE (PX4's logger parameter), if the store has none yet."""
     if "SDLOG_MODE" not in params.params:
-        params.define("SDLOG_MODE", 0, kind=PARAM_INT32, minimum=-1, maximum=2,
+        params.define("SDLOG_MODE", 1, kind=PARAM_INT32, minimum=-1, maximum=2,
                       description="logging: -1 off, 0 arming to disarming, 1 boot to "
                       "disarming, 2 boot to shutdown (PX4 logger)")
 
@@ -218,6 +220,12 @@ class AutopilotLogger:
             os.link(s.path, latest)
         except OSError:
             pass
+
+    def current(self) -> tuple[Path, bytes] | None:
+        """The session being logged: its file's path and the ULog of what it holds so far
+        (the file itself is written when the session ends), or None."""
+        s = self.session
+        return None if s is None else (s.path, s.w.to_bytes())
 
     def close(self) -> None:
         """End the session in progress and wait for every file to be written."""

@@ -219,6 +219,7 @@ class AutopilotRunner:
         logs = getattr(self.endpoints, "logs", None)
         if logs is not None and self.ulog is not None:
             logs.root = self.ulog.log_dir
+            logs.current = self.ulog.current
         self.link = AutopilotLink(c.host, c.port)
         self.est_log = (EstimateLog(c.log_dir / "estimate.csv",
                                     round(250.0 / max(c.estimate_log_rate, 1e-3)))

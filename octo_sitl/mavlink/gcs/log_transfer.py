@@ -12,14 +12,19 @@
 - LOG_REQUEST_END: stop and forget the listing. LOG_ERASE: delete every log.
 
 The logs are the `*.ulg` files under `root` (the autopilot's run folder's log/, one folder per
-day as PX4's logger makes them). The transfer sends at most `CHUNKS_PER_TICK` LOG_DATA per
-service() (per lockstep step), so it never holds up the loop: 16 x 90 bytes per 4 ms step is
-360 kB/s at real-time speed.
+day as PX4's logger makes them), and the log being written, as PX4 lists its open file: our
+logger writes its file when the session ends, so `current()` (set by the runner) gives the
+session's path and its bytes so far, taken when a list request comes (at most every
+SNAPSHOT_S of wall time: a flood of list requests costs one snapshot). The transfer sends
+at most `CHUNKS_PER_TICK` LOG_DATA per service() (per lockstep step), so it never holds up
+the loop: 16 x 90 bytes per 4 ms step is 360 kB/s at real-time speed.
 """
 
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +35,7 @@ from octo_sitl.mavlink.gcs.transport import Link
 CHUNK = 90  # bytes, LOG_DATA.data (MAVLINK_MSG_LOG_DATA_FIELD_DATA_LEN)
 CHUNKS_PER_TICK = 16
 ENTRIES_PER_TICK = 16
+SNAPSHOT_S = 2.0  # wall s a snapshot of the log being written is reused
 
 
 @dataclass
@@ -62,6 +68,9 @@ class LogTransfer:
     def __init__(self, ep: Dispatch, root: Path | None = None) -> None:
         self.ep = ep
         self.root = root  # the folder of the day folders (None: no logs)
+        # the log being written: (path, bytes so far) or None (set by the runner)
+        self.current: Callable[[], tuple[Path, bytes] | None] | None = None
+        self._snapshot: tuple[float, Path, bytes] | None = None  # (wall, path, bytes)
         self._files: list[Path] | None = None  # the listing of the last list request
         self._listing: _Listing | None = None
         self._transfer: _Transfer | None = None
@@ -84,6 +93,9 @@ class LogTransfer:
             return
         self._transfer = self._open = None
         files = self._files = find_logs(self.root)
+        snap = self._current_snapshot()
+        if snap is not None and snap[0] not in files:
+            files.append(snap[0])
         n = len(files)
         start, end = int(m.start), int(m.end)
         if n == 0:
@@ -105,15 +117,34 @@ class LogTransfer:
             return
         self._listing = None
         if self._open is None or self._open[0] != m.id:
-            try:
-                self._open = (int(m.id), files[m.id].read_bytes())
-            except OSError:
-                lk.stats.invalid += 1
-                return
+            snap = self._snapshot
+            if snap is not None and snap[1] == files[m.id] and not files[m.id].is_file():
+                self._open = (int(m.id), snap[2])
+            else:
+                try:
+                    self._open = (int(m.id), files[m.id].read_bytes())
+                except OSError:
+                    lk.stats.invalid += 1
+                    return
         data = self._open[1]
         ofs, count = int(m.ofs), int(m.count)
         remaining = max(0, min(count, len(data) - ofs))
         self._transfer = _Transfer(lk, int(m.id), data, ofs, remaining)  # sent by tick()
+
+    def _current_snapshot(self) -> tuple[Path, bytes] | None:
+        """The log being written and its bytes so far (a snapshot younger than SNAPSHOT_S
+        is reused), or None."""
+        if self.current is None:
+            return None
+        now = time.monotonic()
+        snap = self._snapshot
+        if snap is None or now - snap[0] > SNAPSHOT_S:
+            got = self.current()
+            if got is None:
+                self._snapshot = None
+                return None
+            snap = self._snapshot = (now, got[0], got[1])
+        return snap[1], snap[2]
 
     def _on_end(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m):
@@ -148,13 +179,15 @@ class LogTransfer:
         ls = self._listing
         assert ls is not None
         n = len(ls.files)
+        snap = self._snapshot
         for _ in range(ENTRIES_PER_TICK):
             p = ls.files[ls.next]
             try:
                 st = p.stat()
                 size, mtime = st.st_size, int(st.st_mtime)
-            except OSError:
-                size = mtime = 0
+            except OSError:  # the log being written: its snapshot, stamped now
+                size, mtime = (len(snap[2]), int(time.time())) if snap and snap[1] == p \
+                    else (0, 0)
             ls.link.emit(mavlink.MAVLink_log_entry_message(
                 ls.next, n, ls.last, mtime & 0xFFFFFFFF, size & 0xFFFFFFFF))
             if ls.next >= ls.last:
