@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from octo_sitl.cli.common import load_airframe_option
+from octo_sitl.cli.common import add_mocap_options, load_airframe_option, mocap_config
 
 
 def register(subparsers) -> None:
@@ -22,6 +22,11 @@ def register(subparsers) -> None:
                     "repository's airframe/octo_mini.yaml)")
     ap.add_argument("--out", metavar="DIR", help="output directory (default: px4/ next to the "
                     "YAML, i.e. airframe/px4)")
+    ap.add_argument("--positioning", choices=("gps", "mocap", "flow"), default="gps",
+                    help="EKF2 settings of the SITL .post file: gps (default, outdoors), mocap "
+                    "(motion capture as external vision, no GPS) or flow (optical flow + range, "
+                    "no GPS); `px4 --world` chooses it from the world (docs/positioning.md)")
+    add_mocap_options(ap, gps=False)
     ap.add_argument("--check", action="store_true",
                     help="write nothing; exit 1 when the files in DIR are stale")
     ap.set_defaults(func=cmd_airframe_px4)
@@ -37,7 +42,7 @@ def cmd_airframe_px4(args: argparse.Namespace) -> int:
     )
 
     af = load_airframe_option(args)
-    files = airframe_files(af)
+    files = airframe_files(af, args.positioning, mocap_config(args))
     out = Path(args.out) if args.out else default_out_dir(af)
     if args.check:
         stale = stale_files(files, out)

@@ -143,6 +143,73 @@ def load_world_option(args: argparse.Namespace, airframe, start=(0.0, 0.0, 0.0))
     return world_option(spec, airframe.hull_radius, start)
 
 
+# -- motion capture (`plant`, `px4`, `stack`; served where the world has mocap) -------------
+
+
+def add_mocap_options(p: argparse.ArgumentParser, *, gps: bool = True) -> None:
+    """The motion-capture model's options (docs/positioning.md); `gps`: also --gps."""
+    p.add_argument("--mocap-rate", type=float, metavar="HZ",
+                   help="motion-capture ODOMETRY rate in a world with mocap (default 100)")
+    p.add_argument("--mocap-noise", metavar="M,DEG[,M/S]",
+                   help="motion-capture noise, 1 sigma: position m, attitude deg, velocity m/s "
+                   "(default 0.001,0.5,0.01)")
+    p.add_argument("--mocap-latency", type=float, metavar="S",
+                   help="motion-capture latency, s, rounded up to the 4 ms step (default 0.01)")
+    p.add_argument("--mocap-dropout", action="append", metavar="T0:T1",
+                   help="no motion-capture poses measured from sim time T0 to T1 s "
+                   "(repeatable)")
+    p.add_argument("--mocap-estimator", choices=("vision", "mocap"),
+                   help="ODOMETRY estimator_type: vision (default; PX4 v1.15's EKF2 fuses it) "
+                   "or mocap (PX4 v1.15 routes it to vehicle_mocap_odometry, which its EKF2 "
+                   "does not read)")
+    if gps:
+        p.add_argument("--gps", choices=("world", "always"), default="world",
+                       help="HIL_GPS fixes where the world declares gps (default) or always "
+                       "(for an autopilot that cannot fly without GPS)")
+
+
+def mocap_config(args: argparse.Namespace):
+    """The MocapConfig of the options (ConfigError when invalid)."""
+    from dataclasses import replace
+
+    from octo_sitl.physics.mocap import MocapConfig, parse_dropout
+
+    m = MocapConfig()
+    if getattr(args, "mocap_rate", None) is not None:
+        m = replace(m, rate_hz=args.mocap_rate)
+    noise = getattr(args, "mocap_noise", None)
+    if noise is not None:
+        try:
+            vals = [float(v) for v in noise.split(",")]
+            if len(vals) not in (2, 3):
+                raise ValueError
+        except ValueError:
+            raise ConfigError(f"--mocap-noise must be M,DEG or M,DEG,M/S, got {noise!r}") from None
+        m = replace(m, position_noise_m=vals[0], attitude_noise_deg=vals[1],
+                    **({"velocity_noise_m_s": vals[2]} if len(vals) == 3 else {}))
+    if getattr(args, "mocap_latency", None) is not None:
+        m = replace(m, latency_s=args.mocap_latency)
+    drops = getattr(args, "mocap_dropout", None) or []
+    if drops:
+        m = replace(m, dropouts=tuple(parse_dropout(d) for d in drops))
+    if getattr(args, "mocap_estimator", None):
+        m = replace(m, estimator=args.mocap_estimator)
+    m.validate()
+    return m
+
+
+def mocap_argv(args: argparse.Namespace) -> list[str]:
+    """The motion-capture options of `args` as command-line arguments (for a child)."""
+    out: list[str] = []
+    for opt in ("mocap_rate", "mocap_noise", "mocap_latency", "mocap_estimator"):
+        v = getattr(args, opt, None)
+        if v is not None:
+            out += [f"--{opt.replace('_', '-')}", str(v)]
+    for d in getattr(args, "mocap_dropout", None) or []:
+        out += ["--mocap-dropout", d]
+    return out
+
+
 # -- the plant's simulator options (`plant`, `px4`) ------------------------------------------
 
 
@@ -176,6 +243,7 @@ def add_sim_options(p: argparse.ArgumentParser, *, default_speed: float) -> None
                    help="log.csv rows per second (default: every 4 ms step)")
     p.add_argument("--quiet", action="store_true", help="do not echo events to stderr")
     add_world_option(p)
+    add_mocap_options(p)
     # Rotor faults and the wind model of the plant (octo_sitl/sim/fault_wind_options.py).
     from octo_sitl.cli.fault_wind import add_fault_wind_options
 
@@ -226,6 +294,8 @@ def plant_config(args: argparse.Namespace):
         once=getattr(args, "once", False),
         duration=getattr(args, "duration", None),
         world=_load_world(getattr(args, "world", None)),
+        mocap=mocap_config(args),
+        gps_always=getattr(args, "gps", "world") == "always",
         **plant_fault_wind_config(args),
     )
     if args.seed is not None and args.seed < 0:

@@ -16,10 +16,12 @@ from octo_sitl.cli.common import (
     EXIT_FLIGHT,
     EXIT_LINK,
     add_flight_options,
+    add_mocap_options,
     add_world_option,
     free_ports,
     load_flight,
     load_world_option,
+    mocap_argv,
 )
 from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv
 from octo_sitl.errors import ConfigError
@@ -62,6 +64,7 @@ def register(subparsers) -> None:
                    "the quietest CPU, as the chain is serial; none: let the OS place them)")
     add_flight_options(s)
     add_world_option(s)  # passed to the plant
+    add_mocap_options(s, gps=False)  # likewise
     # Rotor faults and the wind model, passed to the plant (octo_sitl/sim/fault_wind_options.py).
     add_fault_wind_options(s, reallocation=False, wind=True)
     s.set_defaults(func=cmd_stack)
@@ -198,7 +201,13 @@ def cmd_stack(args: argparse.Namespace) -> int:
     key = ["--signing-key", args.signing_key] if args.signing_key else []
     sensors = ([] if args.seed is None else ["--seed", str(args.seed)]) + \
         (["--no-noise"] if args.no_noise else []) + \
-        ([] if world is None else ["--world", args.world])
+        ([] if world is None else ["--world", args.world]) + mocap_argv(args)
+    if not px4 and world is not None and not world.has_gps:
+        # our autopilot does not fuse motion capture or flow yet (it positions on GPS only)
+        print(f"octo-sitl stack: {world.label} has no GPS; our autopilot positions on GPS "
+              f"only so far, so the plant sends GPS fixes there anyway (--gps always)",
+              flush=True)
+        sensors += ["--gps", "always"]
     plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
              "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors,
              *fault_wind_argv(args)]

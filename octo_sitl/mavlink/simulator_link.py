@@ -35,6 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from octo_sitl.actuators import ActuatorCommand  # noqa: E402
 from octo_sitl.physics.environment import GAUSS_PER_TESLA  # noqa: E402
+from octo_sitl.physics.mocap import MocapSample  # noqa: E402
 from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
 
 # HIL_SENSOR.fields_updated groups as PX4 reads them (SPEC §7).
@@ -48,6 +49,13 @@ FIELDS_IMU = FIELDS_ACCEL | FIELDS_GYRO
 MSG_ID_HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION  # 115
 MSG_ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR  # 107
 MSG_ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS  # 113
+MSG_ID_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY  # 331
+# ODOMETRY's estimator types as PX4 v1.15's simulator_mavlink routes them
+# (src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp, handle_message_odometry):
+# VISION -> vehicle_visual_odometry (EKF2's external vision input); MOCAP ->
+# vehicle_mocap_odometry (which EKF2 v1.15 does not subscribe to).
+ESTIMATOR_TYPES = {"vision": mavlink.MAV_ESTIMATOR_TYPE_VISION,  # 2
+                   "mocap": mavlink.MAV_ESTIMATOR_TYPE_MOCAP}  # 6
 MAV_CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_DENIED = mavlink.MAV_RESULT_DENIED
@@ -206,6 +214,35 @@ def hil_state_values(s: StateSample) -> tuple:
             clamp_int(v[2] * 100.0, -32767, 32767), speed, speed,
             clamp_int(acc[0] / _G_MG, -32767, 32767), clamp_int(acc[1] / _G_MG, -32767, 32767),
             clamp_int(acc[2] / _G_MG, -32767, 32767))
+
+
+_NAN = float("nan")
+
+
+def odometry_values(m: MocapSample, estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION,
+                    quality: int = 100) -> tuple:
+    """ODOMETRY fields of one motion-capture pose: frame_id MAV_FRAME_LOCAL_FRD (position m,
+    body->local quaternion), child_frame_id MAV_FRAME_BODY_FRD (velocity m/s), body rates
+    unknown (NaN), variances on the diagonals (pose: x, y, z at 0, 6, 11; roll, pitch, yaw at
+    15, 18, 20 of the upper triangle; velocity: 0, 6, 11)."""
+    pv, av, vv = m.position_sigma ** 2, m.attitude_sigma ** 2, m.velocity_sigma ** 2
+    pose = [0.0] * 21
+    pose[0] = pose[6] = pose[11] = pv
+    pose[15] = pose[18] = pose[20] = av
+    vel = [0.0] * 21
+    vel[0] = vel[6] = vel[11] = vv
+    p, v = m.position, m.velocity_body
+    return (max(0, m.time_usec), mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_BODY_FRD,
+            p[0], p[1], p[2], tuple(m.quaternion), v[0], v[1], v[2], _NAN, _NAN, _NAN,
+            tuple(pose), tuple(vel), 0, estimator, max(-1, min(100, quality)))
+
+
+def odometry_message(m: MocapSample, estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION
+                     ) -> mavlink.MAVLink_odometry_message:
+    """ODOMETRY as a pymavlink message."""
+    v = odometry_values(m, estimator)
+    return mavlink.MAVLink_odometry_message(*v[:6], list(v[6]), *v[7:13], list(v[13]),
+                                            list(v[14]), *v[15:])
 
 
 def hil_sensor_message(s: SensorSample) -> mavlink.MAVLink_hil_sensor_message:
@@ -374,6 +411,7 @@ class FastDecoder:
 FAST_HIL_SENSOR = FastPacker(mavlink.MAVLink_hil_sensor_message)
 FAST_HIL_GPS = FastPacker(mavlink.MAVLink_hil_gps_message)
 FAST_HIL_STATE = FastPacker(mavlink.MAVLink_hil_state_quaternion_message)
+FAST_ODOMETRY = FastPacker(mavlink.MAVLink_odometry_message)
 
 
 # ---------------------------------------------------------------------------- decoding
@@ -561,14 +599,18 @@ class SimulatorConnection:
         return buf
 
     def send_step(self, sensor: SensorSample, gps: GpsSample | None = None,
-                  state: StateSample | None = None) -> None:
-        """One step's messages in one write: HIL_GPS, HIL_STATE_QUATERNION, then HIL_SENSOR
-        (PX4's clock and control loop advance on HIL_SENSOR, so the others come first)."""
+                  state: StateSample | None = None, odometry: MocapSample | None = None,
+                  estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION) -> None:
+        """One step's messages in one write: HIL_GPS, ODOMETRY, HIL_STATE_QUATERNION, then
+        HIL_SENSOR (PX4's clock and control loop advance on HIL_SENSOR, so the others come
+        first; PX4 stamps ODOMETRY with its clock on receipt, i.e. the previous step's time)."""
         enc = self._encoder
         if self.fast:
             data = b""
             if gps is not None:
                 data += FAST_HIL_GPS.pack(enc, hil_gps_values(gps))
+            if odometry is not None:
+                data += FAST_ODOMETRY.pack(enc, odometry_values(odometry, estimator))
             if state is not None:
                 data += FAST_HIL_STATE.pack(enc, hil_state_values(state))
             data += FAST_HIL_SENSOR.pack(enc, hil_sensor_values(sensor))
@@ -576,6 +618,8 @@ class SimulatorConnection:
             data = b""
             if gps is not None:
                 data += self.pack(hil_gps_message(gps))
+            if odometry is not None:
+                data += self.pack(odometry_message(odometry, estimator))
             if state is not None:
                 data += self.pack(hil_state_message(state))
             data += self.pack(hil_sensor_message(sensor))

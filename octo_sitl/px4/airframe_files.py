@@ -21,6 +21,7 @@ Consistency with the plant:
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -257,8 +258,62 @@ def ekf2_sitl_params(airframe: Any) -> dict[str, float]:
             "EKF2_BARO_NOISE": round(baro_m, 3), "EKF2_GND_EFF_DZ": 0.0, "EKF2_GPS_CTRL": 5}
 
 
-def sitl_post(airframe: Any) -> str:
-    """Text of the SITL .post file (EKF2 settings of `ekf2_sitl_params`)."""
+POSITIONING_MODES = ("gps", "mocap", "flow")  # `airframe px4 --positioning`
+
+
+def positioning_for_world(world: Any) -> str:
+    """The EKF2 positioning of a world: gps where it has GPS (and without a world), else mocap
+    where it has motion capture, else flow (optical flow + range)."""
+    if world is None or world.has_gps:
+        return "gps"
+    if "mocap" in world.positioning:
+        return "mocap"
+    return "flow"
+
+
+def ekf2_mocap_params(airframe: Any, mocap: Any = None, step_s: float = 0.004
+                      ) -> dict[str, float]:
+    """EKF2 on motion capture (ODOMETRY as external vision; docs/positioning.md), matched to
+    the plant's mocap model `mocap` (physics.mocap.MocapConfig; default: its defaults):
+    - EKF2_GPS_CTRL 0, SYS_HAS_GPS 0: no GPS in the room (the plant sends no HIL_GPS), and
+      commander's checks do not ask for one;
+    - EKF2_EV_CTRL 15: horizontal and vertical position, velocity and yaw from the tracker;
+    - EKF2_HGT_REF 3 (vision): the tracker is the height reference; the barometer is still fused;
+    - EKF2_MAG_TYPE 5 (none): the heading is the tracker's yaw (a magnetometer indoors is
+      disturbed; the plant's is not, but the room's frame is the tracker's);
+    - EKF2_EV_DELAY: the delivered latency (rounded up to the 4 ms step, as PX4 stamps it);
+    - EKF2_EV_NOISE_MD 0 with EKF2_EVP/EVV/EVA_NOISE the model's sigmas raised to PX4's
+      parameter minimums (0.01 m, 0.01 m/s, 0.05 rad): the ODOMETRY's own variances are used,
+      these are their lower bounds (EKF2 v1.15 also floors position at 1 cm).
+    """
+    from octo_sitl.physics.mocap import MocapConfig
+    m = mocap or MocapConfig()
+    return {"EKF2_GPS_CTRL": 0, "SYS_HAS_GPS": 0, "EKF2_EV_CTRL": 15, "EKF2_HGT_REF": 3,
+            "EKF2_MAG_TYPE": 5,
+            "EKF2_EV_DELAY": round(m.delivered_latency(step_s) * 1000.0, 3),
+            "EKF2_EV_NOISE_MD": 0,
+            "EKF2_EVP_NOISE": round(max(0.01, m.position_noise_m), 4),
+            "EKF2_EVV_NOISE": round(max(0.01, m.velocity_noise_m_s), 4),
+            "EKF2_EVA_NOISE": round(max(0.05, math.radians(m.attitude_noise_deg)), 4)}
+
+
+def ekf2_flow_params(airframe: Any) -> dict[str, float]:
+    """EKF2 on optical flow + a downward range finder (no GPS, no vision): EKF2_OF_CTRL 1,
+    EKF2_RNG_CTRL 1 (conditional), EKF2_HGT_REF 0 (barometer; the range finder helps near the
+    floor), EKF2_EV_CTRL 0, EKF2_GPS_CTRL 0, SYS_HAS_GPS 0. The plant does not send
+    HIL_OPTICAL_FLOW / DISTANCE_SENSOR yet (docs/positioning.md)."""
+    return {"EKF2_GPS_CTRL": 0, "SYS_HAS_GPS": 0, "EKF2_EV_CTRL": 0, "EKF2_OF_CTRL": 1,
+            "EKF2_RNG_CTRL": 1, "EKF2_HGT_REF": 0}
+
+
+def sitl_post(airframe: Any, positioning: str = "gps", mocap: Any = None) -> str:
+    """Text of the SITL .post file (EKF2 settings of `ekf2_sitl_params`, and for `mocap` or
+    `flow` positioning those of `ekf2_mocap_params` / `ekf2_flow_params` over them)."""
+    if positioning not in POSITIONING_MODES:
+        raise ConfigError(f"--positioning must be one of {', '.join(POSITIONING_MODES)}, got "
+                          f"{positioning!r}")
+    if positioning != "gps":
+        return _sitl_post_indoor(airframe, positioning, mocap)
     cfg = SensorConfig.from_airframe(airframe)
     p = ekf2_sitl_params(airframe)
     return "\n".join([
@@ -270,6 +325,36 @@ def sitl_post(airframe: Any) -> str:
         "# barometer (no drift in the plant; the GPS height has a slow error); barometer noise",
         f"# {cfg.baro_noise:g} Pa = {p['EKF2_BARO_NOISE']:g} m at home, and no ground effect;",
         "# GPS height not fused (its slow error adds nothing to the barometer).",
+        "#",
+        "",
+        *(f"param set-default {k} {_num(v)}" for k, v in p.items()),
+    ]) + "\n"
+
+
+def _sitl_post_indoor(airframe: Any, positioning: str, mocap: Any) -> str:
+    cfg = SensorConfig.from_airframe(airframe)
+    p = {k: v for k, v in ekf2_sitl_params(airframe).items()
+         if k not in ("EKF2_GPS_DELAY", "EKF2_GPS_CTRL", "EKF2_HGT_REF")}
+    if positioning == "mocap":
+        from octo_sitl.physics.mocap import MocapConfig
+        m = mocap or MocapConfig()
+        p.update(ekf2_mocap_params(airframe, m))
+        what = [f"# Motion capture: ODOMETRY at {m.rate_hz:g} Hz, noise "
+                f"{m.position_noise_m * 1e3:g} mm, {m.attitude_noise_deg:g} deg, "
+                f"{m.velocity_noise_m_s:g} m/s, delivered",
+                f"# {p['EKF2_EV_DELAY']:g} ms late; fused as external vision (position, "
+                "velocity, yaw; height reference); no GPS, no magnetometer heading."]
+    else:
+        p.update(ekf2_flow_params(airframe))
+        what = ["# Optical flow + range finder (not sent by the plant yet); no GPS, no vision."]
+    return "\n".join([
+        "#!/bin/sh",
+        "#",
+        f"# Generated by `octo-sitl airframe px4 --positioning {positioning}`: runs after",
+        "# px4-rc.simulator. EKF2 matched to the plant's sensors indoors:",
+        *what,
+        f"# Barometer noise {cfg.baro_noise:g} Pa = {p['EKF2_BARO_NOISE']:g} m at home, "
+        "no ground effect.",
         "#",
         "",
         *(f"param set-default {k} {_num(v)}" for k, v in p.items()),
@@ -288,12 +373,13 @@ def hardware_airframe(airframe: Any) -> str:
     return "\n".join(lines + _param_lines(airframe)) + "\n"
 
 
-def airframe_files(airframe: Any) -> dict[str, str]:
-    """All generated files: relative path -> text."""
+def airframe_files(airframe: Any, positioning: str = "gps", mocap: Any = None
+                   ) -> dict[str, str]:
+    """All generated files: relative path -> text (the SITL .post for `positioning`)."""
     ids = Px4Ids.from_airframe(airframe)
     return {
         ids.sitl_file: sitl_airframe(airframe),
-        ids.sitl_post_file: sitl_post(airframe),
+        ids.sitl_post_file: sitl_post(airframe, positioning, mocap),
         ids.hardware_file: hardware_airframe(airframe),
     }
 

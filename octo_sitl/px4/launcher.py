@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from octo_sitl.errors import ConfigError
-from octo_sitl.px4.airframe_files import Px4Ids, airframe_files
+from octo_sitl.px4.airframe_files import Px4Ids, airframe_files, positioning_for_world
 from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
 
 # Environment variables that would make PX4 start another simulator or look elsewhere.
@@ -198,7 +198,10 @@ class Px4Launcher:
         """Create the run directory and overlay; returns (etc overlay, rootfs)."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
         etc = self.run_dir / "etc"
-        hidden = make_overlay(self.build.etc, airframe_files(self.airframe), etc)
+        c = self.plant_config
+        self.positioning = positioning_for_world(c.world)
+        files = airframe_files(self.airframe, self.positioning, c.mocap)
+        hidden = make_overlay(self.build.etc, files, etc)
         rootfs = self.run_dir / "rootfs"
         rootfs.mkdir()
         if hidden and self._events is not None:
@@ -231,6 +234,9 @@ class Px4Launcher:
         env = px4_environment(dict(os.environ), self.ids.sitl_autostart,
                               self.plant_config.speed)
         log_path = self.run_dir / "px4.log"
+        if self.positioning != "gps":
+            events.emit("px4", f"EKF2 positioning {self.positioning} (from the world; "
+                               f"the airframe's .post file in {etc})")
         events.emit("px4", f"starting PX4: PX4_SYS_AUTOSTART={self.ids.sitl_autostart} "
                            f"{' '.join(argv)} (console -> {log_path})")
         try:

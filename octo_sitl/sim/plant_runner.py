@@ -42,6 +42,7 @@ from octo_sitl.actuators import ActuatorCommand, ActuatorMap, Actuators, RotorCo
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import LOG_COLUMNS
 from octo_sitl.mavlink.simulator_link import (
+    ESTIMATOR_TYPES,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_UNSUPPORTED,
@@ -60,6 +61,7 @@ from octo_sitl.mavlink.simulator_link import (
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import PX4_HOME, Home, MagneticField, earth_field
 from octo_sitl.physics.faults import RotorFault, rotor_health
+from octo_sitl.physics.mocap import MocapConfig, MocapSensor
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
 from octo_sitl.physics.turbulence import AirStream
@@ -126,6 +128,8 @@ class PlantConfig:
     mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED (dryden)
     gust_intensity: str = "none"  # none | light | moderate | severe (dryden)
     world: World | None = None  # walls, pipes, ceiling (physics/world.py); None: outdoor
+    mocap: MocapConfig = field(default_factory=MocapConfig)  # served where the world has mocap
+    gps_always: bool = False  # HIL_GPS fixes even where the world has no GPS (our autopilot)
 
     def validate(self) -> None:
         """ConfigError for inconsistent options."""
@@ -154,6 +158,7 @@ class PlantConfig:
             raise ConfigError(f"--log-rate must be > 0 Hz, got {self.log_rate}")
         if self.wind_model not in ("constant", "dryden"):
             raise ConfigError(f"--wind-model must be constant or dryden, got {self.wind_model!r}")
+        self.mocap.validate()
 
 
 class EventLog:
@@ -347,6 +352,13 @@ class PlantRunner:
         self.field = field_
         self.sensors = SensorSuite(self.sensor_config, config.home, field_, step=self.step,
                                    noise=config.noise, seed=config.seed)
+        w = config.world
+        # Motion capture where the world has it (ODOMETRY); GPS fixes only where it has GPS.
+        self.mocap = (MocapSensor(config.mocap, step=self.step, noise=config.noise,
+                                  seed=self.sensors.seed)
+                      if w is not None and "mocap" in w.positioning else None)
+        self.send_gps = w is None or w.has_gps or config.gps_always
+        self._estimator = ESTIMATOR_TYPES[config.mocap.estimator]
         self.actuators = Actuators(self.map)
         self._c_a = effectiveness(airframe)
         self._acc = np.zeros(6)
@@ -385,10 +397,25 @@ class PlantRunner:
                 self.events.emit("world", f"{w.label}: {n} primitives "
                                           f"(walls, pipes, ceiling); hull sphere {r:g} m; "
                                           f"positioning {', '.join(w.positioning)}"
-                                          + (f" (not served yet: {', '.join(later)}; the plant "
-                                             "sends GPS as outdoors)" if later else ""))
+                                          + self._positioning_note(later))
             self.ready.set()
         return self.server.port
+
+    def _positioning_note(self, later: list[str]) -> str:
+        """What the plant sends for the world's positioning (the `world` event)."""
+        parts = []
+        if self.mocap is not None:
+            m = self.config.mocap
+            d = m.delivered_latency(self.step)
+            parts.append(f"mocap: ODOMETRY (estimator {m.estimator}) at {m.rate_hz:g} Hz, noise "
+                         f"{m.position_noise_m * 1e3:g} mm / {m.attitude_noise_deg:g} deg / "
+                         f"{m.velocity_noise_m_s:g} m/s, latency {d * 1e3:g} ms"
+                         + "".join(f", dropout {a:g}-{b:g} s" for a, b in m.dropouts))
+        if not self.send_gps:
+            parts.append("no GPS: HIL_GPS not sent")
+        if later:
+            parts.append(f"not served yet: {', '.join(later)}")
+        return f" ({'; '.join(parts)})" if parts else ""
 
     def stop(self) -> None:
         """Ask `serve` to return (thread-safe)."""
@@ -433,6 +460,8 @@ class PlantRunner:
         res = SessionResult(conn.peer)
         self.plant.reset()
         self.sensors.reset()
+        if self.mocap is not None:
+            self.mocap.reset()
         self.actuators.reset()
         ev.emit("connected", f"autopilot connected from {conn.peer} (connection {number}); "
                              f"seed {self.sensors.seed}, noise {'on' if c.noise else 'off'}, "
@@ -458,6 +487,10 @@ class PlantRunner:
                          "messages": st.messages, "bad_frames": st.bad_frames,
                          "unknown": st.unknown, "other": st.other, "resyncs": st.resyncs}
             a = self.actuators
+            if self.mocap is not None:
+                m = self.mocap
+                ev.emit("mocap", f"{m.measured} poses measured, {m.delivered} sent as "
+                                 f"ODOMETRY, {m.dropped} lost in dropouts", res.sim_time)
             ev.emit("session", f"connection {number} ended ({res.reason}) after {res.steps} "
                                f"steps ({res.answered} answered), sim {res.sim_time:.3f} s; "
                                f"clamped {a.clamped_total} (NaN {a.nan_count}, inf "
@@ -480,6 +513,8 @@ class PlantRunner:
         max_steps = None if c.duration is None else max(1, round(c.duration / dt))
         ss = _SessionState(wall_connect=time.monotonic())
         ss.last_answer_wall = wall0 = ss.wall_connect
+        mocap, send_gps = self.mocap, self.send_gps
+        self._mocap_lost = False
         row = _Row()
         try:
             while True:
@@ -489,6 +524,12 @@ class PlantRunner:
                 truth = self._truth()
                 sample = sensors.sample(t_us, truth)
                 gps = sensors.gps(t_us)
+                if not send_gps:
+                    gps = None
+                odom = None
+                if mocap is not None:
+                    odom = mocap.step(t_us, sim_t, truth)
+                    self._report_mocap(mocap, sim_t)
                 state = None
                 if ss.state_interval > 0 and t_us >= ss.next_state_us:
                     state = self._state(t_us, truth)
@@ -496,7 +537,10 @@ class PlantRunner:
                     if ss.next_state_us <= t_us:
                         ss.next_state_us = t_us + ss.state_interval
                 try:
-                    conn.send_step(sample, gps, state)
+                    if odom is None:
+                        conn.send_step(sample, gps, state)
+                    else:
+                        conn.send_step(sample, gps, state, odom, self._estimator)
                 except LinkClosed as e:
                     raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
                 answer = self._wait_answer(conn, stop, res, ss, t_us, sim_t, boot_wait)
@@ -529,6 +573,14 @@ class PlantRunner:
         finally:
             if log is not None and row.n:
                 self._flush_row(log, row)
+
+    def _report_mocap(self, mocap: MocapSensor, sim_t: float) -> None:
+        """Events where a dropout begins and ends (the log shows the dropout)."""
+        lost = mocap.in_dropout(sim_t)
+        if lost != self._mocap_lost:
+            self._mocap_lost = lost
+            self.events.emit("mocap", "dropout: no motion-capture poses from now on" if lost
+                             else "dropout over: motion-capture poses again", sim_t)
 
     def _wait_answer(self, conn: SimulatorConnection, stop: threading.Event,
                      res: SessionResult, ss: _SessionState, t_us: int, sim_t: float,

@@ -1,0 +1,157 @@
+"""Real PX4 v1.15.4 in the room on motion capture, with no GPS (docs/positioning.md).
+
+`octo-sitl px4 --world room`: the plant sends ODOMETRY (estimator VISION: PX4 v1.15's
+simulator_mavlink publishes it as vehicle_visual_odometry, which EKF2 fuses as external vision;
+src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp, handle_message_odometry) and no
+HIL_GPS; the launcher installs the airframe's .post file for mocap (EKF2_GPS_CTRL 0,
+EKF2_EV_CTRL 15, EKF2_HGT_REF 3, SYS_HAS_GPS 0). PX4 boots, reports its local position
+(LOCAL_POSITION_NED) with no GPS fix, prints "Ready for takeoff", arms, takes off
+(MAV_CMD_NAV_TAKEOFF, MIS_TAKEOFF_ALT 2.5 m under the 3 m ceiling), hovers 10 s, lands and
+disarms. Figures from the plant's truth log.
+
+Needs the build of `../shared/px4` (real_px4.py); skips without it unless
+OCTO_SITL_REQUIRE_PX4=1.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+from real_px4 import Px4Sitl, px4_instance
+from test_real_px4_flight import AUTO_LOITER, TAKEOFF_ALT, read_log
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+HOVER_S = 10.0
+ALT_TOL = 0.05
+
+
+class RoomVehicle:
+    """The API link to PX4: sim time, armed, mode, landed state, local position, GPS fix,
+    texts."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245)
+        self.t = 0.0
+        self.armed = False
+        self.mode = 0
+        self.landed_state = 0
+        self.local = None  # last LOCAL_POSITION_NED (x, y, z)
+        self.local_count = 0
+        self.gps_fix: list[int] = []  # GPS_RAW_INT fix types seen
+        self.global_count = 0  # GLOBAL_POSITION_INT messages
+        self.texts: list[tuple[float, str]] = []
+        self.modes: list[tuple[float, int]] = []
+
+    def pump(self, timeout: float = 0.2) -> None:
+        m = self.conn.recv_match(blocking=True, timeout=timeout)
+        while m is not None:
+            k = m.get_type()
+            if m.get_srcSystem() == self.conn.target_system:
+                if k == "ATTITUDE":
+                    self.t = m.time_boot_ms * 1e-3
+                elif k == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    self.armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    if m.custom_mode != self.mode:
+                        self.modes.append((self.t, m.custom_mode))
+                    self.mode = m.custom_mode
+                elif k == "EXTENDED_SYS_STATE":
+                    self.landed_state = m.landed_state
+                elif k == "LOCAL_POSITION_NED":
+                    self.local = (m.x, m.y, m.z)
+                    self.local_count += 1
+                elif k == "GPS_RAW_INT":
+                    self.gps_fix.append(m.fix_type)
+                elif k == "GLOBAL_POSITION_INT":
+                    self.global_count += 1
+                elif k == "STATUSTEXT":
+                    self.texts.append((self.t, m.text))
+            m = self.conn.recv_match(blocking=False)
+
+    @property
+    def altitude(self) -> float:
+        return -self.local[2] if self.local else 0.0
+
+    def command(self, cmd: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(self.conn.target_system, 1, cmd, 0, *p)
+
+    def wait(self, cond, what: str, wall_timeout: float = 180.0) -> None:
+        deadline = time.monotonic() + wall_timeout
+        while not cond():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting for {what}; PX4 said "
+                                     f"{[s for _, s in self.texts[-6:]]}")
+            self.pump()
+
+    def arm(self) -> None:
+        last = -10.0
+
+        def armed() -> bool:
+            nonlocal last
+            if not self.armed and self.t - last > 1.0:
+                self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                last = self.t
+            return self.armed
+
+        self.wait(armed, "arming")
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
+    """PX4 on motion capture, no GPS: local position before arming, no GPS fix, no global
+    position; arms, takes off to 2.5 m, hovers 10 s (truth altitude RMS and drift printed,
+    bounded at 5 cm / 5 cm), lands and disarms; the hull never touches the room; the plant
+    sent ODOMETRY and no HIL_GPS (its events)."""
+    run = tmp_path / "run"
+    with px4_instance() as n, Px4Sitl(px4_build, run, n,
+                                      args=["--speed", "2", "--world", "room"]) as sitl:
+        v = RoomVehicle(sitl.api_port)
+        try:
+            assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
+            sitl.wait_console("Ready for takeoff", timeout=180)
+            v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
+            boot_t = v.t
+            v.arm()
+            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
+                      math.nan, math.nan)
+            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
+                   "the take-off to end in Hold")
+            v.wait(lambda: abs(v.altitude - TAKEOFF_ALT) < ALT_TOL, "the take-off altitude")
+            t0, t1 = v.t, v.t + HOVER_S
+            v.wait(lambda: v.t >= t1, "the hover")
+            v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
+            v.wait(lambda: not v.armed, "PX4 to land and disarm")
+        finally:
+            v.close()
+        assert sitl.stop() == 0, sitl.tail()
+    console = (run / "px4.log").read_text(errors="replace")
+    events = (run / "events.log").read_text()
+    assert "EKF2 positioning mocap" in events
+    assert "mocap: ODOMETRY (estimator vision) at 100 Hz" in events
+    assert "no GPS: HIL_GPS not sent" in events
+    assert " contact: " not in events and " crash: " not in events
+    assert all(f <= 1 for f in v.gps_fix), set(v.gps_fix)  # no fix (0/1) if reported at all
+    log = read_log(run / "log.csv")
+    px4_t = log["time_usec"] * 1e-6
+    w = (px4_t >= t0) & (px4_t <= t1)
+    alt = -log["z"][w]
+    x, y = log["x"][w], log["y"][w]
+    alt_rms = float(np.sqrt(np.mean((alt - TAKEOFF_ALT) ** 2)))
+    drift = float(np.max(np.hypot(x - x[0], y - y[0])))
+    xy_rms = float(np.sqrt(np.mean(x * x + y * y)))
+    print(f"\nPX4 on mocap (room, no GPS): local position from {boot_t:.1f} s, "
+          f"{v.global_count} GLOBAL_POSITION_INT, GPS fix types {sorted(set(v.gps_fix))}; "
+          f"hover truth altitude mean {alt.mean():.3f} m, RMS about {TAKEOFF_ALT} m "
+          f"{alt_rms * 100:.1f} cm, drift {drift * 100:.1f} cm, distance from the start "
+          f"RMS {xy_rms * 100:.1f} cm over {HOVER_S:g} s; modes {v.modes}; "
+          f"'Ready for takeoff' in console: {'Ready for takeoff' in console}")
+    assert alt_rms <= 0.05
+    assert drift <= 0.05
+    assert -log["z"][-1] < 0.05
