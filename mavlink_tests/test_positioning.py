@@ -116,8 +116,8 @@ def test_outdoor_unchanged_gps_and_no_odometry():
 
 def test_airframe_positioning_files():
     """`positioning_for_world` picks gps outdoors, mocap in the room, flow in the pipe. The
-    mocap .post file: no GPS (EKF2_GPS_CTRL 0, SYS_HAS_GPS 0), external vision position,
-    velocity and yaw (EKF2_EV_CTRL 15), vision height reference (EKF2_HGT_REF 3), no
+    mocap .post file: no GPS (EKF2_GPS_CTRL 0, SYS_HAS_GPS 0), external vision position
+    and yaw (EKF2_EV_CTRL 11, not velocity), vision height reference (EKF2_HGT_REF 3), no
     magnetometer heading (EKF2_MAG_TYPE 5), EKF2_EV_DELAY 12 ms (the delivered latency), noise
     lower bounds at PX4's minimums; the GPS file is the one committed in airframe/px4."""
     assert positioning_for_world(None) == "gps"
@@ -130,7 +130,7 @@ def test_airframe_positioning_files():
     post = [k for k in gps if k.endswith(".post")][0]
     p = parse_params(airframe_files(AF, "mocap")[post])
     assert p["EKF2_GPS_CTRL"] == 0 and p["SYS_HAS_GPS"] == 0
-    assert p["EKF2_EV_CTRL"] == 15 and p["EKF2_HGT_REF"] == 3 and p["EKF2_MAG_TYPE"] == 5
+    assert p["EKF2_EV_CTRL"] == 11 and p["EKF2_HGT_REF"] == 3 and p["EKF2_MAG_TYPE"] == 5
     assert p["EKF2_EV_DELAY"] == 12 and p["EKF2_EV_NOISE_MD"] == 0
     assert p["EKF2_EVP_NOISE"] == 0.01 and p["EKF2_EVA_NOISE"] == 0.05
     assert "EKF2_GPS_DELAY" not in p
@@ -164,5 +164,5 @@ def test_airframe_cli_positioning(tmp_path):
                         str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     post = next(tmp_path.rglob("*.post")).read_text()
-    assert "param set-default EKF2_EV_CTRL 15" in post
+    assert "param set-default EKF2_EV_CTRL 11" in post
     assert "param set-default EKF2_EV_DELAY 20" in post

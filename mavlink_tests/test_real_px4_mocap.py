@@ -9,6 +9,12 @@ EKF2_EV_CTRL 15, EKF2_HGT_REF 3, SYS_HAS_GPS 0). PX4 boots, reports its local po
 (MAV_CMD_NAV_TAKEOFF, MIS_TAKEOFF_ALT 2.5 m under the 3 m ceiling), hovers 10 s, lands and
 disarms. Figures from the plant's truth log.
 
+PX4 v1.15 boots into Hold (AUTO_LOITER), which requires a global position
+(failsafe_flags.mode_req_global_position; measured: arming denied, "Resolve system health
+failures first", global_position_invalid, with local position valid). A motion-capture user
+gives EKF2 its origin, as here: SET_GPS_GLOBAL_ORIGIN (the plant's home) after boot; EKF2 then
+has a global position from its local one.
+
 Needs the build of `../shared/px4` (real_px4.py); skips without it unless
 OCTO_SITL_REQUIRE_PX4=1.
 """
@@ -22,6 +28,8 @@ import time
 import numpy as np
 from real_px4 import Px4Sitl, px4_instance
 from test_real_px4_flight import AUTO_LOITER, TAKEOFF_ALT, read_log
+
+from octo_sitl.physics.environment import PX4_HOME
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -88,6 +96,13 @@ class RoomVehicle:
                                      f"{[s for _, s in self.texts[-6:]]}")
             self.pump()
 
+    def set_origin(self) -> None:
+        """SET_GPS_GLOBAL_ORIGIN at the plant's home (PX4's default home)."""
+        h = PX4_HOME
+        self.conn.mav.set_gps_global_origin_send(
+            self.conn.target_system, round(h.latitude_deg * 1e7), round(h.longitude_deg * 1e7),
+            round(h.altitude_m * 1000), 0)
+
     def arm(self) -> None:
         last = -10.0
 
@@ -118,6 +133,9 @@ def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
             sitl.wait_console("Ready for takeoff", timeout=180)
             v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
             boot_t = v.t
+            assert v.global_count == 0  # no global position before the origin is set
+            v.set_origin()
+            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
             v.arm()
             v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
                       math.nan, math.nan)

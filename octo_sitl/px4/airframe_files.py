@@ -277,23 +277,25 @@ def ekf2_mocap_params(airframe: Any, mocap: Any = None, step_s: float = 0.004
     the plant's mocap model `mocap` (physics.mocap.MocapConfig; default: its defaults):
     - EKF2_GPS_CTRL 0, SYS_HAS_GPS 0: no GPS in the room (the plant sends no HIL_GPS), and
       commander's checks do not ask for one;
-    - EKF2_EV_CTRL 15: horizontal and vertical position, velocity and yaw from the tracker;
+    - EKF2_EV_CTRL 11: horizontal and vertical position and yaw from the tracker; not its
+      velocity (a tracker differentiates it; fused at the 0.01 m/s floor of EKF2_EVV_NOISE,
+      PX4 v1.15.4 refused to arm at rest: "Preflight Fail: velocity estimate error",
+      commander's COM_ARM_EKF_VEL 0.5 check of EKF2's velocity test ratio);
     - EKF2_HGT_REF 3 (vision): the tracker is the height reference; the barometer is still fused;
     - EKF2_MAG_TYPE 5 (none): the heading is the tracker's yaw (a magnetometer indoors is
       disturbed; the plant's is not, but the room's frame is the tracker's);
     - EKF2_EV_DELAY: the delivered latency (rounded up to the 4 ms step, as PX4 stamps it);
-    - EKF2_EV_NOISE_MD 0 with EKF2_EVP/EVV/EVA_NOISE the model's sigmas raised to PX4's
-      parameter minimums (0.01 m, 0.01 m/s, 0.05 rad): the ODOMETRY's own variances are used,
-      these are their lower bounds (EKF2 v1.15 also floors position at 1 cm).
+    - EKF2_EV_NOISE_MD 0 with EKF2_EVP/EVA_NOISE the model's sigmas raised to PX4's
+      parameter minimums (0.01 m, 0.05 rad): the ODOMETRY's own variances are used, these
+      are their lower bounds (EKF2 v1.15 also floors position at 1 cm).
     """
     from octo_sitl.physics.mocap import MocapConfig
     m = mocap or MocapConfig()
-    return {"EKF2_GPS_CTRL": 0, "SYS_HAS_GPS": 0, "EKF2_EV_CTRL": 15, "EKF2_HGT_REF": 3,
+    return {"EKF2_GPS_CTRL": 0, "SYS_HAS_GPS": 0, "EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3,
             "EKF2_MAG_TYPE": 5,
             "EKF2_EV_DELAY": round(m.delivered_latency(step_s) * 1000.0, 3),
             "EKF2_EV_NOISE_MD": 0,
             "EKF2_EVP_NOISE": round(max(0.01, m.position_noise_m), 4),
-            "EKF2_EVV_NOISE": round(max(0.01, m.velocity_noise_m_s), 4),
             "EKF2_EVA_NOISE": round(max(0.05, math.radians(m.attitude_noise_deg)), 4)}
 
 
@@ -342,8 +344,8 @@ def _sitl_post_indoor(airframe: Any, positioning: str, mocap: Any) -> str:
         what = [f"# Motion capture: ODOMETRY at {m.rate_hz:g} Hz, noise "
                 f"{m.position_noise_m * 1e3:g} mm, {m.attitude_noise_deg:g} deg, "
                 f"{m.velocity_noise_m_s:g} m/s, delivered",
-                f"# {p['EKF2_EV_DELAY']:g} ms late; fused as external vision (position, "
-                "velocity, yaw; height reference); no GPS, no magnetometer heading."]
+                f"# {p['EKF2_EV_DELAY']:g} ms late; fused as external vision (position and "
+                "yaw; height reference); no GPS, no magnetometer heading."]
     else:
         p.update(ekf2_flow_params(airframe))
         what = ["# Optical flow + range finder (not sent by the plant yet); no GPS, no vision."]
