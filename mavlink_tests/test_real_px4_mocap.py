@@ -12,8 +12,8 @@ disarms. Figures from the plant's truth log.
 PX4 v1.15 boots into Hold (AUTO_LOITER), which requires a global position
 (failsafe_flags.mode_req_global_position; measured: arming denied, "Resolve system health
 failures first", global_position_invalid, with local position valid). A motion-capture user
-gives EKF2 its origin, as here: SET_GPS_GLOBAL_ORIGIN (the plant's home) after boot; EKF2 then
-has a global position from its local one.
+gives EKF2 its origin, as here: SET_GPS_GLOBAL_ORIGIN (the plant's home, altitude 0) after
+boot; EKF2 then has a global position from its local one.
 
 Needs the build of `../shared/px4` (real_px4.py); skips without it unless
 OCTO_SITL_REQUIRE_PX4=1.
@@ -93,15 +93,20 @@ class RoomVehicle:
         while not cond():
             if time.monotonic() > deadline:
                 raise AssertionError(f"timed out waiting for {what}; PX4 said "
-                                     f"{[s for _, s in self.texts[-6:]]}")
+                                     f"{[s for _, s in self.texts[-6:]]}; local position "
+                                     f"{self.local}, mode {self.mode}, landed "
+                                     f"{self.landed_state}")
             self.pump()
 
     def set_origin(self) -> None:
-        """SET_GPS_GLOBAL_ORIGIN at the plant's home (PX4's default home)."""
+        """SET_GPS_GLOBAL_ORIGIN at the plant's home latitude and longitude, altitude 0 (the
+        room's floor). With the home's 488 m, EKF2 (vertical aiding active, vision height
+        reference) moved its local z by the origin's altitude: measured z = 485.5 m while
+        hovering 2.5 m above the floor, so the altitude target was never met."""
         h = PX4_HOME
         self.conn.mav.set_gps_global_origin_send(
             self.conn.target_system, round(h.latitude_deg * 1e7), round(h.longitude_deg * 1e7),
-            round(h.altitude_m * 1000), 0)
+            0, 0)
 
     def arm(self) -> None:
         last = -10.0
