@@ -178,3 +178,65 @@ def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
     assert alt_rms <= 0.05
     assert drift <= 0.05
     assert -log["z"][-1] < 0.05
+
+
+DROP = (25.0, 27.0)  # s of sim time: motion capture lost for 2 s while hovering
+
+
+def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
+    """`--mocap-dropout 25:27`: motion capture lost for 2 s while PX4 hovers in Hold at 2.5 m
+    (the take-off is over by ~10 s of sim time). The plant's events mark the dropout.
+
+    PX4's reaction: EKF2 stops the external-vision fusion when samples stop (ev_control.cpp)
+    and dead-reckons on the IMU (ekf_helper.cpp, updateHorizontalDeadReckoningstatus); its
+    horizontal position stays valid for EKF2_NOAID_TOUT (5 s) of dead reckoning, and commander
+    keeps the local position valid while its eph is under COM_POS_FS_EPH (5 m)
+    (HealthAndArmingChecks/checks/estimatorCheck.cpp, setModeRequirementFlags). So a 2 s loss
+    is no failsafe: PX4 stays in Hold, says nothing, and resumes fusing when the poses return
+    (measured in the ULog: cs_ev_pos 0 and inertial dead reckoning from 25.5 s, eph up to
+    0.125 m, fusion again at 27.5 s). Asserted here: no mode change and no message from PX4
+    from the dropout to 13 s after it, the truth within 10 cm of the hover point, no contact;
+    PX4 lands and disarms."""
+    run = tmp_path / "run"
+    args = ["--speed", "2", "--world", "room", "--mocap-dropout", f"{DROP[0]:g}:{DROP[1]:g}"]
+    with px4_instance() as n, Px4Sitl(px4_build, run, n, args=args) as sitl:
+        v = RoomVehicle(sitl.api_port)
+        try:
+            assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
+            sitl.wait_console("Ready for takeoff", timeout=180)
+            v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
+            v.set_origin()
+            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
+            v.arm()
+            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
+                      math.nan, math.nan)
+            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
+                   "the take-off to end in Hold")
+            hover_t = v.t
+            assert hover_t < DROP[0] - 2.0, f"Hold reached at {hover_t} s: too late"
+            v.wait(lambda: v.t >= DROP[1] + 13.0, "13 s after the dropout")
+            modes_after = [(t, m) for t, m in v.modes if t >= DROP[0]]
+            texts_after = [(round(t, 1), s) for t, s in v.texts if t >= DROP[0] - 0.5]
+            v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
+            v.wait(lambda: not v.armed, "PX4 to land and disarm")
+        finally:
+            v.close()
+        assert sitl.stop() == 0, sitl.tail()
+    events = (run / "events.log").read_text()
+    marks = [ln for ln in events.splitlines() if " mocap: dropout" in ln]
+    assert len(marks) == 2 and f"sim={DROP[0]:.3f}s" in marks[0], marks
+    assert " contact: " not in events and " crash: " not in events
+    log = read_log(run / "log.csv")
+    t = log["time_usec"] * 1e-6
+    before = (t >= DROP[0] - 5.0) & (t < DROP[0])
+    during = (t >= DROP[0]) & (t < DROP[1] + 3.0)
+    x0, y0, z0 = (float(np.mean(log[k][before])) for k in ("x", "y", "z"))
+    dev = np.sqrt((log["x"][during] - x0) ** 2 + (log["y"][during] - y0) ** 2
+                  + (log["z"][during] - z0) ** 2)
+    print(f"\nmocap lost {DROP[0]:g}-{DROP[1]:g} s: largest truth excursion from the hover "
+          f"point {dev.max() * 100:.1f} cm (to {DROP[1] + 3:g} s), altitude at the end of "
+          f"the dropout {-float(np.interp(DROP[1], t, log['z'])):.3f} m; PX4 modes from "
+          f"{DROP[0]:g} s {modes_after}; texts {texts_after}")
+    assert -log["z"][-1] < 0.05
+    assert modes_after == [] and texts_after == []
+    assert dev.max() < 0.10
