@@ -43,6 +43,9 @@ def register(subparsers) -> None:
                    "the actuator level needs every step; for octo-sitl's autopilot: real PX4 "
                    "stamps the two messages apart below 250 Hz)")
     c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
+    c.add_argument("--ekf-origin", metavar="LAT,LON,ALT",
+                   help="send SET_GPS_GLOBAL_ORIGIN until the autopilot is healthy (no GPS: "
+                   "motion capture; `stack --autopilot px4` in a world without GPS sets it)")
     c.add_argument("--timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for the autopilot (default 30)")
     c.add_argument("--out", metavar="DIR", help="run folder (default runs/companion-<time>)")
@@ -72,12 +75,14 @@ def cmd_companion(args: argparse.Namespace) -> int:
                      "the autopilot computes at the attitude level: not applied in this flight")
     for n in notes:
         print(f"octo-sitl companion: {n}", file=sys.stderr)
+    origin = _ekf_origin(args.ekf_origin)  # its error before the run folder
     out = make_run_dir(args.out, "companion")
     config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
                              heartbeat_timeout=args.timeout,
                              acc_feedforward=0.0 if args.no_feedforward else 1.0,
                              extra_latency_s=args.extra_latency,
-                             telemetry_interval_us=interval_us)
+                             telemetry_interval_us=interval_us,
+                             ekf_origin=origin)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
     wall0 = time.perf_counter()
@@ -122,3 +127,16 @@ def setpoint_interval_us(rate_hz: float, output: str) -> int:
                           f"level runs the paper's attitude loop, designed for every 4 ms step "
                           f"({SAMPLE_RATE_HZ:g} Hz); use --output attitude")
     return int(round(1e6 / rate_hz))
+
+
+def _ekf_origin(text: str | None) -> tuple[float, float, float] | None:
+    """--ekf-origin LAT,LON,ALT -> (deg, deg, m); ConfigError when malformed."""
+    if text is None:
+        return None
+    from octo_sitl.physics.environment import parse_home
+
+    try:
+        h = parse_home(text)
+    except ConfigError as e:
+        raise ConfigError(str(e).replace("--home", "--ekf-origin")) from None
+    return (h.latitude_deg, h.longitude_deg, h.altitude_m)

@@ -235,6 +235,13 @@ def cmd_stack(args: argparse.Namespace) -> int:
     if args.fixed_gains:
         companion.append("--fixed-gains")
 
+    if px4 and world is not None and not world.has_gps:
+        # PX4 v1.15 without GPS: no home and no pre-arm pass in Hold until EKF2 has an origin
+        # (docs/positioning.md); altitude 0: the floor (the home's altitude would shift
+        # EKF2's local z by it under a vision height reference)
+        from octo_sitl.physics.environment import PX4_HOME
+
+        companion += ["--ekf-origin", f"{PX4_HOME.latitude_deg},{PX4_HOME.longitude_deg},0"]
     if px4:
         if args.gcs_port:
             raise ConfigError("--gcs-port is not for --autopilot px4 (PX4 sends to UDP 14550)")

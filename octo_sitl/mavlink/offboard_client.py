@@ -306,6 +306,13 @@ class OffboardClient:
         return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
                             ARM_FORCE_MAGIC if force else 0.0)
 
+    def set_global_origin(self, latitude_deg: float, longitude_deg: float,
+                          altitude_m: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (no acknowledgement): EKF2's origin where it has no GPS."""
+        self.conn.mav.set_gps_global_origin_send(
+            self.target_system, round(latitude_deg * 1e7), round(longitude_deg * 1e7),
+            round(altitude_m * 1000.0), 0)
+
     def land(self) -> int:
         return self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
                             math.nan)

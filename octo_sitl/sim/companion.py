@@ -90,6 +90,9 @@ class CompanionConfig:
     # the sample of that time (so a deterministic autopilot still gets one per sample).
     extra_latency_s: float = 0.0
     health_timeout_s: float = 60.0  # sim seconds to wait for a home position / pre-arm health
+    # Without GPS (motion capture): EKF2's origin (lat deg, lon deg, alt m), sent once per sim
+    # second until healthy; PX4 v1.15 sets no home and fails pre-arm in Hold without one.
+    ekf_origin: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -160,7 +163,12 @@ def fly_companion(
 
     sample = client.next_sample(config.telemetry_timeout)
     deadline = sample.time_usec + int(config.health_timeout_s * 1e6)
+    origin_sent = None
     while not healthy():
+        if config.ekf_origin is not None and (
+                origin_sent is None or sample.time_usec - origin_sent >= 1_000_000):
+            client.set_global_origin(*config.ekf_origin)
+            origin_sent = sample.time_usec
         if sample.time_usec > deadline:
             raise AutopilotTimeout(f"no home position or pre-arm health within "
                                    f"{config.health_timeout_s:g} s of sim time")
