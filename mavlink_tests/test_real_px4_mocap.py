@@ -271,3 +271,28 @@ def test_stack_px4_flies_the_paper_scenario_in_the_room(px4_build, tmp_path):
     plant = (out / "plant" / "events.log").read_text()
     assert "EKF2 positioning mocap" in plant and "no GPS: HIL_GPS not sent" in plant
     assert " contact: " not in plant and " crash: " not in plant
+
+
+def test_px4_v115_does_not_fuse_mocap_typed_odometry(px4_build, tmp_path):
+    """`--mocap-estimator mocap`: ODOMETRY with estimator_type MOCAP reaches PX4 (its
+    simulator_mavlink publishes it as vehicle_mocap_odometry), but EKF2 v1.15 reads only
+    vehicle_visual_odometry (src/modules/ekf2/EKF2.hpp, _ev_odom_sub): 30 s of sim time on,
+    PX4 has no position (no "Ready for takeoff") and denies arming. (In the ULog of such a
+    run: 1,671 vehicle_mocap_odometry samples, no vehicle_visual_odometry, xy_valid never set.)
+    Hence the plant's default estimator type VISION."""
+    run = tmp_path / "run"
+    args = ["--speed", "2", "--world", "room", "--mocap-estimator", "mocap"]
+    with px4_instance() as n, Px4Sitl(px4_build, run, n, args=args) as sitl:
+        v = RoomVehicle(sitl.api_port)
+        try:
+            assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
+            v.wait(lambda: v.t >= 30.0, "30 s of sim time")
+            v.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            v.wait(lambda: v.t >= 33.0, "3 more s")
+            assert not v.armed
+        finally:
+            v.close()
+        assert sitl.stop() == 0, sitl.tail()
+    console = (run / "px4.log").read_text(errors="replace")
+    assert "Ready for takeoff" not in console
+    assert "mocap: ODOMETRY (estimator mocap)" in (run / "events.log").read_text()
