@@ -166,3 +166,13 @@ def test_airframe_cli_positioning(tmp_path):
     post = next(tmp_path.rglob("*.post")).read_text()
     assert "param set-default EKF2_EV_CTRL 11" in post
     assert "param set-default EKF2_EV_DELAY 20" in post
+
+
+def test_companion_bad_ekf_origin_one_line_exit_2(tmp_path):
+    """`companion --ekf-origin` malformed: one line naming the option, exit 2."""
+    r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "companion", "--output",
+                        "attitude", "--ekf-origin", "47.4,8.5", "--out", str(tmp_path / "c")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--ekf-origin expects LAT,LON,ALT" in lines[0], r.stderr

@@ -65,6 +65,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     if not 0.0 <= args.extra_latency <= 1.0:  # also NaN
         raise ConfigError(f"--extra-latency must be in [0, 1] s, got {args.extra_latency}")
     interval_us = setpoint_interval_us(args.setpoint_rate, args.output)
+    origin = _ekf_origin(args.ekf_origin)
     airframe, scenario, gain_set, notes = load_flight(args, level=args.output)
     dist = scenario.disturbance
     if dist.placement == "body":
@@ -75,7 +76,6 @@ def cmd_companion(args: argparse.Namespace) -> int:
                      "the autopilot computes at the attitude level: not applied in this flight")
     for n in notes:
         print(f"octo-sitl companion: {n}", file=sys.stderr)
-    origin = _ekf_origin(args.ekf_origin)  # its error before the run folder
     out = make_run_dir(args.out, "companion")
     config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
                              heartbeat_timeout=args.timeout,
