@@ -176,3 +176,46 @@ def test_companion_bad_ekf_origin_one_line_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "--ekf-origin expects LAT,LON,ALT" in lines[0], r.stderr
+
+
+def test_ray_distances_against_the_room_and_the_pipe():
+    """Rays cast against the built-in worlds (NED, m): in the room from 1 m above the centre,
+    down 1 m to the floor, up 2 m to the 3 m ceiling, east 4 m to the inner face of the east
+    wall (centre 4.1 m, 0.2 m thick), a yawed ray to the north wall at 4 / cos(30 deg); in the
+    pipe (axis 0.5 m above the floor, radius 0.75 m) from the start point on the floor, up
+    1.25 m to the shell, sideways sqrt(0.75^2 - 0.5^2) to it, along the axis to no surface."""
+    from octo_sitl.physics.rangefinder import ray_distance
+
+    room = load_world("room")
+    assert ray_distance(room, (0, 0, -1), (0, 0, 1)) == pytest.approx(1.0)
+    assert ray_distance(room, (0, 0, -1), (0, 0, -1)) == pytest.approx(2.0)
+    assert ray_distance(room, (0, 0, -1), (0, 1, 0)) == pytest.approx(4.0)
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    assert ray_distance(room, (0, 0, -1), (c, s, 0)) == pytest.approx(4.0 / c)
+    pipe = load_world("pipe")
+    assert ray_distance(pipe, (0, 0, -0.3), (0, 0, -1)) == pytest.approx(0.95)
+    assert ray_distance(pipe, (0, 0, -0.5), (0, 1, 0)) == pytest.approx(0.75)
+    assert ray_distance(pipe, (0, 0, 0), (0, -1, 0)) == pytest.approx(math.sqrt(0.75**2 - 0.25))
+    assert ray_distance(pipe, (0, 0, -0.5), (1, 0, 0)) == math.inf
+
+
+def test_pipe_sends_distance_sensors():
+    """The pipe (flow + range, no GPS): DISTANCE_SENSOR from four lasers at 20 Hz (2 s: 40 per
+    laser), ids 0-3 with PX4's orientations (down 25, up 24, right 2, left 6), covariance
+    1 cm^2; at rest on the floor: up 1.25 m to the shell, right and left 0.56 m, down below its
+    0.05 m minimum: "no object" (max + 1 cm, quality 1); no HIL_GPS, no ODOMETRY."""
+    steps, events = _fly(PlantConfig(world=load_world("pipe")), 500)
+    assert not any(s.gps for s in steps) and not _odometry(steps)
+    ds = [m for s in steps for m in s.other if m.get_type() == "DISTANCE_SENSOR"]
+    by_id = {i: [m for m in ds if m.id == i] for i in range(4)}
+    assert all(39 <= len(v) <= 41 for v in by_id.values()), {i: len(v) for i, v in by_id.items()}
+    assert {i: v[0].orientation for i, v in by_id.items()} == {0: 25, 1: 24, 2: 2, 3: 6}
+    side = math.sqrt(0.75**2 - 0.25) * 100
+    for i, want in ((1, 125.0), (2, side), (3, side)):
+        vals = np.array([m.current_distance for m in by_id[i]])
+        assert abs(vals.mean() - want) < 1.5 and all(m.signal_quality == 100 for m in by_id[i])
+    assert all(m.current_distance == 801 and m.signal_quality == 1 for m in by_id[0])
+    assert all(m.covariance == 1 and m.min_distance == 5 and m.max_distance == 800 for m in ds)
+    world = [t for k, t, _ in events if k == "world"][0]
+    assert "range: DISTANCE_SENSOR down, up, right, left at 20 Hz" in world
+    assert "not served yet: flow" in world

@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from octo_sitl.actuators import ActuatorCommand  # noqa: E402
 from octo_sitl.physics.environment import GAUSS_PER_TESLA  # noqa: E402
 from octo_sitl.physics.mocap import MocapSample  # noqa: E402
+from octo_sitl.physics.rangefinder import RangeSample  # noqa: E402
 from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
 
 # HIL_SENSOR.fields_updated groups as PX4 reads them (SPEC §7).
@@ -237,6 +238,22 @@ def odometry_values(m: MocapSample, estimator: int = mavlink.MAV_ESTIMATOR_TYPE_
             tuple(pose), tuple(vel), 0, estimator, max(-1, min(100, quality)))
 
 
+def distance_sensor_values(r: RangeSample) -> tuple:
+    """DISTANCE_SENSOR fields (cm): a laser (type 0) with its id and orientation, covariance
+    the noise variance in cm^2; no object in range: max + 1 cm and signal quality 1 (PX4's 0 %;
+    0 would mean "unknown"), else quality 100."""
+    c = r.config
+    lo, hi = clamp_int(c.min_m * 100.0, 0, 65534), clamp_int(c.max_m * 100.0, 0, 65534)
+    if r.distance is None:
+        cur, quality = hi + 1, 1
+    else:
+        cur, quality = clamp_int(r.distance * 100.0, 0, 65535), 100
+    cov = clamp_int((c.noise_m * 100.0) ** 2, 0, 254)
+    return (max(0, r.time_usec) // 1000 & 0xFFFFFFFF, lo, hi, cur,
+            mavlink.MAV_DISTANCE_SENSOR_LASER, r.sensor_id, r.orientation, cov, 0.0, 0.0,
+            (0.0, 0.0, 0.0, 0.0), quality)
+
+
 def odometry_message(m: MocapSample, estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION
                      ) -> mavlink.MAVLink_odometry_message:
     """ODOMETRY as a pymavlink message."""
@@ -412,6 +429,7 @@ FAST_HIL_SENSOR = FastPacker(mavlink.MAVLink_hil_sensor_message)
 FAST_HIL_GPS = FastPacker(mavlink.MAVLink_hil_gps_message)
 FAST_HIL_STATE = FastPacker(mavlink.MAVLink_hil_state_quaternion_message)
 FAST_ODOMETRY = FastPacker(mavlink.MAVLink_odometry_message)
+FAST_DISTANCE = FastPacker(mavlink.MAVLink_distance_sensor_message)
 
 
 # ---------------------------------------------------------------------------- decoding
@@ -600,7 +618,8 @@ class SimulatorConnection:
 
     def send_step(self, sensor: SensorSample, gps: GpsSample | None = None,
                   state: StateSample | None = None, odometry: MocapSample | None = None,
-                  estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION) -> None:
+                  estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION,
+                  ranges: list[RangeSample] | None = None) -> None:
         """One step's messages in one write: HIL_GPS, ODOMETRY, HIL_STATE_QUATERNION, then
         HIL_SENSOR (PX4's clock and control loop advance on HIL_SENSOR, so the others come
         first; PX4 stamps ODOMETRY with its clock on receipt, i.e. the previous step's time)."""
@@ -611,6 +630,8 @@ class SimulatorConnection:
                 data += FAST_HIL_GPS.pack(enc, hil_gps_values(gps))
             if odometry is not None:
                 data += FAST_ODOMETRY.pack(enc, odometry_values(odometry, estimator))
+            for r in ranges or ():
+                data += FAST_DISTANCE.pack(enc, distance_sensor_values(r))
             if state is not None:
                 data += FAST_HIL_STATE.pack(enc, hil_state_values(state))
             data += FAST_HIL_SENSOR.pack(enc, hil_sensor_values(sensor))
@@ -620,6 +641,10 @@ class SimulatorConnection:
                 data += self.pack(hil_gps_message(gps))
             if odometry is not None:
                 data += self.pack(odometry_message(odometry, estimator))
+            for r in ranges or ():
+                v = distance_sensor_values(r)
+                data += self.pack(mavlink.MAVLink_distance_sensor_message(*v[:10], list(v[10]),
+                                                                          v[11]))
             if state is not None:
                 data += self.pack(hil_state_message(state))
             data += self.pack(hil_sensor_message(sensor))

@@ -24,7 +24,7 @@ from octo_sitl.errors import ConfigError
 from octo_sitl.physics import collision as col
 
 POSITIONING = ("gps", "mocap", "flow", "range")  # sources a world may declare
-FLOWN_POSITIONING = ("gps", "mocap")  # what the plant serves; the others are declared only
+FLOWN_POSITIONING = ("gps", "mocap", "range")  # what the plant serves; flow: declared only
 DEFAULT_WORLD = "outdoor"
 PIPE_WALL_THICKNESS = 0.01  # m, default shell thickness
 

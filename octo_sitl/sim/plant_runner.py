@@ -63,6 +63,7 @@ from octo_sitl.physics.environment import PX4_HOME, Home, MagneticField, earth_f
 from octo_sitl.physics.faults import RotorFault, rotor_health
 from octo_sitl.physics.mocap import MocapConfig, MocapSensor
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
+from octo_sitl.physics.rangefinder import RangeFinders
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
 from octo_sitl.physics.turbulence import AirStream
 from octo_sitl.physics.world import World
@@ -358,6 +359,8 @@ class PlantRunner:
                                   seed=self.sensors.seed)
                       if w is not None and "mocap" in w.positioning else None)
         self.send_gps = w is None or w.has_gps or config.gps_always
+        self.ranges = (RangeFinders(w, noise=config.noise, seed=self.sensors.seed)
+                       if w is not None and "range" in w.positioning else None)
         self._estimator = ESTIMATOR_TYPES[config.mocap.estimator]
         self.actuators = Actuators(self.map)
         self._c_a = effectiveness(airframe)
@@ -411,6 +414,10 @@ class PlantRunner:
                          f"{m.position_noise_m * 1e3:g} mm / {m.attitude_noise_deg:g} deg / "
                          f"{m.velocity_noise_m_s:g} m/s, latency {d * 1e3:g} ms"
                          + "".join(f", dropout {a:g}-{b:g} s" for a, b in m.dropouts))
+        if self.ranges is not None:
+            rc = self.ranges.config
+            parts.append(f"range: DISTANCE_SENSOR down, up, right, left at {rc.rate_hz:g} Hz, "
+                         f"{rc.min_m:g}-{rc.max_m:g} m, noise {rc.noise_m * 100:g} cm")
         if not self.send_gps:
             parts.append("no GPS: HIL_GPS not sent")
         if later:
@@ -462,6 +469,8 @@ class PlantRunner:
         self.sensors.reset()
         if self.mocap is not None:
             self.mocap.reset()
+        if self.ranges is not None:
+            self.ranges.reset()
         self.actuators.reset()
         ev.emit("connected", f"autopilot connected from {conn.peer} (connection {number}); "
                              f"seed {self.sensors.seed}, noise {'on' if c.noise else 'off'}, "
@@ -530,6 +539,7 @@ class PlantRunner:
                 if mocap is not None:
                     odom = mocap.step(t_us, sim_t, truth)
                     self._report_mocap(mocap, sim_t)
+                rng = self.ranges.step(t_us, truth) if self.ranges is not None else None
                 state = None
                 if ss.state_interval > 0 and t_us >= ss.next_state_us:
                     state = self._state(t_us, truth)
@@ -537,10 +547,10 @@ class PlantRunner:
                     if ss.next_state_us <= t_us:
                         ss.next_state_us = t_us + ss.state_interval
                 try:
-                    if odom is None:
+                    if odom is None and not rng:
                         conn.send_step(sample, gps, state)
                     else:
-                        conn.send_step(sample, gps, state, odom, self._estimator)
+                        conn.send_step(sample, gps, state, odom, self._estimator, rng)
                 except LinkClosed as e:
                     raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
                 answer = self._wait_answer(conn, stop, res, ss, t_us, sim_t, boot_wait)
