@@ -43,6 +43,9 @@ def register(subparsers) -> None:
                    "the actuator level needs every step; for octo-sitl's autopilot: real PX4 "
                    "stamps the two messages apart below 250 Hz)")
     c.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing key")
+    c.add_argument("--ekf-origin", metavar="LAT,LON,ALT",
+                   help="send SET_GPS_GLOBAL_ORIGIN until the autopilot is healthy (no GPS: "
+                   "motion capture; `stack --autopilot px4` in a world without GPS sets it)")
     c.add_argument("--timeout", type=float, default=180.0, metavar="S",
                    help="wall seconds to wait for the autopilot's first HEARTBEAT (default "
                         "180: its first start after an install compiles its kernels)")
@@ -63,6 +66,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     if not 0.0 <= args.extra_latency <= 1.0:  # also NaN
         raise ConfigError(f"--extra-latency must be in [0, 1] s, got {args.extra_latency}")
     interval_us = setpoint_interval_us(args.setpoint_rate, args.output)
+    origin = _ekf_origin(args.ekf_origin)
     airframe, scenario, gain_set, notes = load_flight(args, level=args.output)
     dist = scenario.disturbance
     if dist.placement == "body":
@@ -78,7 +82,8 @@ def cmd_companion(args: argparse.Namespace) -> int:
                              heartbeat_timeout=args.timeout,
                              acc_feedforward=0.0 if args.no_feedforward else 1.0,
                              extra_latency_s=args.extra_latency,
-                             telemetry_interval_us=interval_us)
+                             telemetry_interval_us=interval_us,
+                             ekf_origin=origin)
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
     wall0 = time.perf_counter()
@@ -123,3 +128,16 @@ def setpoint_interval_us(rate_hz: float, output: str) -> int:
                           f"level runs the paper's attitude loop, designed for every 4 ms step "
                           f"({SAMPLE_RATE_HZ:g} Hz); use --output attitude")
     return int(round(1e6 / rate_hz))
+
+
+def _ekf_origin(text: str | None) -> tuple[float, float, float] | None:
+    """--ekf-origin LAT,LON,ALT -> (deg, deg, m); ConfigError when malformed."""
+    if text is None:
+        return None
+    from octo_sitl.physics.environment import parse_home
+
+    try:
+        h = parse_home(text)
+    except ConfigError as e:
+        raise ConfigError(str(e).replace("--home", "--ekf-origin")) from None
+    return (h.latitude_deg, h.longitude_deg, h.altitude_m)
