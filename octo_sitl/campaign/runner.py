@@ -81,8 +81,18 @@ def _nominal_at(path: str | None):
     return load_airframe(), load_scenario(path)
 
 
+@functools.lru_cache(maxsize=4)
+def _airframe_text(text: str):
+    from octo_sitl import yaml_io
+    from octo_sitl.vehicle.airframe import parse_airframe
+
+    return parse_airframe(yaml_io.safe_load(text), "tuned airframe")
+
+
 def _nominal(spec: CampaignSpec):
-    return _nominal_at(_scenario_path(spec))
+    airframe, scenario = _nominal_at(_scenario_path(spec))
+    text = spec.overrides.get("airframe_text")  # the tune hook (CampaignSpec.overrides)
+    return (airframe if text is None else _airframe_text(text)), scenario
 
 
 def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
@@ -121,6 +131,7 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
         motor_time_constant=float(inputs["motor_lag_s"]),
         rotor_faults=faults,
         reallocation=bool(inputs["reallocation"]),
+        extra_delay_steps=int(spec.overrides.get("extra_delay_steps", 0)),
         wind_model="dryden" if windy else "constant",
         # The wind blows from `wind_from_deg` (meteorological), so toward that + 180 deg.
         mean_wind=(-speed * math.cos(frm), -speed * math.sin(frm), 0.0),
@@ -167,6 +178,21 @@ def error_row(spec: CampaignSpec, flight: int, message: str) -> dict[str, Any]:
     row.update({k: math.nan for k in METRICS})
     row.update({"outcome": "error", "error": message})
     return row
+
+
+def step_metrics(log, scenario) -> dict[str, float]:
+    """Worst overshoot (%) and 2 % settling time (s; the window's length when it never
+    settles) over the scenario's reference changes in the log (report.metrics' windows)."""
+    from octo_sitl.report.metrics import _steps
+
+    over, settle = 0.0, 0.0
+    for e in _steps(log, scenario):
+        if not e["in_log"]:
+            continue
+        over = max(over, e["overshoot_pct"] or 0.0)
+        s = e["settling_time_s"]
+        settle = max(settle, e["window_end_s"] - e["t"] if s is None else s)
+    return {"overshoot_pct": over, "settling_time_s": settle}
 
 
 def _trace(event: str, flight: int) -> None:
@@ -228,6 +254,8 @@ def _fly(payload: str, flight: int) -> dict[str, Any]:
             "sim_time_s": float(log["t"][-1]) if len(log) else 0.0,
             "error": "",
         })
+        if spec.overrides.get("step_metrics"):  # the tune hook (CampaignSpec.overrides)
+            row.update(step_metrics(log, scenario))
     except Exception as exc:  # a flight that raises is a result, not the campaign's end
         last = traceback.extract_tb(exc.__traceback__)[-1]
         row.update({k: math.nan for k in METRICS})

@@ -202,6 +202,11 @@ class CampaignSpec:
     document: dict = field(default_factory=dict)  # as given (for campaign.json)
     scenario_file: str | None = None  # the scenario YAML's resolved path (None: paper)
     scenario_text: str | None = None  # its text, as the driver read it
+    # Hook for `octo-sitl tune` (octo_sitl/tune/), empty for a campaign: "airframe_text"
+    # (the airframe YAML every flight flies, with the trial's gain set), "extra_delay_steps"
+    # (FlightConfig's link delay) and "step_metrics" (rows also get the worst overshoot and
+    # 2 % settling time over the scenario's reference changes).
+    overrides: dict = field(default_factory=dict)
 
     def with_files(self, base: str | Path = ".") -> CampaignSpec:
         """This SPEC with its scenario file read, a relative path taken from `base` (the
@@ -217,14 +222,17 @@ class CampaignSpec:
     def payload(self) -> str:
         """What a worker needs to fly any flight of this SPEC (JSON: the SPEC and the text of
         the files it names)."""
-        return json.dumps({"spec": self.document, "scenario_file": self.scenario_file,
-                           "scenario_text": self.scenario_text}, sort_keys=True)
+        doc = {"spec": self.document, "scenario_file": self.scenario_file,
+               "scenario_text": self.scenario_text}
+        if self.overrides:
+            doc["overrides"] = self.overrides
+        return json.dumps(doc, sort_keys=True)
 
     @classmethod
     def from_payload(cls, payload: str) -> CampaignSpec:
         d = json.loads(payload)
         return replace(cls.from_doc(d["spec"]), scenario_file=d["scenario_file"],
-                       scenario_text=d["scenario_text"])
+                       scenario_text=d["scenario_text"], overrides=d.get("overrides", {}))
 
     def fingerprint(self) -> str:
         """sha256 over everything that decides a flight: the SPEC and the content of the
