@@ -7,11 +7,21 @@ import gc
 import sys
 
 from octo_sitl import __version__
-from octo_sitl.cli import airframe, autopilot, campaign, companion, fly, plant, px4, stack
+from octo_sitl.cli import (
+    airframe,
+    autopilot,
+    campaign,
+    companion,
+    fly,
+    plant,
+    px4,
+    stack,
+    tune,
+)
 from octo_sitl.cli.common import EXIT_USAGE, Parser
 from octo_sitl.errors import ConfigError
 
-COMMANDS = (fly, plant, airframe, px4, autopilot, companion, stack, campaign)  # --help order
+COMMANDS = (fly, plant, airframe, px4, autopilot, companion, stack, campaign, tune)  # --help order
 
 
 def build_parser() -> Parser:

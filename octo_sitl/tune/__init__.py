@@ -1,0 +1,1 @@
+"""Automated tuning of gain sets over campaign flights (`octo-sitl tune`, Optuna)."""

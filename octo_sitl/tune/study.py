@@ -1,0 +1,194 @@
+"""One tuning study: Optuna trials, each judged on the same campaign flights flown on the
+campaign engine's local pool (one pool for the whole study, so a trial costs its flights).
+
+Trial 0 of a new study is the base gain set itself (every multiplier 1), so the best trial is
+never worse than the base set on the trial's flights. `trials` is the study's total: a rerun
+with the same study name in the same storage continues the count (trials a killed run left
+running are marked failed and flown again as new trials).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TextIO
+
+import numpy as np
+
+from octo_sitl.campaign.runner import check_flights
+from octo_sitl.campaign.spec import CampaignSpec
+from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
+from octo_sitl.control.gain_sets import PAPER, SECTION, load_gain_sets
+from octo_sitl.errors import ConfigError
+from octo_sitl.tune.config import TuneConfig, aggregate, with_inputs
+from octo_sitl.vehicle.airframe import Airframe, load_airframe
+
+PENALTY = 1e3  # a metric a flight could not give (an error row)
+TRIAL_SET = "_tune_trial"  # the gain set name a trial's flights fly
+
+
+@dataclass(frozen=True)
+class Base:
+    """What every trial starts from: the airframe, the base set's factors and the rates."""
+
+    airframe: Airframe
+    scale: np.ndarray  # (6, 3) factors of the base set (ones for the paper)
+    control_rate: float  # Hz
+    motor_lag: float  # s
+    tilt_max_deg: float | None
+
+
+def resolve_base(cfg: TuneConfig) -> Base:
+    """The airframe and the base set (ConfigError for an unknown set)."""
+    airframe = load_airframe(cfg.airframe)
+    sets = load_gain_sets(airframe)
+    if cfg.base_gain_set == PAPER:
+        scale, rate, lag, tilt = np.ones((len(SYSTEMS), len(OUTPUTS))), 10_000.0, 0.0, None
+    elif cfg.base_gain_set in sets:
+        gs = sets[cfg.base_gain_set]
+        if gs.layer != "actuators":
+            raise ConfigError(f"base_gain_set: {gs.name!r} drives the {gs.layer} layer; the "
+                              "tuner flies the in-process cascade (an actuators set)")
+        scale, rate, lag = np.array(gs.scale), gs.control_rate, gs.motor_time_constant
+        tilt = None if gs.tilt_max is None else math.degrees(gs.tilt_max)
+    else:
+        raise ConfigError(f"base_gain_set: unknown gain set {cfg.base_gain_set!r} (choices: "
+                          f"{', '.join([PAPER, *sets])})")
+    return Base(airframe, scale,
+                cfg.control_rate_hz if cfg.control_rate_hz is not None else rate,
+                cfg.motor_lag_s if cfg.motor_lag_s is not None else lag, tilt)
+
+
+def gain_set_doc(base: Base, multipliers: dict[str, float], description: str) -> dict:
+    """The gain_sets entry of base x multipliers ({"system.output": factor})."""
+    scale = base.scale.copy()
+    for key, m in multipliers.items():
+        system, output = key.split(".")
+        scale[SYSTEMS.index(system), OUTPUTS.index(output)] *= m
+    doc: dict[str, Any] = {
+        "description": description,
+        "control_rate_hz": float(base.control_rate),
+        "motor_time_constant_s": float(base.motor_lag),
+    }
+    if base.tilt_max_deg is not None:
+        doc["tilt_max_deg"] = float(base.tilt_max_deg)
+    doc["scale"] = {s: {o: float(f"{scale[i, j]:.6g}") for j, o in enumerate(OUTPUTS)}
+                    for i, s in enumerate(SYSTEMS)}
+    return doc
+
+
+def trial_spec(cfg: TuneConfig, base: Base, multipliers: dict[str, float]) -> CampaignSpec:
+    """The campaign SPEC a trial's flights fly: the configured flights at the tuned rate and
+    lag, every flight on the trial's gain set (through CampaignSpec.overrides)."""
+    import yaml
+
+    doc = dict(base.airframe.document)
+    doc[SECTION] = {**(doc.get(SECTION) or {}),
+                    TRIAL_SET: gain_set_doc(base, multipliers, "a tuning trial")}
+    spec = with_inputs(cfg.spec, control_rate_hz=float(base.control_rate),
+                       motor_lag_s=float(base.motor_lag), gain_set=TRIAL_SET,
+                       controller="fuzzy")
+    from dataclasses import replace
+
+    return replace(spec, overrides={"airframe_text": yaml.safe_dump(doc, sort_keys=False),
+                                    "extra_delay_steps": cfg.extra_delay_steps,
+                                    "step_metrics": True})
+
+
+def flight_value(row: dict[str, Any], metric: str) -> float:
+    """One flight's value of `metric` (lower is better) from its campaign row."""
+    if metric == "crashes":
+        return 1.0 if row["outcome"] in ("crash", "flip", "error") else 0.0
+    if row["outcome"] == "error":
+        return PENALTY
+    v = {"rmse": max(row["rmse_x"], row["rmse_y"], row["rmse_z"]),
+         "overshoot": row.get("overshoot_pct", math.nan),
+         "settling": row.get("settling_time_s", math.nan),
+         "saturation": row["saturated_fraction"]}[metric]
+    return float(v) if math.isfinite(v) else PENALTY
+
+
+def judge(cfg: TuneConfig, rows: list[dict[str, Any]]) -> list[float]:
+    """The objective values of a trial's rows: each metric aggregated over the flights."""
+    return [aggregate([flight_value(r, m) for r in rows], cfg.aggregate, cfg.alpha)
+            for m in cfg.metrics]
+
+
+class Progress:
+    """A plain line per trial on `stream`: trials done, this trial, best so far, ETA."""
+
+    def __init__(self, total: int, stream: TextIO | None = None) -> None:
+        self.total, self.stream = total, stream or sys.stderr
+        self.last = time.monotonic()
+        self.walls: list[float] = []
+
+    def trial(self, number: int, done: int, values: list[float], best: str) -> None:
+        now = time.monotonic()
+        self.walls.append(now - self.last)
+        self.last = now
+        # The median of the last 5 trials' walls (the first one compiles the kernels).
+        per = float(np.median(self.walls[-5:]))
+        eta = per * max(0, self.total - done)
+        vals = ", ".join(f"{v:.4g}" for v in values)
+        self.stream.write(f"tune: trial {number} done ({done}/{self.total}): [{vals}]; best "
+                          f"{best}; {per:.1f} s/trial, ETA {eta:.0f} s\n")
+        self.stream.flush()
+
+
+def fly_trial(pool, cfg: TuneConfig, spec: CampaignSpec) -> list[dict[str, Any]]:
+    """Fly the trial's flights 0..per_trial-1 on `pool`; the rows in flight order."""
+    rows: list[dict[str, Any]] = []
+    pool.run(spec.payload(), range(cfg.per_trial), rows.append)
+    return sorted(rows, key=lambda r: r["flight"])
+
+
+def check(cfg: TuneConfig, base: Base) -> None:
+    """Refuse (ConfigError) flights that cannot fly, before anything is written."""
+    check_flights(trial_spec(cfg, base, {}), cfg.per_trial)
+
+
+def run_study(study, cfg: TuneConfig, base: Base, pool, trials: int,
+              progress: Progress | None = None,
+              on_trial: Callable[[Any], None] | None = None) -> int:
+    """Run trials on `study` until it holds `trials` complete ones; the number flown."""
+    import optuna
+
+    from octo_sitl.tune.storage import complete_trials, fail_stale
+
+    fail_stale(study)
+    if not study.trials:
+        study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
+    flown = 0
+    while complete_trials(study) < trials:
+        trial = study.ask()
+        mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True) for b in cfg.bounds}
+        rows = fly_trial(pool, cfg, trial_spec(cfg, base, mult))
+        values = judge(cfg, rows)
+        trial.set_user_attr("outcomes", [r["outcome"] for r in rows])
+        study.tell(trial, values if len(values) > 1 else values[0],
+                   state=optuna.trial.TrialState.COMPLETE)
+        flown += 1
+        if progress is not None:
+            progress.trial(trial.number, complete_trials(study), values, best_text(study))
+        if on_trial is not None:
+            on_trial(trial)
+    return flown
+
+
+def best_text(study) -> str:
+    """The best so far as text: trial and values (the Pareto front's size when several)."""
+    if len(study.directions) > 1:
+        return f"Pareto front of {len(study.best_trials)} trials"
+    b = study.best_trial
+    return f"{b.value:.4g} (trial {b.number})"
+
+
+def chosen(study):
+    """The trial written as the result: the best, or on a Pareto front the one with the
+    lowest first objective."""
+    if len(study.directions) > 1:
+        return min(study.best_trials, key=lambda t: (t.values[0], t.number))
+    return study.best_trial
