@@ -18,6 +18,8 @@ Gain sets are data, in the airframe YAML (derivation: `docs/gain_sets.md`)::
         scale:                       # factors on the paper's output universes, per system
           roll: {kp: ..., kv: ..., ki: ...}
           ...                        # all six systems of SYSTEMS
+        terms:                       # optional: output membership functions replacing the
+          x: {kp: {SP: [a, b, c, d]}}  # airframe's (before the scale), per system/output/term
 
 The name "paper" is reserved for the unscaled tables.
 """
@@ -40,7 +42,7 @@ from octo_sitl.vehicle.airframe import Airframe
 PAPER = "paper"  # the unscaled tables of the paper
 SECTION = "gain_sets"
 _KEYS = ("description", "control_rate_hz", "motor_time_constant_s", "tilt_max_deg", "layer",
-         "scale")
+         "scale", "terms")
 # What a set drives: "actuators", the whole cascade down to the rotors (our attitude loop and
 # allocation); "attitude", only the navigation and altitude layers, whose attitude setpoint and
 # thrust an external attitude controller (PX4's mc_att_control / mc_rate_control) flies.
@@ -64,6 +66,9 @@ class GainSet:
     scale: np.ndarray  # (6, 3), dimensionless
     tilt_max: float | None = None  # rad
     layer: str = "actuators"
+    # Output terms replacing the airframe's (system, output, term) -> [a, b, c, d], before
+    # the scale (`octo-sitl tune` writes them); empty: the airframe's.
+    terms: tuple[tuple[int, int, int, tuple[float, ...]], ...] = ()
 
     def __post_init__(self) -> None:
         if self.layer not in LAYERS:
@@ -139,7 +144,33 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
             if output not in sm:
                 raise ConfigError(f"{where}: missing key {skey}.{output}")
             scale[s, o] = _number(where, f"{skey}.{output}", sm[output], positive=True)
-    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer)
+    terms = _parse_terms(where, key, m.get("terms"))
+    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer, terms)
+
+
+def _parse_terms(where: str, key: str, doc: Any) -> tuple:
+    """The optional `terms` of a set: system -> output -> term -> [a, b, c, d]."""
+    from octo_sitl.control.fuzzy import TERMS, _parse_term
+
+    if doc is None:
+        return ()
+    out = []
+    for system, outs in _mapping(where, f"{key}.terms", doc).items():
+        if system not in SYSTEMS:
+            raise ConfigError(f"{where}: {key}.terms: unknown system {system!r}")
+        for output, terms in _mapping(where, f"{key}.terms.{system}", outs).items():
+            if output not in OUTPUTS:
+                raise ConfigError(f"{where}: {key}.terms.{system}: unknown output {output!r}")
+            for term, points in _mapping(where, f"{key}.terms.{system}.{output}",
+                                         terms).items():
+                tkey = f"{key}.terms.{system}.{output}.{term}"
+                if term not in TERMS:
+                    raise ConfigError(f"{where}: {tkey}: unknown term (expected "
+                                      f"{', '.join(TERMS)})")
+                p = _parse_term(where, tkey, points, is_input=False)
+                out.append((SYSTEMS.index(system), OUTPUTS.index(output), TERMS.index(term),
+                            tuple(float(v) for v in p)))
+    return tuple(out)
 
 
 def load_gain_sets(airframe: Airframe) -> dict[str, GainSet]:
@@ -170,12 +201,15 @@ def apply_gain_set(airframe: Airframe, gain_set: GainSet) -> Airframe:
     The set's tilt limit, if it has one, replaces the airframe's."""
     f = airframe.fuzzy
     scale = gain_set.scale
+    outputs = np.array(f.outputs)
+    for s, o, t, points in gain_set.terms:
+        outputs[s, o, t] = points
     fuzzy = FuzzyTables(
         inputs=f.inputs,
-        outputs=f.outputs * scale[:, :, None, None],
+        outputs=outputs * scale[:, :, None, None],
         rules=f.rules,
         input_max=f.input_max,
-        output_max=f.output_max * scale,
+        output_max=outputs.max(axis=(2, 3)) * scale,
     )
     tilt = airframe.tilt_max if gain_set.tilt_max is None else gain_set.tilt_max
     return replace(airframe, fuzzy=fuzzy, fixed_gains=airframe.fixed_gains * scale,

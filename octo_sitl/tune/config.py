@@ -12,6 +12,8 @@
       scales:                     # multipliers on the base set's factors, [lo, hi] > 0
         x: {kp: [0.5, 2.0], kv: [0.5, 2.0]}
         z: {kp: [0.7, 1.5]}
+      terms:                      # multipliers on an output term's points [a, b, c, d]
+        x: {kv: {SP: [0.8, 1.2], BP: [0.9, 1.5]}}   # bounds must keep Z < SP < BP
     flights:
       spec: {seed: 1, duration_s: 12, inputs: {...}}   # a campaign SPEC, or its path
       per_trial: 4                # flights 0..N-1 of the SPEC judge every trial
@@ -61,16 +63,19 @@ DEFAULT_SPEC = {"seed": 0, "duration_s": 12.0,
 
 @dataclass(frozen=True)
 class Bound:
-    """One tuned multiplier: system, output (kp/kv/ki), low and high (> 0)."""
+    """One tuned multiplier, low and high (> 0): on a system's output universe (kp/kv/ki:
+    `term` None), or on the points of one output term (Z, SP, BP) of it."""
 
     system: str
     output: str
     lo: float
     hi: float
+    term: str | None = None
 
     @property
     def param(self) -> str:
-        return f"{self.system}.{self.output}"
+        tail = "" if self.term is None else f".{self.term}"
+        return f"{self.system}.{self.output}{tail}"
 
 
 @dataclass(frozen=True)
@@ -128,11 +133,41 @@ def _name(where: str, key: str, v: Any) -> str:
     return v
 
 
+def _pair(where: str, key: str, b: Any) -> tuple[float, float]:
+    if not (isinstance(b, list | tuple) and len(b) == 2):
+        raise ConfigError(f"{where}: {key} must be [lo, hi], got {b!r}")
+    lo = _number(where, f"{key}[0]", b[0], 0.0, lo_open=True)
+    hi = _number(where, f"{key}[1]", b[1], 0.0, lo_open=True)
+    if not lo < hi:
+        raise ConfigError(f"{where}: {key} needs lo < hi, got [{lo:g}, {hi:g}]")
+    return lo, hi
+
+
+def _term_bounds(where: str, doc: Any) -> list[Bound]:
+    from octo_sitl.control.fuzzy import TERMS
+
+    out = []
+    for system, outs in _mapping(where, "tune.terms", doc).items():
+        if system not in SYSTEMS:
+            raise ConfigError(f"{where}: unknown key tune.terms.{system} (systems: "
+                              f"{', '.join(SYSTEMS)})")
+        for output, terms in _mapping(where, f"tune.terms.{system}", outs).items():
+            if output not in OUTPUTS:
+                raise ConfigError(f"{where}: unknown key tune.terms.{system}.{output} "
+                                  f"(outputs: {', '.join(OUTPUTS)})")
+            for term, b in _mapping(where, f"tune.terms.{system}.{output}", terms).items():
+                key = f"tune.terms.{system}.{output}.{term}"
+                if term not in TERMS:
+                    raise ConfigError(f"{where}: unknown key {key} (terms: {', '.join(TERMS)})")
+                out.append(Bound(system, output, *_pair(where, key, b), term=term))
+    return out
+
+
 def _bounds(where: str, doc: Any) -> tuple[Bound, ...]:
     tune = _mapping(where, "tune", doc)
-    _known(where, "tune", tune, ("scales",))
-    scales = _mapping(where, "tune.scales", tune.get("scales"))
-    out = []
+    _known(where, "tune", tune, ("scales", "terms"))
+    out = _term_bounds(where, tune["terms"]) if tune.get("terms") is not None else []
+    scales = _mapping(where, "tune.scales", tune.get("scales") or {})
     for system, outs in scales.items():
         if system not in SYSTEMS:
             raise ConfigError(f"{where}: unknown key tune.scales.{system} (systems: "
@@ -142,15 +177,9 @@ def _bounds(where: str, doc: Any) -> tuple[Bound, ...]:
             key = f"tune.scales.{system}.{output}"
             if output not in OUTPUTS:
                 raise ConfigError(f"{where}: unknown key {key} (outputs: {', '.join(OUTPUTS)})")
-            if not (isinstance(b, list | tuple) and len(b) == 2):
-                raise ConfigError(f"{where}: {key} must be [lo, hi], got {b!r}")
-            lo = _number(where, f"{key}[0]", b[0], 0.0, lo_open=True)
-            hi = _number(where, f"{key}[1]", b[1], 0.0, lo_open=True)
-            if not lo < hi:
-                raise ConfigError(f"{where}: {key} needs lo < hi, got [{lo:g}, {hi:g}]")
-            out.append(Bound(system, output, lo, hi))
+            out.append(Bound(system, output, *_pair(where, key, b)))
     if not out:
-        raise ConfigError(f"{where}: tune.scales names nothing to tune")
+        raise ConfigError(f"{where}: tune names nothing to tune (tune.scales, tune.terms)")
     return tuple(out)
 
 

@@ -60,12 +60,20 @@ def write_airframe(cfg: TuneConfig, base: Base, out: Path, trial, text: str) -> 
 
 def _set_text(name: str, doc: dict) -> str:
     """A gain_sets entry in the airframe file's own style (one flow line per system)."""
-    head = {k: v for k, v in doc.items() if k != "scale"}
+    head = {k: v for k, v in doc.items() if k not in ("scale", "terms")}
     lines = yaml.safe_dump({name: head}, sort_keys=False, width=90).splitlines()
     lines.append("  scale:")
     for system, factors in doc["scale"].items():
         row = ", ".join(f"{k}: {v:g}" for k, v in factors.items())
         lines.append(f"    {system + ':':6} {{{row}}}")
+    if "terms" in doc:
+        lines.append("  terms:")
+        for system, outs in doc["terms"].items():
+            lines.append(f"    {system}:")
+            for output, terms in outs.items():
+                row = ", ".join(f"{t}: [{', '.join(f'{v:g}' for v in p)}]"
+                                for t, p in terms.items())
+                lines.append(f"      {output}: {{{row}}}")
     return "\n".join(lines)
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from octo_sitl.campaign.runner import check_flights
 from octo_sitl.campaign.spec import CampaignSpec
-from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
+from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS, TERMS
 from octo_sitl.control.gain_sets import PAPER, SECTION, load_gain_sets
 from octo_sitl.errors import ConfigError
 from octo_sitl.tune.config import TuneConfig, aggregate, with_inputs
@@ -36,6 +36,7 @@ class Base:
 
     airframe: Airframe
     scale: np.ndarray  # (6, 3) factors of the base set (ones for the paper)
+    outputs: np.ndarray  # (6, 3, 3, 4) unscaled output terms (the base set's replaced)
     control_rate: float  # Hz
     motor_lag: float  # s
     tilt_max_deg: float | None
@@ -57,17 +58,54 @@ def resolve_base(cfg: TuneConfig) -> Base:
     else:
         raise ConfigError(f"base_gain_set: unknown gain set {cfg.base_gain_set!r} (choices: "
                           f"{', '.join([PAPER, *sets])})")
-    return Base(airframe, scale,
+    outputs = np.array(airframe.fuzzy.outputs)
+    if cfg.base_gain_set in sets:
+        for s, o, t, points in sets[cfg.base_gain_set].terms:
+            outputs[s, o, t] = points
+    base = Base(airframe, scale, outputs,
                 cfg.control_rate_hz if cfg.control_rate_hz is not None else rate,
                 cfg.motor_lag_s if cfg.motor_lag_s is not None else lag, tilt)
+    check_order(cfg, base)
+    return base
+
+
+def check_order(cfg: TuneConfig, base: Base) -> None:
+    """ConfigError when the bounds of a table's terms let its order Z < SP < BP break: the
+    peak centre (b + c) / 2 of each term, times any multiplier its bounds allow, must stay
+    below the next term's at its lowest."""
+    tuned = {(b.system, b.output) for b in cfg.bounds if b.term is not None}
+    for system, output in sorted(tuned):
+        s, o = SYSTEMS.index(system), OUTPUTS.index(output)
+        ranges = []
+        for t, term in enumerate(TERMS):
+            lo = hi = 1.0
+            for b in cfg.bounds:
+                if (b.system, b.output, b.term) == (system, output, term):
+                    lo, hi = b.lo, b.hi
+            p = base.outputs[s, o, t]
+            centre = (p[1] + p[2]) / 2.0
+            ranges.append((term, centre * lo, centre * hi))
+        for (t1, _, hi1), (t2, lo2, _) in zip(ranges, ranges[1:], strict=False):
+            if not hi1 < lo2:
+                raise ConfigError(
+                    f"tune.terms.{system}.{output}: the bounds break the table's order Z < SP "
+                    f"< BP: {t1}'s peak centre reaches {hi1:.4g}, {t2}'s goes down to "
+                    f"{lo2:.4g} (narrow the bounds)")
 
 
 def gain_set_doc(base: Base, multipliers: dict[str, float], description: str) -> dict:
     """The gain_sets entry of base x multipliers ({"system.output": factor})."""
     scale = base.scale.copy()
+    terms: dict[str, dict[str, dict[str, list[float]]]] = {}
     for key, m in multipliers.items():
-        system, output = key.split(".")
-        scale[SYSTEMS.index(system), OUTPUTS.index(output)] *= m
+        system, output, *term = key.split(".")
+        s, o = SYSTEMS.index(system), OUTPUTS.index(output)
+        if term:
+            points = base.outputs[s, o, TERMS.index(term[0])] * m
+            terms.setdefault(system, {}).setdefault(output, {})[term[0]] = \
+                [float(f"{v:.6g}") for v in points]
+        else:
+            scale[s, o] *= m
     doc: dict[str, Any] = {
         "description": description,
         "control_rate_hz": float(base.control_rate),
@@ -77,6 +115,8 @@ def gain_set_doc(base: Base, multipliers: dict[str, float], description: str) ->
         doc["tilt_max_deg"] = float(base.tilt_max_deg)
     doc["scale"] = {s: {o: float(f"{scale[i, j]:.6g}") for j, o in enumerate(OUTPUTS)}
                     for i, s in enumerate(SYSTEMS)}
+    if terms:
+        doc["terms"] = terms
     return doc
 
 
