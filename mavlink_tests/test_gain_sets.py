@@ -190,6 +190,22 @@ def test_apply_scales_outputs_not_inputs(airframe):
     assert f0.outputs[3, 0, 2, 3] == 324.0
 
 
+def test_apply_replaces_the_set_terms_before_the_scale(airframe):
+    """A set's `terms` (octo-sitl tune writes them) replace those output terms of the
+    airframe, then the scale applies; the other terms and the airframe are unchanged."""
+    doc = {**_set_doc(x={"kp": 1.0, "kv": 2.0, "ki": 1.0}),
+           "terms": {"x": {"kv": {"SP": [2.0, 4.0, 4.0, 6.0]}}}}
+    gs = load_gain_sets(_with_sets(airframe, {"a": doc}))["a"]
+    f0, f1 = airframe.fuzzy, apply_gain_set(airframe, gs).fuzzy
+    x = SYSTEMS.index("x")
+    np.testing.assert_allclose(f1.outputs[x, 1, 1], [4.0, 8.0, 8.0, 12.0])
+    np.testing.assert_allclose(f1.outputs[x, 1, 0], f0.outputs[x, 1, 0] * 2.0)
+    np.testing.assert_allclose(f1.outputs[x, 1, 2], f0.outputs[x, 1, 2] * 2.0)
+    np.testing.assert_allclose(f1.outputs[x + 1], f0.outputs[x + 1])
+    assert f1.output_max[x, 1] == pytest.approx(f0.outputs[x, 1].max() * 2.0)
+    assert f0.outputs[x, 1, 1, 1] == 3.6  # the airframe's SP peak, untouched
+
+
 def test_apply_uses_the_set_tilt_limit(airframe):
     gs = GainSet("t", "", 250.0, 0.02, np.ones((6, 3)), tilt_max=math.radians(30.0))
     assert apply_gain_set(airframe, gs).tilt_max == pytest.approx(math.radians(30.0))
@@ -235,6 +251,12 @@ def test_shipped_set(airframe):
         ({"a": {k: v for k, v in _set_doc().items() if k != "control_rate_hz"}},
          "missing key gain_sets.a.control_rate_hz"),
         ({"paper": _set_doc()}, "gain_sets.paper: the name is reserved"),
+        ({"a": {**_set_doc(), "terms": {"x": {"kv": {"MP": [0, 1, 2, 3]}}}}},
+         "gain_sets.a.terms.x.kv.MP: unknown term"),
+        ({"a": {**_set_doc(), "terms": {"x": {"kv": {"SP": [3, 2, 2, 1]}}}}},
+         "gain_sets.a.terms.x.kv.SP: points must be non-decreasing"),
+        ({"a": {**_set_doc(), "terms": {"q": {"kv": {"SP": [1, 2, 2, 3]}}}}},
+         "gain_sets.a.terms: unknown system 'q'"),
         ({"a": [1, 2]}, "gain_sets.a must be a mapping"),
         ([1, 2], "gain_sets must be a mapping"),
     ],
