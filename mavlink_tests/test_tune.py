@@ -186,3 +186,23 @@ def test_unreachable_storage_one_line_exit_2_nothing_written(tmp_path, url):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "cannot open the study storage" in lines[0], err
     assert not out.exists()
+
+
+def test_multi_objective_writes_a_pareto_front(tmp_path, capsys):
+    """NSGA-II over overshoot and RMSE (CVaR 0.5): the set written is on the Pareto front (no
+    trial dominates it) and DIR/pareto.png is drawn."""
+    doc = {**TUNE, "study": "multi",
+           "objective": {"metrics": ["overshoot", "rmse"], "aggregate": "cvar", "alpha": 0.5}}
+    out = tmp_path / "out"
+    assert main(["tune", str(_write(tmp_path, doc)), "--trials", "5", "--workers", "2",
+                 "--out", str(out)]) == 0
+    assert (out / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    best = json.loads((out / "best.json").read_text())
+    import optuna
+
+    study = optuna.load_study(study_name="multi", storage=f"sqlite:///{out / 'study.db'}")
+    others = [t.values for t in study.trials if t.values is not None]
+    assert len(others) == 5
+    assert not any(all(o <= b for o, b in zip(v, best["values"], strict=True)) and
+                   v != best["values"] for v in others)
+    assert "Pareto front" in capsys.readouterr().err
