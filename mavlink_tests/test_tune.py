@@ -206,3 +206,13 @@ def test_multi_objective_writes_a_pareto_front(tmp_path, capsys):
     assert not any(all(o <= b for o, b in zip(v, best["values"], strict=True)) and
                    v != best["values"] for v in others)
     assert "Pareto front" in capsys.readouterr().err
+
+
+def test_out_that_cannot_be_created_is_one_line_exit_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    proc = _cli(str(_write(tmp_path, TUNE)), "--trials", "2", "--out", str(blocker / "out"))
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "cannot create the folder" in lines[0], err

@@ -36,10 +36,20 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_tune)
 
 
+def _mkdir(out: Path) -> None:
+    from octo_sitl.errors import ConfigError
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out {out}: cannot create the folder: {e.strerror}") from None
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     """`octo-sitl tune`."""
     from octo_sitl.campaign.engines import default_workers
     from octo_sitl.campaign.pool import LocalPool
+    from octo_sitl.errors import ConfigError
     from octo_sitl.tune import result
     from octo_sitl.tune.config import load_tune
     from octo_sitl.tune.storage import default_url, make_sampler, open_storage, open_study
@@ -50,19 +60,17 @@ def cmd_tune(args: argparse.Namespace) -> int:
     check(cfg, base)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        from octo_sitl.errors import ConfigError
-
         raise ConfigError(f"--out {out}: not a folder")
     created = not out.exists()
     url = args.storage
     try:
         if url is None:
-            out.mkdir(parents=True, exist_ok=True)
+            _mkdir(out)
             url = default_url(out)
             storage = open_storage(url)
         else:
             storage = open_storage(url)
-            out.mkdir(parents=True, exist_ok=True)
+            _mkdir(out)
         sampler = make_sampler(cfg.sampler, cfg.seed, len(cfg.metrics))
         study = open_study(storage, cfg.study, ["minimize"] * len(cfg.metrics), sampler)
     except BaseException:
