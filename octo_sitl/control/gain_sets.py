@@ -5,6 +5,8 @@ its tables need a control loop of about 10 kHz. A gain set keeps the fuzzy struc
 terms, Table 1 rules) and multiplies every term point of each output universe (kp, kv, ki) of
 each system by a positive factor: the scheduled gain scales by exactly that factor, because
 the centroid of a universe scaled by s is s times the centroid. Input universes are unchanged.
+A set may also replace some output terms (`terms`, written by `octo-sitl tune`) before the
+scale applies.
 
 Gain sets are data, in the airframe YAML (derivation: `docs/gain_sets.md`)::
 
