@@ -78,13 +78,15 @@ def cmd_tune(args: argparse.Namespace) -> int:
             shutil.rmtree(out)
         raise
     pool = LocalPool(args.workers or default_workers())
+    progress = Progress(args.trials)
     try:
-        flown = run_study(study, cfg, base, pool, args.trials, Progress(args.trials))
+        flown = run_study(study, cfg, base, pool, args.trials, progress)
     finally:
+        progress.close()
         pool.close()
     best = chosen(study)
     first = study.trials[0]
-    text = result.provenance(cfg, study.study_name, url, best, first.values)
+    text = result.provenance(cfg, base, study.study_name, url, best, first.values)
     path = result.write_airframe(cfg, base, out, best, text)
     (out / "best.json").write_text(json.dumps(result.summary(study, cfg, best, first.values),
                                               indent=2) + "\n")

@@ -19,12 +19,14 @@ from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME, load_airframe
 AIRFRAME_OUT = "airframe.yaml"
 
 
-def provenance(cfg: TuneConfig, study_name: str, storage: str, trial, base_values) -> str:
+def provenance(cfg: TuneConfig, base: Base, study_name: str, storage: str, trial,
+               base_values) -> str:
     vals = ", ".join(f"{m} {v:.4g}" for m, v in zip(cfg.metrics, trial.values, strict=True))
     was = ", ".join(f"{m} {v:.4g}" for m, v in zip(cfg.metrics, base_values, strict=True))
     how = cfg.aggregate if cfg.aggregate == "worst" else f"cvar alpha {cfg.alpha:g}"
     return (f"Tuned by octo-sitl tune: study {study_name} ({storage}), trial {trial.number}, "
-            f"around {cfg.base_gain_set} at {cfg.control_rate_hz or 'its'} Hz; objective "
+            f"around {cfg.base_gain_set} at {base.control_rate:g} Hz, motor lag "
+            f"{base.motor_lag * 1e3:g} ms, {cfg.extra_delay_steps} extra delay steps; objective "
             f"({how} over {cfg.per_trial} flights): {vals} (base set: {was}).")
 
 

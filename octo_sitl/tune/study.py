@@ -173,9 +173,18 @@ class Progress:
         per = float(np.median(self.walls[-5:]))
         eta = per * max(0, self.total - done)
         vals = ", ".join(f"{v:.4g}" for v in values)
-        self.stream.write(f"tune: trial {number} done ({done}/{self.total}): [{vals}]; best "
-                          f"{best}; {per:.1f} s/trial, ETA {eta:.0f} s\n")
+        line = (f"tune: trial {number} done ({done}/{self.total}): [{vals}]; best {best}; "
+                f"{per:.1f} s/trial, ETA {eta:.0f} s")
+        tty = getattr(self.stream, "isatty", lambda: False)()
+        # On a terminal one line rewritten in place; elsewhere a plain line per trial.
+        self.stream.write(f"\r\x1b[K{line}" if tty else f"{line}\n")
         self.stream.flush()
+        self.open_line = tty
+
+    def close(self) -> None:
+        if getattr(self, "open_line", False):
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def fly_trial(pool, cfg: TuneConfig, spec: CampaignSpec) -> list[dict[str, Any]]:
