@@ -5,6 +5,8 @@ its tables need a control loop of about 10 kHz. A gain set keeps the fuzzy struc
 terms, Table 1 rules) and multiplies every term point of each output universe (kp, kv, ki) of
 each system by a positive factor: the scheduled gain scales by exactly that factor, because
 the centroid of a universe scaled by s is s times the centroid. Input universes are unchanged.
+A set may also replace some output terms (`terms`, written by `octo-sitl tune`) before the
+scale applies.
 
 Gain sets are data, in the airframe YAML (derivation: `docs/gain_sets.md`)::
 
@@ -21,6 +23,8 @@ Gain sets are data, in the airframe YAML (derivation: `docs/gain_sets.md`)::
         scale:                       # factors on the paper's output universes, per system
           roll: {kp: ..., kv: ..., ki: ...}
           ...                        # all six systems of SYSTEMS
+        terms:                       # optional: output membership functions replacing the
+          x: {kp: {SP: [a, b, c, d]}}  # airframe's (before the scale), per system/output/term
 
 The name "paper" is reserved for the unscaled tables.
 """
@@ -49,7 +53,7 @@ from octo_sitl.vehicle.airframe import Airframe
 PAPER = "paper"  # the unscaled tables of the paper
 SECTION = "gain_sets"
 _KEYS = ("description", "control_rate_hz", "motor_time_constant_s", "tilt_max_deg", "layer",
-         RATE_INPUT_KEY, "scale")
+         RATE_INPUT_KEY, "scale", "terms")
 # What a set drives: "actuators", the whole cascade down to the rotors (our attitude loop and
 # allocation); "attitude", only the navigation and altitude layers, whose attitude setpoint and
 # thrust an external attitude controller (PX4's mc_att_control / mc_rate_control) flies.
@@ -76,6 +80,9 @@ class GainSet:
     tilt_max: float | None = None  # rad
     layer: str = "actuators"
     attitude_rate_input: str | None = None
+    # Output terms replacing the airframe's (system, output, term) -> [a, b, c, d], before
+    # the scale (`octo-sitl tune` writes them); empty: the airframe's.
+    terms: tuple[tuple[int, int, int, tuple[float, ...]], ...] = ()
 
     def __post_init__(self) -> None:
         if self.attitude_rate_input is not None:
@@ -157,7 +164,34 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
             if output not in sm:
                 raise ConfigError(f"{where}: missing key {skey}.{output}")
             scale[s, o] = _number(where, f"{skey}.{output}", sm[output], positive=True)
-    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer, rate_input)
+    terms = _parse_terms(where, key, m.get("terms"))
+    return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer,
+                   attitude_rate_input=rate_input, terms=terms)
+
+
+def _parse_terms(where: str, key: str, doc: Any) -> tuple:
+    """The optional `terms` of a set: system -> output -> term -> [a, b, c, d]."""
+    from octo_sitl.control.fuzzy import TERMS, _parse_term
+
+    if doc is None:
+        return ()
+    out = []
+    for system, outs in _mapping(where, f"{key}.terms", doc).items():
+        if system not in SYSTEMS:
+            raise ConfigError(f"{where}: {key}.terms: unknown system {system!r}")
+        for output, terms in _mapping(where, f"{key}.terms.{system}", outs).items():
+            if output not in OUTPUTS:
+                raise ConfigError(f"{where}: {key}.terms.{system}: unknown output {output!r}")
+            for term, points in _mapping(where, f"{key}.terms.{system}.{output}",
+                                         terms).items():
+                tkey = f"{key}.terms.{system}.{output}.{term}"
+                if term not in TERMS:
+                    raise ConfigError(f"{where}: {tkey}: unknown term (expected "
+                                      f"{', '.join(TERMS)})")
+                p = _parse_term(where, tkey, points, is_input=False)
+                out.append((SYSTEMS.index(system), OUTPUTS.index(output), TERMS.index(term),
+                            tuple(float(v) for v in p)))
+    return tuple(out)
 
 
 def load_gain_sets(airframe: Airframe) -> dict[str, GainSet]:
@@ -189,12 +223,15 @@ def apply_gain_set(airframe: Airframe, gain_set: GainSet) -> Airframe:
     airframe's."""
     f = airframe.fuzzy
     scale = gain_set.scale
+    outputs = np.array(f.outputs)
+    for s, o, t, points in gain_set.terms:
+        outputs[s, o, t] = points
     fuzzy = FuzzyTables(
         inputs=f.inputs,
-        outputs=f.outputs * scale[:, :, None, None],
+        outputs=outputs * scale[:, :, None, None],
         rules=f.rules,
         input_max=f.input_max,
-        output_max=f.output_max * scale,
+        output_max=outputs.max(axis=(2, 3)) * scale,
         attitude_rate_input=gain_set.attitude_rate_input or f.attitude_rate_input,
     )
     tilt = airframe.tilt_max if gain_set.tilt_max is None else gain_set.tilt_max
