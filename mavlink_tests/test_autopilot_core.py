@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from px4_helpers import TIMEOUT, PlantThread
 
-from octo_sitl.autopilot.commander import NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT
 from octo_sitl.autopilot.flight_control import quaternion_to_euler
 from octo_sitl.autopilot.interface import (
     ActuatorSetpoint,
@@ -31,6 +30,7 @@ from octo_sitl.autopilot.interface import (
     PositionSetpoint,
     StatusText,
 )
+from octo_sitl.autopilot.navigation.mission import NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT
 from octo_sitl.autopilot.runner import AutopilotConfig, AutopilotRunner
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import PX4_HOME, LocalProjection

@@ -1,0 +1,133 @@
+"""The one interface every navigation mode has (PX4 v1.15 navigator_mode.h: on_activation,
+on_active) and what a mode may read and write: `NavContext`, which the commander provides.
+
+A mode steers the reference generator (`trajectory.traj_step`) through the target: `tp`
+(position, local NED from home, m), `tv` (velocity, m/s), `tpsi` (yaw, rad), `tmode` (T_GOTO,
+T_VELOCITY, T_TRACK, T_DESCEND) and `z_floor` (m, NaN: none), from the estimate `est`, the
+reference state `r` and the limits `lim`; `phase` names its sub-state (takeoff, climb, return,
+descend, land, landed, approach, waypoint)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from octo_sitl.autopilot.estimator import Estimator
+from octo_sitl.autopilot.flight_control import FlightControl
+from octo_sitl.autopilot.interface import FlightMode, MissionReached, ParamStore, StatusText
+from octo_sitl.autopilot.navigation.trajectory import (
+    L_AXY,
+    L_VDN,
+    L_VUP,
+    L_YAWRATE,
+    R_A,
+    R_P,
+    R_PSI,
+    R_V,
+    T_DESCEND,
+    T_TRACK,
+    T_VELOCITY,
+    traj_step,
+)
+
+LAND_LEAD = 0.5  # m: the descending reference stays at most this far below the estimate
+
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
+
+
+class NavContext(Protocol):
+    """What a navigation mode reads and writes (the commander's state)."""
+
+    p: ParamStore
+    est: Estimator
+    fc: FlightControl
+    emit: Callable[[StatusText | MissionReached], None]
+    r: np.ndarray  # reference state (trajectory.R_*)
+    lim: np.ndarray  # reference limits (trajectory.L_*)
+    tp: np.ndarray  # target position, NED m
+    tv: np.ndarray  # target velocity, NED m/s
+    tpsi: float  # target yaw, rad
+    tmode: int
+    z_floor: float
+    phase: str
+    mode: FlightMode
+    armed: bool
+    landed: bool
+    now_us: int
+    ground_z: float
+    takeoff_altitude: float | None
+    takeoff_alt: float
+    acc_rad: float
+    alt_rad: float
+
+
+class NavigationMode:
+    """A navigation mode: `on_activation` when the mode is entered (armed), `step` once per
+    control step while it is active; `step` returns True when the mode's task is done."""
+
+    def on_activation(self, ctx: NavContext) -> None:
+        """Set the target for the mode's start."""
+
+    def step(self, ctx: NavContext, dt: float) -> bool:
+        """Advance the mode's sub-state by dt s; True when done."""
+        return False
+
+
+def reference_from_estimate(ctx: NavContext) -> None:
+    """Restart the reference at the estimate (at rest when landed)."""
+    r = ctx.r
+    p, v = ctx.est.position, ctx.est.velocity
+    still = ctx.landed or not ctx.armed
+    for i in range(3):
+        r[R_P + i] = p[i]
+        r[R_V + i] = 0.0 if still else v[i]
+        r[R_A + i] = 0.0
+    r[R_PSI] = ctx.est.euler[2]
+
+
+def at(ctx: NavContext, target: np.ndarray, radius: float, alt_radius: float) -> bool:
+    """The estimate is within `radius` (horizontal) and `alt_radius` of target, m."""
+    p = ctx.est.position
+    dn, de = target[0] - p[0], target[1] - p[1]
+    return dn * dn + de * de <= radius * radius and abs(target[2] - p[2]) <= alt_radius
+
+
+class ReferenceContext(NavContext, Protocol):
+    acc_tilt: float  # m/s^2, horizontal acceleration at the tilt limit
+    takeoff_speed: float  # m/s, MPC_TKO_SPEED
+    land_speed: float  # m/s, MPC_LAND_SPEED
+    land_alt2: float  # m, MPC_LAND_ALT2
+    _yaw_rate_sp: float | None  # rad/s, an offboard yaw rate being flown
+
+
+def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
+    """Advance the reference by dt s toward the mode's target (`traj_step`) with the limits of
+    the phase (take-off speed, landing speed below MPC_LAND_ALT2, offboard yaw rate and
+    velocity-loop acceleration); writes fc.ref and fc.acc. `offboard`: OFFBOARD was the mode
+    at the start of the step."""
+    # vertical speed limits of the phase
+    lim = ctx.lim
+    vup, vdn, yawrate, axy = lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY]
+    if offboard:
+        if ctx._yaw_rate_sp is not None:
+            lim[L_YAWRATE] = abs(ctx._yaw_rate_sp)  # the companion's rate, not the slew's
+        if ctx.tmode in (T_VELOCITY, T_TRACK):
+            # PX4 flies offboard velocity setpoints with its velocity loop, bounded by the
+            # tilt limit, not by MPC_ACC_HOR (which shapes its auto trajectories)
+            lim[L_AXY] = max(axy, ctx.acc_tilt)
+    if ctx.phase == "takeoff":
+        lim[L_VUP] = min(vup, ctx.takeoff_speed)
+    descending = ctx.tmode == T_DESCEND
+    if descending:
+        height = -ctx.est.position[2]
+        ctx.tv[2] = ctx.land_speed if height < ctx.land_alt2 else vdn
+        ctx.z_floor = ctx.est.position[2] + LAND_LEAD
+    elif ctx.mode != FlightMode.OFFBOARD:
+        ctx.z_floor = math.nan
+    traj_step(ctx.r, ctx.tmode, ctx.tp, ctx.tv, ctx.tpsi, lim, dt, ctx.z_floor,
+              ctx.fc.ref, ctx.fc.acc)
+    lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY] = vup, vdn, yawrate, axy

@@ -1,0 +1,45 @@
+"""MANUAL, STABILIZED, ALTCTL, POSCTL with fresh manual input (`autopilot.manual`; PX4 v1.15
+flight tasks ManualPosition / ManualAltitude and mc_att_control's stabilized mode): the sticks
+command velocities in POSCTL/ALTCTL (centred: brake and hold, `Loiter`), attitude and thrust in
+MANUAL/STABILIZED (ctx.manual_att: euler rad, None, thrust N)."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from octo_sitl.autopilot import manual
+from octo_sitl.autopilot.interface import FlightMode
+from octo_sitl.autopilot.navigation.base import NavContext, NavigationMode
+from octo_sitl.autopilot.navigation.loiter import Loiter
+from octo_sitl.autopilot.navigation.trajectory import L_VDN, L_VUP, T_VELOCITY
+
+
+class ManualContext(NavContext, Protocol):
+    sticks: manual.Sticks
+    man: tuple[float, float, float, float]  # MPC_VEL_MANUAL m/s, yaw rate, tilt rad, deadzone
+    manual_att: tuple | None
+
+
+class ManualFlight(NavigationMode):
+    """The velocity or attitude command of the sticks."""
+
+    def __init__(self) -> None:
+        self._hold = Loiter()
+
+    def step(self, ctx: ManualContext, dt: float) -> bool:  # type: ignore[override]
+        """True when the attitude layer flies (MANUAL/STABILIZED)."""
+        s = ctx.sticks
+        v_xy, yaw_rate, tilt, dz = ctx.man
+        ctx.tpsi = ctx.tpsi + manual.deadzone(s.r, dz) * yaw_rate * dt
+        if ctx.mode in (FlightMode.MANUAL, FlightMode.STABILIZED):
+            euler = manual.attitude_command(s, ctx.tpsi, tilt)
+            ctx.manual_att = (euler, None, s.z * ctx.fc.thrust_max)
+            return True
+        ctx.manual_att = None
+        vel = manual.velocity_command(s, ctx.tpsi, v_xy, ctx.lim[L_VUP], ctx.lim[L_VDN], dz)
+        if any(abs(v) > 1e-9 for v in vel):
+            ctx.tmode = T_VELOCITY
+            ctx.tv[:] = vel
+        elif ctx.tmode == T_VELOCITY:
+            self._hold.on_activation(ctx)  # sticks centred: brake and hold
+        return False
