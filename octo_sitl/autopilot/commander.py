@@ -63,6 +63,7 @@ from octo_sitl.autopilot.navigation.mission import (
     rejected,
 )
 from octo_sitl.autopilot.navigation.offboard import Offboard, clean_setpoint
+from octo_sitl.autopilot.navigation.orbit import Orbit, OrbitStatus
 from octo_sitl.autopilot.navigation.rtl import Rtl
 from octo_sitl.autopilot.navigation.takeoff import Takeoff
 from octo_sitl.autopilot.navigation.trajectory import (
@@ -77,7 +78,9 @@ MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, Fli
 MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
                  FlightMode.AUTO_READY)
 POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
-                  FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, *MODES_AS_HOLD)
+                  FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, FlightMode.ORBIT, *MODES_AS_HOLD)
+# PX4 modePreventsArming (and not remembered as the mode after a disarm)
+NOT_ARMABLE = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.ORBIT)
 
 
 class Commander:
@@ -123,6 +126,7 @@ class Commander:
         self.mission_mode = Mission()
         self._offboard = Offboard()
         self._manual = ManualFlight()
+        self._orbit = Orbit()
         self._last_arrival_us = -(10**12)
         self.offboard_sp: OffboardSetpoint | None = None
         self.offboard_att: tuple | None = None  # (euler | None, rates | None, thrust N)
@@ -167,7 +171,7 @@ class Commander:
             return f"attitude failure ({self.attitude_failure.describe(e[0], e[1])})"
         if not self.landed:
             return "vehicle not landed"
-        if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
+        if self.mode in NOT_ARMABLE:
             return f"not armable in {self.mode.name}"
         if self.mode == FlightMode.OFFBOARD and not self.offboard_stream_ok():
             return "no offboard setpoint stream"
@@ -230,7 +234,7 @@ class Commander:
     def _intend(self, mode: FlightMode) -> None:
         """The user asked for `mode` (accepted): remember it for after the disarm unless it
         prevents arming (PX4 UserModeIntention::change, modePreventsArming)."""
-        if mode not in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
+        if mode not in NOT_ARMABLE:
             self.mode_after_disarm = mode
 
     def set_mode(self, custom_mode: int) -> tuple[CommandResult, str]:
@@ -392,6 +396,30 @@ class Commander:
         self._loiter.reposition(self, ne, alt, yaw)
         return CommandResult.ACCEPTED, ""
 
+    def orbit(self, radius: float, velocity: float, yaw_behaviour: float, lat: float,
+              lon: float, alt: float | None) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_ORBIT (navigation/orbit.py): radius m (sign: direction), tangential
+        speed m/s, ORBIT_YAW_BEHAVIOUR, centre lat/lon deg, `alt` m above home (NaN / None:
+        keep or the current). PX4 Commander.cpp: switch to ORBIT (in the air here)."""
+        if not self.armed or self.landed:
+            return CommandResult.DENIED, "Orbit denied: not in the air"
+        if not self._position_ok() or self.est.projection is None or self.est.home is None:
+            return CommandResult.DENIED, "Orbit denied: no valid position estimate"
+        ne = None
+        if math.isfinite(lat) and math.isfinite(lon):
+            n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
+            ne = (n, e)
+        if self.mode != FlightMode.ORBIT:
+            self._enter(FlightMode.ORBIT)
+        self._orbit.command(self, radius, velocity, yaw_behaviour, ne,
+                            None if alt is None else -alt)
+        return CommandResult.ACCEPTED, ""
+
+    @property
+    def orbit_status(self) -> OrbitStatus | None:
+        """The orbit being flown (None: not in ORBIT)."""
+        return self._orbit.status() if self.mode == FlightMode.ORBIT else None
+
     def start_landing(self) -> tuple[CommandResult, str]:
         """MAV_CMD_DO_LAND_START: fly the mission from its DO_LAND_START item (else its first
         NAV_LAND, as PX4's mavlink_mission.cpp marks the landing sequence)."""
@@ -443,6 +471,8 @@ class Commander:
             self._land.on_activation(self)
         elif mode == FlightMode.AUTO_RTL:
             self._rtl.on_activation(self)
+        elif mode == FlightMode.ORBIT:
+            self._orbit.on_activation(self)
         elif mode == FlightMode.OFFBOARD:
             self._kind_prev = -1
 
@@ -521,6 +551,8 @@ class Commander:
             self.mission_mode.step(self, dt)
         elif m == FlightMode.AUTO_RTL:
             self._rtl.step(self, dt)
+        elif m == FlightMode.ORBIT:
+            self._orbit.step(self, dt)
         elif m == FlightMode.OFFBOARD:
             self._offboard.step(self, dt)
         fly_reference(self, dt, m == FlightMode.OFFBOARD)

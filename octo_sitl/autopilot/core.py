@@ -461,6 +461,23 @@ class AutopilotCore:
         """MAV_CMD_DO_REPOSITION: lat/lon deg, altitude m above home, yaw rad (None: keep)."""
         return self._done(self.commander.reposition(lat, lon, alt, yaw))
 
+    def orbit(self, radius: float, velocity: float, yaw_behaviour: float, lat: float,
+              lon: float, alt: float | None) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_ORBIT: radius m (sign: direction), speed m/s, yaw behaviour, centre
+        lat/lon deg, altitude m above home (NaN / None: keep)."""
+        return self._done(self.commander.orbit(radius, velocity, yaw_behaviour, lat, lon, alt))
+
+    @property
+    def orbit_status(self) -> tuple[float, float, float, float, int] | None:
+        """The orbit being flown (ORBIT_EXECUTION_STATUS): signed radius m (+ clockwise),
+        centre latitude, longitude deg, altitude m AMSL, yaw behaviour; None: not orbiting."""
+        o = self.commander.orbit_status
+        proj = self.estimator.projection
+        if o is None or proj is None:
+            return None
+        lat, lon, alt = proj.to_geodetic(*o.center)
+        return o.radius, lat, lon, alt, o.yaw_behaviour
+
     def manual_control(self, x: float, y: float, z: float, r: float) -> None:
         """MANUAL_CONTROL / RC override sticks: x, y, r in [-1, 1], z throttle in [0, 1]."""
         self.commander.manual_control(x, y, z, r)

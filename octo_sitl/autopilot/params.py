@@ -93,6 +93,8 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
       description="downward acceleration limit, m/s^2")
     d("MPC_JERK_AUTO", 4.0, minimum=0.5, maximum=80.0,
       description="jerk limit of the references, m/s^3")
+    d("MC_ORBIT_RAD_MAX", 1000.0, minimum=1.0, maximum=10000.0,
+      description="maximum radius of an orbit (MAV_CMD_DO_ORBIT), m")
     d("MPC_YAWRAUTO_MAX", 45.0, minimum=5.0, maximum=360.0,
       description="yaw rate limit of the references, deg/s")
     d("MPC_LAND_SPEED", 0.7, minimum=0.1, maximum=2.0,

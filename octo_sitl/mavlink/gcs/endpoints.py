@@ -23,6 +23,7 @@ from octo_sitl.mavlink.gcs.manual import ManualControl
 from octo_sitl.mavlink.gcs.metadata import ComponentMetadata
 from octo_sitl.mavlink.gcs.missions import Missions
 from octo_sitl.mavlink.gcs.offboard import Offboard
+from octo_sitl.mavlink.gcs.orbit import Orbit
 from octo_sitl.mavlink.gcs.params import Parameters
 from octo_sitl.mavlink.gcs.shell import Shell
 from octo_sitl.mavlink.gcs.telemetry import NORMAL_RATES, ONBOARD_RATES, Telemetry
@@ -62,11 +63,13 @@ class GcsEndpoints(Dispatch):
         self.ftp = Ftp(self)
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.failures = FailureInjection(self, self.commands)
+        self.orbit = Orbit(self, self.commands)
         self.shell = Shell(self)
         self.calibration = SensorCalibration(self, self.commands)
         self.logs = LogTransfer(self)  # its `root` set by the runner (the ULog folder)
         self.streams = self.telemetry
-        self.ticks += [self.missions.tick, self.params.tick]  # in this order: acks first
+        # in this order: acks first
+        self.ticks += [self.missions.tick, self.params.tick, self.orbit.tick]
         self.event_handlers[MissionReached] = lambda e: self.missions.reached(e.seq)
 
     def set_message_interval(self, link: str, msg_id: int, interval_us: int) -> bool:

@@ -35,6 +35,8 @@ _MODE_FLAGS = {
     FlightMode.MANUAL: _F_MANUAL | _F_STAB, FlightMode.STABILIZED: _F_MANUAL | _F_STAB,
     FlightMode.ALTCTL: _F_MANUAL | _F_STAB, FlightMode.POSCTL: _F_MANUAL | _F_STAB,
     FlightMode.OFFBOARD: _F_STAB,
+    # PX4 v1.15 commander px4_custom_mode.h get_px4_custom_mode: NAVIGATION_STATE_ORBIT
+    FlightMode.ORBIT: _F_MANUAL | _F_STAB | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED,
 }
 _PROTOCOL_PAYLOAD = struct.pack("<HHH8s8s", 200, 100, 200, b"\0" * 8, b"\0" * 8)
 
