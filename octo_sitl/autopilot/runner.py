@@ -232,6 +232,7 @@ class AutopilotRunner:
         self.connections = 0
         self._sync_suspended: int | None = None  # stamp at the last sync timeout
         self._was_offboard = False  # deterministic mode: been in OFFBOARD on this connection
+        self._flew_offboard = False  # ... and armed there (a flight the companion flew)
         self.exit_reason = ""  # one line: why serve() returned non-zero
 
     # -- lifecycle
@@ -333,10 +334,13 @@ class AutopilotRunner:
             if self._sync_suspended is None and self.steps > 0:
                 self._wait_for_companion(t)
             return
-        if core.commander.mode == FlightMode.OFFBOARD:
+        if core.commander.mode == FlightMode.OFFBOARD and not self._landed_after_flight():
             self._was_offboard = True
+            self._flew_offboard = self._flew_offboard or core.armed
         elif self._was_offboard:
-            return  # handed over (AUTO.LAND, a failsafe): the companion is not flying it
+            # handed over (AUTO.LAND, a failsafe), or disarmed after the flight, where PX4's
+            # mode after a disarm may be OFFBOARD again: the companion is not flying it
+            return
         # The answer to the latest state sample sent to the companion (every step, or at the
         # companion's own setpoint rate: a step without a sample has nothing to wait for).
         ep = self.endpoints
@@ -353,7 +357,8 @@ class AutopilotRunner:
         assert ep is not None
         deadline = time.monotonic() + self.config.sync_timeout
         while core.last_setpoint_stamp_usec < want:
-            if self._was_offboard and core.commander.mode != FlightMode.OFFBOARD:
+            if self._was_offboard and (core.commander.mode != FlightMode.OFFBOARD
+                                       or self._landed_after_flight()):
                 return  # the command that arrived meanwhile took the vehicle out of OFFBOARD
             left = deadline - time.monotonic()
             if left <= 0 or self._stop.is_set():
@@ -369,6 +374,10 @@ class AutopilotRunner:
             else:
                 time.sleep(min(left, 0.001))
             ep.service(t)
+
+    def _landed_after_flight(self) -> bool:
+        """Disarmed after a flight armed in OFFBOARD: nothing to wait for any more."""
+        return self._flew_offboard and not self.core.armed
 
     def _wait_for_companion(self, t: int) -> None:
         """Deterministic mode before the first setpoint: hold sim time at t until the
@@ -441,7 +450,7 @@ class AutopilotRunner:
                     return EXIT_OK
                 self.exit_reason = ""
                 self.core.reset_vehicle()
-                self._was_offboard = False
+                self._was_offboard = self._flew_offboard = False
                 self.log("vehicle state reset; reconnecting")
             return EXIT_OK
         finally:
