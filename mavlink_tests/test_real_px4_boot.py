@@ -110,8 +110,9 @@ def test_px4_stops_on_sigint_even_when_started_as_a_background_job(px4_build, tm
 
 
 def test_px4_dies_with_a_killed_launcher(px4_build, tmp_path):
-    """SIGKILL of `octo-sitl px4` (nothing of it can run): PX4, in its own process group, gets
-    SIGTERM from Linux (PR_SET_PDEATHSIG) and frees its ports, instead of living on."""
+    """SIGKILL of `octo-sitl px4` (nothing of it can run), here as soon as PX4 has started:
+    PX4, in its own process group, gets SIGKILL from Linux (PR_SET_PDEATHSIG) and frees its
+    ports, instead of living on (with SIGTERM it lived on, waiting for its simulator)."""
     with px4_instance() as n:
         run_dir = tmp_path / "run"
         sitl = Px4Sitl(px4_build, run_dir, n)

@@ -322,9 +322,12 @@ class Px4Launcher:
 
 
 def _die_with_parent():
-    """A preexec_fn asking Linux to send PX4 SIGTERM when the thread that starts it ends (a
+    """A preexec_fn asking Linux to send PX4 SIGKILL when the thread that starts it ends (a
     launcher killed with SIGKILL cannot stop PX4, which runs in its own process group and
-    would keep its ports: seen after a SIGKILL of `octo-sitl px4`). Only from the main thread
+    would keep its ports: seen after a SIGKILL of `octo-sitl px4`). SIGKILL, not SIGTERM:
+    the plant runs in the launcher, and PX4 without its simulator cannot shut down (in
+    lockstep its clock stops; during start-up it waits for the first HIL_SENSOR and never
+    reads the SIGTERM it caught: measured, it lived on). Only from the main thread
     (the death signal follows the parent thread) and only on Linux; None elsewhere. The libc
     function is looked up before the fork, so the child only makes one system call."""
     if not sys.platform.startswith("linux") or \
@@ -336,10 +339,10 @@ def _die_with_parent():
         prctl = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
         return None
-    pr_set_pdeathsig, sigterm = 1, int(signal.SIGTERM)
+    pr_set_pdeathsig, sigkill = 1, int(signal.SIGKILL)
 
     def preexec() -> None:
-        prctl(pr_set_pdeathsig, sigterm, 0, 0, 0)
+        prctl(pr_set_pdeathsig, sigkill, 0, 0, 0)
 
     return preexec
 
