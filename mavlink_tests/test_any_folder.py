@@ -94,7 +94,26 @@ def empty(tmp_path: Path) -> Path:
 def test_every_command_is_covered():
     """The tests below cover every command the CLI has."""
     assert {c.__name__.rsplit(".", 1)[1] for c in COMMANDS} == {
-        "fly", "plant", "airframe", "px4", "autopilot", "companion", "stack", "campaign"}
+        "fly", "plant", "airframe", "px4", "autopilot", "companion", "stack", "campaign",
+        "tune"}
+
+
+def test_tune_from_an_empty_folder(empty):
+    """A TUNE.yaml and --out relative to the user's folder; the study's SQLite file, best.json
+    and the airframe copy land there."""
+    import yaml
+
+    doc = {"study": "here", "base_gain_set": "px4_250hz", "name": "tuned_here",
+           "tune": {"scales": {"x": {"kp": [0.8, 1.25]}}},
+           "flights": {"spec": {"seed": 1, "duration_s": 3.0,
+                                "inputs": {"disturbance_placement": "off"}}, "per_trial": 1},
+           "objective": {"metrics": ["rmse"], "aggregate": "worst"}}
+    (empty / "tune.yaml").write_text(yaml.safe_dump(doc))
+    res = run_in(empty, "tune", "tune.yaml", "--trials", "2", "--workers", "1",
+                 "--out", "study")
+    assert res.returncode == 0, res.stderr
+    for name in ("study.db", "best.json", "airframe.yaml"):
+        assert (empty / "study" / name).is_file(), name
 
 
 def test_fly_from_an_empty_folder(empty):
