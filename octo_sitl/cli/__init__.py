@@ -6,6 +6,7 @@ from __future__ import annotations
 import gc
 import signal
 import sys
+import threading
 
 from octo_sitl import __version__
 from octo_sitl.cli import (
@@ -62,6 +63,9 @@ def run() -> None:
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     code = main()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # done: a late Ctrl-C must not kill the
+        #                                               exit (exit -2 instead of the code)
     sys.stdout.flush()
     sys.stderr.flush()
     gc.freeze()

@@ -42,7 +42,7 @@ def register(subparsers) -> None:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     """`octo-sitl plant`."""
-    from octo_sitl.px4.launcher import install_sigterm_as_interrupt
+    from octo_sitl.px4.launcher import ignore_stop_requests, install_sigterm_as_interrupt
     from octo_sitl.run_dir import absolute
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
 
@@ -66,5 +66,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
         events.emit("stopped", "interrupted")
         return 0
     finally:
+        # The logs are being written: a stop request now (Ctrl-C or SIGTERM while the plant
+        # finishes by itself, e.g. with --once) must not cut them short, nor turn a clean exit
+        # into death by signal (seen: exit -2 under a test's SIGINT at that moment).
+        ignore_stop_requests()
         runner.close()
         events.close()

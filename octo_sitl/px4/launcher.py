@@ -347,6 +347,14 @@ def _die_with_parent():
     return preexec
 
 
+def ignore_stop_requests() -> None:
+    """SIGINT and SIGTERM ignored from now on (main thread only): the command is writing its
+    logs and exiting by itself."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def install_sigterm_as_interrupt() -> None:
     """SIGTERM -> KeyboardInterrupt in the main thread (so `run` stops both cleanly)."""
     if threading.current_thread() is threading.main_thread():
