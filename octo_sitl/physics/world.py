@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from octo_sitl import yaml_io
 from octo_sitl.errors import ConfigError
@@ -159,12 +158,7 @@ def load_world(spec: str | Path | None = None) -> World:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as e:
             raise ConfigError(f"{where}: cannot read world: {e}") from None
-    try:
-        doc = yaml_io.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{where}: expected a mapping at the top level")
+    doc = yaml_io.load_mapping(text, where)
     return parse_world(doc, where)
 
 

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from octo_sitl import yaml_io
 from octo_sitl.control.fuzzy import SYSTEMS, FuzzyTables, parse_fuzzy
@@ -118,12 +117,7 @@ def load_airframe(path: str | Path | None = None) -> Airframe:
         text = path.read_text()
     except OSError as e:
         raise ConfigError(f"{where}: cannot read airframe: {e.strerror}") from None
-    try:
-        doc = yaml_io.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{where}: expected a mapping at the top level")
+    doc = yaml_io.load_mapping(text, where)
     return parse_airframe(doc, where)
 
 
