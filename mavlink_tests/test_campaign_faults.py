@@ -400,3 +400,50 @@ def test_dask_scheduler_stopped_mid_campaign_ends_within_15_s(tmp_path, spec):
             except ProcessLookupError:
                 pass
             worker.wait(timeout=30)
+
+
+def test_dask_worker_lost_between_a_flight_end_and_its_fetch_flies_it_again(spec):
+    """The window the scheduler cannot close: a flight has ended, its result sits on its
+    worker, and that worker dies before the driver fetches it. The future goes back to
+    pending and the flight flies again; its row is that second flight, never an error row.
+    Made deterministic from inside `on_result`: while the driver holds the first row, wait
+    for another flight to end and SIGKILL the worker holding its result."""
+    pytest.importorskip("distributed")
+    from octo_sitl.campaign.dask_engine import DaskEngine
+    from octo_sitl.campaign.spec import load_spec
+
+    payload = load_spec(spec).payload()
+    eng = DaskEngine.connect(2, None)
+    rows: list[dict] = []
+    victim: dict = {}
+
+    def on_result(row: dict) -> None:
+        rows.append(row)
+        if victim:
+            return
+        end = time.monotonic() + 120
+        while not victim:
+            assert time.monotonic() < end, "no second flight ended within 120 s"
+            held = {f.key: f for f in eng.futures.values() if f.status == "finished"}
+            where = eng.client.who_has(list(held.values())) if held else {}
+            for key, addrs in where.items():
+                if addrs:
+                    pid = eng.client.run(os.getpid, workers=list(addrs))[addrs[0]]
+                    victim.update(key=key, pid=pid, status=held[key].status)
+                    os.kill(pid, signal.SIGKILL)
+                    break
+            time.sleep(0.05)
+        # Hold the row until the client has seen the result lost (the other worker is busy
+        # with the next flights, so the flight cannot have flown again yet).
+        lost_by = time.monotonic() + 60
+        while eng.futures[victim["key"]].status not in ("lost", "pending"):
+            assert time.monotonic() < lost_by, "the scheduler never noticed the lost worker"
+            time.sleep(0.005)
+
+    try:
+        eng.run(payload, range(8), on_result)
+    finally:
+        eng.close()
+    assert victim, "no worker was killed"
+    assert sorted(r["flight"] for r in rows) == list(range(8))
+    assert all(r["outcome"] != "error" for r in rows), [r.get("error") for r in rows]

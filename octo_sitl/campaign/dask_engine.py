@@ -4,7 +4,8 @@ that this run starts and stops. A worker lost while flying has its flight resche
 scheduler (`distributed.scheduler.allowed-failures`, MAX_ATTEMPTS - 1 on the local cluster);
 after that the flight is an error row (KilledWorker). Each result is fetched as its flight
 ends and its future released at once, so a worker lost later holds no result the scheduler
-would fly again."""
+would fly again; a worker lost between a flight's end and that fetch has the flight flown
+again (the future goes back to pending) and its second end is the row."""
 
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ class DaskEngine:
         scheduler = client.scheduler.address
         self.watch = Watch("Dask scheduler", *host_port(scheduler, 8786))
         self.lost = False
+        self.futures: dict[str, Any] = {}  # key -> Future of the flights not yet fetched
 
     @classmethod
     def connect(cls, workers: int, address: str | None) -> DaskEngine:
@@ -90,9 +92,9 @@ class DaskEngine:
         run_id = uuid.uuid4().hex[:8]
         keys = {f"octo-sitl-flight-{f}-{run_id}": f for f in flights}
         done: queue.SimpleQueue = queue.SimpleQueue()
-        futures = dict(zip(keys, self.client.map(fly_one, [payload] * len(flights),
-                                                 list(flights), key=list(keys), pure=False),
-                           strict=True))
+        mapped = self.client.map(fly_one, [payload] * len(flights), list(flights),
+                                 key=list(keys), pure=False)
+        self.futures = futures = dict(zip(keys, mapped, strict=True))
         for fut in futures.values():
             fut.add_done_callback(done.put)
         try:
@@ -102,8 +104,13 @@ class DaskEngine:
                 except queue.Empty:
                     self._check()
                     continue
-                futures.pop(fut.key, None)
                 f = keys[fut.key]
+                if fut.status in ("pending", "lost"):
+                    # It ended, then its worker died holding the result before we fetched
+                    # it: the scheduler flies it again; wait for that end.
+                    fut.add_done_callback(done.put)
+                    continue
+                futures.pop(fut.key, None)
                 try:
                     if fut.status == "cancelled":
                         raise ConnectionError("the flight was cancelled")
@@ -116,6 +123,10 @@ class DaskEngine:
                                        if isinstance(exc, KilledWorker)
                                        else "its Dask task failed (" + why + ")")
                 except (OSError, TimeoutError, CancelledError) as e:
+                    if fut.status in ("pending", "lost"):  # lost while we fetched it
+                        futures[fut.key] = fut
+                        fut.add_done_callback(done.put)
+                        continue
                     self.lost = True
                     raise ClusterError(f"lost the Dask scheduler at "
                                        f"{self.client.scheduler.address} ({type(e).__name__} "
