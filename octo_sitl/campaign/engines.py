@@ -36,6 +36,7 @@ CONNECT_TIMEOUT_S = 10.0  # to reach a cluster at the start
 LOST_AFTER_S = 4.0  # a cluster that does not answer this long during a campaign is lost
 OnResult = Callable[[dict[str, Any]], None]
 ON_EXPIRE: list[Callable[[], None]] = []  # run by `deadline` before it exits the process
+PROG = ["octo-sitl campaign"]  # the command `deadline` names in its error line
 
 
 class ClusterError(RuntimeError):
@@ -125,7 +126,7 @@ def deadline(seconds: float, message: str) -> Iterator[None]:
                 hook()
             except Exception:  # noqa: BLE001, S110 - exiting anyway
                 pass
-        sys.stderr.write(f"octo-sitl campaign: error: {message}\n")
+        sys.stderr.write(f"{PROG[0]}: error: {message}\n")
         sys.stderr.flush()
         os._exit(3)
 

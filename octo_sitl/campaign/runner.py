@@ -30,6 +30,7 @@ import numpy as np
 from octo_sitl.campaign.spec import INPUTS, CampaignSpec
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics.faults import RotorFault
+from octo_sitl.physics.payload import MAX_MASS_RATIO, Payload
 from octo_sitl.report.fault_report import rmse, touchdown
 
 DEGRADED_RMSE_M = 0.05
@@ -122,6 +123,7 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
             mode = "loss"
         faults = (RotorFault(int(inputs["failure_rotor"]), float(inputs["failure_time_s"]),
                              mode, eff),)
+    cargo = flight_payload(inputs, airframe.mass, scenario.duration)
     speed, frm = float(inputs["wind_speed_m_s"]), math.radians(inputs["wind_from_deg"])
     gust = inputs["gust_intensity"]
     windy = speed > 0.0 or gust != "none"
@@ -132,6 +134,7 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
         rotor_faults=faults,
         reallocation=bool(inputs["reallocation"]),
         extra_delay_steps=int(spec.overrides.get("extra_delay_steps", 0)),
+        payload=cargo,
         wind_model="dryden" if windy else "constant",
         # The wind blows from `wind_from_deg` (meteorological), so toward that + 180 deg.
         mean_wind=(-speed * math.cos(frm), -speed * math.sin(frm), 0.0),
@@ -143,6 +146,25 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
     return airframe, plant, scenario, config
 
 
+def flight_payload(inputs: dict[str, Any], vehicle_mass: float,
+                   duration: float) -> Payload | None:
+    """The heavy cargo of a flight's inputs (None: none), checked against the airframe's
+    nominal mass and the flight's duration (ConfigError naming the SPEC key)."""
+    kg, t = float(inputs["payload_kg"]), float(inputs["payload_t_s"])
+    drop = bool(inputs["payload_drop"])
+    if kg == 0.0:
+        return None
+    if kg > MAX_MASS_RATIO * vehicle_mass:
+        raise ConfigError(f"inputs.payload_kg: {kg:g} kg is more than {MAX_MASS_RATIO:g} x "
+                          f"the vehicle's {vehicle_mass:g} kg")
+    if drop and t == 0.0:
+        raise ConfigError("inputs.payload_t_s: a drop (payload_drop: true) needs a time > 0 s")
+    if t > duration:
+        raise ConfigError(f"inputs.payload_t_s: {t:g} s is after the flight's end "
+                          f"({duration:g} s)")
+    return Payload(kg, t, drop)
+
+
 def check_flights(spec: CampaignSpec, flights: int) -> None:
     """Set up (without flying) every distinct kind of flight among 0..flights-1; a
     ConfigError naming the SPEC key when one would fail: the scenario file, the gain set,
@@ -152,8 +174,13 @@ def check_flights(spec: CampaignSpec, flights: int) -> None:
     _, scenario = _nominal(spec)
     duration = spec.duration if spec.duration is not None else scenario.duration
     seen: set[tuple] = set()
+    airframe = _nominal(spec)[0]
     for f in range(flights):
         inputs = spec.sample(f)
+        try:
+            flight_payload(inputs, airframe.mass, duration)
+        except ConfigError as e:
+            raise ConfigError(f"{e} (flight {f})") from None
         rate = float(inputs["control_rate_hz"])
         key = (inputs["controller"], inputs["gain_set"], rate)
         if key in seen:

@@ -8,6 +8,7 @@ sampled, seeded per flight.
       mass_scale: {uniform: [0.9, 1.1]}
       failure_rotor: {choice: [0, 1, 2, 3, 4, 5, 6, 7, 8]}   # 0: no failure
       controller: fixed                                     # a constant
+      payload_kg: {uniform: [0.0, 0.9]}                     # heavy cargo, kg
 
 An input is a constant or a one-key mapping: `uniform: [lo, hi]`, `normal: [mean, sd]`
 (numbers only) or `choice: [a, b, ...]` (optionally `weights: [...]` beside it). Flight i
@@ -95,6 +96,12 @@ INPUTS: dict[str, Input] = {
     "gain_set": Input("auto", _name, "a gain set name, or auto", numeric=False),
     "control_rate_hz": Input(10_000.0, _num(1.0, 100_000.0), "a rate in [1, 100000] Hz"),
     "reallocation": Input(True, _boolean, "true or false", numeric=False),
+    # Heavy cargo (physics/payload.py): payload_kg at the centre of gravity, picked up at
+    # payload_t_s (0: carried from the start) or, with payload_drop, released then; at most
+    # 2 x the airframe's mass, a change no later than the flight's end (check_flights).
+    "payload_kg": Input(0.0, _num(0.0), "a number of kg >= 0"),
+    "payload_t_s": Input(0.0, _num(0.0), "a number of seconds >= 0"),
+    "payload_drop": Input(False, _boolean, "true or false", numeric=False),
 }
 TOP_KEYS = ("seed", "scenario", "duration_s", "inputs")
 

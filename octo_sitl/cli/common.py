@@ -252,12 +252,15 @@ def add_sim_options(p: argparse.ArgumentParser, *, default_speed: float) -> None
 
 def load_airframe_option(args: argparse.Namespace, cfg=None):
     """The airframe of --airframe (default: the repository's); with the PlantConfig `cfg`,
-    its world's start pose is checked against the airframe's hull (ConfigError)."""
+    its world's start pose is checked against the airframe's hull and its payload against the
+    airframe's mass (ConfigError)."""
     from octo_sitl.vehicle.airframe import load_airframe
 
     af = load_airframe(args.airframe)
     if cfg is not None and cfg.world is not None:
         cfg.world.check_start(cfg.initial_position, af.hull_radius)
+    if cfg is not None and cfg.payload is not None:
+        cfg.payload.check(af.mass, cfg.duration)
     return af
 
 

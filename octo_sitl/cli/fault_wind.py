@@ -1,6 +1,7 @@
 """Command-line options for rotor faults and reconfiguration (`--rotor-failure`,
-`--no-reallocation`) and the wind model (`--wind-model`, `--gust-intensity`; `--wind` is the
-commands' own), shared by the commands that fly, and what they record in metrics.json."""
+`--no-reallocation`), heavy cargo (`--payload`) and the wind model (`--wind-model`,
+`--gust-intensity`; `--wind` is the commands' own), shared by the commands that fly, and what
+they record in metrics.json."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from octo_sitl.physics.turbulence import INTENSITIES
 
 if TYPE_CHECKING:
     from octo_sitl.physics.faults import RotorFault
+    from octo_sitl.physics.payload import Payload
 
 
 def _fault(text: str) -> RotorFault:
@@ -20,6 +22,15 @@ def _fault(text: str) -> RotorFault:
 
     try:
         return parse_rotor_fault(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _payload(text: str) -> Payload:
+    from octo_sitl.physics.payload import parse_payload
+
+    try:
+        return parse_payload(text)
     except ConfigError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
@@ -43,6 +54,10 @@ def add_fault_wind_options(p: argparse.ArgumentParser, *, reallocation: bool = T
                    help="inject a rotor fault (repeatable): K@T rotor mK lost at T s (no "
                         "thrust, no drag torque), K@T:stuck stuck at its speed at T, K@T:E "
                         "efficiency E in [0, 1) (thrust and torque scaled)")
+    p.add_argument("--payload", type=_payload, metavar="KG[@T][:drop]",
+                   help="heavy cargo at the centre of gravity (a 5 cm sphere): KG carried from "
+                        "the start, KG@T picked up at T s, KG@T:drop carried and released at "
+                        "T s; at most 2 x the vehicle's mass")
     if reallocation:
         p.add_argument("--no-reallocation", action="store_true",
                        help="keep a rotor the failure detector names in the allocation (the "
@@ -77,6 +92,29 @@ def fault_record(faults: tuple[RotorFault, ...], detections: tuple[tuple[int, fl
     return rec
 
 
+def payload_option(args: argparse.Namespace, vehicle_mass: float,
+                   duration: float | None) -> Payload | None:
+    """The --payload asked for, checked against the vehicle's mass and the flight's duration
+    (ConfigError); None without it."""
+    pl = getattr(args, "payload", None)
+    return None if pl is None else pl.check(vehicle_mass, duration)
+
+
+def payload_record(payload: Payload | None, applied: float | None) -> dict[str, Any]:
+    """metrics.json's payload entry: what was asked and when it took effect."""
+    if payload is None:
+        return {}
+    return {"payload": {**payload.as_dict(), "applied_time_s": applied}}
+
+
+def payload_event(payload: Payload | None, applied: float | None) -> str | None:
+    """The line saying when the payload was picked up or dropped (None: no change)."""
+    if payload is None or applied is None:
+        return None
+    what = "dropped" if payload.drop else "picked up"
+    return f"payload: {what} {payload.mass:g} kg at t = {applied:.3f} s"
+
+
 def wind_config(args: argparse.Namespace) -> dict[str, Any]:
     """FlightConfig fields of --wind, --wind-model and --gust-intensity (and --seed)."""
     wind = tuple(args.wind) if args.wind else (0.0, 0.0, 0.0)
@@ -102,7 +140,8 @@ def plant_fault_wind_config(args: argparse.Namespace) -> dict[str, Any]:
         return {}
     wind = wind_config(args)
     wind.pop("seed", None)  # the plant seeds its gusts with the sensor seed
-    return {"rotor_faults": rotor_faults(args), **wind}
+    return {"rotor_faults": rotor_faults(args), "payload": getattr(args, "payload", None),
+            **wind}
 
 
 def fault_wind_argv(args: argparse.Namespace) -> list[str]:
@@ -110,6 +149,8 @@ def fault_wind_argv(args: argparse.Namespace) -> list[str]:
     argv: list[str] = []
     for f in args.rotor_failure or ():
         argv += ["--rotor-failure", str(f)]
+    if getattr(args, "payload", None) is not None:
+        argv += ["--payload", str(args.payload)]
     if args.wind_model != "constant":
         argv += ["--wind-model", args.wind_model]
     if args.gust_intensity:

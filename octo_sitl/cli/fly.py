@@ -72,7 +72,14 @@ def register(sub) -> None:
 def cmd_fly(args: argparse.Namespace) -> int:
     """`octo-sitl fly`."""
     # Imported here so that `octo-sitl --help` stays fast.
-    from octo_sitl.cli.fault_wind import fault_record, wind_config, wind_record
+    from octo_sitl.cli.fault_wind import (
+        fault_record,
+        payload_event,
+        payload_option,
+        payload_record,
+        wind_config,
+        wind_record,
+    )
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.physics.world import load_world
@@ -118,6 +125,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         motor_time_constant=args.motor_lag,
         printed_eq26=args.printed_eq26,
         world=world,
+        payload=payload_option(args, airframe.mass, scenario.duration),
         **_fault_config(args),
         **wind_config(args),
     )
@@ -173,10 +181,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
         "stability_warnings": stability_warnings(airframe, control_rate, config.fuzzy),
         **fault_record(config.rotor_faults, result.detections, config.reallocation),
         **wind_record(config, airframe.drag_area),
+        **payload_record(config.payload, result.payload_time),
         **({} if world is None else world_record(world, airframe, result)),
     }
     metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
                                         figures=not args.no_figures, world=world)
+    event = payload_event(config.payload, result.payload_time)
+    if event:
+        print(event)
     if result.contacts and not outcome.crashed:
         print(f"contact: the hull touched the world's geometry {result.contacts} time(s), "
               f"first at t = {result.first_contact_time:.3f} s, fastest "

@@ -23,7 +23,7 @@ from octo_sitl.cli.common import (
     load_world_option,
     mocap_argv,
 )
-from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv
+from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv, payload_option
 from octo_sitl.errors import ConfigError
 
 
@@ -177,6 +177,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     # error before any process starts (each child would stop on it, with its own line).
     flight = load_flight(args)[:2]
     world = load_world_option(args, flight[0])  # likewise its one-line error, before
+    payload_option(args, flight[0].mass, flight[1].duration)  # likewise
     out = make_run_dir(args.out, "stack")
     tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
     picked = free_ports(tcp, udp, udp, udp)  # plant, API, our GCS-local and API-local ports

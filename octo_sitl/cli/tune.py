@@ -1,14 +1,16 @@
 """`octo-sitl tune`: tune a gain set's factors with Optuna over campaign flights flown on
-the campaign engine's local pool (octo_sitl/tune/)."""
+the campaign engines (local pool, Ray, Dask; octo_sitl/tune/)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import sys
 from pathlib import Path
 
-from octo_sitl.cli.common import positive
+from octo_sitl.cli.common import EXIT_LINK, positive
 
 
 def register(sub) -> None:
@@ -16,20 +18,25 @@ def register(sub) -> None:
         "tune",
         help="tune a gain set with Optuna over campaign flights (TUNE.yaml)",
         description="Tune the kp/kv/ki factors of a gain set with Optuna: every trial flies "
-                    "the same flights of a campaign SPEC on a local process pool and is judged "
-                    "on their worst case or CVaR (TUNE.yaml; docs/tuning.md). The study lives "
-                    "in --storage (default DIR/study.db): a rerun continues it up to --trials. "
-                    "The best set goes into DIR/airframe.yaml, a copy of the airframe. Exit 0 "
-                    "done; 2 bad input or storage.",
+                    "the same flights of a campaign SPEC on a local process pool, Ray or Dask "
+                    "and is judged on their worst case or CVaR (TUNE.yaml; docs/tuning.md). "
+                    "The study lives in --storage (default DIR/study.db): a rerun continues it "
+                    "up to --trials. The best set goes into DIR/airframe.yaml, a copy of the "
+                    "airframe. Exit 0 done; 2 bad input or storage; 3 cluster unreachable or "
+                    "lost (the study resumes).",
     )
     p.add_argument("tune", nargs="?", metavar="TUNE.yaml",
                    help="what to tune (default: kp and kv of the paper's sets at 10 kHz)")
     p.add_argument("--trials", type=positive(int), required=True, metavar="N",
                    help="complete trials the study should hold (a rerun continues to N)")
-    p.add_argument("--engine", choices=("local",), default="local",
-                   help="local process pool (Ray and Dask: not yet for tune)")
+    p.add_argument("--engine", choices=("local", "ray", "dask"), default="local",
+                   help="where each trial's flights fly: local process pool (default), or a "
+                        "Ray / Dask cluster (one for the whole study)")
+    p.add_argument("--address", metavar="ADDR",
+                   help="cluster to use (Ray: auto or the head's host:6379; Dask: "
+                        "tcp://host:8786); default: start a local one")
     p.add_argument("--workers", type=positive(int), metavar="N",
-                   help="worker processes (default: the cores available)")
+                   help="worker processes for local engines (default: the cores available)")
     p.add_argument("--storage", metavar="URL",
                    help="Optuna storage, any SQLAlchemy URL (default: sqlite:///DIR/study.db)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -47,8 +54,21 @@ def _mkdir(out: Path) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """`octo-sitl tune`."""
-    from octo_sitl.campaign.engines import default_workers
-    from octo_sitl.campaign.pool import LocalPool
+    from octo_sitl.campaign.engines import ClusterError
+
+    try:
+        return _tune(args)
+    except ClusterError as e:
+        # As `campaign`: one line, then out at once (a cluster client's exit hooks would wait
+        # on the lost cluster); the study is consistent and a rerun continues it.
+        sys.stderr.write(f"octo-sitl tune: error: {e}\n")
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(EXIT_LINK)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from octo_sitl.campaign import engines
     from octo_sitl.errors import ConfigError
     from octo_sitl.tune import result
     from octo_sitl.tune.config import load_tune
@@ -63,6 +83,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {out}: not a folder")
     created = not out.exists()
     url = args.storage
+    engines.PROG[0] = "octo-sitl tune"
+    # The cluster first: one that cannot be reached is exit 3 with nothing written.
+    pool = engines.open_engine(args.engine, args.workers or engines.default_workers(),
+                               args.address)
     try:
         if url is None:
             _mkdir(out)
@@ -74,16 +98,22 @@ def cmd_tune(args: argparse.Namespace) -> int:
         sampler = make_sampler(cfg.sampler, cfg.seed, len(cfg.metrics))
         study = open_study(storage, cfg.study, ["minimize"] * len(cfg.metrics), sampler)
     except BaseException:
+        pool.close()
         if created and out.exists():
             shutil.rmtree(out)
         raise
-    pool = LocalPool(args.workers or default_workers())
     progress = Progress(args.trials)
     try:
         flown = run_study(study, cfg, base, pool, args.trials, progress)
-    finally:
+    except engines.ClusterError:
+        progress.close()
+        raise  # no close: it would wait on the lost cluster
+    except BaseException:
         progress.close()
         pool.close()
+        raise
+    progress.close()
+    pool.close()
     best = chosen(study)
     first = study.trials[0]
     text = result.provenance(cfg, base, study.study_name, url, best, first.values)

@@ -16,6 +16,9 @@ Rotor faults (physics/faults.py): rotor k's thrust and drag torque are c_T h_k o
 c_Q h_k omega_k^2 with the health factor h_k (1 healthy, 0 lost, E efficiency); a stuck rotor
 holds the speed it had at the fault time whatever it is commanded.
 
+Heavy cargo (physics/payload.py): m and J include the payload carried; at the payload's time
+they switch to the values after the pick-up or drop (the J and J^-1 arrays change in place).
+
 Ground: z = 0 is the ground; a vehicle on it that is pushed down rests (no sinking, no
 sliding, no rotation) and lifts off when thrust exceeds weight.
 
@@ -77,7 +80,17 @@ P_HIT_SPEED = col.P_HIT_SPEED
 P_HIT_INDEX = col.P_HIT_INDEX
 P_MAX_HIT_SPEED = col.P_MAX_HIT_SPEED
 P_FIRST_CONTACT_T = col.P_FIRST_CONTACT_T
-N_PARAMS = P_HULL_RADIUS + col.N_CONTACT_PARAMS
+# Heavy cargo (physics/payload.py writes them): at the first physics step at or after
+# P_PAYLOAD_T the mass and the inertia arrays switch to the values after the change.
+P_PAYLOAD = P_HULL_RADIUS + col.N_CONTACT_PARAMS
+P_PAYLOAD_T = P_PAYLOAD  # s, time of the payload change (inf: none or already applied)
+P_PAYLOAD_KG = P_PAYLOAD + 1  # kg carried now
+P_PAYLOAD_KG_AFTER = P_PAYLOAD + 2  # kg carried after the change
+P_PAYLOAD_MASS_AFTER = P_PAYLOAD + 3  # kg, the vehicle's mass after the change
+P_PAYLOAD_J = P_PAYLOAD + 4  # 9 slots: J after the change, row-major, kg m^2
+P_PAYLOAD_JINV = P_PAYLOAD + 13  # 9 slots: J^-1 after the change
+P_PAYLOAD_APPLIED_T = P_PAYLOAD + 22  # s, when the change took effect (nan: not yet)
+N_PARAMS = P_PAYLOAD + 23
 assert P_HULL_RADIUS == P_DRAG + 1 and col.POS == POS and col.VEL == VEL
 
 # Step results.
@@ -321,6 +334,20 @@ def apply_faults(t, s, p):
 
 
 @nb.njit(**_JIT)
+def apply_payload(t, p, inertia, inertia_inv):
+    """The payload change due at time t: the mass and inertia (arrays updated in place)
+    after it; records t."""
+    p[P_MASS] = p[P_PAYLOAD_MASS_AFTER]
+    for i in range(3):
+        for j in range(3):
+            inertia[i, j] = p[P_PAYLOAD_J + 3 * i + j]
+            inertia_inv[i, j] = p[P_PAYLOAD_JINV + 3 * i + j]
+    p[P_PAYLOAD_KG] = p[P_PAYLOAD_KG_AFTER]
+    p[P_PAYLOAD_APPLIED_T] = t
+    p[P_PAYLOAD_T] = math.inf
+
+
+@nb.njit(**_JIT)
 def _stuck_commands(w_cmd, p):
     """The rotor commands with each stuck rotor's command replaced by the speed it holds."""
     w = w_cmd.copy()
@@ -335,7 +362,8 @@ def physics_steps(t, s, w_cmd, dt, n, p, inertia, inertia_inv, torque_map, work,
                   u_sum, world):
     """n physics steps of dt from time t holding w_cmd; u_sum accumulates the mean omega^2
     of every step (divide by n for the mean). Rotor faults due start at the step they fall in
-    (`apply_faults`). Returns the first STEP_CRASH, else the last code."""
+    (`apply_faults`), a payload change likewise (`apply_payload`). Returns the first
+    STEP_CRASH, else the last code."""
     code = STEP_OK
     w = _stuck_commands(w_cmd, p) if p[P_N_STUCK] > 0.0 else w_cmd
     for i in range(n):
@@ -343,6 +371,8 @@ def physics_steps(t, s, w_cmd, dt, n, p, inertia, inertia_inv, torque_map, work,
         if ti >= p[P_NEXT_FAULT]:
             apply_faults(ti, s, p)
             w = _stuck_commands(w_cmd, p) if p[P_N_STUCK] > 0.0 else w_cmd
+        if ti >= p[P_PAYLOAD_T]:
+            apply_payload(ti, p, inertia, inertia_inv)
         c = physics_step(ti, s, w, dt, p, inertia, inertia_inv, torque_map, work, u_mean,
                          world)
         for k in range(N_ROTORS):

@@ -17,6 +17,7 @@ from octo_sitl.physics import collision as col
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import isa_density
 from octo_sitl.physics.faults import RotorFault, write_faults
+from octo_sitl.physics.payload import Payload, write_payload
 from octo_sitl.physics.world import World
 from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
@@ -45,12 +46,15 @@ class PhysicsModel:
         rotor_faults: tuple[RotorFault, ...] = (),
         drag: bool = False,
         world: World | None = None,
+        payload: Payload | None = None,
     ) -> PhysicsModel:
         """Model of `airframe`; the disturbance acts here only when placed in the body.
         `rotor_faults` start at their times (the params array then holds the fault state:
         build one model per flight). `drag`: the airframe's aerodynamic drag against the air
         velocity in params[P_AIR:P_AIR+3] (the `dryden` wind model). `world`: the walls, pipes
-        and ceiling the hull meets (None: the outdoor world, the ground only)."""
+        and ceiling the hull meets (None: the outdoor world, the ground only). `payload`: heavy
+        cargo picked up or dropped at its time (physics/payload.py; the inertia arrays then
+        change in place during the flight: build one model per flight, or `Plant.reset`)."""
         p = np.zeros(dyn.N_PARAMS)
         p[dyn.P_MASS] = airframe.mass
         p[dyn.P_G] = airframe.gravity
@@ -76,7 +80,9 @@ class PhysicsModel:
         p[dyn.P_HULL_CRASH_SPEED] = airframe.hull_crash_speed
         p[dyn.P_HIT_INDEX] = -1.0
         p[dyn.P_FIRST_CONTACT_T] = math.inf
-        inertia = np.ascontiguousarray(airframe.inertia, dtype=np.float64)
+        inertia = np.ascontiguousarray(
+            write_payload(payload, airframe.mass, np.asarray(airframe.inertia, float), p),
+            dtype=np.float64)
         return cls(
             params=p,
             inertia=inertia,
@@ -123,6 +129,7 @@ class Plant:
         self.physics_dt = 1.0 / physics_rate
         self._initial = initial_state() if state is None else np.array(state, dtype=np.float64)
         self._params0 = model.params.copy()  # the fault state lives in params: reset restores
+        self._inertia0 = (model.inertia.copy(), model.inertia_inv.copy())  # and the payload's
         self._work = np.zeros((6, dyn.N_STATE))
         self._u_mean = np.zeros(dyn.N_ROTORS)
         self._u_sum = np.zeros(dyn.N_ROTORS)
@@ -137,6 +144,7 @@ class Plant:
         """Back to the initial state at t = 0."""
         self.s = self._initial.copy()
         self.model.params[:] = self._params0
+        self.model.inertia[:], self.model.inertia_inv[:] = self._inertia0
         self.t = 0.0
         self.crashed = False
         self.crashes = 0

@@ -23,6 +23,7 @@ from octo_sitl.errors import ConfigError
 from octo_sitl.log import EXTRA_COLUMNS, FAULT_COLUMNS, LOG_COLUMNS, FlightLog
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.faults import RotorFault
+from octo_sitl.physics.payload import Payload, applied_time
 from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.physics.turbulence import air_velocity
 from octo_sitl.physics.world import World
@@ -67,6 +68,7 @@ class FlightConfig:
     rotor_faults: tuple[RotorFault, ...] = ()  # injected in the plant (physics/faults.py)
     reallocation: bool = True  # False: a named rotor stays in the allocation (the baseline)
     world: World | None = None  # walls, pipes, ceiling the hull meets (None: outdoor, ground)
+    payload: Payload | None = None  # heavy cargo in the plant (physics/payload.py)
 
     # Transport delay: rotor commands computed at step k are applied over step k + n (a
     # real-time stack or a real link adds 1-2 steps); 0 applies them at once (the paper).
@@ -138,6 +140,7 @@ class FlightResult:
     first_contact_time: float | None = None  # s
     max_contact_speed: float = 0.0  # m/s into the surface, the fastest contact
     last_contact: str = ""  # the primitive of the last contact, e.g. "wall 'north'"
+    payload_time: float | None = None  # s, when the payload was picked up or dropped
 
 
 @nb.njit(cache=True, nogil=True)
@@ -283,7 +286,8 @@ def fly(
     pm = PhysicsModel.build(plant_airframe or airframe,
                             motor_time_constant=config.motor_time_constant,
                             wind_force=config.wind_force, disturbance=scenario.disturbance,
-                            rotor_faults=config.rotor_faults, drag=dryden, world=config.world)
+                            rotor_faults=config.rotor_faults, drag=dryden, world=config.world,
+                            payload=config.payload)
     start_pos = (scenario.initial["x"], scenario.initial["y"], 0.0)
     if config.world is not None:
         config.world.check_start(start_pos, (plant_airframe or airframe).hull_radius)
@@ -356,4 +360,5 @@ def fly(
         first_contact_time=float(pp[dyn.P_FIRST_CONTACT_T]) if n_contacts else None,
         max_contact_speed=float(pp[dyn.P_MAX_HIT_SPEED]),
         last_contact=last_hit,
+        payload_time=applied_time(pp),
     )

@@ -63,6 +63,7 @@ from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import PX4_HOME, Home, MagneticField, earth_field
 from octo_sitl.physics.faults import RotorFault, rotor_health
 from octo_sitl.physics.mocap import MocapConfig, MocapSensor
+from octo_sitl.physics.payload import Payload, applied_time
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
 from octo_sitl.physics.rangefinder import RangeFinders
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
@@ -125,6 +126,7 @@ class PlantConfig:
     initial_position: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, NED
     initial_rotor_speed: float | None = None  # rad/s (e.g. hover when spawned in the air)
     rotor_faults: tuple[RotorFault, ...] = ()  # injected at their sim times (physics/faults.py)
+    payload: Payload | None = None  # heavy cargo picked up or dropped (physics/payload.py)
     wind_model: str = "constant"  # constant: wind_force; dryden: drag, mean wind + gusts
     wind_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, NED (constant model)
     mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED (dryden)
@@ -337,6 +339,7 @@ class _SessionState:
     last_clamp_report: int = -10**9
     crashes: int = 0  # crashes reported in this session
     contacts: int = 0  # hull contacts with the world's geometry reported in this session
+    payload_reported: bool = False  # the payload's pick-up or drop is in the events
 
 
 class PlantRunner:
@@ -357,7 +360,9 @@ class PlantRunner:
         self.model = PhysicsModel.build(airframe, motor_time_constant=tau,
                                         rotor_faults=config.rotor_faults,
                                         wind_force=config.wind_force, drag=dryden,
-                                        world=config.world)
+                                        world=config.world,
+                                        payload=None if config.payload is None else
+                                        config.payload.check(airframe.mass, config.duration))
         if config.world is not None:
             config.world.check_start(config.initial_position, airframe.hull_radius)
         # The air the vehicle flies through, one sample per lockstep step (seeded by --seed).
@@ -745,6 +750,14 @@ class PlantRunner:
                              f"{math.degrees(af.crash_tilt):.0f} deg); the simulation goes on "
                              f"(the vehicle lies where it hit and can take off again)",
                     sim_t + self.step)
+        if not ss.payload_reported and self.config.payload is not None:
+            t_payload = applied_time(self.model.params)
+            if t_payload is not None:
+                ss.payload_reported = True
+                pl = self.config.payload
+                ev.emit("payload", f"{'dropped' if pl.drop else 'picked up'} {pl.mass:g} kg "
+                                   f"at the centre of gravity: the vehicle's mass is now "
+                                   f"{self.model.params[dyn.P_MASS]:g} kg", t_payload)
         if contacts > ss.contacts:  # contacts slower than the crash speed
             ss.contacts = contacts
             what, speed = self.plant.last_contact()
