@@ -216,3 +216,66 @@ def test_out_that_cannot_be_created_is_one_line_exit_2(tmp_path):
     assert proc.returncode == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "cannot create the folder" in lines[0], err
+
+
+# -- Ray and Dask -------------------------------------------------------------------------------
+
+SHORT = {**TUNE, "flights": {**TUNE["flights"],
+                             "spec": {**TUNE["flights"]["spec"], "duration_s": 5.0}}}
+
+
+def _best(out: Path) -> dict:
+    return json.loads((out / "best.json").read_text())
+
+
+def test_tune_on_ray_and_dask_gives_the_local_best(tmp_path):
+    """A study of 2 trials x 2 flights on a local Ray cluster and on a local Dask cluster (each
+    started and stopped by the tuner) has the same trials as on the local pool: trial 0 the
+    base set, trial 1 TPE's seeded draw, the same values to the last bit (the flights are
+    deterministic and every engine flies the same SPEC payload). Ray runs in its own process
+    (started first, it boots while the others fly), Dask and the local pool in this one."""
+    pytest.importorskip("ray")
+    pytest.importorskip("distributed")
+    tune = _write(tmp_path, SHORT)
+    ray_out = tmp_path / "ray"
+    ray = _cli(str(tune), "--trials", "2", "--workers", "2", "--engine", "ray",
+               "--out", str(ray_out))
+    try:
+        for engine in ("local", "dask"):
+            assert main(["tune", str(tune), "--trials", "2", "--workers", "2", "--engine",
+                         engine, "--out", str(tmp_path / engine)]) == 0, engine
+        stdout, stderr = ray.communicate(timeout=240)
+    finally:
+        if ray.poll() is None:
+            ray.kill()
+            ray.communicate()
+    assert ray.returncode == 0, stderr
+    assert "flew 2 trials" in stdout
+    local = _best(tmp_path / "local")
+    assert local["trial"] == 1 and local["values"][0] < local["base_values"][0]
+    for out in (ray_out, tmp_path / "dask"):
+        got = _best(out)
+        assert (got["values"], got["params"], got["base_values"]) == \
+            (local["values"], local["params"], local["base_values"]), out.name
+
+
+@pytest.mark.parametrize("engine,address", [("ray", "127.0.0.1:{port}"),
+                                            ("dask", "tcp://127.0.0.1:{port}")])
+def test_tune_dead_address_is_one_line_exit_3_nothing_written(tmp_path, engine, address):
+    """As `campaign` (campaign/engines.py, test_campaign_faults.py): a cluster that cannot be
+    reached is one error line naming it, exit 3, before anything is written."""
+    pytest.importorskip({"ray": "ray", "dask": "distributed"}[engine])
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "out"
+    proc = _cli(str(_write(tmp_path, SHORT)), "--trials", "2", "--engine", engine,
+                "--address", address.format(port=port), "--out", str(out))
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 3, err
+    lines = [ln for ln in err.strip().splitlines() if "error:" in ln]
+    assert len(lines) == 1 and lines[0].startswith("octo-sitl tune: error:"), err
+    assert f":{port}" in lines[0]
+    assert not out.exists()
