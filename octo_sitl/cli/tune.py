@@ -54,8 +54,11 @@ def _mkdir(out: Path) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """`octo-sitl tune`."""
+    from octo_sitl.campaign import engines
     from octo_sitl.campaign.engines import ClusterError
 
+    prog = engines.PROG[0]
+    engines.PROG[0] = "octo-sitl tune"  # the command a cluster call's deadline names
     try:
         return _tune(args)
     except ClusterError as e:
@@ -65,6 +68,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         sys.stderr.flush()
         sys.stdout.flush()
         os._exit(EXIT_LINK)
+    finally:
+        engines.PROG[0] = prog
 
 
 def _tune(args: argparse.Namespace) -> int:
@@ -83,7 +88,6 @@ def _tune(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {out}: not a folder")
     created = not out.exists()
     url = args.storage
-    engines.PROG[0] = "octo-sitl tune"
     # The cluster first: one that cannot be reached is exit 3 with nothing written.
     pool = engines.open_engine(args.engine, args.workers or engines.default_workers(),
                                args.address)
