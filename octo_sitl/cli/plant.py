@@ -12,6 +12,7 @@ from octo_sitl.cli.common import (
     plant_config,
     settle_for_loop,
 )
+from octo_sitl.errors import ConfigError
 
 
 def register(subparsers) -> None:
@@ -37,7 +38,52 @@ def register(subparsers) -> None:
                    help="exit when the first connection ends instead of waiting for another")
     p.add_argument("--duration", type=float, metavar="S",
                    help="close the connection after S seconds of sim time")
+    p.add_argument("--vehicles", default="1", metavar="N",
+                   help="simulate N vehicles (1..64) in one world, vehicle i on TCP port "
+                   "4560+instance+i (or --port + i), logs in DIR/vehicle-<i>/ (README, "
+                   "'Several vehicles')")
+    p.add_argument("--spacing", type=float, metavar="M",
+                   help="start grid spacing with --vehicles, m (default 8 hull radii)")
+    p.add_argument("--downwash", action="store_true",
+                   help="with --vehicles: the momentum-theory wake of a vehicle pushes down on "
+                   "a vehicle below it (an unvalidated model; docs/worlds.md)")
     p.set_defaults(func=cmd_plant)
+
+
+def _cmd_swarm(args: argparse.Namespace, cfg, af, vehicles: int) -> int:
+    """`octo-sitl plant --vehicles N` (N > 1): sim/swarm_plant.py."""
+    from octo_sitl.px4.launcher import ignore_stop_requests, install_sigterm_as_interrupt
+    from octo_sitl.run_dir import absolute
+    from octo_sitl.sim.plant_runner import EventLog, default_log_dir
+    from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant
+
+    log_dir = absolute(args.log_dir) if args.log_dir else default_log_dir()
+    swarm_cfg = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash)
+    swarm_cfg.validate(af.hull_radius)
+    if cfg.port and cfg.port + vehicles - 1 > 65535:
+        raise ConfigError(f"ports {cfg.port}..{cfg.port + vehicles - 1} go beyond 65535")
+    log_dir.mkdir(parents=True, exist_ok=True)
+    cfg.log_dir = log_dir
+    echo = None if args.quiet else sys.stderr
+    events = EventLog(log_dir / "events.log", echo=echo)
+    plant = SwarmPlant(af, cfg, swarm_cfg, events, echo=echo)
+    install_sigterm_as_interrupt()
+    try:
+        ports = plant.open()
+        if not args.quiet:
+            print(f"octo-sitl plant: {vehicles} vehicles listening on {cfg.host} ports "
+                  f"{ports[0]}..{ports[-1]}, logs in {log_dir}; Ctrl-C stops", file=sys.stderr)
+        settle_for_loop()
+        return plant.serve()
+    except KeyboardInterrupt:
+        events.emit("stopped", "interrupted")
+        return 0
+    finally:
+        ignore_stop_requests()
+        plant.close()
+        events.close()
+        for r in plant.runners:
+            r.events.close()
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
@@ -45,9 +91,15 @@ def cmd_plant(args: argparse.Namespace) -> int:
     from octo_sitl.px4.launcher import ignore_stop_requests, install_sigterm_as_interrupt
     from octo_sitl.run_dir import absolute
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
+    from octo_sitl.sim.swarm_plant import parse_vehicle_count
 
+    vehicles = parse_vehicle_count(args.vehicles)
     cfg = plant_config(args)
     af = load_airframe_option(args, cfg)
+    if vehicles > 1:
+        return _cmd_swarm(args, cfg, af, vehicles)
+    if args.spacing is not None or args.downwash:
+        raise ConfigError("--spacing and --downwash need --vehicles N > 1")
     log_dir = absolute(args.log_dir) if args.log_dir else default_log_dir()
     log_dir.mkdir(parents=True, exist_ok=True)
     cfg.log_dir = log_dir

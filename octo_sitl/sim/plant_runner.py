@@ -339,6 +339,25 @@ class _SessionState:
     contacts: int = 0  # hull contacts with the world's geometry reported in this session
 
 
+@dataclass
+class _Lockstep:
+    """One session's lockstep loop: its link, state and the step in flight."""
+
+    conn: SimulatorConnection
+    stop: threading.Event
+    res: SessionResult
+    log: _CsvLog | None
+    ss: _SessionState
+    row: _Row
+    boot_wait: float  # wall s per HIL_SENSOR before the first answer
+    rows_per_log: int
+    max_steps: int | None
+    t_us: int = 0  # the pending HIL_SENSOR's time
+    sim_t: float = 0.0  # s, its sim time
+    truth: Truth | None = None  # the truth it was sampled from
+    answer: ActuatorCommand | None = None  # its answer (None: none while booting)
+
+
 class PlantRunner:
     """Listens for the autopilot and runs lockstep sessions until stopped."""
 
@@ -483,6 +502,16 @@ class PlantRunner:
         return stop.is_set() or self._stop.is_set()
 
     def _session(self, conn: SimulatorConnection, stop: threading.Event) -> SessionResult:
+        res, log = self._open_session(conn)
+        wall_start = time.monotonic()
+        try:
+            self._lockstep(conn, stop, res, log)
+        finally:
+            self._close_session(conn, res, log, wall_start)
+        return res
+
+    def _open_session(self, conn: SimulatorConnection) -> tuple[SessionResult, _CsvLog | None]:
+        """Reset the vehicle for a new connection; its result and log (None: no log)."""
         c = self.config
         ev = self.events
         number = len(self.sessions) + 1
@@ -504,101 +533,57 @@ class PlantRunner:
             name = "log.csv" if number == 1 else f"log_{number}.csv"
             log = _CsvLog(c.log_dir / name, PLANT_LOG_COLUMNS, ROW_FORMAT)
             res.log_path = log.path
-        wall_start = time.monotonic()
-        try:
-            self._lockstep(conn, stop, res, log)
-        finally:
-            res.wall_time = time.monotonic() - wall_start
-            conn.close()
-            if log is not None:
-                log.close()
-                try:
-                    dt = log.write_ulog(log.path.with_suffix(".ulg"))
-                    ev.emit("ulog", f"wrote {log.path.with_suffix('.ulg').name} in "
-                                    f"{dt:.3f} s", res.sim_time)
-                except (OSError, ValueError) as e:
-                    ev.emit("ulog", f"could not write the ULog: {e}", res.sim_time)
-            res.clamped = self.actuators.clamped_total
-            st = conn.stats
-            res.stats = {"bytes_received": st.bytes_received, "bytes_sent": st.bytes_sent,
-                         "messages": st.messages, "bad_frames": st.bad_frames,
-                         "unknown": st.unknown, "other": st.other, "resyncs": st.resyncs}
-            a = self.actuators
-            if self.mocap is not None:
-                m = self.mocap
-                ev.emit("mocap", f"{m.measured} poses measured, {m.delivered} sent as "
-                                 f"ODOMETRY, {m.dropped} lost in dropouts", res.sim_time)
-            ev.emit("session", f"connection {number} ended ({res.reason}) after {res.steps} "
-                               f"steps ({res.answered} answered), sim {res.sim_time:.3f} s; "
-                               f"clamped {a.clamped_total} (NaN {a.nan_count}, inf "
-                               f"{a.inf_count}, range {a.range_count}), stale {res.stale}, "
-                               f"bad frames {st.bad_frames}, unknown {st.unknown}, "
-                               f"resyncs {st.resyncs}", res.sim_time)
-            if res.reason == "dropped":
-                ev.emit("reset", "vehicle reset to its initial state; waiting for a new "
-                                 "connection (restart PX4: it does not reconnect)", 0.0)
-        return res
+        return res, log
+
+    def _close_session(self, conn: SimulatorConnection, res: SessionResult,
+                       log: _CsvLog | None, wall_start: float) -> None:
+        """Close the connection and the logs (log.csv, log.ulg) and report the session."""
+        ev = self.events
+        number = len(self.sessions) + 1
+        res.wall_time = time.monotonic() - wall_start
+        conn.close()
+        if log is not None:
+            log.close()
+            try:
+                dt = log.write_ulog(log.path.with_suffix(".ulg"))
+                ev.emit("ulog", f"wrote {log.path.with_suffix('.ulg').name} in "
+                                f"{dt:.3f} s", res.sim_time)
+            except (OSError, ValueError) as e:
+                ev.emit("ulog", f"could not write the ULog: {e}", res.sim_time)
+        res.clamped = self.actuators.clamped_total
+        st = conn.stats
+        res.stats = {"bytes_received": st.bytes_received, "bytes_sent": st.bytes_sent,
+                     "messages": st.messages, "bad_frames": st.bad_frames,
+                     "unknown": st.unknown, "other": st.other, "resyncs": st.resyncs}
+        a = self.actuators
+        if self.mocap is not None:
+            m = self.mocap
+            ev.emit("mocap", f"{m.measured} poses measured, {m.delivered} sent as "
+                             f"ODOMETRY, {m.dropped} lost in dropouts", res.sim_time)
+        ev.emit("session", f"connection {number} ended ({res.reason}) after {res.steps} "
+                           f"steps ({res.answered} answered), sim {res.sim_time:.3f} s; "
+                           f"clamped {a.clamped_total} (NaN {a.nan_count}, inf "
+                           f"{a.inf_count}, range {a.range_count}), stale {res.stale}, "
+                           f"bad frames {st.bad_frames}, unknown {st.unknown}, "
+                           f"resyncs {st.resyncs}", res.sim_time)
+        if res.reason == "dropped":
+            ev.emit("reset", "vehicle reset to its initial state; waiting for a new "
+                             "connection (restart PX4: it does not reconnect)", 0.0)
 
     def _lockstep(self, conn: SimulatorConnection, stop: threading.Event, res: SessionResult,
                   log: _CsvLog | None) -> None:
         """Run lockstep steps until the session ends (sets `res.reason`)."""
         c = self.config
-        sensors, actuators = self.sensors, self.actuators
-        step_us, dt = c.step_us, self.step
-        boot_wait = c.boot_wait if c.boot_wait is not None else dt / max(c.speed, 1.0)
-        rows_per_log = 1 if c.log_rate is None else max(1, round(1.0 / (c.log_rate * dt)))
-        max_steps = None if c.duration is None else max(1, round(c.duration / dt))
-        ss = _SessionState(wall_connect=time.monotonic())
-        ss.last_answer_wall = wall0 = ss.wall_connect
-        mocap, send_gps = self.mocap, self.send_gps
-        self._mocap_lost = False
-        row = _Row()
+        st = self._start_lockstep(conn, stop, res, log)
+        dt = self.step
+        wall0 = st.ss.wall_connect
         try:
             while True:
-                n = ss.n
-                t_us = sample_time_us(n, step_us)
-                sim_t = n * dt
-                truth = self._truth()
-                sample = sensors.sample(t_us, truth)
-                gps = sensors.gps(t_us)
-                if not send_gps:
-                    gps = None
-                odom = None
-                if mocap is not None:
-                    odom = mocap.step(t_us, sim_t, truth)
-                    self._report_mocap(mocap, sim_t)
-                rng = self.ranges.step(t_us, truth) if self.ranges is not None else None
-                state = None
-                if ss.state_interval > 0 and t_us >= ss.next_state_us:
-                    state = self._state(t_us, truth)
-                    ss.next_state_us += ss.state_interval
-                    if ss.next_state_us <= t_us:
-                        ss.next_state_us = t_us + ss.state_interval
-                try:
-                    if odom is None and not rng:
-                        conn.send_step(sample, gps, state)
-                    else:
-                        conn.send_step(sample, gps, state, odom, self._estimator, rng)
-                except LinkClosed as e:
-                    raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
-                answer = self._wait_answer(conn, stop, res, ss, t_us, sim_t, boot_wait)
-                if answer is not None:
-                    ss.last_answer_wall = time.monotonic()
-                    cmd = actuators.apply(answer)
-                    res.answered += 1
-                else:
-                    cmd = actuators.idle()
+                self._send_step(st)
+                cmd = self._receive_step(st)
                 code = self._advance(cmd)
-                ss.n = n = n + 1
-                res.steps = n
-                res.sim_time = n * dt
-                self._report_step(conn, ss, cmd, answer, code, sim_t)
-                if log is not None:
-                    self._log_row(log, row, rows_per_log, truth, sim_t, t_us, cmd, self._c_a)
-                if max_steps is not None and n >= max_steps:
-                    self.events.emit("duration", f"session duration {c.duration} s reached; "
-                                                 f"closing the connection", res.sim_time)
-                    raise _EndSession("duration")
+                self._finish_step(st, cmd, code)
+                n = st.ss.n
                 if c.speed > 0:
                     target = wall0 + n * dt / c.speed
                     now = time.monotonic()
@@ -609,8 +594,82 @@ class PlantRunner:
         except _EndSession as end:
             res.reason = end.reason
         finally:
-            if log is not None and row.n:
-                self._flush_row(log, row)
+            self._end_lockstep(st)
+
+    def _start_lockstep(self, conn: SimulatorConnection, stop: threading.Event,
+                        res: SessionResult, log: _CsvLog | None) -> _Lockstep:
+        """The state of a session's lockstep loop (`_send_step` ... `_finish_step`)."""
+        c = self.config
+        dt = self.step
+        boot_wait = c.boot_wait if c.boot_wait is not None else dt / max(c.speed, 1.0)
+        rows_per_log = 1 if c.log_rate is None else max(1, round(1.0 / (c.log_rate * dt)))
+        max_steps = None if c.duration is None else max(1, round(c.duration / dt))
+        ss = _SessionState(wall_connect=time.monotonic())
+        ss.last_answer_wall = ss.wall_connect
+        self._mocap_lost = False
+        return _Lockstep(conn, stop, res, log, ss, _Row(), boot_wait, rows_per_log, max_steps)
+
+    def _end_lockstep(self, st: _Lockstep) -> None:
+        """Flush the last partial log row."""
+        if st.log is not None and st.row.n:
+            self._flush_row(st.log, st.row)
+
+    def _send_step(self, st: _Lockstep) -> None:
+        """Sample the sensors and send HIL_SENSOR (+ GPS, state, mocap, ranges) of step n."""
+        ss, conn, mocap = st.ss, st.conn, self.mocap
+        n = ss.n
+        st.t_us = t_us = sample_time_us(n, self.config.step_us)
+        st.sim_t = sim_t = n * self.step
+        st.truth = truth = self._truth()
+        sample = self.sensors.sample(t_us, truth)
+        gps = self.sensors.gps(t_us)
+        if not self.send_gps:
+            gps = None
+        odom = None
+        if mocap is not None:
+            odom = mocap.step(t_us, sim_t, truth)
+            self._report_mocap(mocap, sim_t)
+        rng = self.ranges.step(t_us, truth) if self.ranges is not None else None
+        state = None
+        if ss.state_interval > 0 and t_us >= ss.next_state_us:
+            state = self._state(t_us, truth)
+            ss.next_state_us += ss.state_interval
+            if ss.next_state_us <= t_us:
+                ss.next_state_us = t_us + ss.state_interval
+        try:
+            if odom is None and not rng:
+                conn.send_step(sample, gps, state)
+            else:
+                conn.send_step(sample, gps, state, odom, self._estimator, rng)
+        except LinkClosed as e:
+            raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
+
+    def _receive_step(self, st: _Lockstep) -> RotorCommand:
+        """Wait for the answer to the step's HIL_SENSOR; the rotor command it gives."""
+        answer = self._wait_answer(st.conn, st.stop, st.res, st.ss, st.t_us, st.sim_t,
+                                   st.boot_wait)
+        st.answer = answer
+        if answer is not None:
+            st.ss.last_answer_wall = time.monotonic()
+            st.res.answered += 1
+            return self.actuators.apply(answer)
+        return self.actuators.idle()
+
+    def _finish_step(self, st: _Lockstep, cmd: RotorCommand, code: int) -> None:
+        """After the physics step: counters, events, the log row; _EndSession at the
+        session's duration."""
+        c, ss, res = self.config, st.ss, st.res
+        ss.n = n = ss.n + 1
+        res.steps = n
+        res.sim_time = n * self.step
+        self._report_step(st.conn, ss, cmd, st.answer, code, st.sim_t)
+        if st.log is not None:
+            self._log_row(st.log, st.row, st.rows_per_log, st.truth, st.sim_t, st.t_us, cmd,
+                          self._c_a)
+        if st.max_steps is not None and n >= st.max_steps:
+            self.events.emit("duration", f"session duration {c.duration} s reached; "
+                                         f"closing the connection", res.sim_time)
+            raise _EndSession("duration")
 
     def _report_mocap(self, mocap: MocapSensor, sim_t: float) -> None:
         """Events where a dropout begins and ends (the log shows the dropout)."""

@@ -1,0 +1,259 @@
+"""`octo-sitl plant --vehicles N` (sim/swarm_plant.py): N vehicles in one world on PX4's
+multi-instance simulator ports, stepped in lockstep together; vehicle-vehicle hull contacts
+(physics/swarm.py) reported as a crash of both; downwash on a vehicle below another.
+
+PX4 v1.15.4 ROMFS/px4fmu_common/init.d-posix/px4-rc.simulator: instance N connects to the
+simulator on TCP 4560+N; rcS: MAV_SYS_ID = N+1; px4-rc.mavlink: every instance's GCS link
+goes to UDP 14550 (here a free port given to both autopilots with --gcs-port), so one ground
+station sees every vehicle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+import pytest  # noqa: E402
+from px4_helpers import FakePX4  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from real_px4 import REPO, px4_instance  # noqa: E402
+
+from octo_sitl.actuators import ActuatorMap  # noqa: E402
+from octo_sitl.cli import main  # noqa: E402
+from octo_sitl.physics.sensors import SensorConfig  # noqa: E402
+from octo_sitl.sim.plant_runner import EventLog, PlantConfig  # noqa: E402
+from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant  # noqa: E402
+from octo_sitl.vehicle.airframe import load_airframe  # noqa: E402
+
+EXE = str(Path(sys.executable).parent / "octo-sitl")
+WALL = 120.0  # s, bound on every wait of the flight test
+AF = load_airframe()
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "65", "two", "1.5"])
+def test_bad_vehicle_count_is_one_line_exit_2(value, capsys, tmp_path):
+    assert main(["plant", "--vehicles", value, "--log-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--vehicles" in err, err
+
+
+def test_spacing_inside_the_hulls_is_refused(capsys, tmp_path):
+    assert main(["plant", "--vehicles", "2", "--spacing", "0.2", "--port", "0",
+                 "--log-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--spacing" in err, err
+
+
+# ------------------------------------------------------------- two autopilots, one plant
+
+
+@contextlib.contextmanager
+def two_instances():
+    """Two consecutive free PX4 instance numbers (a, a + 1), locked machine-wide."""
+    first = 1
+    while True:
+        stack = contextlib.ExitStack()
+        a = stack.enter_context(px4_instance(first, 39))
+        try:
+            stack.enter_context(px4_instance(a + 1, a + 1))
+        except RuntimeError:
+            stack.close()
+            first = a + 1
+            continue
+        with stack:
+            yield a
+        return
+
+
+class Gcs:
+    """One UDP ground-station socket both autopilots send to; commands go back to the address
+    each system id's HEARTBEAT came from."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.dec = mavlink.MAVLink(None)
+        self.addr: dict[int, tuple[str, int]] = {}
+        self.last: dict[tuple[int, str], object] = {}
+
+    def poll(self, timeout: float = 0.05) -> list:
+        self.sock.settimeout(timeout)
+        try:
+            data, addr = self.sock.recvfrom(65536)
+        except TimeoutError:
+            return []
+        msgs = self.dec.parse_buffer(data) or []
+        for m in msgs:
+            if m.get_type() == "HEARTBEAT":
+                self.addr[m.get_srcSystem()] = addr
+            self.last[(m.get_srcSystem(), m.get_type())] = m
+        return msgs
+
+    def wait(self, pred, deadline: float):
+        while time.monotonic() < deadline:
+            for m in self.poll():
+                if pred(m):
+                    return m
+        raise AssertionError("expected message did not arrive")
+
+    def send(self, sysid: int, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr[sysid])
+
+    def command(self, sysid: int, cmd: int, *p: float, deadline: float, retry: bool = False):
+        """COMMAND_LONG to sysid; its COMMAND_ACK (with retry: resent until ACCEPTED)."""
+        params = [float(v) for v in p] + [0.0] * (7 - len(p))
+        while True:
+            self.send(sysid, mavlink.MAVLink_command_long_message(sysid, 1, cmd, 0, *params))
+            ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
+                            and m.get_srcSystem() == sysid, deadline)
+            if ack.result == mavlink.MAV_RESULT_ACCEPTED or not retry:
+                return ack
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:
+                self.poll()
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _stop(procs: list[subprocess.Popen]) -> list[int]:
+    codes = []
+    for p in procs:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGINT)
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        codes.append(p.wait(10))
+    return codes
+
+
+def _events(path: Path, kind: str) -> list[str]:
+    if not path.is_file():
+        return []
+    return [ln for ln in path.read_text().splitlines() if f" {kind}: " in ln]
+
+
+def test_two_vehicles_two_autopilots_one_gcs_port_and_a_collision_crashes_both(tmp_path):
+    """`plant --vehicles 2 --instance a` serves TCP 4560+a and 4561+a; two `autopilot
+    --instance a/a+1` connect, and one GCS port sees both (HEARTBEAT from system ids a+1 and
+    a+2). Both take off; vehicle 1 is sent (DO_REPOSITION) to vehicle 0's position: the hulls
+    meet, the plant reports a crash for both (swarm events.log and each vehicle's), names the
+    striker, and simulates on. Each vehicle has its own log folder and noise seed."""
+    gcs = Gcs()
+    run = tmp_path / "run"
+    out = open(tmp_path / "out.txt", "wb")  # noqa: SIM115
+    procs: list[subprocess.Popen] = []
+    try:
+        with two_instances() as a:
+            procs.append(subprocess.Popen(
+                [EXE, "plant", "--vehicles", "2", "--instance", str(a), "--spacing", "6",
+                 "--speed", "0", "--no-noise", "--once", "--log-dir", str(run)],
+                cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
+            for n in (a, a + 1):
+                procs.append(subprocess.Popen(
+                    [EXE, "autopilot", "--instance", str(n), "--gcs-port", str(gcs.port),
+                     "--params", str(tmp_path / f"params{n}.json"), "--log-dir",
+                     str(tmp_path / f"ap{n}"), "--quiet"],
+                    cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
+            deadline = time.monotonic() + WALL
+            ids = (a + 1, a + 2)
+            while not all(i in gcs.addr for i in ids):
+                assert time.monotonic() < deadline, f"heartbeats from {sorted(gcs.addr)}"
+                gcs.poll()
+            assert set(gcs.addr) >= set(ids)
+            assert gcs.addr[ids[0]][1] == 18570 + a and gcs.addr[ids[1]][1] == 18571 + a
+            for i in ids:
+                gcs.command(i, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, deadline=deadline,
+                            retry=True)
+                ack = gcs.command(i, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
+                                  math.nan, math.nan, deadline=deadline)
+                assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            # both in the air (2.5 m, MIS_TAKEOFF_ALT): relative altitude above 2 m
+            for i in ids:
+                gcs.wait(lambda m, i=i: m.get_type() == "GLOBAL_POSITION_INT"
+                         and m.get_srcSystem() == i and m.relative_alt > 2000, deadline)
+            p0, p1 = (gcs.wait(lambda m, i=i: m.get_type() == "GLOBAL_POSITION_INT"
+                               and m.get_srcSystem() == i, deadline) for i in ids)
+            # vehicle 1 to the point as far beyond vehicle 0 as it is now: through vehicle 0
+            # at full speed (noise off: both estimates are the truth, at the same altitude)
+            gcs.send(ids[1], mavlink.MAVLink_command_int_message(
+                ids[1], 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+                -1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
+                2 * p0.lat - p1.lat, 2 * p0.lon - p1.lon, p0.alt * 1e-3))
+            swarm_log = run / "events.log"
+            while not _events(swarm_log, "crash"):
+                assert time.monotonic() < deadline, (tmp_path / "out.txt").read_text()[-3000:]
+                gcs.poll()
+            crash = _events(swarm_log, "crash")[0]
+            assert "vehicles 0 and 1 collided" in crash and "vehicle 1 struck" in crash, crash
+            for i in (0, 1):
+                mine = _events(run / f"vehicle-{i}" / "events.log", "crash")
+                assert mine and f"hit vehicle {1 - i}" in mine[0], mine
+            assert all(p.poll() is None for p in procs)  # the plant simulates on
+            codes = _stop(procs)
+            assert codes[0] == 0, codes
+    finally:
+        _stop(procs)
+        out.close()
+        gcs.close()
+    seed = SensorConfig.from_airframe(AF).seed
+    for i in (0, 1):
+        d = run / f"vehicle-{i}"
+        assert (d / "log.csv").stat().st_size > 1000 and (d / "log.ulg").is_file()
+        assert f"seed {seed + i}," in (d / "events.log").read_text()
+
+
+# ------------------------------------------------------------- downwash, in process
+
+
+def _fly_stacked(downwash: bool, steps: int = 250) -> list[tuple[float, float, float]]:
+    """Vehicle 0 1 m straight above vehicle 1, both in the air with their rotors at hover
+    speed and the same fixed hover controls (noise off), answered by two lockstep clients for
+    `steps` steps; each vehicle's final position (m, NED)."""
+    hover = AF.hover_rotor_speed
+    u = [ActuatorMap.from_airframe(AF).control(hover)] * 8
+    cfg = PlantConfig(port=0, speed=0.0, noise=False, write_log=False, once=True,
+                      duration=steps * 0.004, initial_rotor_speed=hover, boot_wait=30.0)
+    plant = SwarmPlant(AF, cfg, SwarmConfig(vehicles=2, downwash=downwash,
+                                            positions=((0.0, 0.0, -4.0), (0.0, 0.0, -3.0))),
+                       EventLog(None, echo=None), echo=None)
+    ports = plant.open()
+    th = threading.Thread(target=plant.serve, daemon=True)
+    th.start()
+    clients = [FakePX4(p) for p in ports]
+    try:
+        for _ in range(steps):
+            for c in clients:
+                c.answer(c.next_step(), u)
+    finally:
+        for c in clients:
+            c.close()
+        th.join(30)
+        plant.stop()
+    assert not th.is_alive()
+    return [tuple(float(v) for v in r.plant.s[0:3]) for r in plant.runners]
+
+
+def test_downwash_pushes_the_lower_vehicle_down_only_when_on():
+    """The same 1 s hover of two stacked vehicles without and with --downwash: with it the
+    lower one sinks (physics/swarm.py's wake, an unvalidated model), the upper one is
+    unaffected; without it both hold their height."""
+    off = _fly_stacked(False)
+    on = _fly_stacked(True)
+    assert abs(off[1][2] - (-3.0)) < 0.01 and abs(off[0][2] - (-4.0)) < 0.01, off
+    assert on[0] == off[0]  # nothing acts on the upper vehicle
+    assert on[1][2] - off[1][2] > 0.05, (on, off)  # the lower one dips (z down) by > 5 cm

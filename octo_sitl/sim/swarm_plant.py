@@ -1,0 +1,386 @@
+"""`octo-sitl plant --vehicles N`: N vehicles in one world, served by one plant process.
+
+Vehicle i is one PlantRunner (sim/plant_runner.py: its sensors, logs and lockstep session code)
+listening on the base port + i (PX4's multi-instance simulator ports 4560+i with --instance 0),
+with the sensor-noise seed `seed + i` and its own run subfolder `vehicle-<i>/` (log.csv,
+log.ulg, events.log as a single plant writes them). The world starts when all N autopilots are
+connected and then steps in lockstep: every vehicle's HIL_SENSOR of step n is sent, every
+vehicle's answer is awaited (in vehicle order: deterministic), all vehicles are stepped
+together, and then the hull contacts between vehicles (physics/swarm.py) and, with --downwash,
+the wake forces for the next step are applied. A vehicle-vehicle crash is a `crash` event of
+both vehicles (and of the swarm's events.log); the simulation goes on. A vehicle whose link
+drops, or whose --duration is over, leaves the world (its logs are written; it is no obstacle
+any more); the session ends when every vehicle has left, a stall ends it with --on-stall exit.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from octo_sitl.errors import ConfigError
+from octo_sitl.mavlink.simulator_link import SimulatorConnection
+from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics import swarm
+from octo_sitl.physics.sensors import SensorConfig
+from octo_sitl.sim.plant_runner import (
+    EXIT_OK,
+    EXIT_STALL,
+    EventLog,
+    PlantConfig,
+    PlantRunner,
+    _EndSession,
+    _Lockstep,
+)
+from octo_sitl.vehicle.airframe import Airframe
+
+MAX_VEHICLES = 64
+DEFAULT_SPACING_HULLS = 8.0  # default grid spacing, in hull radii (1.43 m for octo_mini)
+AIR_DENSITY = 1.225  # kg/m^3, ISA sea level (the downwash model)
+
+
+def parse_vehicle_count(text: str) -> int:
+    """The --vehicles value: an integer in [1, MAX_VEHICLES] (ConfigError otherwise)."""
+    try:
+        n = int(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--vehicles must be an integer in [1, {MAX_VEHICLES}], "
+                          f"got {text!r}") from None
+    if not 1 <= n <= MAX_VEHICLES:
+        raise ConfigError(f"--vehicles must be in [1, {MAX_VEHICLES}], got {n}")
+    return n
+
+
+def grid_positions(n: int, spacing: float,
+                   origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                   ) -> list[tuple[float, float, float]]:
+    """Start positions (m, NED) of n vehicles on a square grid: ceil(sqrt n) columns east of
+    `origin`, rows to the north, `spacing` m apart; vehicle 0 at the origin."""
+    cols = max(1, math.ceil(math.sqrt(n)))
+    x0, y0, z0 = origin
+    return [(x0 + (i // cols) * spacing, y0 + (i % cols) * spacing, z0) for i in range(n)]
+
+
+@dataclass
+class SwarmConfig:
+    """Options of `plant --vehicles N` beyond the single plant's (SI)."""
+
+    vehicles: int = 2
+    spacing: float | None = None  # m between grid neighbours; None: DEFAULT_SPACING_HULLS hulls
+    downwash: bool = False  # the momentum-theory wake force (physics/swarm.py), an assumption
+    positions: tuple[tuple[float, float, float], ...] | None = None  # start poses, m NED
+    #                                                     (e.g. formation slots); None: the grid
+
+    def validate(self, hull_radius: float) -> None:
+        """ConfigError for a count out of range or a spacing that puts hulls into each other."""
+        if not 1 <= self.vehicles <= MAX_VEHICLES:
+            raise ConfigError(f"--vehicles must be in [1, {MAX_VEHICLES}], got {self.vehicles}")
+        if self.spacing is not None and not (math.isfinite(self.spacing)
+                                             and self.spacing > 2 * hull_radius):
+            raise ConfigError(f"--spacing must be more than the hull's diameter "
+                              f"{2 * hull_radius:g} m, got {self.spacing}")
+        if self.positions is not None:
+            if len(self.positions) != self.vehicles:
+                raise ConfigError(f"{len(self.positions)} start positions for "
+                                  f"{self.vehicles} vehicles")
+            p = np.array(self.positions, dtype=float)
+            if p.shape != (self.vehicles, 3) or not np.isfinite(p).all():
+                raise ConfigError("start positions must be finite (north, east, down) m")
+            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+            d[np.diag_indices(self.vehicles)] = np.inf
+            if d.min() <= 2 * hull_radius:
+                i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+                raise ConfigError(f"vehicles {min(i, j)} and {max(i, j)} start "
+                                  f"{d.min():.3f} m apart: their hulls (radius "
+                                  f"{hull_radius:g} m) overlap")
+
+    def grid_spacing(self, hull_radius: float) -> float:
+        """The spacing in m."""
+        return DEFAULT_SPACING_HULLS * hull_radius if self.spacing is None else self.spacing
+
+
+class _VehicleEvents(EventLog):
+    """A vehicle's events.log; echoed as 'vehicle <i>: ...' to the swarm's stream."""
+
+    def __init__(self, path: Path | None, echo: TextIO | None, index: int) -> None:
+        super().__init__(path, echo=None)
+        self._vehicle_echo = echo
+        self.index = index
+
+    def emit(self, kind: str, text: str, sim_time: float | None = None) -> None:
+        super().emit(kind, text, sim_time)
+        if self._vehicle_echo is not None:
+            sim = f" sim={sim_time:.3f}s" if sim_time is not None else ""
+            print(f"vehicle {self.index}{sim} {kind}: {text}", file=self._vehicle_echo,
+                  flush=True)
+
+
+class SwarmPlant:
+    """N PlantRunners stepped together in one world; `serve` runs sessions until stopped."""
+
+    def __init__(self, airframe: Airframe, config: PlantConfig, swarm_config: SwarmConfig,
+                 events: EventLog | None = None, echo: TextIO | None = sys.stderr) -> None:
+        config.validate()
+        swarm_config.validate(airframe.hull_radius)
+        self.config, self.swarm = config, swarm_config
+        self.events = events or EventLog(None, echo=None)
+        n = swarm_config.vehicles
+        spacing = swarm_config.grid_spacing(airframe.hull_radius)
+        self.positions = (list(swarm_config.positions) if swarm_config.positions is not None
+                          else grid_positions(n, spacing, config.initial_position))
+        seed0 = SensorConfig.from_airframe(airframe).seed if config.seed is None else config.seed
+        self.runners: list[PlantRunner] = []
+        for i, pos in enumerate(self.positions):
+            d = None if config.log_dir is None else config.log_dir / f"vehicle-{i}"
+            if d is not None:
+                d.mkdir(parents=True, exist_ok=True)
+            cfg = replace(config, port=config.port + i if config.port else 0, seed=seed0 + i,
+                          initial_position=pos, log_dir=d)
+            ev = _VehicleEvents(None if d is None else d / "events.log", echo, i)
+            self.runners.append(PlantRunner(airframe, cfg, ev))
+        self.spacing = spacing
+        self.radius = np.full(n, airframe.hull_radius)
+        self.mass = np.full(n, airframe.mass)
+        self.crash_speed = np.full(n, airframe.hull_crash_speed)
+        self.touching = np.zeros((n, n), np.uint8)
+        self._events_buf = swarm.event_buffer(n)
+        self._wind0 = [r.model.params[dyn.P_WIND:dyn.P_WIND + 3].copy() for r in self.runners]
+        self._stop = threading.Event()
+        self.ready = threading.Event()
+        self.sessions = 0
+        self.crashes = 0  # vehicle-vehicle crashes (pairs) so far
+        self.contacts = 0  # slower vehicle-vehicle contacts (pairs) so far
+        self._states: list[_Lockstep | None] = []  # the running session's vehicles (None: left)
+
+    # -- lifecycle
+
+    @property
+    def ports(self) -> list[int]:
+        """The TCP port of each vehicle (after `open`)."""
+        return [r.port for r in self.runners]
+
+    def open(self) -> list[int]:
+        """Listen on every vehicle's port (ConfigError when one is taken)."""
+        try:
+            for r in self.runners:
+                r.open()
+        except ConfigError:
+            self.close()
+            raise
+        self.events.emit("swarm", f"{len(self.runners)} vehicles on TCP ports "
+                                  f"{', '.join(str(p) for p in self.ports)}; start grid "
+                                  f"{self.spacing:g} m; seeds "
+                                  f"{self.runners[0].sensors.seed}..{self.runners[-1].sensors.seed}"
+                                  f"; downwash {'on' if self.swarm.downwash else 'off'}")
+        self.ready.set()
+        return self.ports
+
+    def stop(self) -> None:
+        """Ask `serve` to return (thread-safe)."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Stop listening on every port."""
+        for r in self.runners:
+            r.close()
+
+    def serve(self, stop: threading.Event | None = None) -> int:
+        """Wait for all N autopilots, run the world, again (or exit with `once`)."""
+        stop = stop or self._stop
+        self.open()
+        try:
+            while not (stop.is_set() or self._stop.is_set()):
+                conns = self._accept_all(stop)
+                if conns is None:
+                    break
+                reasons = self._session(conns, stop)
+                if "stall" in reasons:
+                    return EXIT_STALL
+                if self.config.once or "stopped" in reasons:
+                    break
+            return EXIT_OK
+        finally:
+            self.close()
+
+    def _accept_all(self, stop: threading.Event) -> list[SimulatorConnection] | None:
+        """A connection on every vehicle's port (None when stopped first)."""
+        conns: list[SimulatorConnection | None] = [None] * len(self.runners)
+        while any(c is None for c in conns):
+            if stop.is_set() or self._stop.is_set():
+                for c in conns:
+                    if c is not None:
+                        c.close()
+                return None
+            for i, r in enumerate(self.runners):
+                if conns[i] is None and r.server is not None:
+                    c = r.server.accept(0.02)
+                    if c is not None:
+                        conns[i] = c
+                        k = sum(x is not None for x in conns)
+                        self.events.emit("connected", f"vehicle {i}: autopilot connected from "
+                                                      f"{c.peer} on port {r.port} ({k} of "
+                                                      f"{len(conns)})")
+        return [c for c in conns if c is not None]
+
+    # -- the world
+
+    def _session(self, conns: list[SimulatorConnection], stop: threading.Event) -> list[str]:
+        """Run the world until every vehicle has left; the vehicles' end reasons."""
+        self.sessions += 1
+        self.touching[:] = 0
+        runners = self.runners
+        walls = time.monotonic()
+        states: list[_Lockstep | None] = []
+        for r, conn in zip(runners, conns, strict=True):
+            res, log = r._open_session(conn)
+            states.append(r._start_lockstep(conn, stop, res, log))
+        self._states = states
+        self.events.emit("start", f"session {self.sessions}: all {len(runners)} vehicles "
+                                  f"connected; the world steps in lockstep", 0.0)
+        reasons: list[str] = [""] * len(runners)
+        c, dt = self.config, runners[0].step
+        wall0 = time.monotonic()
+        n = 0
+        try:
+            while any(s is not None for s in states):
+                live = [i for i, s in enumerate(states) if s is not None]
+                for i in live:
+                    self._guard(i, states, reasons, walls, runners[i]._send_step)
+                cmds = {}
+                for i in live:
+                    if states[i] is not None:
+                        cmds[i] = self._guard(i, states, reasons, walls,
+                                              runners[i]._receive_step)
+                if "stall" in reasons or "stopped" in reasons:
+                    break
+                live = [i for i in live if states[i] is not None]
+                if self.swarm.downwash:
+                    self._downwash(live)
+                codes = {i: runners[i]._advance(cmds[i]) for i in live}
+                self._contacts(live, (n + 1) * dt)
+                for i in live:
+                    st = states[i]
+                    if st is not None:
+                        self._guard(i, states, reasons, walls, runners[i]._finish_step, cmds[i],
+                                    codes[i], st=st)
+                n += 1
+                if c.speed > 0:
+                    target = wall0 + n * dt / c.speed
+                    now = time.monotonic()
+                    if target > now:
+                        time.sleep(target - now)
+                    elif now - target > 1.0:
+                        wall0 = now - n * dt / c.speed  # far behind: do not sprint to catch up
+        finally:
+            end = next((r for r in reasons if r in ("stall", "stopped")), "stopped")
+            for i, st in enumerate(states):
+                if st is not None:
+                    self._leave(i, states, reasons, walls, end)
+        self.events.emit("session", f"session {self.sessions} ended: "
+                                    + ", ".join(f"vehicle {i} {r}" for i, r in
+                                                enumerate(reasons))
+                         + f"; vehicle crashes {self.crashes}, contacts {self.contacts}",
+                         n * dt)
+        return reasons
+
+    def _guard(self, i: int, states: list, reasons: list[str], walls: float, fn, *args,
+               st: _Lockstep | None = None):
+        """fn(state, *args) for vehicle i; a vehicle whose session ends leaves the world."""
+        try:
+            return fn(states[i] if st is None else st, *args)
+        except _EndSession as e:
+            self._leave(i, states, reasons, walls, e.reason)
+            return None
+
+    def _leave(self, i: int, states: list, reasons: list[str], walls: float,
+               reason: str) -> None:
+        """Vehicle i's session ends: its logs are written and it leaves the world."""
+        st, r = states[i], self.runners[i]
+        states[i] = None
+        st.res.reason = reasons[i] = reason
+        try:
+            r._end_lockstep(st)
+        finally:
+            r._close_session(st.conn, st.res, st.log, walls)
+            r.sessions.append(st.res)
+        self.events.emit("left", f"vehicle {i} left the world ({reason}) at sim "
+                                 f"{st.res.sim_time:.3f} s", st.res.sim_time)
+
+    def _downwash(self, live: list[int]) -> None:
+        """The wake forces of the vehicles above, as each one's external force this step."""
+        m = len(live)
+        pos = np.empty((m, 3))
+        thrust = np.empty(m)
+        for k, i in enumerate(live):
+            r = self.runners[i]
+            s, p = r.plant.s, r.model.params
+            pos[k] = s[dyn.POS:dyn.POS + 3]
+            w = s[dyn.ROTOR:dyn.ROTOR + dyn.N_ROTORS]
+            thrust[k] = p[dyn.P_CT] * float(np.dot(p[dyn.P_HEALTH:dyn.P_HEALTH + 8], w * w))
+        force = np.empty((m, 3))
+        swarm.downwash_force(pos, thrust, self.radius[live], AIR_DENSITY, True, force)
+        for k, i in enumerate(live):
+            p = self.runners[i].model.params
+            p[dyn.P_WIND:dyn.P_WIND + 3] = self._wind0[i] + force[k]
+
+    def _contacts(self, live: list[int], t: float) -> None:
+        """Hull contacts between the vehicles after the step; events for new ones."""
+        if len(live) < 2:
+            return
+        idx = np.array(live)
+        pos = np.array([self.runners[i].plant.s[dyn.POS:dyn.POS + 3] for i in live])
+        vel = np.array([self.runners[i].plant.s[dyn.VEL:dyn.VEL + 3] for i in live])
+        touching = np.ascontiguousarray(self.touching[np.ix_(idx, idx)])
+        k = swarm.vehicle_contacts(t, pos, vel, self.radius[idx], self.mass[idx],
+                                   self.crash_speed[idx], touching, self._events_buf)
+        self.touching[np.ix_(idx, idx)] = touching
+        if k == 0 and not touching.any():
+            return
+        for j, i in enumerate(live):
+            s = self.runners[i].plant.s
+            s[dyn.POS:dyn.POS + 3] = pos[j]
+            s[dyn.VEL:dyn.VEL + 3] = vel[j]
+        for row in self._events_buf[:k]:
+            self._report(live[int(row[swarm.EV_I])], live[int(row[swarm.EV_J])],
+                         float(row[swarm.EV_SPEED]), int(row[swarm.EV_KIND]),
+                         live[int(row[swarm.EV_STRIKER])], t)
+
+    def _report(self, a: int, b: int, speed: float, kind: int, striker: int, t: float) -> None:
+        """A new contact of vehicles a and b: events of both and of the swarm."""
+        limit = float(min(self.crash_speed[a], self.crash_speed[b]))
+        if kind == swarm.HIT_CRASH:
+            self.crashes += 1
+            self.events.emit("crash", f"vehicles {a} and {b} collided at {speed:.2f} m/s "
+                                      f"closing (crash of both above {limit:g} m/s); vehicle "
+                                      f"{striker} struck", t)
+            for me, other in ((a, b), (b, a)):
+                r = self.runners[me]
+                ss = self._session_state(me)
+                if ss is not None:
+                    ss.crashes += 1
+                number = ss.crashes if ss is not None else 0
+                r.events.emit("crash", f"crash {number}: the hull hit vehicle {other} at "
+                                       f"{speed:.2f} m/s closing (crash of both above "
+                                       f"{limit:g} m/s; vehicle {striker} struck); the "
+                                       f"simulation goes on", t)
+        else:
+            self.contacts += 1
+            self.events.emit("contact", f"vehicles {a} and {b} touched at {speed:.2f} m/s "
+                                        f"closing (below the crash speed {limit:g} m/s)", t)
+            for me, other in ((a, b), (b, a)):
+                self.runners[me].events.emit(
+                    "contact", f"the hull touched vehicle {other} at {speed:.2f} m/s closing "
+                               f"(below the crash speed {limit:g} m/s): pushed apart, no "
+                               f"bounce", t)
+
+    def _session_state(self, i: int):
+        """Vehicle i's _SessionState in the running session (None when it has left)."""
+        st = self._states[i] if i < len(self._states) else None
+        return None if st is None else st.ss
