@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -257,3 +258,61 @@ def test_downwash_pushes_the_lower_vehicle_down_only_when_on():
     assert abs(off[1][2] - (-3.0)) < 0.01 and abs(off[0][2] - (-4.0)) < 0.01, off
     assert on[0] == off[0]  # nothing acts on the upper vehicle
     assert on[1][2] - off[1][2] > 0.05, (on, off)  # the lower one dips (z down) by > 5 cm
+
+
+MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (the test extra) is not installed")
+def test_mavproxy_on_the_gcs_port_detects_both_vehicles(tmp_path):
+    """MAVProxy as a user starts it on the GCS port of `plant --vehicles 2` and two `autopilot
+    --instance a/a+1` sees both vehicles (its 'Detected vehicle <sysid>:1' for a+1 and a+2),
+    as with two PX4 instances; `vehicle a+2` then switches to the second one."""
+    gcs = Gcs()
+    port = gcs.port
+    gcs.close()  # a free UDP port for MAVProxy
+    out = open(tmp_path / "out.txt", "wb")  # noqa: SIM115
+    procs: list[subprocess.Popen] = []
+    lines: list[str] = []
+    try:
+        with two_instances() as a:
+            procs.append(subprocess.Popen(
+                [EXE, "plant", "--vehicles", "2", "--instance", str(a), "--speed", "1",
+                 "--no-log", "--quiet", "--log-dir", str(tmp_path / "run")],
+                cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
+            for n in (a, a + 1):
+                procs.append(subprocess.Popen(
+                    [EXE, "autopilot", "--instance", str(n), "--gcs-port", str(port),
+                     "--params", str(tmp_path / f"params{n}.json"), "--log-dir",
+                     str(tmp_path / f"ap{n}"), "--quiet"],
+                    cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
+            mp = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}",
+                                   f"--state-basedir={tmp_path}"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.PIPE, text=True, cwd=tmp_path,
+                                  start_new_session=True)
+            procs.append(mp)
+            want = {f"Detected vehicle {a + 1}:1", f"Detected vehicle {a + 2}:1"}
+            deadline = time.monotonic() + WALL
+            assert mp.stdout is not None and mp.stdin is not None
+            while time.monotonic() < deadline and not all(
+                    any(w in ln for ln in lines) for w in want):
+                line = mp.stdout.readline()
+                if not line:
+                    break
+                lines.append(line.rstrip())
+            assert all(any(w in ln for ln in lines) for w in want), "\n".join(lines[-40:])
+            mp.stdin.write(f"vehicle {a + 2}\n")
+            mp.stdin.flush()
+            while time.monotonic() < deadline:
+                line = mp.stdout.readline()
+                if not line:
+                    break
+                lines.append(line.rstrip())
+                if f"Set vehicle {a + 2} " in line:
+                    break
+            assert any(f"Set vehicle {a + 2} " in ln for ln in lines), "\n".join(lines[-40:])
+            mp.kill()  # nothing of MAVProxy's to keep
+    finally:
+        _stop(procs)
+        out.close()
