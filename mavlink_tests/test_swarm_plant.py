@@ -316,3 +316,47 @@ def test_mavproxy_on_the_gcs_port_detects_both_vehicles(tmp_path):
     finally:
         _stop(procs)
         out.close()
+
+
+def test_px4_vehicles_2_starts_two_real_px4_instances_on_one_plant(px4_build, tmp_path):
+    """`octo-sitl px4 --vehicles 2 --instance a`: one plant serving TCP 4560+a and 4561+a and
+    two real PX4 v1.15.4 instances a and a+1 (rcS: MAV_SYS_ID = instance + 1; px4-rc.mavlink:
+    the API link sends to 14540+N), each booting on its own vehicle: HEARTBEATs from system
+    a+1 on 14540+a and a+2 on 14541+a, and the plant's per-vehicle logs after a clean stop."""
+    from real_px4 import Px4Sitl
+
+    with two_instances() as a:
+        if a + 1 > 9:
+            pytest.skip("PX4 sends every API link above instance 9 to 14549")
+        socks = []
+        for n in (a, a + 1):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 14540 + n))
+            socks.append(s)
+        run = tmp_path / "px4"
+        try:
+            with Px4Sitl(px4_build, run, a, args=["--vehicles", "2"]) as sitl:
+                deadline = time.monotonic() + WALL
+                dec = mavlink.MAVLink(None)
+                for n, s in zip((a, a + 1), socks, strict=True):
+                    seen = set()
+                    while n + 1 not in seen:
+                        assert time.monotonic() < deadline, sitl.tail()
+                        s.settimeout(1.0)
+                        try:
+                            data, _ = s.recvfrom(65536)
+                        except TimeoutError:
+                            continue
+                        seen |= {m.get_srcSystem() for m in dec.parse_buffer(data) or []
+                                 if m.get_type() == "HEARTBEAT"}
+                    assert seen == {n + 1}, seen
+                code = sitl.stop()
+            assert code == 0, code
+        finally:
+            for s in socks:
+                s.close()
+    assert (run / "px4-1.log").is_file() and (run / "rootfs-1").is_dir()
+    for i in (0, 1):
+        d = run / f"vehicle-{i}"
+        assert (d / "log.csv").stat().st_size > 1000, sorted(run.iterdir())
+        assert "connected" in (d / "events.log").read_text()

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from octo_sitl.cli.common import add_sim_options, load_airframe_option, plant_config
+from octo_sitl.errors import ConfigError
 
 
 def register(subparsers) -> None:
@@ -24,6 +25,13 @@ def register(subparsers) -> None:
     x.add_argument("--log-dir", metavar="DIR", help="the plant's log.csv and events.log "
                    "(default: the run directory)")
     x.add_argument("--console", action="store_true", help="also echo PX4's console here")
+    x.add_argument("--vehicles", default="1", metavar="N",
+                   help="N vehicles in one plant and N PX4 instances (--instance + i), as "
+                   "`plant --vehicles` (README, 'Several vehicles')")
+    x.add_argument("--spacing", type=float, metavar="M",
+                   help="start grid spacing with --vehicles, m (default 8 hull radii)")
+    x.add_argument("--downwash", action="store_true",
+                   help="with --vehicles: the momentum-theory wake on a vehicle below another")
     x.set_defaults(func=cmd_px4)
 
 
@@ -31,14 +39,23 @@ def cmd_px4(args: argparse.Namespace) -> int:
     """`octo-sitl px4 --px4-build PATH`."""
     from octo_sitl.px4.launcher import Px4Build, Px4Launcher, install_sigterm_as_interrupt
     from octo_sitl.run_dir import absolute
+    from octo_sitl.sim.swarm_plant import SwarmConfig, parse_vehicle_count
 
+    vehicles = parse_vehicle_count(args.vehicles)
     cfg = plant_config(args)  # options, airframe and world first: their errors need no build
     af = load_airframe_option(args, cfg)
+    swarm = None
+    if vehicles > 1:
+        swarm = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash)
+        swarm.validate(af.hull_radius)
+    elif args.spacing is not None or args.downwash:
+        raise ConfigError("--spacing and --downwash need --vehicles N > 1")
     build = Px4Build.find(args.px4_build)
     launcher = Px4Launcher(build, af, cfg, instance=args.instance,
                            run_dir=absolute(args.run_dir) if args.run_dir else None,
                            console=sys.stdout if args.console else None,
                            echo_events=not args.quiet,
-                           plant_log_dir=absolute(args.log_dir) if args.log_dir else None)
+                           plant_log_dir=absolute(args.log_dir) if args.log_dir else None,
+                           swarm=swarm)
     install_sigterm_as_interrupt()
     return launcher.run()

@@ -22,6 +22,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -167,9 +168,12 @@ class Px4Launcher:
                  instance: int = 0, run_dir: Path | None = None, console: TextIO | None = None,
                  events: EventLog | None = None, echo_events: bool = True,
                  stop_timeout: float = 10.0, exit_grace: float = 5.0,
-                 plant_log_dir: Path | None = None) -> None:
-        if not 0 <= instance <= 255:
-            raise ConfigError(f"--instance must be in [0, 255], got {instance}")
+                 plant_log_dir: Path | None = None, swarm: Any = None) -> None:
+        self.swarm = swarm  # a sim.swarm_plant.SwarmConfig: N vehicles, N PX4 instances
+        self.vehicles = 1 if swarm is None else swarm.vehicles
+        if not 0 <= instance <= 255 or instance + self.vehicles - 1 > 255:
+            raise ConfigError(f"--instance must be in [0, {256 - self.vehicles}], got "
+                              f"{instance}")
         self.build = build
         self.airframe = airframe
         self.instance = instance
@@ -190,8 +194,9 @@ class Px4Launcher:
         self.stop_timeout = stop_timeout
         self.exit_grace = exit_grace  # s PX4 may take to exit after it closed the link
         self._stop = threading.Event()
-        self.proc: subprocess.Popen | None = None
-        self.runner: PlantRunner | None = None
+        self.proc: subprocess.Popen | None = None  # the first PX4
+        self.procs: list[subprocess.Popen] = []  # every PX4 (instance + i)
+        self.runner: Any = None  # PlantRunner, or SwarmPlant for several vehicles
         self.returncode: int | None = None
 
     def stop(self) -> None:
@@ -208,6 +213,8 @@ class Px4Launcher:
         hidden = make_overlay(self.build.etc, files, etc)
         rootfs = self.run_dir / "rootfs"
         rootfs.mkdir()
+        for i in range(1, self.vehicles):
+            (self.run_dir / f"rootfs-{i}").mkdir()
         if hidden and self._events is not None:
             self._events.emit("warning", f"build airframes {hidden} use our airframe ID; "
                                          f"hidden in this run's overlay")
@@ -223,7 +230,14 @@ class Px4Launcher:
                                           echo=sys.stderr if self.echo_events else None)
         self._events = events
         try:
-            self.runner = runner = PlantRunner(self.airframe, self.plant_config, events)
+            if self.swarm is None:
+                self.runner = runner = PlantRunner(self.airframe, self.plant_config, events)
+            else:
+                from octo_sitl.sim.swarm_plant import SwarmPlant
+
+                self.runner = runner = SwarmPlant(
+                    self.airframe, self.plant_config, self.swarm, events,
+                    echo=sys.stderr if self.echo_events else None)
             runner.open()
         except BaseException:
             if own_events:
@@ -234,56 +248,70 @@ class Px4Launcher:
         plant_thread = threading.Thread(target=lambda: plant_exit.append(runner.serve()),
                                         name="octo-sitl-plant", daemon=True)
         plant_thread.start()
-        argv = px4_argv(self.build, self.instance, rootfs, etc)
         env = px4_environment(dict(os.environ), self.ids.sitl_autostart,
                               self.plant_config.speed)
         log_path = self.run_dir / "px4.log"
         if self.positioning != "gps":
             events.emit("px4", f"EKF2 positioning {self.positioning} (from the world; "
                                f"the airframe's .post file in {etc})")
-        events.emit("px4", f"starting PX4: PX4_SYS_AUTOSTART={self.ids.sitl_autostart} "
-                           f"{' '.join(argv)} (console -> {log_path})")
-        try:
-            self.proc = proc = subprocess.Popen(
-                argv, cwd=rootfs, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_die_with_parent())
-        except OSError as e:
-            runner.stop()
-            plant_thread.join(10.0)
-            if own_events:
-                events.close()
-                self._events = None
-            raise ConfigError(f"--px4-build: cannot start {self.build.binary}: "
-                              f"{e.strerror or e}") from None
-        forward = threading.Thread(target=self._forward, args=(proc, log_path), daemon=True)
-        forward.start()
+        forwards = []
+        for i in range(self.vehicles):
+            fs = rootfs if i == 0 else self.run_dir / f"rootfs-{i}"
+            console = log_path if i == 0 else self.run_dir / f"px4-{i}.log"
+            argv = px4_argv(self.build, self.instance + i, fs, etc)
+            events.emit("px4", f"starting PX4: PX4_SYS_AUTOSTART={self.ids.sitl_autostart} "
+                               f"{' '.join(argv)} (console -> {console})")
+            try:
+                p = subprocess.Popen(
+                    argv, cwd=fs, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT, start_new_session=True,
+                    preexec_fn=_die_with_parent())
+            except OSError as e:
+                for q in self.procs:
+                    self._stop_px4(q)
+                runner.stop()
+                plant_thread.join(10.0)
+                if own_events:
+                    events.close()
+                    self._events = None
+                raise ConfigError(f"--px4-build: cannot start {self.build.binary}: "
+                                  f"{e.strerror or e}") from None
+            self.procs.append(p)
+            forwards.append(threading.Thread(target=self._forward, args=(p, console),
+                                             daemon=True))
+            forwards[-1].start()
+        self.proc = self.procs[0]
         requested = False
         try:
             while True:
                 if self._stop.wait(0.1):
                     requested = True
                     break
-                if proc.poll() is not None:
+                if any(p.poll() is not None for p in self.procs):
                     break
                 if not plant_thread.is_alive():  # PX4 closed the link: let it exit itself
                     try:
-                        proc.wait(self.exit_grace)
+                        for p in self.procs:
+                            p.wait(self.exit_grace)
                     except subprocess.TimeoutExpired:
                         requested = True  # a PX4 without its simulator is of no use
                     break
         except KeyboardInterrupt:
             requested = True
         finally:
-            code = self._stop_px4(proc)
+            codes = self._stop_all(self.procs)
+            code = next((c for c in codes if c != 0), 0)
             runner.stop()
             plant_thread.join(10.0)
-            forward.join(5.0)
+            for f in forwards:
+                f.join(5.0)
             tail = ""
             if code != 0 and not requested and log_path.is_file():
                 lines = log_path.read_text(errors="replace").strip().splitlines()[-5:]
                 tail = "; last console lines: " + " | ".join(lines) if lines else ""
-            events.emit("px4", f"PX4 exited with code {code}; logs in {self.run_dir}{tail}")
+            events.emit("px4", f"PX4 exited with code {code}; logs in {self.run_dir}{tail}"
+                        if len(codes) == 1 else
+                        f"PX4 instances exited with codes {codes}; logs in {self.run_dir}{tail}")
             if own_events:
                 events.close()
                 self._events = None
@@ -291,6 +319,26 @@ class Px4Launcher:
         if plant_exit and plant_exit[0] != 0:
             return plant_exit[0]
         return 0 if requested else code
+
+    def _stop_all(self, procs: list[subprocess.Popen]) -> list[int]:
+        """`_stop_px4` for every PX4 at once (each stage's signal to all, then the waits)."""
+        if len(procs) == 1:
+            return [self._stop_px4(procs[0])]
+        for sig, wait in ((signal.SIGINT, self.stop_timeout), (signal.SIGTERM, 5.0),
+                          (signal.SIGKILL, 5.0)):
+            running = [p for p in procs if p.poll() is None]
+            for p in running:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            for p in running:
+                try:
+                    p.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        return [p.wait() for p in procs]
 
     def _stop_px4(self, proc: subprocess.Popen) -> int:
         """SIGINT, then SIGTERM, then SIGKILL to PX4's own process group."""
