@@ -260,6 +260,70 @@ def test_downwash_pushes_the_lower_vehicle_down_only_when_on():
     assert on[1][2] - off[1][2] > 0.05, (on, off)  # the lower one dips (z down) by > 5 cm
 
 
+def _swarm_run(log_dir: Path, steps: int = 100, drop_after: int | None = None):
+    """Two vehicles on the ground, noise on, answered with zero controls by two lockstep
+    clients for `steps` steps (vehicle 1's client closes after `drop_after`); the clients'
+    received HIL_SENSOR messages per vehicle and the plant."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    cfg = PlantConfig(port=0, speed=0.0, once=True, duration=steps * 0.004, boot_wait=30.0,
+                      log_dir=log_dir)
+    plant = SwarmPlant(AF, cfg, SwarmConfig(vehicles=2), EventLog(log_dir / "events.log",
+                                                                  echo=None), echo=None)
+    ports = plant.open()
+    th = threading.Thread(target=plant.serve, daemon=True)
+    th.start()
+    clients = [FakePX4(p) for p in ports]
+    sensors: list[list] = [[], []]
+    try:
+        for k in range(steps):
+            for i, c in enumerate(clients):
+                if drop_after is not None and i == 1 and k >= drop_after:
+                    if k == drop_after:
+                        c.close()
+                    continue
+                step = c.next_step()
+                sensors[i].append(step.sensor)
+                c.answer(step)
+    finally:
+        for c in clients:
+            c.close()
+        th.join(30)
+        plant.stop()
+    assert not th.is_alive()
+    for r in plant.runners:
+        r.events.close()
+    plant.events.close()
+    return sensors, plant
+
+
+def test_each_vehicle_its_own_noise_seed_and_two_runs_identical(tmp_path):
+    """Seed + i per vehicle: two vehicles at rest get different accelerometer noise; a second
+    run with the same seed gives the same bytes in every vehicle's log.csv and the same
+    sensor samples."""
+    s1, _ = _swarm_run(tmp_path / "a")
+    s2, _ = _swarm_run(tmp_path / "b")
+    acc = [[(m.xacc, m.yacc, m.zacc) for m in s1[i]] for i in (0, 1)]
+    assert acc[0] != acc[1]
+    for i in (0, 1):
+        assert [m.get_msgbuf() for m in s1[i]] == [m.get_msgbuf() for m in s2[i]]
+        a = (tmp_path / "a" / f"vehicle-{i}" / "log.csv").read_bytes()
+        assert a == (tmp_path / "b" / f"vehicle-{i}" / "log.csv").read_bytes()
+        assert a.count(b"\n") == 101  # header + one row per step
+
+
+def test_a_dropped_vehicle_leaves_the_world_and_the_other_flies_on(tmp_path):
+    """Vehicle 1's autopilot disconnects after 40 steps: it leaves the world (a `dropped`
+    session, its logs written), vehicle 0 runs on in lockstep to the session's end."""
+    sensors, plant = _swarm_run(tmp_path, steps=100, drop_after=40)
+    assert len(sensors[0]) == 100 and len(sensors[1]) == 40
+    reasons = [r.sessions[0].reason for r in plant.runners]
+    assert reasons == ["duration", "dropped"], reasons
+    assert plant.runners[0].sessions[0].answered == 100
+    swarm_events = (tmp_path / "events.log").read_text()
+    assert "vehicle 1 left the world (dropped)" in swarm_events
+    assert (tmp_path / "vehicle-1" / "log.ulg").is_file()
+
+
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
 
 
