@@ -40,8 +40,6 @@ import numpy as np
 
 from octo_sitl.actuators import ActuatorCommand, ActuatorMap, Actuators, RotorCommand
 from octo_sitl.errors import ConfigError
-from octo_sitl.flight_ulog import write_flight_ulog
-from octo_sitl.log import LOG_COLUMNS, FlightLog
 from octo_sitl.mavlink.simulator_link import (
     ESTIMATOR_TYPES,
     MAV_RESULT_ACCEPTED,
@@ -69,6 +67,13 @@ from octo_sitl.physics.rangefinder import RangeFinders
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
 from octo_sitl.physics.turbulence import AirStream
 from octo_sitl.physics.world import World
+from octo_sitl.sim.plant_log import (  # noqa: F401 (EXTRA_LOG_COLUMNS: re-exported)
+    EXTRA_LOG_COLUMNS,
+    PLANT_LOG_COLUMNS,
+    ROW_FORMAT,
+)
+from octo_sitl.sim.plant_log import CsvLog as _CsvLog
+from octo_sitl.sim.plant_log import LogRow as _Row
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
@@ -88,14 +93,6 @@ def classify_clock(time_usec: int, step_us: int = 4000) -> str:
     if time_usec % step_us == step_us // 2:
         return "exact"
     return "any"
-EXTRA_LOG_COLUMNS: tuple[str, ...] = (
-    "time_usec",  # HIL_SENSOR time of the row's first step, us
-    "armed",  # 1 when the row's commands were armed
-    *(f"c{k}" for k in range(1, 9)),  # controls driving m1..m8 after clamping, mean over the row
-    "clamped",  # channel values clamped during the row
-    *(f"health{k}" for k in range(1, 9)),  # rotor faults (log.FAULT_COLUMNS), at the row's end
-)
-PLANT_LOG_COLUMNS = LOG_COLUMNS + EXTRA_LOG_COLUMNS
 EXIT_OK = 0
 EXIT_STALL = 3
 
@@ -228,89 +225,6 @@ class SessionResult:
     stats: dict = field(default_factory=dict)
 
 
-class _CsvLog:
-    """log.csv written in chunks: `fmt` formats the variable values of one row (15 significant
-    digits); columns the plant does not know are constant text (nan) inside `fmt`."""
-
-    def __init__(self, path: Path, columns: tuple[str, ...], fmt: str,
-                 chunk: int = 1000) -> None:
-        if fmt.count(",") != len(columns) - 1:
-            raise ValueError("row format does not match the columns")
-        self.path = path
-        self._f = open(path, "w", newline="")  # noqa: SIM115
-        self._f.write(",".join(columns) + "\n")
-        self._fmt = fmt
-        self._rows: list[tuple] = []
-        self._chunk = chunk
-        self.columns = columns
-        self.kept: list[np.ndarray] = []  # every row (float64 blocks), for log.ulg at the end
-
-    def append(self, row: tuple) -> None:
-        self._rows.append(row)
-        if len(self._rows) >= self._chunk:
-            self.flush()
-
-    def flush(self) -> None:
-        if self._rows:
-            fmt = self._fmt
-            self._f.write("".join([fmt % r for r in self._rows]))
-            self.kept.append(np.array(self._rows, np.float64))
-            self._rows.clear()
-            self._f.flush()
-
-    def close(self) -> None:
-        self.flush()
-        self._f.close()
-
-    def write_ulog(self, path: Path) -> float:
-        """The rows as ULog (flight_ulog.py: truth as PX4's *_groundtruth topics, the controls
-        as actuator_motors, on the HIL clock); returns the wall time it took, s."""
-        t0 = time.perf_counter()
-        cells = self._fmt.strip().split(",")
-        var = [i for i, c in enumerate(cells) if c.startswith("%")]
-        n = sum(len(b) for b in self.kept)
-        data = np.full((n, len(cells)), np.nan)
-        for i, c in enumerate(cells):
-            if not c.startswith("%"):
-                data[:, i] = float(c)
-        if n:
-            data[:, var] = np.concatenate(self.kept)
-        write_flight_ulog(FlightLog(self.columns, data), path, source="OCTO_SITL_PLANT",
-                          time_column="time_usec", time_unit=1e-6)
-        self.kept = []
-        return time.perf_counter() - t0
-
-
-# One log.csv row (PLANT_LOG_COLUMNS): state (13), references (unknown), commanded Gamma (4),
-# rotor speeds (8), dist_phi (0: no disturbance in the plant), gains (unknown), extras.
-_G = "%.15g"
-ROW_FORMAT = ",".join([_G] * 13 + ["nan"] * 6 + [_G] * 12 + ["0"] + ["nan"] * 18
-                      + ["%d", "%d"] + [_G] * 8 + ["%d"] + [_G] * 8) + "\n"
-
-
-class _Row:
-    """Accumulates one log row over one or more lockstep steps (SPEC §11)."""
-
-    __slots__ = ("head", "n", "u", "w2", "c", "clamped", "armed")
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.head: tuple = ()
-        self.u = np.zeros(8)  # sum of the steps' mean omega^2 (applied)
-        self.w2 = np.zeros(8)  # sum of the steps' commanded omega^2
-        self.c = np.zeros(8)  # sum of the controls
-        self.clamped = 0
-        self.armed = 0
-
-    def start(self, head: tuple) -> None:
-        self.head = head
-        self.n = 0
-        self.u[:] = 0.0
-        self.w2[:] = 0.0
-        self.c[:] = 0.0
-        self.clamped = 0
-
-
 class _EndSession(Exception):
     """Ends a session; `reason` is dropped | duration | stall | stopped."""
 
@@ -340,6 +254,25 @@ class _SessionState:
     crashes: int = 0  # crashes reported in this session
     contacts: int = 0  # hull contacts with the world's geometry reported in this session
     payload_reported: bool = False  # the payload's pick-up or drop is in the events
+
+
+@dataclass
+class _Lockstep:
+    """One session's lockstep loop: its link, state and the step in flight."""
+
+    conn: SimulatorConnection
+    stop: threading.Event
+    res: SessionResult
+    log: _CsvLog | None
+    ss: _SessionState
+    row: _Row
+    boot_wait: float  # wall s per HIL_SENSOR before the first answer
+    rows_per_log: int
+    max_steps: int | None
+    t_us: int = 0  # the pending HIL_SENSOR's time
+    sim_t: float = 0.0  # s, its sim time
+    truth: Truth | None = None  # the truth it was sampled from
+    answer: ActuatorCommand | None = None  # its answer (None: none while booting)
 
 
 class PlantRunner:
@@ -488,6 +421,16 @@ class PlantRunner:
         return stop.is_set() or self._stop.is_set()
 
     def _session(self, conn: SimulatorConnection, stop: threading.Event) -> SessionResult:
+        res, log = self._open_session(conn)
+        wall_start = time.monotonic()
+        try:
+            self._lockstep(conn, stop, res, log)
+        finally:
+            self._close_session(conn, res, log, wall_start)
+        return res
+
+    def _open_session(self, conn: SimulatorConnection) -> tuple[SessionResult, _CsvLog | None]:
+        """Reset the vehicle for a new connection; its result and log (None: no log)."""
         c = self.config
         ev = self.events
         number = len(self.sessions) + 1
@@ -509,101 +452,57 @@ class PlantRunner:
             name = "log.csv" if number == 1 else f"log_{number}.csv"
             log = _CsvLog(c.log_dir / name, PLANT_LOG_COLUMNS, ROW_FORMAT)
             res.log_path = log.path
-        wall_start = time.monotonic()
-        try:
-            self._lockstep(conn, stop, res, log)
-        finally:
-            res.wall_time = time.monotonic() - wall_start
-            conn.close()
-            if log is not None:
-                log.close()
-                try:
-                    dt = log.write_ulog(log.path.with_suffix(".ulg"))
-                    ev.emit("ulog", f"wrote {log.path.with_suffix('.ulg').name} in "
-                                    f"{dt:.3f} s", res.sim_time)
-                except (OSError, ValueError) as e:
-                    ev.emit("ulog", f"could not write the ULog: {e}", res.sim_time)
-            res.clamped = self.actuators.clamped_total
-            st = conn.stats
-            res.stats = {"bytes_received": st.bytes_received, "bytes_sent": st.bytes_sent,
-                         "messages": st.messages, "bad_frames": st.bad_frames,
-                         "unknown": st.unknown, "other": st.other, "resyncs": st.resyncs}
-            a = self.actuators
-            if self.mocap is not None:
-                m = self.mocap
-                ev.emit("mocap", f"{m.measured} poses measured, {m.delivered} sent as "
-                                 f"ODOMETRY, {m.dropped} lost in dropouts", res.sim_time)
-            ev.emit("session", f"connection {number} ended ({res.reason}) after {res.steps} "
-                               f"steps ({res.answered} answered), sim {res.sim_time:.3f} s; "
-                               f"clamped {a.clamped_total} (NaN {a.nan_count}, inf "
-                               f"{a.inf_count}, range {a.range_count}), stale {res.stale}, "
-                               f"bad frames {st.bad_frames}, unknown {st.unknown}, "
-                               f"resyncs {st.resyncs}", res.sim_time)
-            if res.reason == "dropped":
-                ev.emit("reset", "vehicle reset to its initial state; waiting for a new "
-                                 "connection (restart PX4: it does not reconnect)", 0.0)
-        return res
+        return res, log
+
+    def _close_session(self, conn: SimulatorConnection, res: SessionResult,
+                       log: _CsvLog | None, wall_start: float) -> None:
+        """Close the connection and the logs (log.csv, log.ulg) and report the session."""
+        ev = self.events
+        number = len(self.sessions) + 1
+        res.wall_time = time.monotonic() - wall_start
+        conn.close()
+        if log is not None:
+            log.close()
+            try:
+                dt = log.write_ulog(log.path.with_suffix(".ulg"))
+                ev.emit("ulog", f"wrote {log.path.with_suffix('.ulg').name} in "
+                                f"{dt:.3f} s", res.sim_time)
+            except (OSError, ValueError) as e:
+                ev.emit("ulog", f"could not write the ULog: {e}", res.sim_time)
+        res.clamped = self.actuators.clamped_total
+        st = conn.stats
+        res.stats = {"bytes_received": st.bytes_received, "bytes_sent": st.bytes_sent,
+                     "messages": st.messages, "bad_frames": st.bad_frames,
+                     "unknown": st.unknown, "other": st.other, "resyncs": st.resyncs}
+        a = self.actuators
+        if self.mocap is not None:
+            m = self.mocap
+            ev.emit("mocap", f"{m.measured} poses measured, {m.delivered} sent as "
+                             f"ODOMETRY, {m.dropped} lost in dropouts", res.sim_time)
+        ev.emit("session", f"connection {number} ended ({res.reason}) after {res.steps} "
+                           f"steps ({res.answered} answered), sim {res.sim_time:.3f} s; "
+                           f"clamped {a.clamped_total} (NaN {a.nan_count}, inf "
+                           f"{a.inf_count}, range {a.range_count}), stale {res.stale}, "
+                           f"bad frames {st.bad_frames}, unknown {st.unknown}, "
+                           f"resyncs {st.resyncs}", res.sim_time)
+        if res.reason == "dropped":
+            ev.emit("reset", "vehicle reset to its initial state; waiting for a new "
+                             "connection (restart PX4: it does not reconnect)", 0.0)
 
     def _lockstep(self, conn: SimulatorConnection, stop: threading.Event, res: SessionResult,
                   log: _CsvLog | None) -> None:
         """Run lockstep steps until the session ends (sets `res.reason`)."""
         c = self.config
-        sensors, actuators = self.sensors, self.actuators
-        step_us, dt = c.step_us, self.step
-        boot_wait = c.boot_wait if c.boot_wait is not None else dt / max(c.speed, 1.0)
-        rows_per_log = 1 if c.log_rate is None else max(1, round(1.0 / (c.log_rate * dt)))
-        max_steps = None if c.duration is None else max(1, round(c.duration / dt))
-        ss = _SessionState(wall_connect=time.monotonic())
-        ss.last_answer_wall = wall0 = ss.wall_connect
-        mocap, send_gps = self.mocap, self.send_gps
-        self._mocap_lost = False
-        row = _Row()
+        st = self._start_lockstep(conn, stop, res, log)
+        dt = self.step
+        wall0 = st.ss.wall_connect
         try:
             while True:
-                n = ss.n
-                t_us = sample_time_us(n, step_us)
-                sim_t = n * dt
-                truth = self._truth()
-                sample = sensors.sample(t_us, truth)
-                gps = sensors.gps(t_us)
-                if not send_gps:
-                    gps = None
-                odom = None
-                if mocap is not None:
-                    odom = mocap.step(t_us, sim_t, truth)
-                    self._report_mocap(mocap, sim_t)
-                rng = self.ranges.step(t_us, truth) if self.ranges is not None else None
-                state = None
-                if ss.state_interval > 0 and t_us >= ss.next_state_us:
-                    state = self._state(t_us, truth)
-                    ss.next_state_us += ss.state_interval
-                    if ss.next_state_us <= t_us:
-                        ss.next_state_us = t_us + ss.state_interval
-                try:
-                    if odom is None and not rng:
-                        conn.send_step(sample, gps, state)
-                    else:
-                        conn.send_step(sample, gps, state, odom, self._estimator, rng)
-                except LinkClosed as e:
-                    raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
-                answer = self._wait_answer(conn, stop, res, ss, t_us, sim_t, boot_wait)
-                if answer is not None:
-                    ss.last_answer_wall = time.monotonic()
-                    cmd = actuators.apply(answer)
-                    res.answered += 1
-                else:
-                    cmd = actuators.idle()
+                self._send_step(st)
+                cmd = self._receive_step(st)
                 code = self._advance(cmd)
-                ss.n = n = n + 1
-                res.steps = n
-                res.sim_time = n * dt
-                self._report_step(conn, ss, cmd, answer, code, sim_t)
-                if log is not None:
-                    self._log_row(log, row, rows_per_log, truth, sim_t, t_us, cmd, self._c_a)
-                if max_steps is not None and n >= max_steps:
-                    self.events.emit("duration", f"session duration {c.duration} s reached; "
-                                                 f"closing the connection", res.sim_time)
-                    raise _EndSession("duration")
+                self._finish_step(st, cmd, code)
+                n = st.ss.n
                 if c.speed > 0:
                     target = wall0 + n * dt / c.speed
                     now = time.monotonic()
@@ -614,8 +513,82 @@ class PlantRunner:
         except _EndSession as end:
             res.reason = end.reason
         finally:
-            if log is not None and row.n:
-                self._flush_row(log, row)
+            self._end_lockstep(st)
+
+    def _start_lockstep(self, conn: SimulatorConnection, stop: threading.Event,
+                        res: SessionResult, log: _CsvLog | None) -> _Lockstep:
+        """The state of a session's lockstep loop (`_send_step` ... `_finish_step`)."""
+        c = self.config
+        dt = self.step
+        boot_wait = c.boot_wait if c.boot_wait is not None else dt / max(c.speed, 1.0)
+        rows_per_log = 1 if c.log_rate is None else max(1, round(1.0 / (c.log_rate * dt)))
+        max_steps = None if c.duration is None else max(1, round(c.duration / dt))
+        ss = _SessionState(wall_connect=time.monotonic())
+        ss.last_answer_wall = ss.wall_connect
+        self._mocap_lost = False
+        return _Lockstep(conn, stop, res, log, ss, _Row(), boot_wait, rows_per_log, max_steps)
+
+    def _end_lockstep(self, st: _Lockstep) -> None:
+        """Flush the last partial log row."""
+        if st.log is not None and st.row.n:
+            self._flush_row(st.log, st.row)
+
+    def _send_step(self, st: _Lockstep) -> None:
+        """Sample the sensors and send HIL_SENSOR (+ GPS, state, mocap, ranges) of step n."""
+        ss, conn, mocap = st.ss, st.conn, self.mocap
+        n = ss.n
+        st.t_us = t_us = sample_time_us(n, self.config.step_us)
+        st.sim_t = sim_t = n * self.step
+        st.truth = truth = self._truth()
+        sample = self.sensors.sample(t_us, truth)
+        gps = self.sensors.gps(t_us)
+        if not self.send_gps:
+            gps = None
+        odom = None
+        if mocap is not None:
+            odom = mocap.step(t_us, sim_t, truth)
+            self._report_mocap(mocap, sim_t)
+        rng = self.ranges.step(t_us, truth) if self.ranges is not None else None
+        state = None
+        if ss.state_interval > 0 and t_us >= ss.next_state_us:
+            state = self._state(t_us, truth)
+            ss.next_state_us += ss.state_interval
+            if ss.next_state_us <= t_us:
+                ss.next_state_us = t_us + ss.state_interval
+        try:
+            if odom is None and not rng:
+                conn.send_step(sample, gps, state)
+            else:
+                conn.send_step(sample, gps, state, odom, self._estimator, rng)
+        except LinkClosed as e:
+            raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
+
+    def _receive_step(self, st: _Lockstep) -> RotorCommand:
+        """Wait for the answer to the step's HIL_SENSOR; the rotor command it gives."""
+        answer = self._wait_answer(st.conn, st.stop, st.res, st.ss, st.t_us, st.sim_t,
+                                   st.boot_wait)
+        st.answer = answer
+        if answer is not None:
+            st.ss.last_answer_wall = time.monotonic()
+            st.res.answered += 1
+            return self.actuators.apply(answer)
+        return self.actuators.idle()
+
+    def _finish_step(self, st: _Lockstep, cmd: RotorCommand, code: int) -> None:
+        """After the physics step: counters, events, the log row; _EndSession at the
+        session's duration."""
+        c, ss, res = self.config, st.ss, st.res
+        ss.n = n = ss.n + 1
+        res.steps = n
+        res.sim_time = n * self.step
+        self._report_step(st.conn, ss, cmd, st.answer, code, st.sim_t)
+        if st.log is not None:
+            self._log_row(st.log, st.row, st.rows_per_log, st.truth, st.sim_t, st.t_us, cmd,
+                          self._c_a)
+        if st.max_steps is not None and n >= st.max_steps:
+            self.events.emit("duration", f"session duration {c.duration} s reached; "
+                                         f"closing the connection", res.sim_time)
+            raise _EndSession("duration")
 
     def _report_mocap(self, mocap: MocapSensor, sim_t: float) -> None:
         """Events where a dropout begins and ends (the log shows the dropout)."""
