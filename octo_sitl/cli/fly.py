@@ -66,13 +66,20 @@ def register(sub) -> None:
     from octo_sitl.cli.fault_wind import add_fault_wind_options
 
     add_fault_wind_options(p)
+    # Several vehicles in one kernel (octo_sitl/cli/fly_swarm.py, docs/swarm.md).
+    from octo_sitl.cli.fly_swarm import add_swarm_options
+
+    add_swarm_options(p)
     p.set_defaults(func=cmd_fly)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
     """`octo-sitl fly`."""
     # Imported here so that `octo-sitl --help` stays fast.
+    from dataclasses import replace
+
     from octo_sitl.cli.fault_wind import fault_record, wind_config, wind_record
+    from octo_sitl.cli.fly_swarm import fly_swarm_run, is_swarm, plan
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.physics.world import load_world
@@ -125,6 +132,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
     motor_lag = airframe.motor_time_constant if args.motor_lag is None else args.motor_lag
     gain_set, airframe, gain_notes = select_gain_set(airframe, control_rate, motor_lag,
                                                      args.gain_set, fuzzy=config.fuzzy)
+    swarm = is_swarm(args)
+    if swarm:  # the planner's refusal comes before the run folder exists
+        formation, planned = plan(args, airframe, scenario)
+        config = replace(config, seed=args.seed)
+        if world is not None:
+            for slot in formation.slots:
+                world.check_start((scenario.initial["x"] + slot.north,
+                                   scenario.initial["y"] + slot.east, 0.0),
+                                  airframe.hull_radius)
     out = make_run_dir(args.out)
     for w in gain_notes:
         print(f"octo-sitl fly: {w}", file=sys.stderr)
@@ -135,6 +151,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
           f"{'fixed' if args.fixed_gains else 'fuzzy'} gains '{gain_set}', "
           f"control {control_rate:g} Hz, "
           f"physics {physics_rate:g} Hz) -> {out}")
+    if swarm:
+        return fly_swarm_run(args, airframe, scenario, config, formation, planned, out,
+                             _swarm_run_record(args, airframe, scenario, config, gain_set,
+                                               gain_notes, motor_lag), world)
     progress = Progress("flying")
     try:
         result = fly(airframe, scenario, config, progress=progress)
@@ -186,6 +206,33 @@ def cmd_fly(args: argparse.Namespace) -> int:
                   simulated=result.log["t"][-1] if len(result.log) else 0.0,
                   wall_time=result.wall_time, n_figures=len(figures), out=out)
     return 0
+
+
+def _swarm_run_record(args, airframe, scenario, config, gain_set, gain_notes,
+                      motor_lag) -> dict:
+    """The run entries every vehicle of a swarm shares (metrics.json "run", swarm.json)."""
+    from octo_sitl.cli.fault_wind import fault_record, wind_record
+
+    return {
+        "airframe": airframe.source,
+        "scenario": scenario.name,
+        "profile": scenario.profile,
+        "duration_s": scenario.duration,
+        "disturbance_placement": scenario.disturbance.placement,
+        "disturbance_amplitude_N_m": scenario.disturbance.amplitude,
+        "gains": "fixed" if args.fixed_gains else "fuzzy",
+        "gain_set": gain_set,
+        "gain_set_notes": gain_notes,
+        "control_rate_hz": config.control_rate,
+        "physics_rate_hz": config.physics_rate,
+        "log_rate_hz": config.log_rate,
+        "schedule_rate_hz": config.schedule_rate,
+        "tilt_limit_deg": math.degrees(config.tilt_max or airframe.tilt_max),
+        "motor_time_constant_s": motor_lag,
+        "seed": args.seed,
+        **fault_record(config.rotor_faults, (), config.reallocation),
+        **wind_record(config, airframe.drag_area),
+    }
 
 
 def world_record(world, airframe, result) -> dict:

@@ -81,6 +81,11 @@ def _draw_world(ax: Axes, world: World, plane: str) -> None:
                        label="ceiling")
 
 
+def draw_world(ax: Axes, world: World, plane: str) -> None:
+    """Draw `world` on `ax` in the plane 'top' (east, north) or 'side' (north, altitude)."""
+    _draw_world(ax, world, plane)
+
+
 def write_world_figure(log: FlightLog, world: World, path: Path, *, hull_radius: float,
                        crash_time: float | None = None) -> Path:
     """Draw `world` and the trajectory of `log` (x, y, z NED) into `path`."""

@@ -1,0 +1,519 @@
+"""The in-process swarm: N vehicles with the paper's controller, stepped together in one
+compiled kernel (issue 15, docs/swarm.md).
+
+`swarm_rows` is `sim/loop.py`'s `fly_rows` with a loop over vehicles inside each control step:
+the same kernels (`reference_at`, the failure detector, `position_control`,
+`attitude_control`, `physics_steps`) on per-vehicle rows of stacked arrays, so one vehicle
+logs bitwise what `fly` logs. The physics runs one step at a time for all vehicles, and after
+each step the vehicle-vehicle hull contacts (physics/swarm.py) act on every pair of vehicles
+still flying. A crashed vehicle stops: its log ends at the crash row, the others fly on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numba as nb
+import numpy as np
+
+from octo_sitl.control import allocation as alloc
+from octo_sitl.control import cascade as ctl
+from octo_sitl.control import failsafe
+from octo_sitl.control import failure_detector as fd
+from octo_sitl.errors import ConfigError
+from octo_sitl.log import FlightLog
+from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics import swarm as sw
+from octo_sitl.physics.plant import PhysicsModel, initial_state
+from octo_sitl.physics.turbulence import air_velocity
+from octo_sitl.scenario import Scenario
+from octo_sitl.sim import loop
+from octo_sitl.sim.formation import Formation, SlotReference, slot_reference
+from octo_sitl.sim.loop import (
+    COLUMNS,
+    E_CRASH,
+    E_FLIP,
+    E_SAT_STEPS,
+    E_STEPS,
+    L_DETECTED,
+    L_DIST,
+    L_DIST_CMD,
+    L_EULER,
+    L_GAINS,
+    L_GAMMA,
+    L_HEALTH,
+    L_PHI_REF,
+    L_POS,
+    L_PSI_REF,
+    L_RATES,
+    L_REF,
+    L_SAT,
+    L_T,
+    L_THETA_REF,
+    L_VEL,
+    L_VREF,
+    L_W,
+    N_COLUMNS,
+    FlightConfig,
+    FlightResult,
+)
+from octo_sitl.sim.references import N_REF, reference_at
+from octo_sitl.vehicle.airframe import Airframe
+from octo_sitl.vehicle.geometry import effectiveness
+
+AIR_DENSITY = 1.225  # kg/m^3, ISA sea level, for the downwash model
+H_RADIUS, H_MASS, H_CRASH_SPEED = 0, 1, 2  # columns of the hull array (m, kg, m/s)
+MAX_EVENTS = 10_000  # vehicle-vehicle contact rows kept (the count goes on)
+
+
+@nb.njit(cache=True, nogil=True)
+def _vehicle_control(v, t, row, first, dt_c, sched, s, pp, cp, pinv, fz_in, fz_out,
+                     rules, in_max, integ, gains, r_axis, r_t0, r_delta, r_base, r_duration,
+                     log, events, c_a, inertia, dp, ds, realloc, fs, gyro_noise, jj,
+                     detected, meas, ref, att_sp, gamma, w_cmd, aux, g_sum, n_sat_max):
+    """One control step of vehicle v (as fly_rows' body up to the physics): fills w_cmd[v]."""
+    ctl.measurement_from_state(s[v], meas)
+    reference_at(t, r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration, ref)
+    if gyro_noise.shape[1] > 0:
+        for a in range(3):
+            meas[9 + a] += gyro_noise[v, jj, a]
+    named = fd.detect(t, meas, w_cmd[v], dt_c, sched, c_a[v], inertia, dp, ds[v])
+    if named > 0:
+        detected[v] = named
+        if realloc:
+            alloc.remove_rotor(c_a[v], cp[v, ctl.C_ROTOR_OFF:], pinv[v], named - 1)
+            cp[v, ctl.C_REALLOC] = 1.0
+    if realloc:
+        failsafe.land_reference(t, ds[v, fd.S_COUNT], meas, ref, fs[v])
+    ctl.position_control(meas, ref, dt_c, sched, cp[v], fz_in, fz_out, rules, in_max, integ[v],
+                         gains[v], att_sp)
+    ctl.attitude_control(t, meas, att_sp, dt_c, sched, cp[v], pinv[v], fz_in, fz_out, rules,
+                         in_max, integ[v], gains[v], gamma, w_cmd[v], aux)
+    if first:
+        lg = log[v]
+        sv = s[v]
+        p = pp[v]
+        lg[row, L_T] = t
+        for a in range(3):
+            lg[row, L_POS + a] = meas[a]
+            lg[row, L_VEL + a] = meas[3 + a]
+            lg[row, L_EULER + a] = meas[6 + a]
+            lg[row, L_RATES + a] = sv[dyn.OMEGA + a]
+            lg[row, L_REF + a] = ref[a]
+            lg[row, L_VREF + a] = ref[4 + a]
+        lg[row, L_PSI_REF] = ref[3]
+        lg[row, L_PHI_REF] = aux[ctl.A_PHI_D]
+        lg[row, L_THETA_REF] = aux[ctl.A_THETA_D]
+        lg[row, L_DIST] = dyn.disturbance_torque(t, p) if p[dyn.P_DIST_BODY] != 0.0 else 0.0
+        lg[row, L_DIST_CMD] = aux[ctl.A_DIST_CMD]
+        g = gains[v]
+        for a in range(6):
+            for b in range(3):
+                lg[row, L_GAINS + 3 * a + b] = g[a, b]
+        for m in range(8):
+            stuck = p[dyn.P_STUCK_W + m] >= 0.0
+            lg[row, L_HEALTH + m] = -1.0 if stuck else p[dyn.P_HEALTH + m]
+        lg[row, L_DETECTED] = detected[v]
+    for a in range(4):
+        g_sum[v, a] += gamma[a]
+    n_sat = aux[ctl.A_N_SAT]
+    if n_sat > n_sat_max[v]:
+        n_sat_max[v] = n_sat
+    if n_sat > 0:
+        events[v, E_SAT_STEPS] += 1.0
+    events[v, E_STEPS] += 1.0
+
+
+@nb.njit(cache=True, nogil=True)
+def _finish_row(v, row, done, phys_per_ctrl, log, g_sum, u_sum, n_sat_max):
+    """The row's mean thrusts and rotor speeds over the `done` control steps flown."""
+    for a in range(4):
+        log[v, row, L_GAMMA + a] = g_sum[v, a] / done
+    for m in range(8):
+        log[v, row, L_W + m] = math.sqrt(u_sum[v, m] / (done * phys_per_ctrl))
+    log[v, row, L_SAT] = n_sat_max[v]
+
+
+@nb.njit(cache=True, nogil=True)
+def _contacts(t, s, flying, hull, touching, work, ev_buf, ev_log, n_ev):
+    """Vehicle-vehicle hull contacts (physics/swarm.py) among the vehicles still flying, at
+    time t (s, the end of the physics step); new contacts are appended to ev_log (vehicle
+    indices), n_ev[0] counts them. Returns the number of new rows."""
+    nv = s.shape[0]
+    m = 0
+    for v in range(nv):
+        if flying[v]:
+            m += 1
+    if m < 2:
+        return 0
+    if m == nv:
+        count = sw.vehicle_contacts(t, s[:, dyn.POS:dyn.POS + 3], s[:, dyn.VEL:dyn.VEL + 3],
+                                    hull[:, H_RADIUS], hull[:, H_MASS],
+                                    hull[:, H_CRASH_SPEED], touching, ev_buf)
+        idx = np.arange(nv)
+    else:  # the flying ones only, compacted (work: pos, vel, hull, idx rows; touching)
+        idx = np.zeros(m, dtype=np.int64)
+        c = 0
+        for v in range(nv):
+            if flying[v]:
+                idx[c] = v
+                c += 1
+        pos = np.empty((m, 3))
+        vel = np.empty((m, 3))
+        h = np.empty((m, 3))
+        tc = np.empty((m, m), dtype=np.uint8)
+        for a in range(m):
+            for b in range(3):
+                pos[a, b] = s[idx[a], dyn.POS + b]
+                vel[a, b] = s[idx[a], dyn.VEL + b]
+                h[a, b] = hull[idx[a], b]
+            for b in range(m):
+                tc[a, b] = touching[idx[a], idx[b]]
+        count = sw.vehicle_contacts(t, pos, vel, h[:, H_RADIUS], h[:, H_MASS],
+                                    h[:, H_CRASH_SPEED], tc, ev_buf)
+        for a in range(m):
+            for b in range(3):
+                s[idx[a], dyn.POS + b] = pos[a, b]
+                s[idx[a], dyn.VEL + b] = vel[a, b]
+            for b in range(m):
+                touching[idx[a], idx[b]] = tc[a, b]
+    for e in range(count):
+        for f in range(sw.EV_FIELDS):
+            work[f] = ev_buf[e, f]
+        work[sw.EV_I] = idx[int(ev_buf[e, sw.EV_I])]
+        work[sw.EV_J] = idx[int(ev_buf[e, sw.EV_J])]
+        work[sw.EV_STRIKER] = idx[int(ev_buf[e, sw.EV_STRIKER])]
+        for f in range(sw.EV_FIELDS):
+            ev_buf[e, f] = work[f]
+        if n_ev[0] < ev_log.shape[0]:
+            for f in range(sw.EV_FIELDS):
+                ev_log[n_ev[0], f] = work[f]
+        n_ev[0] += 1
+    return count
+
+
+@nb.njit(cache=True, nogil=True)
+def _downwash(s, pp, w_apply, flying, hull, wind_down, thrust, force):
+    """Each flying vehicle's down force from the wakes above it (physics/swarm.py), set as its
+    constant force's down component on top of the configured `wind_down` (N)."""
+    nv = s.shape[0]
+    for v in range(nv):
+        thrust[v] = 0.0
+        if flying[v]:
+            u = 0.0
+            for m in range(8):
+                u += pp[v, dyn.P_HEALTH + m] * w_apply[v, m] * w_apply[v, m]
+            thrust[v] = pp[v, dyn.P_CT] * u
+    sw.downwash_force(s[:, dyn.POS:dyn.POS + 3], thrust, hull[:, H_RADIUS], AIR_DENSITY, True,
+                      force)
+    for v in range(nv):
+        pp[v, dyn.P_WIND + 2] = wind_down + force[v, 2]
+
+
+@nb.njit(cache=True, nogil=True)
+def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
+               s, pp, inertia, inertia_inv, torque_map,
+               cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
+               r_axis, r_t0, r_delta, r_base, r_duration, log, events, rows_done,
+               c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise, world, hull, touching,
+               ev_buf, ev_log, n_ev, downwash, wind_down):
+    """Fly log rows row0 .. row0 + n_rows - 1 of every vehicle (the first index of each
+    stacked array) still flying; `rows_done[v]` counts vehicle v's rows (it stops growing at
+    its crash). Arguments as loop.fly_rows, per vehicle: s (N, N_STATE), pp (N, N_PARAMS),
+    cp, pinv, integ, gains, the reference arrays (N, n_changes) and (N, 4), log
+    (N, rows, N_COLUMNS), events (N, 4), c_a, ds, fs, air (N, rows, 3), w_delay (N, n, 8),
+    gyro_noise (N, m, 3). Vehicle contacts after every physics step: `hull` (N, 3) radius m,
+    mass kg, crash speed m/s; `touching` (N, N) uint8 their state; `ev_buf` a
+    physics/swarm.py event buffer; `ev_log` (K, EV_FIELDS) and `n_ev` (1,) the contacts so far
+    (a crash stops both vehicles at its time). `downwash`: the wake model on (physics/swarm.py)
+    adds to the constant down force `wind_down` (N). Returns the number of vehicles still
+    flying."""
+    nv = s.shape[0]
+    n_delay = w_delay.shape[1]
+    meas = np.zeros(12)
+    ref = np.zeros(N_REF)
+    att_sp = np.zeros(ctl.N_ATT_SP)
+    gamma = np.zeros(4)
+    w_cmd = np.zeros((nv, 8))
+    w_apply = np.zeros((nv, 8))
+    aux = np.zeros(4)
+    work = np.zeros((6, dyn.N_STATE))
+    u_mean = np.zeros(8)
+    u_sum = np.zeros((nv, 8))
+    g_sum = np.zeros((nv, 4))
+    n_sat_max = np.zeros(nv)
+    done = np.zeros(nv, dtype=np.int64)
+    flying = np.zeros(nv, dtype=np.bool_)
+    active = np.zeros(nv, dtype=np.bool_)
+    detected = np.zeros(nv)
+    dt_p = dt_c / phys_per_ctrl
+    ev_work = np.zeros(sw.EV_FIELDS)
+    thrust = np.zeros(nv)
+    force = np.zeros((nv, 3))
+    for v in range(nv):
+        flying[v] = math.isnan(events[v, E_CRASH])
+        for m in range(8):
+            if ds[v, fd.S_NAMED + m] == ds[v, fd.S_LAST_T]:
+                detected[v] = m + 1.0
+    for i in range(n_rows):
+        row = row0 + i
+        for v in range(nv):
+            if air.shape[1] > row:
+                for a in range(3):
+                    pp[v, dyn.P_AIR + a] = air[v, row, a]
+            u_sum[v, :] = 0.0
+            g_sum[v, :] = 0.0
+            n_sat_max[v] = 0.0
+            done[v] = per_row
+        for j in range(per_row):
+            k = step0 + i * per_row + j
+            t = k * dt_c
+            sched = k % sched_every == 0
+            for v in range(nv):
+                if not flying[v]:
+                    continue
+                _vehicle_control(v, t, row, j == 0, dt_c, sched, s, pp, cp, pinv,
+                                 fz_in, fz_out, rules, in_max, integ, gains, r_axis, r_t0,
+                                 r_delta, r_base, r_duration, log, events, c_a, inertia, dp,
+                                 ds, realloc, fs, gyro_noise, i * per_row + j, detected, meas,
+                                 ref, att_sp, gamma, w_cmd, aux, g_sum, n_sat_max)
+                if n_delay > 0:
+                    slot = k % n_delay
+                    for m in range(8):
+                        w_apply[v, m] = w_delay[v, slot, m]
+                        w_delay[v, slot, m] = w_cmd[v, m]
+                else:
+                    w_apply[v, :] = w_cmd[v, :]
+            for v in range(nv):
+                active[v] = flying[v]
+            if downwash:
+                _downwash(s, pp, w_apply, flying, hull, wind_down, thrust, force)
+            for q in range(phys_per_ctrl):
+                tq = t + q * dt_p
+                for v in range(nv):
+                    if not flying[v]:
+                        continue
+                    code = dyn.physics_steps(tq, s[v], w_apply[v], dt_p, 1, pp[v], inertia,
+                                             inertia_inv, torque_map, work, u_mean, u_sum[v],
+                                             world)
+                    if code == dyn.STEP_CRASH:
+                        events[v, E_CRASH] = t + dt_c
+                        flying[v] = False
+                        done[v] = j + 1
+                        _finish_row(v, row, j + 1, phys_per_ctrl, log, g_sum, u_sum,
+                                    n_sat_max)
+                        rows_done[v] = i + 1 + row0
+                new = _contacts(tq + dt_p, s, flying, hull, touching, ev_work, ev_buf, ev_log,
+                                n_ev)
+                for e in range(new):
+                    if ev_buf[e, sw.EV_KIND] != sw.HIT_CRASH:
+                        continue
+                    for v in (int(ev_buf[e, sw.EV_I]), int(ev_buf[e, sw.EV_J])):
+                        if flying[v]:
+                            events[v, E_CRASH] = tq + dt_p
+                            flying[v] = False
+                            done[v] = j + 1
+                            _finish_row(v, row, j + 1, phys_per_ctrl, log, g_sum, u_sum,
+                                        n_sat_max)
+                            rows_done[v] = row + 1
+            for v in range(nv):
+                if not active[v]:
+                    continue
+                qx, qy = s[v, dyn.QUAT + 1], s[v, dyn.QUAT + 2]
+                if math.isnan(events[v, E_FLIP]) and 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0:
+                    events[v, E_FLIP] = t + dt_c
+        n_flying = 0
+        for v in range(nv):
+            if flying[v]:
+                _finish_row(v, row, per_row, phys_per_ctrl, log, g_sum, u_sum, n_sat_max)
+                rows_done[v] = row + 1
+                n_flying += 1
+        if n_flying == 0:
+            return 0
+    n_flying = 0
+    for v in range(nv):
+        if flying[v]:
+            n_flying += 1
+    return n_flying
+
+
+@dataclass(frozen=True)
+class VehicleContact:
+    """Hulls of vehicles i < j met at `t` s closing at `speed` m/s; `striker` moved faster
+    toward the other; `crash`: faster than the lower crash speed (a crash of both)."""
+
+    t: float
+    i: int
+    j: int
+    speed: float
+    crash: bool
+    striker: int
+
+
+@dataclass(frozen=True)
+class SwarmResult:
+    """What a swarm flight produced: one FlightResult per vehicle (its own log, truth state as
+    the controller feeds it back) and the vehicle-vehicle collisions."""
+
+    vehicles: tuple[FlightResult, ...]
+    slot_references: tuple[SlotReference, ...]
+    contacts: tuple[VehicleContact, ...]  # vehicle-vehicle contacts started, in time order
+    n_contacts: int  # all of them (contacts keeps the first MAX_EVENTS)
+    wall_time: float  # s
+    control_steps: int  # per vehicle flown to the end (the longest)
+
+    @property
+    def collisions(self) -> tuple[VehicleContact, ...]:
+        """The contacts that were crashes (of both vehicles)."""
+        return tuple(c for c in self.contacts if c.crash)
+
+
+def _stack(arrays: list[np.ndarray]) -> np.ndarray:
+    return np.ascontiguousarray(np.stack(arrays))
+
+
+def _padded_references(refs: list[SlotReference]) -> tuple[np.ndarray, ...]:
+    """(N, m) axis, t0, delta and (N, 4) base; shorter change lists padded with changes of 0
+    (x += 0 at t 0: the same reference)."""
+    m = max(len(r.axis) for r in refs)
+
+    def pad(a: np.ndarray, dtype) -> np.ndarray:
+        return np.concatenate([a, np.zeros(m - len(a), dtype=dtype)])
+
+    return (_stack([pad(r.axis, np.int64) for r in refs]),
+            _stack([pad(r.t0, np.float64) for r in refs]),
+            _stack([pad(r.delta, np.float64) for r in refs]),
+            _stack([r.base for r in refs]))
+
+
+def fly_swarm(
+    airframe: Airframe,
+    scenario: Scenario,
+    formation: Formation,
+    config: FlightConfig | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    chunk_seconds: float = 0.5,
+    downwash: bool = False,
+) -> SwarmResult:
+    """Fly `formation` (one vehicle per slot) along `scenario`'s reference in process, all
+    vehicles in one compiled kernel. Vehicle i draws its gusts from seed `config.seed + i`
+    and its gyro noise from `config.noise_seed + i`; it starts on the ground under its slot's
+    first reference. `downwash`: the wake of vehicles above pushes down (physics/swarm.py, a
+    model no anchor validates). One vehicle gives bitwise `loop.fly`'s log."""
+    config = config or FlightConfig()
+    phys_per_ctrl, per_row, sched_every = config.ratios()
+    if config.wind_model not in loop.WIND_MODELS:
+        raise ConfigError(f"wind model must be one of {loop.WIND_MODELS}, "
+                          f"got {config.wind_model!r}")
+    n = formation.n
+    if n < 1:
+        raise ConfigError("a swarm needs at least one vehicle")
+    dt_c = 1.0 / config.control_rate
+    dryden = config.wind_model == "dryden"
+    refs = [slot_reference(scenario, slot) for slot in formation.slots]
+    starts = [(float(r.base[0]), float(r.base[1]), 0.0) for r in refs]
+    if config.world is not None:
+        for p in starts:
+            config.world.check_start(p, airframe.hull_radius)
+    pm = PhysicsModel.build(airframe, motor_time_constant=config.motor_time_constant,
+                            wind_force=config.wind_force, disturbance=scenario.disturbance,
+                            rotor_faults=config.rotor_faults, drag=dryden, world=config.world)
+    cm = ctl.ControllerModel.build(airframe, fuzzy=config.fuzzy, tilt_max=config.tilt_max,
+                                   disturbance=scenario.disturbance,
+                                   printed_eq26=config.printed_eq26)
+    dm = fd.DetectorModel.build(airframe, pm.params[dyn.P_MOTOR_TAU], config.control_rate)
+    n_rows = int(round(scenario.duration * config.log_rate))
+    configs = [replace(config, seed=config.seed + i, noise_seed=config.noise_seed + i)
+               for i in range(n)]
+    air = (_stack([air_velocity(c.gust_intensity, c.mean_wind, scenario.duration,
+                                1.0 / c.log_rate, c.seed)[: n_rows + 1] for c in configs])
+           if dryden else np.zeros((n, 0, 3)))
+    s = _stack([initial_state(p, yaw=scenario.initial["psi"]) for p in starts])
+    pp = _stack([pm.params.copy() for _ in range(n)])
+    cp = _stack([cm.params.copy() for _ in range(n)])
+    pinv = _stack([cm.pinv.copy() for _ in range(n)])
+    integ = np.zeros((n, ctl.N_INTEG))
+    gains = _stack([cm.initial_gains() for _ in range(n)])
+    c_a = _stack([np.ascontiguousarray(effectiveness(airframe)) for _ in range(n)])
+    ds = _stack([dm.state() for _ in range(n)])
+    fs = _stack([failsafe.failsafe_state() for _ in range(n)])
+    r_axis, r_t0, r_delta, r_base = _padded_references(refs)
+    log = np.full((n, n_rows, N_COLUMNS), np.nan)
+    events = _stack([np.array([np.nan, np.nan, 0.0, 0.0]) for _ in range(n)])
+    rows_done = np.zeros(n, dtype=np.int64)
+    w_delay = np.full((n, config.extra_delay_steps, 8), airframe.rotor_speed_min)
+    sigma = config.gyro_noise_density * math.sqrt(config.control_rate)
+    rngs = ([np.random.default_rng(c.noise_seed) for c in configs] if sigma > 0.0 else None)
+    hull = _stack([np.array([airframe.hull_radius, airframe.mass, airframe.hull_crash_speed])
+                   for _ in range(n)])
+    touching = np.zeros((n, n), dtype=np.uint8)
+    ev_buf = sw.event_buffer(n)
+    ev_log = np.zeros((MAX_EVENTS, sw.EV_FIELDS))
+    n_ev = np.zeros(1, dtype=np.int64)
+    wind_down = float(pm.params[dyn.P_WIND + 2])
+    chunk = max(1, int(round(chunk_seconds * config.log_rate)))
+    start = time.perf_counter()
+    row = 0
+    while row < n_rows:
+        m = min(chunk, n_rows - row)
+        noise = (np.zeros((n, 0, 3)) if rngs is None
+                 else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
+        flying = swarm_rows(row * per_row, row, m, per_row, phys_per_ctrl, sched_every, dt_c,
+                            s, pp, pm.inertia, pm.inertia_inv, pm.torque_map,
+                            cp, pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules,
+                            cm.fuzzy_input_max, integ, gains,
+                            r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
+                            log, events, rows_done, c_a, dm.params, ds, config.reallocation,
+                            fs, air, w_delay, noise, pm.world, hull, touching, ev_buf, ev_log,
+                            n_ev, downwash, wind_down)
+        row += m
+        if progress is not None:
+            progress(row / config.log_rate, scenario.duration)
+        if flying == 0:
+            break
+    wall = time.perf_counter() - start
+    contacts = tuple(VehicleContact(float(e[sw.EV_T]), int(e[sw.EV_I]), int(e[sw.EV_J]),
+                                    float(e[sw.EV_SPEED]), int(e[sw.EV_KIND]) == sw.HIT_CRASH,
+                                    int(e[sw.EV_STRIKER]))
+                     for e in ev_log[: min(int(n_ev[0]), MAX_EVENTS)])
+    results = tuple(_vehicle_result(log[v, : rows_done[v]].copy(), events[v], pp[v], ds[v],
+                                    pm.world_names, wall, v, contacts) for v in range(n))
+    return SwarmResult(results, tuple(refs), contacts, int(n_ev[0]), wall,
+                       max(r.control_steps for r in results))
+
+
+def _vehicle_result(log: np.ndarray, events: np.ndarray, pp: np.ndarray, ds: np.ndarray,
+                    world_names: tuple[str, ...], wall: float, v: int,
+                    contacts: tuple[VehicleContact, ...]) -> FlightResult:
+    """Vehicle v's FlightResult, as loop.fly builds it; a crash into another vehicle names
+    it."""
+    crash_t = None if math.isnan(events[E_CRASH]) else float(events[E_CRASH])
+    flip_t = None if math.isnan(events[E_FLIP]) else float(events[E_FLIP])
+    n_contacts = int(pp[dyn.P_CONTACTS])
+    k = int(pp[dyn.P_HIT_INDEX])
+    last_hit = world_names[k] if 0 <= k < len(world_names) else ""
+    reason = ""
+    hit = [c for c in contacts if c.crash and v in (c.i, c.j) and c.t == crash_t]
+    if hit:
+        c = hit[0]
+        reason = (f"collided with vehicle {c.j if v == c.i else c.i} at {c.speed:.2f} m/s "
+                  f"(crash above the lower hull crash speed)")
+    elif crash_t is not None and pp[dyn.P_WALL_CRASHES] > 0:
+        reason = (f"the hull hit {last_hit} at {pp[dyn.P_HIT_SPEED]:.2f} m/s (crash above "
+                  f"{pp[dyn.P_HULL_CRASH_SPEED]:g} m/s)")
+    elif crash_t is not None:
+        reason = ("hit the ground upside down or tilted" if flip_t is not None
+                  else "hit the ground too fast or too tilted")
+    steps = int(events[E_STEPS])
+    return FlightResult(
+        log=FlightLog(COLUMNS, log),
+        flip_time=flip_t, crash_time=crash_t, crash_reason=reason,
+        saturated_fraction=events[E_SAT_STEPS] / steps if steps else 0.0,
+        control_steps=steps, wall_time=wall, detections=tuple(fd.named_rotors(ds)),
+        contacts=n_contacts,
+        first_contact_time=float(pp[dyn.P_FIRST_CONTACT_T]) if n_contacts else None,
+        max_contact_speed=float(pp[dyn.P_MAX_HIT_SPEED]), last_contact=last_hit,
+    )
