@@ -47,12 +47,12 @@ def cli(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
 
 
 def test_circle_of_four_tracks_its_slots_without_contact(tmp_path):
-    """4 vehicles on the built-in circle (r 1 m) fly 12 s of the paper's path (take-off, +x,
+    """4 vehicles on the built-in circle (r 1 m) fly 15 s of the paper's path (take-off, +x,
     +y): each within 2.5 cm 3-D truth RMSE of its slot (measured 1.57 cm: x 1.07, y 0.83, z
     0.80 cm, the same for all four: identical manoeuvres at other offsets), separation never
     below the limit, no contact; per-vehicle run folders and swarm.json."""
     out = tmp_path / "run"
-    r = cli("--vehicles", "4", *RATE, "--duration", "12", "--out", str(out), "--no-figures")
+    r = cli("--vehicles", "4", *RATE, "--duration", "15", "--out", str(out), "--no-figures")
     assert r.returncode == 0, r.stderr
     m = json.loads((out / "swarm.json").read_text())
     assert m["vehicles"] == 4 and m["contacts"] == 0 and m["collisions"] == []
@@ -66,7 +66,7 @@ def test_circle_of_four_tracks_its_slots_without_contact(tmp_path):
     assert limit < m["min_separation"]["distance_m"] == pytest.approx(2**0.5, abs=0.03)
     for i in range(4):
         log = FlightLog.read_csv(out / f"vehicle-{i}" / "log.csv")
-        assert log["t"][-1] == pytest.approx(12.0 - 1 / 250)
+        assert log["t"][-1] == pytest.approx(15.0 - 1 / 250)
         # Slot i sits at angle 2 pi i / 4 around the reference point (1 m north, 1 m east
         # of it at the end).
         ang = 2 * np.pi * i / 4

@@ -23,7 +23,7 @@ SWARM_JSON = "swarm.json"
 SWARM_FIGURE = "swarm.png"
 SWARM_ANIMATION = "swarm.gif"
 ANIMATION_FPS = 10  # frames per second of sim time and of the GIF (real time playback)
-MAX_FRAMES = 600  # a longer flight is shown faster
+MAX_FRAMES = 200  # a flight longer than 20 s is shown faster (the frames say the time)
 
 
 def positions(logs: Sequence[FlightLog]) -> tuple[np.ndarray, np.ndarray]:
@@ -150,8 +150,8 @@ def write_swarm_figure(logs: Sequence[FlightLog], path: Path, *, hull_radius: fl
 
 def write_swarm_animation(logs: Sequence[FlightLog], path: Path, *, hull_radius: float,
                           world: World | None = None) -> Path | None:
-    """A GIF of the formation from above at ANIMATION_FPS (PillowWriter; small: 5 x 5 in at
-    50 dpi); None when Pillow is missing."""
+    """A GIF of the formation from above at ANIMATION_FPS (PillowWriter; small: 220 x 220
+    pixels, at most MAX_FRAMES frames); None when Pillow is missing."""
     try:
         import PIL  # noqa: F401 - PillowWriter needs it
         from matplotlib.animation import FuncAnimation, PillowWriter
@@ -168,7 +168,7 @@ def write_swarm_animation(logs: Sequence[FlightLog], path: Path, *, hull_radius:
     frames = np.arange(0, len(times), every)
     if len(frames) > MAX_FRAMES:
         frames = frames[np.linspace(0, len(frames) - 1, MAX_FRAMES).astype(int)]
-    fig = Figure(figsize=(5, 5), dpi=50)
+    fig = Figure(figsize=(4.4, 4.4), dpi=50)
     FigureCanvasAgg(fig)
     ax = _top_axes(fig, world)
     ax.set_aspect("equal", adjustable="box")

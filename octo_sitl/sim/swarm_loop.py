@@ -153,6 +153,8 @@ def _contacts(t, s, flying, hull, touching, work, ev_buf, ev_log, n_ev):
         count = sw.vehicle_contacts(t, s[:, dyn.POS:dyn.POS + 3], s[:, dyn.VEL:dyn.VEL + 3],
                                     hull[:, H_RADIUS], hull[:, H_MASS],
                                     hull[:, H_CRASH_SPEED], touching, ev_buf)
+        if count == 0:
+            return 0
         idx = np.arange(nv)
     else:  # the flying ones only, compacted (work: pos, vel, hull, idx rows; touching)
         idx = np.zeros(m, dtype=np.int64)
