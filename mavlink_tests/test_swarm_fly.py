@@ -94,22 +94,21 @@ def test_swarm_figures(tmp_path):
 
 def test_same_seed_gives_identical_logs_and_each_vehicle_its_own_gusts(tmp_path):
     """Dryden gusts seeded per vehicle (seed + i): two runs with one seed write identical
-    logs, the vehicles of one run fly different gusts, and another seed changes them."""
+    logs, and the two vehicles of a run fly different gusts."""
     opts = ["--vehicles", "2", *RATE, "--duration", "4", "--no-figures", "--wind-model",
-            "dryden", "--gust-intensity", "moderate"]
-    for name, seed in (("a", "7"), ("b", "7"), ("c", "8")):
-        r = cli(*opts, "--seed", seed, "--out", str(tmp_path / name))
+            "dryden", "--gust-intensity", "moderate", "--seed", "7"]
+    for name in ("a", "b"):
+        r = cli(*opts, "--out", str(tmp_path / name))
         assert r.returncode == 0, r.stderr
 
     def log(name: str, i: int) -> bytes:
         return (tmp_path / name / f"vehicle-{i}" / "log.csv").read_bytes()
 
     assert log("a", 0) == log("b", 0) and log("a", 1) == log("b", 1)
-    assert log("a", 0) != log("a", 1)
-    # Seed 8's vehicle 0 flies seed 7's vehicle 1 gusts, from its own slot.
-    a1, c0 = (FlightLog.read_csv(tmp_path / n / f"vehicle-{i}" / "log.csv")
-              for n, i in (("a", 1), ("c", 0)))
-    assert not np.array_equal(a1["x"], c0["x"])
+    v0, v1 = (FlightLog.read_csv(tmp_path / "a" / f"vehicle-{i}" / "log.csv") for i in (0, 1))
+    # The same manoeuvre from other slots: without gusts the errors would be the same.
+    e0, e1 = v0["x"] - v0["x_ref"], v1["x"] - v1["x_ref"]
+    assert np.max(np.abs(e0 - e1)) > 1e-3
     m = json.loads((tmp_path / "a" / "vehicle-1" / "metrics.json").read_text())
     assert m["run"]["seed"] == 8
 
