@@ -204,3 +204,28 @@ def test_built_in_circle_keeps_its_separation_at_any_size():
     for n in (2, 8, 64):
         f = circle(n, default_circle_radius(n, sep), sep)
         assert check_separation(f, scenario).distance >= 1.5 * sep - 1e-9
+
+
+def test_downwash_pushes_the_lower_vehicle_down(tmp_path):
+    """Two slots 0.45 m apart sideways at 2 m and 1 m cruise altitude: with `downwash` the
+    upper vehicle's wake (physics/swarm.py) pushes the lower one below its slot while the
+    upper one flies bitwise as without (no wake reaches it from below). Measured: the lower
+    one sinks at most 4.6 mm below its slot in the hover from 3 s (0.003 mm without)."""
+    f = tmp_path / "stack.yaml"
+    f.write_text("min_separation_m: 0.4\nslots:\n  - {east_m: 0.0, altitude_m: 2.0}\n"
+                 "  - {east_m: 0.45, altitude_m: 1.0}\n")
+    airframe = load_airframe()
+    _, airframe, _ = select_gain_set(airframe, 250.0, 0.02, None)
+    scenario = load_scenario().with_options(duration=5.0)
+    formation = load_formation(f, 2, airframe.hull_radius)
+    check_separation(formation, scenario)
+    config = FlightConfig.at_rate(250.0, motor_time_constant=0.02)
+    off, on = (fly_swarm(airframe, scenario, formation, config, downwash=d) for d in (False, True))
+    assert np.array_equal(off.vehicles[0].log.data, on.vehicles[0].log.data, equal_nan=True)
+    lo_off, lo_on = off.vehicles[1].log, on.vehicles[1].log
+    hover = lo_on["t"] >= 3.0
+    assert np.all(lo_off["z_ref"][hover] == pytest.approx(-1.0))
+    dip_on = np.max(lo_on["z"][hover] - lo_on["z_ref"][hover])
+    dip_off = np.max(lo_off["z"][hover] - lo_off["z_ref"][hover])
+    assert dip_on > dip_off + 0.002, (dip_on, dip_off)
+    assert on.contacts == () and not on.collisions
