@@ -6,7 +6,9 @@ one compiled kernel with vehicle contacts) at N = 1, 8, 64, and today's single-v
 
 A vehicle-step is one control step of one vehicle (with its physics steps). Prints the best
 of --repeat runs for each and the ratio to the single-vehicle loop's steps/s (issue 15's goal:
->= 3x at N = 64). Kernels are loaded (or compiled) by a short flight first.
+>= 3x at N = 64), by wall time of the flight loop and by this process's CPU time over the
+whole call (set-up included; the kernel runs in one thread, so on a loaded machine the CPU
+figure is the steadier one). Kernels are loaded (or compiled) by a short flight first.
 """
 
 from __future__ import annotations
@@ -45,19 +47,30 @@ def main() -> None:
     print(f"{args.duration:g} s of the paper's scenario, control {config.control_rate:g} Hz, "
           f"physics {config.physics_rate:g} Hz, best of {args.repeat}")
 
-    best = min((fly(airframe, scenario, config) for _ in range(args.repeat)),
-               key=lambda r: r.wall_time)
-    single = best.control_steps / best.wall_time
-    print(f"single-vehicle loop (sim/loop.py fly): {best.control_steps:,} steps in "
-          f"{best.wall_time:.3f} s = {single:,.0f} steps/s")
+    def timed(run):
+        """(result, best wall s, best CPU s) over --repeat runs."""
+        best = None
+        cpu = float("inf")
+        for _ in range(args.repeat):
+            c0 = time.process_time()
+            r = run()
+            cpu = min(cpu, time.process_time() - c0)
+            if best is None or r.wall_time < best.wall_time:
+                best = r
+        return best, best.wall_time, cpu
+
+    res, wall, cpu = timed(lambda: fly(airframe, scenario, config))
+    single, single_cpu = res.control_steps / wall, res.control_steps / cpu
+    print(f"single-vehicle loop (sim/loop.py fly): {res.control_steps:,} steps in "
+          f"{wall:.3f} s wall = {single:,.0f} steps/s; {cpu:.3f} s CPU = "
+          f"{single_cpu:,.0f} steps/s")
     for n in args.n:
-        res = min((fly_swarm(airframe, scenario, formations[n], config)
-                   for _ in range(args.repeat)), key=lambda r: r.wall_time)
+        res, wall, cpu = timed(lambda n=n: fly_swarm(airframe, scenario, formations[n], config))
         steps = sum(v.control_steps for v in res.vehicles)
-        rate = steps / res.wall_time
         crashed = sum(v.crash_time is not None for v in res.vehicles)
-        print(f"swarm N = {n:3d}: {steps:,} vehicle-steps in {res.wall_time:.3f} s = "
-              f"{rate:,.0f} vehicle-steps/s = {rate / single:.2f}x the single loop"
+        print(f"swarm N = {n:3d}: {steps:,} vehicle-steps in {wall:.3f} s wall = "
+              f"{steps / wall:,.0f}/s = {steps / wall / single:.2f}x; {cpu:.3f} s CPU = "
+              f"{steps / cpu:,.0f}/s = {steps / cpu / single_cpu:.2f}x the single loop"
               + (f" ({crashed} crashed)" if crashed else ""))
 
 
