@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from pymavlink import mavutil  # noqa: E402  (after the project's imports, as elsewhere)
 from real_px4 import OurSitl, Px4Sitl, px4_instance
@@ -78,11 +79,14 @@ def calibration_flow(port: int) -> tuple[list[int], list[str]]:
 
 
 def test_calibration_matches_px4(px4_build, tmp_path):
-    with px4_instance() as n, Px4Sitl(px4_build, tmp_path / "px4", n) as sitl:
-        sitl.wait_console("Ready for takeoff", timeout=120)
-        px4 = calibration_flow(sitl.api_port)
-    with px4_instance() as n, OurSitl(tmp_path / "ours", n) as sitl:
-        ours = calibration_flow(sitl.api_port)
+    """PX4 and ours side by side (both real time: the accelerometer's 26 s timeout once)."""
+    with px4_instance() as n, Px4Sitl(px4_build, tmp_path / "px4", n) as px4_sitl, \
+            px4_instance() as m, OurSitl(tmp_path / "ours", m) as our_sitl, \
+            ThreadPoolExecutor(max_workers=1) as pool:
+        ours_run = pool.submit(calibration_flow, our_sitl.api_port)
+        px4_sitl.wait_console("Ready for takeoff", timeout=120)
+        px4 = calibration_flow(px4_sitl.api_port)
+        ours = ours_run.result(timeout=4 * TIMEOUT)
     print("PX4:", px4, "\nours:", ours)
     assert px4[0] == [CommandResult.ACCEPTED, CommandResult.TEMPORARILY_REJECTED], px4[0]
     assert ours[0] == px4[0]
