@@ -112,6 +112,8 @@ class AutopilotConfig:
             raise ConfigError(f"system id must be in [1, 255], got {self.system_id}")
         if not self.sync_timeout > 0:
             raise ConfigError(f"--sync-timeout must be > 0 s, got {self.sync_timeout}")
+        if not 0 <= self.sync_lag_steps <= 250:
+            raise ConfigError(f"--sync-lag-steps must be in [0, 250], got {self.sync_lag_steps}")
 
 
 class EventLog:
@@ -229,6 +231,8 @@ class AutopilotRunner:
         self.time_usec = 0
         self.steps = 0
         self.sync_timeouts = 0
+        self.sync_waits = 0  # steps that waited for the companion's setpoint
+        self.sync_wait_s = 0.0  # wall s spent in those waits
         self.connections = 0
         self._sync_suspended: int | None = None  # stamp at the last sync timeout
         self._was_offboard = False  # deterministic mode: been in OFFBOARD on this connection
@@ -269,6 +273,11 @@ class AutopilotRunner:
         if self.est_log is not None:
             self.est_log.close()
             self.est_log = None
+        if self.config.deterministic and self.steps:
+            self.log(f"deterministic mode: {self.sync_waits} of {self.steps} steps waited for "
+                     f"the companion's setpoint (lag allowed {self.config.sync_lag_steps} "
+                     f"steps), {self.sync_wait_s:.2f} s wall in all; {self.sync_timeouts} "
+                     f"timeouts")
         if self.ulog is not None:
             self.ulog.close()
             if self.ulog.write_seconds:
@@ -355,7 +364,19 @@ class AutopilotRunner:
                 return  # the companion went quiet: no waiting until it sends again
             self._sync_suspended = None
         assert ep is not None
-        deadline = time.monotonic() + self.config.sync_timeout
+        wait0 = time.monotonic()
+        deadline = wait0 + self.config.sync_timeout
+        self.sync_waits += 1
+        try:
+            self._wait_setpoint(t, want, deadline)
+        finally:
+            self.sync_wait_s += time.monotonic() - wait0
+
+    def _wait_setpoint(self, t: int, want: int, deadline: float) -> None:
+        """Service the endpoints until a setpoint stamped >= `want` (bounded by `deadline`,
+        wall; then stop waiting until the companion sends again)."""
+        core, ep = self.core, self.endpoints
+        assert ep is not None
         while core.last_setpoint_stamp_usec < want:
             if self._was_offboard and (core.commander.mode != FlightMode.OFFBOARD
                                        or self._landed_after_flight()):

@@ -52,6 +52,10 @@ def register(subparsers) -> None:
                    help="MAVLink 2 signing on the GCS/API links: 64 hex digits or a passphrase")
     a.add_argument("--deterministic", action="store_true",
                    help="wait each step for the offboard setpoint stamped with that step's time")
+    a.add_argument("--sync-lag-steps", type=int, default=0, metavar="N",
+                   help="with --deterministic: wait only for a setpoint stamped at most N "
+                   "4 ms steps before the step (default 0; `stack --realtime` uses 2: a "
+                   "companion late by more holds sim time instead of starving the controls)")
     a.add_argument("--on-drop", choices=("exit", "reconnect"), default="exit",
                    help="when the plant connection drops")
     a.add_argument("--log-dir", metavar="DIR", help="events.log, estimate.csv and the ULog "
@@ -89,6 +93,7 @@ def cmd_autopilot(args: argparse.Namespace) -> int:
         gcs_host=args.host,
         signing_key=parse_signing_key(args.signing_key),
         deterministic=args.deterministic,
+        sync_lag_steps=args.sync_lag_steps,
         on_drop=args.on_drop,
         log_dir=absolute(args.log_dir) if args.log_dir else None,
         quiet=args.quiet,

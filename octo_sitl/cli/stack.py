@@ -26,6 +26,10 @@ from octo_sitl.cli.common import (
 from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv
 from octo_sitl.errors import ConfigError
 
+# Real time: the companion's setpoint may answer a sample at most this many 4 ms steps old
+# (the gain sets tolerate two extra steps, docs/gain_sets.md); later, the autopilot waits.
+REALTIME_LAG_STEPS = 2
+
 
 def register(subparsers) -> None:
     """Add `stack` to an argparse subparsers object."""
@@ -216,8 +220,12 @@ def cmd_stack(args: argparse.Namespace) -> int:
                  "--gcs-local-port", str(picked[2]), "--api-local-port", str(picked[3]),
                  "--params", str(out / "autopilot" / "params.json"),
                  "--log-dir", str(out / "autopilot"), "--quiet", *common, *key]
-    if not args.realtime:
-        autopilot.append("--deterministic")
+    # Lockstep: every step waits for the companion's answer to its sample. Real time: a
+    # setpoint may be up to REALTIME_LAG_STEPS late (what a quiet host gives anyway); a
+    # companion later than that (a loaded host) holds sim time, bounded, rather than leaving
+    # the motors on stale commands (issue 20: 66-76 % rotor saturation, crashes).
+    autopilot += ["--deterministic"] + (
+        ["--sync-lag-steps", str(REALTIME_LAG_STEPS)] if args.realtime else [])
     companion = ["companion", "--connect", f"udpin:127.0.0.1:{api_port}", "--output",
                  args.output, "--out", str(out / "companion"), *common, *key]
     if args.no_feedforward:
@@ -312,6 +320,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
         "position RMSE", "rotors saturated", "octo-sitl companion: failure"))]
     for line in tail:
         print(line)
+    if args.realtime and not px4:
+        for line in _realtime_lines(out):
+            print(line)
     if code not in (0, EXIT_FLIGHT, 130):
         for p in procs:
             for line in _failure_lines(p):
@@ -322,6 +333,25 @@ def cmd_stack(args: argparse.Namespace) -> int:
         code = code or merged
     print(f"octo-sitl stack: done in {wall:.1f} s wall (exit {code}); logs in {out}")
     return code
+
+
+def _realtime_lines(out: Path) -> list[str]:
+    """What the plant and the autopilot said about keeping real time: the plant's
+    "host too slow" warnings and its summary, the autopilot's waits for the companion."""
+    lines = []
+    for who, path, key in (("plant", out / "plant" / "events.log", " realtime: "),
+                           ("autopilot", out / "autopilot" / "events.log",
+                            "steps waited for the companion")):
+        try:
+            text = path.read_text(errors="replace")
+        except OSError:
+            continue
+        for line in text.splitlines():
+            if key in line:
+                said = line.split(" realtime: ", 1)[-1] if who == "plant" else \
+                    line.split("deterministic mode: ", 1)[-1]
+                lines.append(f"octo-sitl stack: {who}: {said.strip()}")
+    return lines
 
 
 def _failure_lines(child: children.Child) -> list[str]:

@@ -68,6 +68,7 @@ from octo_sitl.physics.rangefinder import RangeFinders
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
 from octo_sitl.physics.turbulence import AirStream
 from octo_sitl.physics.world import World
+from octo_sitl.sim.pacing import Pacer
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
@@ -549,7 +550,10 @@ class PlantRunner:
         rows_per_log = 1 if c.log_rate is None else max(1, round(1.0 / (c.log_rate * dt)))
         max_steps = None if c.duration is None else max(1, round(c.duration / dt))
         ss = _SessionState(wall_connect=time.monotonic())
-        ss.last_answer_wall = wall0 = ss.wall_connect
+        ss.last_answer_wall = ss.wall_connect
+        pacer = Pacer(dt, c.speed) if c.speed > 0 else None
+        if pacer is not None:
+            pacer.start()
         mocap, send_gps = self.mocap, self.send_gps
         self._mocap_lost = False
         row = _Row()
@@ -599,16 +603,15 @@ class PlantRunner:
                     self.events.emit("duration", f"session duration {c.duration} s reached; "
                                                  f"closing the connection", res.sim_time)
                     raise _EndSession("duration")
-                if c.speed > 0:
-                    target = wall0 + n * dt / c.speed
-                    now = time.monotonic()
-                    if target > now:
-                        time.sleep(target - now)
-                    elif now - target > 1.0:
-                        wall0 = now - n * dt / c.speed  # far behind: do not sprint to catch up
+                if pacer is not None:
+                    slow = pacer.pace(n, judge=cmd.armed)
+                    if slow:
+                        self.events.emit("realtime", slow, res.sim_time)
         except _EndSession as end:
             res.reason = end.reason
         finally:
+            if pacer is not None:
+                self.events.emit("realtime", pacer.summary(), res.sim_time)
             if log is not None and row.n:
                 self._flush_row(log, row)
 
