@@ -6,8 +6,10 @@ files as PX4's src/modules/mavlink/mavlink_log_handler.cpp does (LOG_REQUEST_LIS
 LOG_REQUEST_DATA -> 90-byte LOG_DATA, LOG_REQUEST_END, LOG_ERASE). One flight (plant +
 autopilot on PX4's ports, `real_px4.OurSitl`: arm, take off, hover, land, auto-disarm), then
 the same log downloaded by a pymavlink script (log_download.py), by MAVProxy (`log list`,
-`log download 0 FILE`) and by MAVSDK's log_files plugin: each byte-identical to the file on
-disk. The same pymavlink script downloads real PX4's log (`real_px4.Px4Sitl`).
+`log download N FILE`) and by MAVSDK's log_files plugin: each byte-identical to the file on
+disk. The same pymavlink script, MAVProxy and MAVSDK download real PX4's log
+(`real_px4.Px4Sitl`; PX4 logging our topics at 1 Hz, so that the log is ~100 kB rather than
+the default profile's 1.3 MB of this flight).
 """
 
 from __future__ import annotations
@@ -80,15 +82,23 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {h: a[:, i] for i, h in enumerate(head)}
 
 
-def mavproxy_download(gcs_port: int, out: Path, workdir: Path) -> tuple[str, list[str]]:
-    """MAVProxy on the GCS link: `log list`, then `log download 0 OUT`; returns its
-    "Finished downloading" line and everything it printed."""
-    mp = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{gcs_port}",
-                           f"--state-basedir={workdir}"],
+def mavproxy_download(port: int, out: Path, workdir: Path, modules: str | None = None,
+                      target_system: int | None = None) -> tuple[str, list[str]]:
+    """MAVProxy on a link: `log list`, then `log download N OUT` of the last log listed;
+    returns its "Finished downloading" line and everything it printed. `modules`: MAVProxy's
+    --default-modules (None: its default set, which fetches the parameters, the mission, the
+    fence and the rally points; "log": the log module only). `target_system`: MAVProxy's
+    --target-system (None: its default, 0, until it has heard the vehicle)."""
+    extra = [] if modules is None else [f"--default-modules={modules}"]
+    if target_system is not None:
+        extra.append(f"--target-system={target_system}")
+    mp = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}",
+                           f"--state-basedir={workdir}", *extra],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                           stdin=subprocess.PIPE, text=True, cwd=workdir, start_new_session=True)
     lines: list[str] = []
     done = threading.Event()
+    t_start = time.monotonic()
 
     def read() -> None:
         assert mp.stdout is not None
@@ -107,21 +117,40 @@ def mavproxy_download(gcs_port: int, out: Path, workdir: Path) -> tuple[str, lis
             time.sleep(0.2)
         raise AssertionError(f"MAVProxy: no {what}: " + "\n".join(lines[-20:]))
 
-    try:
+    def say(command: str) -> None:
         assert mp.stdin is not None
-        wait_for(lambda ln: "Received" in ln and "parameters" in ln or "online system" in ln
-                 or ln.startswith("AP: "), "connection")
-        mp.stdin.write("log list\n")
+        mp.stdin.write(command + "\n")
         mp.stdin.flush()
-        wait_for(lambda ln: ln.startswith("Log 0 "), "LOG_ENTRY")
-        mp.stdin.write(f"log download 0 {out}\n")
-        mp.stdin.flush()
+
+    try:
+        if modules is None:
+            wait_for(lambda ln: "Received" in ln and "parameters" in ln or "online system" in ln
+                     or ln.startswith("AP: "), "connection")
+            say("log list")
+        else:  # no module announces the vehicle: ask until the autopilot answers
+            deadline = time.monotonic() + TIMEOUT
+            while not any(ln.startswith("Log ") and "numLogs" in ln for ln in lines):
+                assert time.monotonic() < deadline and not done.is_set(), \
+                    "MAVProxy: no LOG_ENTRY: " + "\n".join(lines[-20:])
+                say("log list")
+                time.sleep(1.0)
+        entry = wait_for(lambda ln: ln.startswith("Log ") and "numLogs" in ln, "LOG_ENTRY")
+        lines.append(f"(LOG_ENTRY {time.monotonic() - t_start:.1f} s after MAVProxy started)")
+        last = int(entry.split()[5])  # "Log <id>  numLogs <n> lastLog <last> size <bytes>"
+        wait_for(lambda ln: ln.startswith(f"Log {last} "), f"LOG_ENTRY of log {last}")
+        say(f"log download {last} {out}")
         finished = wait_for(lambda ln: ln.startswith("Finished downloading"), "download")
     finally:
-        mp.terminate()
-        try:
-            mp.wait(timeout=30)
-        except subprocess.TimeoutExpired:
+        # SIGTERM only asks its loop to stop, which waits on the console (stdin) for ever: a
+        # second SIGTERM forces the exit ('Clean shutdown impossible, forcing an exit')
+        for _ in range(2):
+            mp.terminate()
+            try:
+                mp.wait(timeout=3)
+                break
+            except subprocess.TimeoutExpired:
+                pass
+        else:
             mp.kill()
             mp.wait(timeout=30)
     return finished, lines
@@ -267,13 +296,33 @@ def test_a_fresh_vehicle_serves_the_log_being_written(tmp_path):
     assert files[0].read_bytes()[:64] == data[:64]  # its header and formats
 
 
-def test_px4_log_download_by_pymavlink_and_mavsdk(px4_build, tmp_path):
-    """Real PX4 v1.15.4 (`octo-sitl px4`): arm, disarm; then on its API link the pymavlink
-    script of the test above lists PX4's log and downloads it, MAVSDK's log_files downloads
-    it: each identical to the file in PX4's rootfs/log/.
-    PX4's formats of the topics we log are octo_sitl/ulog_topics.py's, field by field."""
+def small_log_build(build: Path, dest: Path, interval_ms: int = 1000) -> Path:
+    """`build` with etc/logging/logger_topics.txt added (symlinks to everything else): PX4's
+    logger then logs the listed topics at `interval_ms` instead of its profile's ~80 topics
+    (src/modules/logger/logged_topics.cpp, initialize_logged_topics: a non-empty
+    ./etc/logging/logger_topics.txt, "<topic> <interval ms>" per line, replaces the profile;
+    PX4's working directory rootfs/ links etc/ to the run's overlay of the build's etc/).
+    A log of our topics small enough to download three times in seconds."""
+    (dest / "etc" / "logging").mkdir(parents=True)
+    (dest / "bin").symlink_to(build / "bin")
+    for entry in (build / "etc").iterdir():
+        (dest / "etc" / entry.name).symlink_to(entry)
+    (dest / "etc" / "logging" / "logger_topics.txt").write_text(
+        "".join(f"{name} {interval_ms}\n" for name in sorted(AUTOPILOT_TOPICS)))
+    return dest
+
+
+def test_px4_log_download_by_pymavlink_mavproxy_and_mavsdk(px4_build, tmp_path):
+    """Real PX4 v1.15.4 (`octo-sitl px4`, logging our topics only, at 1 Hz: small_log_build):
+    arm, disarm; then on its API link the pymavlink script of the test above lists PX4's log
+    and downloads it, MAVProxy (`log list`, `log download N FILE`; its log module only: with
+    its default modules it also fetches PX4's ~900 parameters, and got 0.95 of the 1.15 MB
+    default-profile log in 180 s in the one run tried) and MAVSDK's log_files download it:
+    each identical to the file in PX4's rootfs/log/. PX4's formats of the topics we log are
+    octo_sitl/ulog_topics.py's, field by field."""
     run = tmp_path / "px4"
-    with px4_instance() as n, Px4Sitl(px4_build, run, n, args=["--speed", "2"]) as sitl:
+    build = small_log_build(px4_build, tmp_path / "build")
+    with px4_instance() as n, Px4Sitl(build, run, n, args=["--speed", "2"]) as sitl:
         v = Vehicle(sitl.api_port)
         try:
             assert v.conn.wait_heartbeat(timeout=TIMEOUT) is not None, sitl.tail()
@@ -298,7 +347,7 @@ def test_px4_log_download_by_pymavlink_and_mavsdk(px4_build, tmp_path):
             logs = ld.list_logs(v.conn)
             assert logs, "PX4 listed no log"
             t0 = time.monotonic()
-            data = ld.download(v.conn, logs[-1])  # ~1.3 MB: 2 s armed and the boot
+            data = ld.download(v.conn, logs[-1])
             dt = time.monotonic() - t0
         finally:
             v.close()
@@ -309,8 +358,15 @@ def test_px4_log_download_by_pymavlink_and_mavsdk(px4_build, tmp_path):
         assert data == disk
         print(f"\nPX4, pymavlink: {len(data)} bytes in {dt:.1f} s "
               f"({len(data) / dt / 1e3:.0f} kB/s)")
-        # (MAVProxy is not run here: on PX4's API link it fetches PX4's ~900 parameters while
-        # it downloads, and got 0.95 of a 1.15 MB log in 180 s in the one run tried.)
+        assert "logging 23 topics from logger_topics.txt" in sitl.console()
+        if MAVPROXY is not None:
+            out = tmp_path / "mavproxy.ulg"
+            t0 = time.monotonic()
+            finished, said = mavproxy_download(sitl.api_port, out, tmp_path, modules="log",
+                                               target_system=n + 1)
+            print(f"PX4, MAVProxy: {finished} ({time.monotonic() - t0:.1f} s in all; "
+                  f"{next(ln for ln in said if ln.startswith('(LOG_ENTRY'))})")
+            assert out.read_bytes() == disk
         out = tmp_path / "mavsdk.ulg"
         entries, dt = mavsdk_download(sitl.api_port, out)
         assert [e.size_bytes for e in entries][-1] == len(disk)
