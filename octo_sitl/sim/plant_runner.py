@@ -67,6 +67,7 @@ from octo_sitl.physics.rangefinder import RangeFinders
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
 from octo_sitl.physics.turbulence import AirStream
 from octo_sitl.physics.world import World
+from octo_sitl.sim.pacing import Pacer
 from octo_sitl.sim.plant_log import (  # noqa: F401 (EXTRA_LOG_COLUMNS: re-exported)
     EXTRA_LOG_COLUMNS,
     PLANT_LOG_COLUMNS,
@@ -494,25 +495,24 @@ class PlantRunner:
         """Run lockstep steps until the session ends (sets `res.reason`)."""
         c = self.config
         st = self._start_lockstep(conn, stop, res, log)
-        dt = self.step
-        wall0 = st.ss.wall_connect
+        pacer = Pacer(self.step, c.speed) if c.speed > 0 else None
+        if pacer is not None:
+            pacer.start()
         try:
             while True:
                 self._send_step(st)
                 cmd = self._receive_step(st)
                 code = self._advance(cmd)
                 self._finish_step(st, cmd, code)
-                n = st.ss.n
-                if c.speed > 0:
-                    target = wall0 + n * dt / c.speed
-                    now = time.monotonic()
-                    if target > now:
-                        time.sleep(target - now)
-                    elif now - target > 1.0:
-                        wall0 = now - n * dt / c.speed  # far behind: do not sprint to catch up
+                if pacer is not None:
+                    slow = pacer.pace(st.ss.n, judge=cmd.armed)
+                    if slow:
+                        self.events.emit("realtime", slow, res.sim_time)
         except _EndSession as end:
             res.reason = end.reason
         finally:
+            if pacer is not None:
+                self.events.emit("realtime", pacer.summary(), res.sim_time)
             self._end_lockstep(st)
 
     def _start_lockstep(self, conn: SimulatorConnection, stop: threading.Event,

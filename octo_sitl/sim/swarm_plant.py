@@ -30,6 +30,7 @@ from octo_sitl.mavlink.simulator_link import SimulatorConnection
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm
 from octo_sitl.physics.sensors import SensorConfig
+from octo_sitl.sim.pacing import Pacer
 from octo_sitl.sim.plant_runner import (
     EXIT_OK,
     EXIT_STALL,
@@ -246,7 +247,9 @@ class SwarmPlant:
                                   f"connected; the world steps in lockstep", 0.0)
         reasons: list[str] = [""] * len(runners)
         c, dt = self.config, runners[0].step
-        wall0 = time.monotonic()
+        pacer = Pacer(dt, c.speed) if c.speed > 0 else None
+        if pacer is not None:
+            pacer.start()
         n = 0
         try:
             while any(s is not None for s in states):
@@ -271,14 +274,14 @@ class SwarmPlant:
                         self._guard(i, states, reasons, walls, runners[i]._finish_step, cmds[i],
                                     codes[i], st=st)
                 n += 1
-                if c.speed > 0:
-                    target = wall0 + n * dt / c.speed
-                    now = time.monotonic()
-                    if target > now:
-                        time.sleep(target - now)
-                    elif now - target > 1.0:
-                        wall0 = now - n * dt / c.speed  # far behind: do not sprint to catch up
+                if pacer is not None:
+                    armed = any(cmds[i].armed for i in live)
+                    slow = pacer.pace(n, judge=armed)
+                    if slow:
+                        self.events.emit("realtime", slow, n * dt)
         finally:
+            if pacer is not None:
+                self.events.emit("realtime", pacer.summary(), n * dt)
             end = next((r for r in reasons if r in ("stall", "stopped")), "stopped")
             for i, st in enumerate(states):
                 if st is not None:
