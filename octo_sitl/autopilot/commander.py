@@ -5,7 +5,8 @@ rtl, mission, offboard, manual_flight, on one `NavigationMode` interface; the re
 `navigation/trajectory.py`).
 
 Arming (pre-arm checks; MAV_CMD_COMPONENT_ARM_DISARM param2 21196 = force bypasses them all):
-healthy gyro, accelerometer, magnetometer and barometer, a good 3D GPS fix, home set, landed,
+healthy gyro, accelerometer, magnetometer and barometer, a good 3D GPS fix (unless
+SYS_HAS_GPS 0), a valid position estimate (GPS or external vision), home set, landed,
 and a mode that can arm (not Land or Return; Offboard only with a setpoint stream; Mission
 only with a feasible mission, `feasibility.py`). Disarming in the air needs force.
 Auto-disarm and the land detector: `land_detector.py`. Failsafes: `failsafe.py`.
@@ -159,11 +160,14 @@ class Commander:
             if not ok:
                 return f"{name} not healthy"
         g = self.est.last_gps
-        if g is None or g.fix_type < 3:
-            return "no 3D GPS fix"
-        if not h.gps:
-            return (f"GPS quality insufficient ({g.satellites} satellites, eph {g.eph:.1f} m, "
-                    f"epv {g.epv:.1f} m)")
+        if self.has_gps:  # SYS_HAS_GPS 0: commander's GNSS checks are off (PX4)
+            if g is None or g.fix_type < 3:
+                return "no 3D GPS fix"
+            if not h.gps:
+                return (f"GPS quality insufficient ({g.satellites} satellites, eph "
+                        f"{g.eph:.1f} m, epv {g.epv:.1f} m)")
+        if not self._position_ok():
+            return "no valid position estimate"
         if self.est.home is None:
             return "home position not set"
         if self.attitude_failure.failed:

@@ -41,6 +41,7 @@ def read(c: Commander) -> None:
     c.yawrate_max = (math.radians(g("MC_YAWRATE_MAX")) if "MC_YAWRATE_MAX" in
                         c.p.params else math.inf)
     c.of_loss_t = g("COM_OF_LOSS_T")
+    c.has_gps = int(g("SYS_HAS_GPS")) != 0 if "SYS_HAS_GPS" in c.p.params else True
     c.obl_action = int(g("COM_OBL_RC_ACT"))
     c.disarm_land = g("COM_DISARM_LAND")
     c.disarm_preflight = g("COM_DISARM_PRFLT")

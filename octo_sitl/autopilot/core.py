@@ -30,7 +30,7 @@ from octo_sitl.actuators import ActuatorMap
 from octo_sitl.autopilot import params
 from octo_sitl.autopilot.calibration import Calibration
 from octo_sitl.autopilot.commander import SEV_INFO, SEV_WARNING, Commander
-from octo_sitl.autopilot.estimator import Estimator
+from octo_sitl.autopilot.estimator import AidingSettings, Estimator
 from octo_sitl.autopilot.flight_control import FlightControl
 from octo_sitl.autopilot.interface import (
     CommandResult,
@@ -45,6 +45,7 @@ from octo_sitl.autopilot.params import SCALE_GROUPS, LiveParams
 from octo_sitl.control.fuzzy import SYSTEMS
 from octo_sitl.control.gain_sets import PAPER, load_gain_sets, select_gain_set
 from octo_sitl.errors import ConfigError
+from octo_sitl.physics.mocap import MocapSample
 from octo_sitl.physics.sensors import GpsSample, SensorSample
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
@@ -151,6 +152,10 @@ class AutopilotCore:
         self._rev = self.params.revision
         self.commander.refresh_params()
         self.estimator.gps_delay = g("EKF2_GPS_DELAY") * 1e-3
+        self.estimator.configure(AidingSettings(
+            gps_ctrl=int(g("EKF2_GPS_CTRL")), ev_ctrl=int(g("EKF2_EV_CTRL")),
+            hgt_ref=int(g("EKF2_HGT_REF")), mag_type=int(g("EKF2_MAG_TYPE")),
+            ev_delay_s=g("EKF2_EV_DELAY") * 1e-3, noaid_tout_s=g("EKF2_NOAID_TOUT") * 1e-6))
         self.fc.feedforward = g("OCT_ACC_FF")
         try:
             self.fc.configure_px4({n: g(n) for n in self._px4_names})
@@ -200,6 +205,7 @@ class AutopilotCore:
         E.imu_step(x, hist, 0, 0.0, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 2e-5, 0.0, 4e-5, True, 488.0,
                    0.02, 0.004, self.estimator.k, np.zeros(12))
         E.gps_step(x, hist, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.estimator._gps_gains, 0.1)
+        E.ev_step(x, hist, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, True, 5.0, 1.0, 0.1, 0.01, False)
         E.align(x, 0.0, 0.0, -9.8, 2e-5, 0.0, 4e-5, 0.0, False)
         r = np.zeros(10)
         traj_step(r, 0, np.zeros(3), np.zeros(3), 0.0, self.commander.lim, 0.004, math.nan,
@@ -238,14 +244,16 @@ class AutopilotCore:
 
     # -- the control step
 
-    def step(self, sample: SensorSample, gps: GpsSample | None = None) -> tuple[float, ...]:
+    def step(self, sample: SensorSample, gps: GpsSample | None = None,
+             vision: MocapSample | None = None) -> tuple[float, ...]:
         """One control step at sample.time_usec: estimate, decide, control. Returns the motor
         controls (a repeated or older sample returns the last controls unchanged)."""
-        if self.estimate(sample, gps):
+        if self.estimate(sample, gps, vision):
             return self.control()
         return self._controls
 
-    def estimate(self, sample: SensorSample, gps: GpsSample | None = None) -> bool:
+    def estimate(self, sample: SensorSample, gps: GpsSample | None = None,
+                 vision: MocapSample | None = None) -> bool:
         """First half of a step: the estimator takes the sample (the published status now
         describes time sample.time_usec). False for a repeated or older sample."""
         t = sample.time_usec
@@ -256,7 +264,7 @@ class AutopilotCore:
         self._last_t = t
         if self.params.revision != self._rev:
             self._apply_params()
-        self.estimator.update(sample, gps)
+        self.estimator.update(sample, gps, vision)
         for line in self.calibration.step(t, sample.accel):
             self.emit(line)
         self._status = None
@@ -489,6 +497,16 @@ class AutopilotCore:
         if est.projection is None or est.home is None:
             return None
         return est.projection.to_ned(lat, lon, alt_amsl)
+
+    def set_global_origin(self, lat: float, lon: float, alt_amsl: float) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN (deg, deg, m AMSL): the estimator's origin and home where GPS
+        gives none (False: refused)."""
+        ok = self.estimator.set_origin(lat, lon, alt_amsl)
+        if ok:
+            self.emit(StatusText(SEV_INFO, f"New NED origin (LLA): {lat:.7f}, {lon:.7f}, "
+                                           f"{alt_amsl:.3f}"))
+        self._status = None
+        return ok
 
     def set_geofence(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
         return self._done(self.commander.set_geofence(items))

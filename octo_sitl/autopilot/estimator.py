@@ -53,45 +53,51 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 
-from octo_sitl.physics.dynamics import rotation
+from octo_sitl.autopilot.gps_fusion import gps_step
+from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for its users)
+    BARO_INIT,
+    GAUSS_PER_TESLA,
+    H_P,
+    H_T,
+    H_V,
+    HIST,
+    K_A_GATE,
+    K_ACC,
+    K_AM_TAU,
+    K_BARO_FUSE,
+    K_BARO_W,
+    K_BIAS,
+    K_DT_MAX,
+    K_G,
+    K_MAG,
+    N_H,
+    N_K,
+    N_X,
+    X_BARO_N,
+    X_BARO_REF,
+    X_BG,
+    X_DECL,
+    X_EUL,
+    X_P,
+    X_Q,
+    X_V,
+    X_W,
+    G,
+    align,
+    imu_step,
+)
+from octo_sitl.autopilot.vision_fusion import EV_HPOS, EV_VPOS, EV_YAW, ev_step, quaternion_yaw
 from octo_sitl.physics.environment import Home, LocalProjection, earth_field
+from octo_sitl.physics.mocap import MocapSample
 from octo_sitl.physics.sensors import GpsSample, SensorSample
 
-GAUSS_PER_TESLA = 1.0e4
-G = 9.80665  # m/s^2, the estimator's gravity (the plant's is the airframe's, 9.81)
+__all__ = ["Estimator", "EstimatorConfig", "EstimateHealth", "align", "gps_step", "imu_step",
+           "ev_step"]
 
-# State vector layout (float64).
-X_Q = 0  # quaternion (w, x, y, z), body -> NED
-X_BG = 4  # gyro bias, rad/s
-X_P = 7  # position, m, NED from home
-X_V = 10  # velocity, m/s, NED
-X_CA = 13  # acceleration correction, m/s^2, NED
-X_AM = 16  # specific force in NED, R f, m/s^2, low-passed (gates the accel term, tilt aiding)
-X_EUL = 19  # phi, theta, psi, rad (output)
-X_W = 22  # body rates = gyro - bias, rad/s (output)
-X_BARO_REF = 25  # baro altitude where z = 0: mean of the first readings, m AMSL
-X_DECL = 26  # magnetic declination, rad
-X_WACC = 27  # accel weight of the last step (diagnostic)
-X_TILT_ERR = 28  # angle between measured and predicted specific force, rad (diagnostic)
-X_BARO_N = 29  # baro readings averaged into the reference
-X_CR = 30  # pending GPS correction rates: dp_n, dp_e (m/s), dv_n, dv_e, dv_d (m/s^2), tilt
-#            eps_n, eps_e (rad/s), spread over the GPS interval
-X_CR_T = 37  # time left to apply them, s
-N_X = 38
-BARO_INIT = 25  # readings averaged into the baro reference (0.5 s at 50 Hz)
-
-# Configuration array layout.
-K_ACC, K_MAG, K_BIAS, K_BARO_W, K_DT_MAX, K_G, K_AM_TAU, K_A_GATE = range(8)
-N_K = 8
-
-HIST = 64  # history entries (one per IMU step): 256 ms at 250 Hz
-H_T, H_P, H_V = 0, 1, 4
-N_H = 7
-
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+HGT_REF_VISION = 3  # EKF2_HGT_REF
+MAG_TYPE_NONE = 5  # EKF2_MAG_TYPE
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,9 @@ class EstimatorConfig:
     gps_timeout: float = 0.5  # s without a good fix -> GPS unhealthy
     baro_timeout: float = 0.5  # s without a new baro reading -> baro unhealthy
     mag_timeout: float = 0.5  # s
+    ev_omega: float = 5.0  # rad/s, triple pole of the vision position filter (per axis)
+    ev_yaw_gain: float = 1.0  # rad/s, heading correction from the vision yaw
+    ev_bias_gain: float = 0.1  # 1/s^2, gyro bias learning from the vision yaw
 
     def array(self) -> np.ndarray:
         k = np.zeros(N_K)
@@ -120,270 +129,26 @@ class EstimatorConfig:
         k[K_G] = G
         k[K_AM_TAU] = self.motion_tau
         k[K_A_GATE] = self.accel_gate
+        k[K_BARO_FUSE] = 1.0
         return k
 
 
-@nb.njit(**_JIT)
-def _euler(x: np.ndarray) -> None:
-    w, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-    x[X_EUL] = math.atan2(2.0 * (qy * qz + w * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
-    st = 2.0 * (w * qy - qx * qz)
-    st = min(1.0, max(-1.0, st))
-    x[X_EUL + 1] = math.asin(st)
-    x[X_EUL + 2] = math.atan2(2.0 * (qx * qy + w * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+@dataclass(frozen=True)
+class AidingSettings:
+    """The EKF2_* parameters the estimator honours (PX4 v1.15 names and meanings):
+    gps_ctrl EKF2_GPS_CTRL (0: GPS not fused, else fused as before: horizontal position and
+    3D velocity), ev_ctrl EKF2_EV_CTRL (bits 1 horizontal position, 2 vertical position,
+    8 yaw; bit 4, velocity, is not fused), hgt_ref EKF2_HGT_REF (3 vision: the vision z is the
+    height, the barometer only keeps its reference; else the barometer), mag_type
+    EKF2_MAG_TYPE (5 none: no magnetometer heading), ev_delay_s EKF2_EV_DELAY, noaid_tout_s
+    EKF2_NOAID_TOUT (dead reckoning keeps the position valid that long)."""
 
-
-@nb.njit(**_JIT)
-def _rotate_ned(x: np.ndarray, en: float, ee: float) -> None:
-    """Rotate the attitude by the small angles (en, ee) about the NED north and east axes:
-    q <- dq (x) q."""
-    dx, dy = 0.5 * en, 0.5 * ee
-    qw, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-    # dq (x) q with dq = (1, dx, dy, 0): the rotation is about the NED axes (q (x) dq would
-    # rotate about the body axes, which turns the correction around when the vehicle yaws)
-    nw = qw - dx * qx - dy * qy
-    nx = qx + dx * qw + dy * qz
-    ny = qy + dy * qw - dx * qz
-    nz = qz + dx * qy - dy * qx
-    m = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = nw / m, nx / m, ny / m, nz / m
-
-
-@nb.njit(**_JIT)
-def _apply_corrections(x: np.ndarray, h: float) -> None:
-    """Apply h s worth of the pending GPS corrections."""
-    h = min(h, x[X_CR_T])
-    if h <= 0.0:
-        return
-    x[X_P] += x[X_CR] * h
-    x[X_P + 1] += x[X_CR + 1] * h
-    x[X_V] += x[X_CR + 2] * h
-    x[X_V + 1] += x[X_CR + 3] * h
-    x[X_V + 2] += x[X_CR + 4] * h
-    _rotate_ned(x, x[X_CR + 5] * h, x[X_CR + 6] * h)
-    x[X_CR_T] -= h
-
-
-@nb.njit(**_JIT)
-def align(x: np.ndarray, ax: float, ay: float, az: float, mx: float, my: float, mz: float,
-          decl: float, keep_tilt: bool) -> None:
-    """Initial attitude: roll and pitch from the specific force (unless `keep_tilt`), yaw from
-    the tilt-compensated magnetometer and the declination (rad)."""
-    if keep_tilt:
-        phi, theta = x[X_EUL], x[X_EUL + 1]
-    else:
-        phi = math.atan2(-ay, -az)
-        theta = math.atan2(ax, math.sqrt(ay * ay + az * az))
-    # magnetometer rotated into the level (yaw-only) frame
-    cp, sp = math.cos(phi), math.sin(phi)
-    ct, stt = math.cos(theta), math.sin(theta)
-    hx = ct * mx + stt * sp * my + stt * cp * mz
-    hy = cp * my - sp * mz
-    psi = decl - math.atan2(hy, hx) if (hx != 0.0 or hy != 0.0) else 0.0
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cq, sq = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    x[X_Q] = cr * cq * cy + sr * sq * sy
-    x[X_Q + 1] = sr * cq * cy - cr * sq * sy
-    x[X_Q + 2] = cr * sq * cy + sr * cq * sy
-    x[X_Q + 3] = cr * cq * sy - sr * sq * cy
-    _euler(x)
-
-
-@nb.njit(**_JIT)
-def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, baro_alt,
-             baro_dt, dt, k, meas):
-    """One IMU sample (SI, FRD) dt s after the last: attitude filter, INS prediction, baro
-    correction (`baro_dt` > 0: a new reading, that long after the previous one); writes the
-    history slot and the cascade measurement `meas` (12: p, v NED, phi, theta, psi, p, q, r)."""
-    if not (dt > 0.0):
-        dt = 0.0
-    dt = min(dt, k[K_DT_MAX])
-    r = np.empty((3, 3))
-    rotation(x[X_Q:X_Q + 4], r)
-    g = k[K_G]
-
-    # -- attitude: accelerometer gravity-direction correction. A drag-free multirotor's
-    # accelerometer reads thrust only, so the term holds only when the vehicle is not
-    # accelerating: it fades out with the (low-passed) horizontal INS acceleration.
-    fn = math.sqrt(ax * ax + ay * ay + az * az)
-    # predicted specific force -g e3, into the body: R^T (0, 0, -g) / g
-    vx, vy, vz = -r[2, 0], -r[2, 1], -r[2, 2]
-    cx = cy = cz = 0.0
-    w_acc = 0.0
-    if fn > 0.5 * g:
-        fh_n = r[0, 0] * ax + r[0, 1] * ay + r[0, 2] * az
-        fh_e = r[1, 0] * ax + r[1, 1] * ay + r[1, 2] * az
-        ah = max(math.sqrt(fh_n * fh_n + fh_e * fh_e),
-                 math.sqrt(x[X_AM] * x[X_AM] + x[X_AM + 1] * x[X_AM + 1]))
-        w_acc = max(0.0, 1.0 - abs(fn - g) / (0.2 * g)) * max(0.0, 1.0 - ah / k[K_A_GATE])
-        ux, uy, uz = ax / fn, ay / fn, az / fn
-        ex = uy * vz - uz * vy
-        ey = uz * vx - ux * vz
-        ez = ux * vy - uy * vx
-        x[X_TILT_ERR] = math.asin(min(1.0, math.sqrt(ex * ex + ey * ey + ez * ez)))
-        cx, cy, cz = w_acc * ex, w_acc * ey, w_acc * ez
-    x[X_WACC] = w_acc
-    cx *= k[K_ACC]
-    cy *= k[K_ACC]
-    cz *= k[K_ACC]
-    bias_x, bias_y, bias_z = cx, cy, cz
-
-    # -- attitude: magnetometer heading correction
-    if mag_ok:
-        men = r[0, 0] * mx + r[0, 1] * my + r[0, 2] * mz
-        mee = r[1, 0] * mx + r[1, 1] * my + r[1, 2] * mz
-        if men != 0.0 or mee != 0.0:
-            err = math.atan2(mee, men) - x[X_DECL]
-            err = math.pi - (math.pi - err) % (2.0 * math.pi)
-            c = -err * k[K_MAG]
-            # R^T (0, 0, c)
-            cx += r[2, 0] * c
-            cy += r[2, 1] * c
-            cz += r[2, 2] * c
-            bias_x += r[2, 0] * c
-            bias_y += r[2, 1] * c
-            bias_z += r[2, 2] * c
-
-    # -- gyro bias and attitude integration
-    kb = k[K_BIAS] * dt
-    lim = 0.05
-    x[X_BG] = min(lim, max(-lim, x[X_BG] - kb * bias_x))
-    x[X_BG + 1] = min(lim, max(-lim, x[X_BG + 1] - kb * bias_y))
-    x[X_BG + 2] = min(lim, max(-lim, x[X_BG + 2] - kb * bias_z))
-    wx = gx - x[X_BG]
-    wy = gy - x[X_BG + 1]
-    wz = gz - x[X_BG + 2]
-    x[X_W], x[X_W + 1], x[X_W + 2] = wx, wy, wz
-    ox, oy, oz = wx + cx, wy + cy, wz + cz
-    ang = math.sqrt(ox * ox + oy * oy + oz * oz) * dt
-    if ang > 0.0:
-        h = 0.5 * ang
-        s = math.sin(h) * dt / ang
-        dw, dx, dy, dz = math.cos(h), ox * s, oy * s, oz * s
-        qw, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        if n > 0.0 and n == n:
-            if nw < 0.0:
-                n = -n
-            x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = nw / n, nx / n, ny / n, nz / n
-    _euler(x)
-
-    # -- INS prediction with the mean attitude of the step (the updated one is close enough)
-    rotation(x[X_Q:X_Q + 4], r)
-    an = r[0, 0] * ax + r[0, 1] * ay + r[0, 2] * az + x[X_CA]
-    ae = r[1, 0] * ax + r[1, 1] * ay + r[1, 2] * az + x[X_CA + 1]
-    ad = r[2, 0] * ax + r[2, 1] * ay + r[2, 2] * az + g + x[X_CA + 2]
-    lp = min(1.0, dt / k[K_AM_TAU])
-    x[X_AM] += lp * (an - x[X_CA] - x[X_AM])
-    x[X_AM + 1] += lp * (ae - x[X_CA + 1] - x[X_AM + 1])
-    x[X_AM + 2] += lp * (ad - g - x[X_CA + 2] - x[X_AM + 2])
-    hdt2 = 0.5 * dt * dt
-    x[X_P] += x[X_V] * dt + an * hdt2
-    x[X_P + 1] += x[X_V + 1] * dt + ae * hdt2
-    x[X_P + 2] += x[X_V + 2] * dt + ad * hdt2
-    x[X_V] += an * dt
-    x[X_V + 1] += ae * dt
-    x[X_V + 2] += ad * dt
-
-    # -- barometer: third-order complementary filter on the height
-    if baro_dt > 0.0 and baro_alt == baro_alt:
-        if x[X_BARO_N] < BARO_INIT:
-            # the reference is the mean of the first readings (z = 0 there)
-            nb_ = x[X_BARO_N]
-            ref = baro_alt if nb_ == 0.0 else x[X_BARO_REF]
-            x[X_BARO_REF] = ref + (baro_alt - ref) / (nb_ + 1.0)
-            x[X_BARO_N] = nb_ + 1.0
-            x[X_P + 2] = 0.0
-            x[X_V + 2] = 0.0
-        else:
-            z_meas = -(baro_alt - x[X_BARO_REF])
-            e = z_meas - x[X_P + 2]
-            w = k[K_BARO_W]
-            tb = min(baro_dt, 0.1)
-            x[X_P + 2] += 3.0 * w * e * tb
-            x[X_V + 2] += 3.0 * w * w * e * tb
-            x[X_CA + 2] += w * w * w * e * tb
-
-    # -- pending GPS corrections, then the history for the GPS delay
-    _apply_corrections(x, dt)
-    _euler(x)
-    hist[slot, H_T] = t_us
-    for i in range(3):
-        hist[slot, H_P + i] = x[X_P + i]
-        hist[slot, H_V + i] = x[X_V + i]
-
-    for i in range(3):
-        meas[i] = x[X_P + i]
-        meas[3 + i] = x[X_V + i]
-        meas[6 + i] = x[X_EUL + i]
-        meas[9 + i] = x[X_W + i]
-
-
-@nb.njit(**_JIT)
-def gps_step(x, hist, t_meas_us, n, e, vn, ve, vd, gains, dt_gps):
-    """Fuse one GPS fix (position n, e in local NED m; velocity NED m/s) measured at
-    `t_meas_us`: innovations against the stored estimate at that time, corrections applied now
-    to the history, and spread over the next `dt_gps` s for the estimate itself (applied by
-    `imu_step`). `gains` (4): position, velocity, position -> velocity, tilt.
-    Velocity innovations also correct the tilt: an attitude error eps (NED) makes the INS
-    acceleration err by eps x (R f), so eps += k_tilt T (R f) x dv / |R f|^2 (horizontal
-    components only; the heading is the magnetometer's). Returns the horizontal position
-    innovation norm (m)."""
-    best = -1
-    best_dt = 1e18
-    for i in range(hist.shape[0]):
-        t = hist[i, H_T]
-        if t < 0.0:
-            continue
-        d = abs(t - t_meas_us)
-        if d < best_dt:
-            best_dt = d
-            best = i
-    if best < 0:
-        return 0.0
-    ep_n = n - hist[best, H_P]
-    ep_e = e - hist[best, H_P + 1]
-    ev_n = vn - hist[best, H_V]
-    ev_e = ve - hist[best, H_V + 1]
-    ev_d = vd - hist[best, H_V + 2]
-    kp, kv, kpv, kt = gains[0], gains[1], gains[2], gains[3]
-    T = dt_gps
-    dpn, dpe = kp * T * ep_n, kp * T * ep_e
-    dvn = (kv * ev_n + kpv * ep_n) * T
-    dve = (kv * ev_e + kpv * ep_e) * T
-    dvd = 0.5 * kv * ev_d * T  # the barometer leads the vertical channel
-    for i in range(hist.shape[0]):
-        hist[i, H_P] += dpn
-        hist[i, H_P + 1] += dpe
-        hist[i, H_V] += dvn
-        hist[i, H_V + 1] += dve
-        hist[i, H_V + 2] += dvd
-    # tilt aiding: eps = k T (f x dv) / |f|^2, f = R f_body (low-passed), NED
-    en = ee = 0.0
-    fn_, fe_, fd_ = x[X_AM], x[X_AM + 1], x[X_AM + 2]
-    f2 = fn_ * fn_ + fe_ * fe_ + fd_ * fd_
-    if f2 > 1.0:
-        c = kt * T / f2
-        lim = 0.02
-        en = min(lim, max(-lim, c * (fe_ * ev_d - fd_ * ev_e)))
-        ee = min(lim, max(-lim, c * (fd_ * ev_n - fn_ * ev_d)))
-    # the estimate takes the corrections smoothly over the next GPS interval (as EKF2's
-    # output predictor does): a step would kick the stiff position loop at 10 Hz
-    _apply_corrections(x, 1e9)  # what is left of the previous fix
-    x[X_CR] = dpn / T
-    x[X_CR + 1] = dpe / T
-    x[X_CR + 2] = dvn / T
-    x[X_CR + 3] = dve / T
-    x[X_CR + 4] = dvd / T
-    x[X_CR + 5] = en / T
-    x[X_CR + 6] = ee / T
-    x[X_CR_T] = T
-    return math.sqrt(ep_n * ep_n + ep_e * ep_e)
+    gps_ctrl: int = 7
+    ev_ctrl: int = 15
+    hgt_ref: int = 0
+    mag_type: int = 0
+    ev_delay_s: float = 0.0
+    noaid_tout_s: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -403,6 +168,7 @@ class Estimator:
     def __init__(self, config: EstimatorConfig | None = None, gps_delay: float = 0.1) -> None:
         self.config = config or EstimatorConfig()
         self.gps_delay = gps_delay  # s, EKF2_GPS_DELAY
+        self.aiding = AidingSettings()
         self.x = np.zeros(N_X)
         self.hist = np.full((HIST, N_H), -1.0)
         self.meas = np.zeros(12)
@@ -433,11 +199,33 @@ class Estimator:
         self.gyro_ok = False
         self.samples = 0
         self.baro_altitude = math.nan  # m AMSL, last reading
+        self.ev_started = False  # a vision pose has been fused (position from it)
+        self.last_ev_usec: int | None = None  # receipt stamp of the last pose fused
+        self.ev_fused = 0
+        self.ev_innovation = 0.0  # m, last horizontal position innovation
+        self.origin_set = False  # home from SET_GPS_GLOBAL_ORIGIN (not from a GPS fix)
+
+    def configure(self, aiding: AidingSettings) -> None:
+        """Apply the EKF2_* settings (at the next step; a change of source starts anew)."""
+        self.aiding = aiding
+        self.k[K_BARO_FUSE] = 0.0 if aiding.hgt_ref == HGT_REF_VISION else 1.0
+
+    @property
+    def gps_fused(self) -> bool:
+        return self.aiding.gps_ctrl != 0
+
+    @property
+    def _has_horizontal(self) -> bool:
+        """A horizontal position source has been fused (GPS home, or vision)."""
+        return (self.gps_fused and self.home is not None and not self.origin_set) or \
+            self.ev_started
 
     # -- per step
 
-    def update(self, s: SensorSample, gps: GpsSample | None) -> None:
-        """Advance to `s.time_usec` with the IMU sample (and a GPS fix, if one arrived)."""
+    def update(self, s: SensorSample, gps: GpsSample | None,
+               vision: MocapSample | None = None) -> None:
+        """Advance to `s.time_usec` with the IMU sample (and a GPS fix or a vision pose, if
+        one arrived; the pose's time_usec is its receipt stamp, as PX4 stamps ODOMETRY)."""
         t = s.time_usec
         dt = (t - self.time_usec) * 1e-6 if self.samples else 0.0
         self.time_usec = t
@@ -468,12 +256,15 @@ class Estimator:
             baro_dt = 0.02 if last is None else max(1e-3, (t - last) * 1e-6)
             self.last_baro_usec = t
             self.baro_altitude = baro
+        mag_fuse = mag_ok and self.aiding.mag_type != MAG_TYPE_NONE
         imu_step(self.x, self.hist, self._slot, float(t), ax, ay, az, gx, gy, gz, mx, my, mz,
-                 mag_ok, baro, baro_dt, dt, self.k, self.meas)
+                 mag_fuse, baro, baro_dt, dt, self.k, self.meas)
         self._slot = (self._slot + 1) % HIST
         if gps is not None:
-            self._gps(gps, mx, my, mz, mag_ok)
-        if self.home is None:  # no horizontal position before home
+            self._gps(gps, mx, my, mz, mag_fuse)
+        if vision is not None and self.aiding.ev_ctrl & (EV_HPOS | EV_VPOS | EV_YAW):
+            self._vision(vision)
+        if not self._has_horizontal:  # no horizontal position before a source
             x = self.x
             x[X_P] = x[X_P + 1] = 0.0
             x[X_V] = x[X_V + 1] = 0.0
@@ -486,9 +277,50 @@ class Estimator:
                 and all(math.isfinite(v) for v in (g.latitude_deg, g.longitude_deg,
                                                    g.altitude_m)))
 
+    def _vision(self, v: MocapSample) -> None:
+        """Fuse one external-vision pose (vision_fusion.py) and publish the state anew."""
+        a = self.aiding
+        n, e, d = v.position
+        if not all(math.isfinite(c) for c in (n, e, d)):
+            return
+        yaw = quaternion_yaw(v.quaternion)
+        reset = not self.ev_started
+        dt_ev = 0.01 if self.last_ev_usec is None else (v.time_usec - self.last_ev_usec) * 1e-6
+        c = self.config
+        t_meas = float(v.time_usec - round(a.ev_delay_s * 1e6))
+        self.ev_innovation = ev_step(
+            self.x, self.hist, t_meas, n, e, d, yaw, bool(a.ev_ctrl & EV_HPOS),
+            bool(a.ev_ctrl & EV_VPOS), bool(a.ev_ctrl & EV_YAW), c.ev_omega, c.ev_yaw_gain,
+            c.ev_bias_gain, dt_ev, reset)
+        self.ev_started = self.ev_started or bool(a.ev_ctrl & EV_HPOS)
+        self.last_ev_usec = v.time_usec
+        self.ev_fused += 1
+        x, m = self.x, self.meas
+        for i in range(3):
+            m[i], m[3 + i], m[6 + i] = x[X_P + i], x[X_V + i], x[X_EUL + i]
+
+    def set_origin(self, latitude_deg: float, longitude_deg: float, altitude_m: float) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN: the local frame's geodetic origin where GPS does not give
+        it (PX4 v1.15 EKF2.cpp, VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN -> setEkfGlobalOrigin).
+        Home is set there too (commander sets home at the vehicle's position once the global
+        position is valid; the vehicle starts at the room's origin). False when refused
+        (invalid numbers, or GPS already gives the origin)."""
+        if not (math.isfinite(latitude_deg) and math.isfinite(longitude_deg)
+                and math.isfinite(altitude_m) and abs(latitude_deg) <= 90.0
+                and abs(longitude_deg) <= 180.0):
+            return False
+        if self.home is not None and not self.origin_set:
+            return False  # the GPS set it
+        self.home = Home(latitude_deg, longitude_deg, altitude_m)
+        self.projection = LocalProjection(self.home)
+        self.declination = earth_field(self.home).declination
+        self.x[X_DECL] = self.declination
+        self.origin_set = True
+        return True
+
     def _gps(self, g: GpsSample, mx: float, my: float, mz: float, mag_ok: bool) -> None:
         self.last_gps = g
-        if not self.gps_good(g):
+        if not self.gps_good(g) or not self.gps_fused or self.origin_set:
             return
         t = g.time_usec
         if self.home is None:
@@ -531,9 +363,20 @@ class Estimator:
 
     @property
     def position_valid(self) -> bool:
-        """A local position exists (home set) and GPS is recent."""
-        return (self.home is not None and self.last_good_gps_usec is not None
-                and (self.time_usec - self.last_good_gps_usec) * 1e-6 <= 1.0)
+        """A local position exists: GPS (home set, a good fix within 1 s) or external vision
+        (fused within EKF2_NOAID_TOUT: EKF2 dead-reckons that long on the IMU)."""
+        t = self.time_usec
+        if self.ev_started and self.last_ev_usec is not None and \
+                (t - self.last_ev_usec) * 1e-6 <= self.aiding.noaid_tout_s:
+            return True
+        return (self.gps_fused and not self.origin_set and self.home is not None
+                and self.last_good_gps_usec is not None
+                and (t - self.last_good_gps_usec) * 1e-6 <= 1.0)
+
+    @property
+    def vision_recent(self) -> bool:
+        """A vision pose was fused within 0.5 s (the aiding is active, not dead reckoning)."""
+        return self.last_ev_usec is not None and (self.time_usec - self.last_ev_usec) <= 500_000
 
     @property
     def height_valid(self) -> bool:

@@ -99,8 +99,10 @@ def geofence_breach(c: Commander) -> None:
 
 
 def position_loss(c: Commander) -> None:
-    """Flying a position mode without a position estimate (no good GPS fix for 1 s): AUTO.LAND
-    (the horizontal estimate then dead-reckons; the barometer keeps the height)."""
+    """Flying a position mode without a position estimate (no good GPS fix for 1 s, or no
+    vision pose for EKF2_NOAID_TOUT): AUTO.LAND (the horizontal estimate then dead-reckons;
+    the barometer keeps the height)."""
     if not c.landed and not c.est.position_valid and c.mode != FlightMode.AUTO_LAND:
-        c.emit(StatusText(SEV_CRITICAL, "No position estimate (GPS lost): landing"))
+        lost = "vision" if c.est.ev_started else "GPS"
+        c.emit(StatusText(SEV_CRITICAL, f"No position estimate ({lost} lost): landing"))
         c._enter(FlightMode.AUTO_LAND)

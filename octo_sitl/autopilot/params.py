@@ -129,6 +129,23 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
     gps_delay_ms = SensorConfig.from_airframe(airframe).gps_delay * 1e3
     d("EKF2_GPS_DELAY", gps_delay_ms, minimum=0.0, maximum=500.0,
       description="GPS measurement delay, ms (default: the airframe's sensors.gps.delay_s)")
+    # the aiding sources (PX4 v1.15 EKF2 / commander names; Estimator.AidingSettings)
+    d("EKF2_GPS_CTRL", 7, kind=i, minimum=0, maximum=15,
+      description="GNSS aiding: 0 none, else GPS fused (horizontal position, 3D velocity)")
+    d("EKF2_EV_CTRL", 15, kind=i, minimum=0, maximum=15,
+      description="external vision aiding bits: 1 horizontal position, 2 vertical position, "
+      "4 velocity (not fused), 8 yaw")
+    d("EKF2_HGT_REF", 0, kind=i, minimum=0, maximum=3,
+      description="height reference: 3 vision, else the barometer (PX4's default 1, GPS, is "
+      "flown as 0: the SITL airframe file's value)")
+    d("EKF2_MAG_TYPE", 0, kind=i, minimum=0, maximum=6,
+      description="magnetometer fusion: 5 none (heading from vision), else heading fused")
+    d("EKF2_EV_DELAY", 0.0, minimum=0.0, maximum=300.0,
+      description="vision delay relative to the IMU, ms")
+    d("EKF2_NOAID_TOUT", 5_000_000, kind=i, minimum=500_000, maximum=10_000_000,
+      description="dead reckoning after the last aiding before the position is invalid, us")
+    d("SYS_HAS_GPS", 1, kind=i, minimum=0, maximum=1,
+      description="the vehicle has a GPS (0: no GPS pre-arm checks)")
     d("OCT_GAIN_SET", 0, kind=i, minimum=0, maximum=len(gain_set_names) - 1,
       description="gain set: " + ", ".join(f"{k} {n}" for k, n in
                                            enumerate(gain_set_names))

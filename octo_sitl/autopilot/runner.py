@@ -292,13 +292,13 @@ class AutopilotRunner:
         if ep is not None and self.config.deterministic:
             # Telemetry of t out, the companion's answer to it in, then the motors: the
             # setpoint computed from the state at t acts on [t, t + 4 ms], as in `fly`.
-            fresh = core.estimate(s.sensor, s.gps)
+            fresh = core.estimate(s.sensor, s.gps, s.vision)
             ep.service(t)
             self._sync(t)
-            controls = core.control() if fresh else core.step(s.sensor, s.gps)
+            controls = core.control() if fresh else core.step(s.sensor, s.gps, s.vision)
             self.link.send_controls(t, controls, core.armed)
         else:
-            controls = core.step(s.sensor, s.gps)
+            controls = core.step(s.sensor, s.gps, s.vision)
             self.link.send_controls(t, controls, core.armed)
             if ep is not None:
                 ep.service(t)

@@ -22,6 +22,7 @@ from octo_sitl.cli.common import (
     load_flight,
     load_world_option,
     mocap_argv,
+    mocap_config,
 )
 from octo_sitl.cli.fault_wind import add_fault_wind_options, fault_wind_argv
 from octo_sitl.errors import ConfigError
@@ -157,6 +158,20 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
         setpoint_interval_us(args.setpoint_rate, args.output)  # its one-line error, up front
 
 
+def _write_mocap_params(path: Path, airframe, mocap) -> None:
+    """Our autopilot's parameter file for motion capture: the EKF2 settings of PX4's
+    (`airframe px4 --positioning mocap`) that our estimator honours (docs/positioning.md)."""
+    import json
+
+    from octo_sitl.px4.airframe_files import ekf2_mocap_params
+
+    honoured = ("EKF2_GPS_CTRL", "SYS_HAS_GPS", "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_MAG_TYPE",
+                "EKF2_EV_DELAY")
+    values = ekf2_mocap_params(airframe, mocap)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({k: values[k] for k in honoured}, indent=1))
+
+
 def cmd_stack(args: argparse.Namespace) -> int:
     """`octo-sitl stack`."""
     from octo_sitl.run_dir import absolute, make_run_dir
@@ -177,6 +192,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     # error before any process starts (each child would stop on it, with its own line).
     flight = load_flight(args)[:2]
     world = load_world_option(args, flight[0])  # likewise its one-line error, before
+    mocap = mocap_config(args)  # and the motion-capture options'
     out = make_run_dir(args.out, "stack")
     tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
     picked = free_ports(tcp, udp, udp, udp)  # plant, API, our GCS-local and API-local ports
@@ -202,12 +218,16 @@ def cmd_stack(args: argparse.Namespace) -> int:
     sensors = ([] if args.seed is None else ["--seed", str(args.seed)]) + \
         (["--no-noise"] if args.no_noise else []) + \
         ([] if world is None else ["--world", args.world]) + mocap_argv(args)
-    if not px4 and world is not None and not world.has_gps:
-        # our autopilot does not fuse motion capture or flow yet (it positions on GPS only)
-        print(f"octo-sitl stack: {world.label} has no GPS; our autopilot positions on GPS "
-              f"only so far, so the plant sends GPS fixes there anyway (--gps always)",
-              flush=True)
+    no_gps = world is not None and not world.has_gps
+    if not px4 and no_gps and "mocap" not in world.positioning:
+        # our autopilot fuses GPS and motion capture, not optical flow yet
+        print(f"octo-sitl stack: {world.label} has no GPS and no motion capture; our "
+              f"autopilot does not fuse optical flow yet, so the plant sends GPS fixes there "
+              f"anyway (--gps always)", flush=True)
         sensors += ["--gps", "always"]
+    elif not px4 and no_gps:
+        # our autopilot on motion capture: the EKF2 settings PX4 gets for it (its params file)
+        _write_mocap_params(out / "autopilot" / "params.json", flight[0], mocap)
     plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
              "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors,
              *fault_wind_argv(args)]
@@ -236,7 +256,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     if args.fixed_gains:
         companion.append("--fixed-gains")
 
-    if px4 and world is not None and not world.has_gps:
+    if no_gps and (px4 or "mocap" in world.positioning):
         # PX4 v1.15 without GPS: no home and no pre-arm pass in Hold until EKF2 has an origin
         # (docs/positioning.md); altitude 0: the floor (the home's altitude would shift
         # EKF2's local z by it under a vision height reference)

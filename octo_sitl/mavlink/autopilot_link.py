@@ -10,8 +10,12 @@ Received messages become typed samples, in SI (the units change here and only he
 -> `SensorSample` (accel m/s^2 FRD, gyro rad/s, mag gauss -> T, abs_pressure hPa -> Pa,
 pressure_alt m, temperature degC -> K; mag/baro "updated" from fields_updated), HIL_GPS ->
 `GpsSample` (degE7 -> deg, mm -> m, eph/epv cm -> m, cm/s -> m/s), HIL_STATE_QUATERNION ->
-`StateSample` (ground truth: logged, never estimated from). Each HIL_SENSOR closes a `SimStep`
-with the GPS fix and truth that preceded it.
+`StateSample` (ground truth: logged, never estimated from), ODOMETRY (motion capture) ->
+`MocapSample` stamped on receipt with the time of the last HIL_SENSOR, as PX4's
+simulator_mavlink stamps it with its clock (estimator types UNKNOWN, NAIVE, VISION, VIO only:
+PX4 v1.15 publishes MOCAP to vehicle_mocap_odometry, which EKF2 does not fuse; a pose with a
+non-finite position, an unusable quaternion or another frame is counted bad). Each HIL_SENSOR
+closes a `SimStep` with the GPS fix, truth and pose that preceded it.
 
 Robustness: the parser resynchronises on garbage and bad CRCs (counted, skipped): a bad frame
 is re-parsed from its second byte, so that a forged length cannot swallow the real frames
@@ -23,6 +27,7 @@ are bounded. A closed or reset connection raises
 from __future__ import annotations
 
 import errno
+import math
 import os
 import select
 import socket
@@ -43,6 +48,7 @@ from octo_sitl.mavlink.simulator_link import (  # noqa: E402
     LinkClosed,
     StateSample,
 )
+from octo_sitl.physics.mocap import MocapSample  # noqa: E402
 from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
 
 GAUSS_PER_TESLA = 1.0e4
@@ -69,6 +75,7 @@ class LinkStats:
     sensors: int = 0  # HIL_SENSOR received
     gps: int = 0
     states: int = 0
+    odometry: int = 0  # ODOMETRY poses taken (estimator types EKF2 fuses)
     answers: int = 0  # HIL_ACTUATOR_CONTROLS sent
     bad_frames: int = 0  # bad CRC / undecodable
     resyncs: int = 0
@@ -83,6 +90,7 @@ class SimStep:
     gps: GpsSample | None  # the latest HIL_GPS since the previous step
     truth: StateSample | None  # the latest HIL_STATE_QUATERNION since the previous step
     sensor_id: int = 0
+    vision: MocapSample | None = None  # the latest ODOMETRY pose since the previous step
 
 
 def sensor_sample(m: mavlink.MAVLink_hil_sensor_message) -> SensorSample:
@@ -104,6 +112,32 @@ def gps_sample(m: mavlink.MAVLink_hil_gps_message) -> GpsSample:
     sats = 0 if m.satellites_visible == 255 else int(m.satellites_visible)
     return GpsSample(int(m.time_usec), m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
                      (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01), eph, epv, int(m.fix_type), sats)
+
+
+# ODOMETRY estimator types PX4 v1.15 publishes as vehicle_visual_odometry (EKF2 fuses those)
+_VISUAL_TYPES = (mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, mavlink.MAV_ESTIMATOR_TYPE_NAIVE,
+                 mavlink.MAV_ESTIMATOR_TYPE_VISION, mavlink.MAV_ESTIMATOR_TYPE_VIO)
+_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
+
+
+def odometry_sample(m: mavlink.MAVLink_odometry_message, stamp_usec: int) -> MocapSample | None:
+    """ODOMETRY -> MocapSample stamped `stamp_usec` (None: not a pose EKF2 would fuse);
+    ValueError for an unusable pose."""
+    if m.estimator_type not in _VISUAL_TYPES:
+        return None
+    if m.frame_id not in _POSE_FRAMES:
+        raise ValueError(f"frame {m.frame_id}")
+    p = (float(m.x), float(m.y), float(m.z))
+    q = tuple(float(v) for v in m.q)
+    n = math.sqrt(sum(v * v for v in q))
+    if not (all(math.isfinite(v) for v in p) and math.isfinite(n) and 0.5 < n < 1.5):
+        raise ValueError("non-finite position or quaternion")
+    q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+    cov = m.pose_covariance
+    sp = math.sqrt(cov[0]) if math.isfinite(cov[0]) and cov[0] > 0 else math.nan
+    sa = math.sqrt(cov[15]) if math.isfinite(cov[15]) and cov[15] > 0 else math.nan
+    v = (float(m.vx), float(m.vy), float(m.vz))
+    return MocapSample(stamp_usec, p, q, v, sp, sa, math.nan)
 
 
 def state_sample(m: mavlink.MAVLink_hil_state_quaternion_message) -> StateSample:
@@ -155,6 +189,8 @@ class AutopilotLink:
             self._pending: deque = deque()
             self._gps: GpsSample | None = None
             self._truth: StateSample | None = None
+            self._vision: MocapSample | None = None
+            self._last_sensor_usec: int | None = None
             self._partial_since: float | None = None
             self.stats = LinkStats()
             self.closed = False
@@ -335,9 +371,11 @@ class AutopilotLink:
                 st.bad_frames += 1
                 return
             st.sensors += 1
-            self._pending.append(SimStep(s, self._gps, self._truth, int(m.id)))
+            self._pending.append(SimStep(s, self._gps, self._truth, int(m.id), self._vision))
             self._gps = None
             self._truth = None
+            self._vision = None
+            self._last_sensor_usec = s.time_usec
         elif mid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
             try:
                 self._gps = gps_sample(m)
@@ -350,6 +388,17 @@ class AutopilotLink:
                 st.states += 1
             except (TypeError, ValueError, OverflowError):
                 st.bad_frames += 1
+        elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY and self._last_sensor_usec is not None:
+            try:
+                v = odometry_sample(m, self._last_sensor_usec)
+            except (TypeError, ValueError, OverflowError, IndexError):
+                st.bad_frames += 1
+                return
+            if v is None:
+                st.other["ODOMETRY (not fused)"] = st.other.get("ODOMETRY (not fused)", 0) + 1
+            else:
+                self._vision = v
+                st.odometry += 1
         elif mid in (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN):
             st.bad_frames += 1
         else:

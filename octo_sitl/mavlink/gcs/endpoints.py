@@ -24,6 +24,7 @@ from octo_sitl.mavlink.gcs.metadata import ComponentMetadata
 from octo_sitl.mavlink.gcs.missions import Missions
 from octo_sitl.mavlink.gcs.offboard import Offboard
 from octo_sitl.mavlink.gcs.orbit import Orbit
+from octo_sitl.mavlink.gcs.origin import GlobalOrigin
 from octo_sitl.mavlink.gcs.params import Parameters
 from octo_sitl.mavlink.gcs.shell import Shell
 from octo_sitl.mavlink.gcs.telemetry import NORMAL_RATES, ONBOARD_RATES, Telemetry
@@ -64,6 +65,7 @@ class GcsEndpoints(Dispatch):
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.failures = FailureInjection(self, self.commands)
         self.orbit = Orbit(self, self.commands)
+        self.origin = GlobalOrigin(self, self.telemetry)
         self.shell = Shell(self)
         self.calibration = SensorCalibration(self, self.commands)
         self.logs = LogTransfer(self)  # its `root` set by the runner (the ULog folder)

@@ -290,7 +290,9 @@ class Telemetry:
         m.vx, m.vy, m.vz = v[0], v[1], v[2]
         return m
 
-    def _global_position(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+    def _global_position(self, s: VehicleStatus) -> mavlink.MAVLink_message | None:
+        if s.latitude_deg != s.latitude_deg:  # no origin (no GPS home, no SET_GPS_GLOBAL_
+            return None  # ORIGIN): PX4 publishes no vehicle_global_position, sends none
         m = self._m_gpos
         v = s.velocity
         m.time_boot_ms = (s.time_usec // 1000) & 0xFFFFFFFF
