@@ -208,7 +208,6 @@ class Estimator:
     def configure(self, aiding: AidingSettings) -> None:
         """Apply the EKF2_* settings (at the next step; a change of source starts anew)."""
         self.aiding = aiding
-        self.k[K_BARO_FUSE] = 0.0 if aiding.hgt_ref == HGT_REF_VISION else 1.0
 
     @property
     def gps_fused(self) -> bool:
@@ -257,6 +256,11 @@ class Estimator:
             self.last_baro_usec = t
             self.baro_altitude = baro
         mag_fuse = mag_ok and self.aiding.mag_type != MAG_TYPE_NONE
+        # vision height reference: the barometer takes over while the poses are missing (its
+        # reference is the floor at the start, as the room's z), as EKF2 falls back
+        vision_height = self.aiding.hgt_ref == HGT_REF_VISION and self.ev_started and \
+            self.vision_recent
+        self.k[K_BARO_FUSE] = 0.0 if vision_height else 1.0
         imu_step(self.x, self.hist, self._slot, float(t), ax, ay, az, gx, gy, gz, mx, my, mz,
                  mag_fuse, baro, baro_dt, dt, self.k, self.meas)
         self._slot = (self._slot + 1) % HIST

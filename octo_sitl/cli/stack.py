@@ -163,13 +163,10 @@ def _write_mocap_params(path: Path, airframe, mocap) -> None:
     (`airframe px4 --positioning mocap`) that our estimator honours (docs/positioning.md)."""
     import json
 
-    from octo_sitl.px4.airframe_files import ekf2_mocap_params
+    from octo_sitl.px4.airframe_files import ours_mocap_params
 
-    honoured = ("EKF2_GPS_CTRL", "SYS_HAS_GPS", "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_MAG_TYPE",
-                "EKF2_EV_DELAY")
-    values = ekf2_mocap_params(airframe, mocap)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({k: values[k] for k in honoured}, indent=1))
+    path.write_text(json.dumps(ours_mocap_params(airframe, mocap), indent=1))
 
 
 def cmd_stack(args: argparse.Namespace) -> int:

@@ -299,6 +299,20 @@ def ekf2_mocap_params(airframe: Any, mocap: Any = None, step_s: float = 0.004
             "EKF2_EVA_NOISE": round(max(0.05, math.radians(m.attitude_noise_deg)), 4)}
 
 
+# the EKF2_* / SYS_* settings of `ekf2_mocap_params` our autopilot honours (the rest are
+# PX4's noise settings, which its complementary filter has no use for)
+OURS_HONOURED = ("EKF2_GPS_CTRL", "SYS_HAS_GPS", "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_MAG_TYPE",
+                 "EKF2_EV_DELAY")
+
+
+def ours_mocap_params(airframe: Any, mocap: Any = None, step_s: float = 0.004
+                      ) -> dict[str, float]:
+    """Our autopilot's parameters on motion capture: PX4's (`ekf2_mocap_params`) that it
+    honours (docs/positioning.md)."""
+    values = ekf2_mocap_params(airframe, mocap, step_s)
+    return {k: values[k] for k in OURS_HONOURED}
+
+
 def ekf2_flow_params(airframe: Any) -> dict[str, float]:
     """EKF2 on optical flow + a downward range finder (no GPS, no vision): EKF2_OF_CTRL 1,
     EKF2_RNG_CTRL 1 (conditional), EKF2_HGT_REF 0 (barometer; the range finder helps near the

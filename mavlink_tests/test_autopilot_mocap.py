@@ -1,0 +1,153 @@
+"""Our autopilot in the room on motion capture, no GPS (docs/positioning.md, "Our autopilot"),
+against the same flights through real PX4 v1.15.4.
+
+The plant sends ODOMETRY (estimator VISION) and no HIL_GPS; our autopilot gets the EKF2
+settings PX4 gets (`airframe px4 --positioning mocap`: EKF2_GPS_CTRL 0, SYS_HAS_GPS 0,
+EKF2_EV_CTRL 11, EKF2_HGT_REF 3, EKF2_MAG_TYPE 5, EKF2_EV_DELAY 12) in its parameter file and
+fuses the poses as EKF2's external vision (src/modules/ekf2/EKF/aid_sources/external_vision/
+ev_control.cpp). As PX4 v1.15, it reports a local position (LOCAL_POSITION_NED) with no GPS
+and no GLOBAL_POSITION_INT until a client gives it an origin with SET_GPS_GLOBAL_ORIGIN
+(src/modules/mavlink/mavlink_receiver.cpp handle_message_set_gps_global_origin ->
+src/modules/ekf2/EKF2.cpp, VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN), and arms only then.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from real_px4 import OurSitl, px4_instance
+from test_real_px4_flight import AUTO_LOITER, TAKEOFF_ALT, read_log
+from test_real_px4_mocap import RoomVehicle
+
+from octo_sitl.px4.airframe_files import ours_mocap_params
+from octo_sitl.vehicle.airframe import load_airframe
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+AUTO_LAND = 6 << 24 | 4 << 16  # PX4 custom mode AUTO.LAND
+
+
+def _stack(out, *args: str, timeout: float = 400.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "octo_sitl.cli", "stack", "--world", "room",
+                           "--output", "attitude", "--out", str(out), *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def room_stack(tmp_path_factory):
+    """`stack --world room --output attitude` with our autopilot (deterministic lockstep,
+    default noise): the paper's scenario flown by the attitude-level companion."""
+    out = tmp_path_factory.mktemp("room") / "stack"
+    r = _stack(out)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    return out
+
+
+def test_our_autopilot_flies_the_paper_scenario_in_the_room(room_stack):
+    """Our autopilot on motion capture: the companion gives it its origin (--ekf-origin,
+    set by stack where the world has no GPS), it arms, flies the paper's scenario, lands
+    (AUTO.LAND) and disarms; truth RMSE <= 2 cm per axis (issue 14); the plant sent no
+    HIL_GPS and every pose; no contact with the room; world.png drawn."""
+    out = room_stack
+    m = json.loads((out / "metrics.json").read_text())
+    rmse = m["rmse_m"]
+    events = m["run"]["events"]
+    print(f"\nstack --world room (our autopilot, mocap): truth RMSE "
+          f"{ {a: round(100 * rmse[a], 2) for a in 'xyz'} } cm; events {events}")
+    assert max(rmse[a] for a in "xyz") <= 0.02, rmse
+    assert "landing (AUTO.LAND)" in events and "disarmed" in events
+    plant = (out / "plant" / "events.log").read_text()
+    assert "mocap: ODOMETRY (estimator vision) at 100 Hz" in plant
+    assert "no GPS: HIL_GPS not sent" in plant
+    assert " contact: " not in plant and " crash: " not in plant
+    ours = (out / "autopilot" / "events.log").read_text()
+    assert "New NED origin (LLA): 47.3977420, 8.5455940, 0.000" in ours
+    assert "GPS" not in ours  # no GPS warning, no GPS loss failsafe
+    params = json.loads((out / "autopilot" / "params.json").read_text())
+    assert params["EKF2_EV_CTRL"] == 11 and params["EKF2_GPS_CTRL"] == 0
+    assert (out / "world.png").stat().st_size > 10_000
+
+
+DROP = (25.0, 27.0)  # s of sim time: lost for 2 s while hovering (as the PX4 test)
+LOST = (36.0, 90.0)  # lost for good: after EKF2_NOAID_TOUT (5 s) the position is invalid
+
+
+def test_our_autopilot_mocap_lost_while_hovering(tmp_path):
+    """`plant --world room --mocap-dropout 25:27 --mocap-dropout 36:90` with our autopilot
+    (the PX4 EKF2 settings in its params file), flown as test_real_px4_mocap flies PX4:
+    local position with no GPS fix and no GLOBAL_POSITION_INT before the origin, origin,
+    arm, take-off to Hold at 2.5 m.
+
+    2 s lost (25-27 s): as PX4 (test_px4_mocap_lost_for_2_s_while_hovering: EKF2 dead-reckons
+    on the IMU and its position stays valid for EKF2_NOAID_TOUT, 5 s; commander keeps it
+    valid while eph < COM_POS_FS_EPH; ekf_helper.cpp updateHorizontalDeadReckoningstatus,
+    commander HealthAndArmingChecks/checks/estimatorCheck.cpp): no mode change, no message,
+    the truth within 10 cm of the hover point.
+
+    Lost for good from 36 s: 5 s later (EKF2_NOAID_TOUT) the position is invalid, and Hold,
+    which needs it, falls back to descending (PX4 commander failsafe/framework.cpp mode
+    fallback; NAVIGATION_STATE_DESCEND is reported as AUTO.LAND, src/modules/commander/
+    px4_custom_mode.h): ours switches to AUTO.LAND with "No position estimate (vision lost)",
+    at 41 s, lands on the barometer (the height reference while the poses are
+    missing) and disarms. The plant's events mark both dropouts."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "params.json").write_text(json.dumps(ours_mocap_params(load_airframe())))
+    plant = ["--world", "room", "--speed", "0", "--mocap-dropout", f"{DROP[0]:g}:{DROP[1]:g}",
+             "--mocap-dropout", f"{LOST[0]:g}:{LOST[1]:g}"]
+    with px4_instance() as n, OurSitl(run, n, plant_args=plant) as sitl:
+        v = RoomVehicle(sitl.api_port)
+        try:
+            assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
+            v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
+            v.wait(lambda: v.t >= 1.0, "1 s of sim time")
+            assert v.global_count == 0  # no global position before the origin is set
+            v.set_origin()
+            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
+            v.arm()
+            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
+                      math.nan, math.nan)
+            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
+                   "the take-off to end in Hold")
+            assert v.t < DROP[0] - 2.0, f"Hold reached at {v.t} s: too late"
+            v.wait(lambda: v.t >= LOST[0], "the second dropout")
+            modes_drop = [(t, m) for t, m in v.modes if t >= DROP[0]]
+            texts_drop = [(round(t, 1), s) for t, s in v.texts if t >= DROP[0] - 0.5]
+            v.wait(lambda: not v.armed, "our autopilot to land and disarm")
+        finally:
+            v.close()
+        codes = sitl.stop()
+    assert codes == [0, 0], sitl.tail()
+    assert all(f <= 1 for f in v.gps_fix), set(v.gps_fix)  # no fix (0/1) if reported at all
+    assert modes_drop == [] and texts_drop == [], (modes_drop, texts_drop)
+    land = [(t, m) for t, m in v.modes if m == AUTO_LAND]
+    lost = [(t, s) for t, s in v.texts if "No position estimate (vision lost)" in s]
+    assert land and lost, (v.modes, v.texts)
+    print(f"\nours, mocap lost {LOST[0]:g} s for good: {lost[0][1]!r} at {lost[0][0]:.2f} s, "
+          f"AUTO.LAND in the heartbeat (1 Hz) at {land[0][0]:.2f} s")
+    assert LOST[0] + 4.9 <= lost[0][0] <= LOST[0] + 5.6
+    assert lost[0][0] <= land[0][0] <= lost[0][0] + 1.5
+    events = (run / "plant" / "events.log").read_text()
+    marks = [ln for ln in events.splitlines() if " mocap: dropout" in ln]
+    assert len(marks) >= 3 and f"sim={DROP[0]:.3f}s" in marks[0], marks
+    assert " contact: " not in events and " crash: " not in events
+    log = read_log(run / "plant" / "log.csv")
+    t = log["time_usec"] * 1e-6
+    before = (t >= DROP[0] - 5.0) & (t < DROP[0])
+    during = (t >= DROP[0]) & (t < DROP[1] + 3.0)
+    x0, y0, z0 = (float(np.mean(log[k][before])) for k in ("x", "y", "z"))
+    dev = np.sqrt((log["x"][during] - x0) ** 2 + (log["y"][during] - y0) ** 2
+                  + (log["z"][during] - z0) ** 2)
+    print(f"ours, mocap lost {DROP[0]:g}-{DROP[1]:g} s: largest truth excursion from the "
+          f"hover point {dev.max() * 100:.1f} cm; hover altitude {-z0:.3f} m "
+          f"(target {TAKEOFF_ALT} m)")
+    assert dev.max() < 0.10
+    assert abs(-z0 - TAKEOFF_ALT) < 0.05
+    assert -log["z"][-1] < 0.05
