@@ -239,3 +239,49 @@ def test_scenario_relative_to_the_spec_and_resume_checks_its_content(tmp_path, c
     scenario.write_text(yaml.safe_dump({**SHORT, "changes": [{"t_s": 0.0, "z": -0.7}]}))
     code, err = _main(capsys, *args)
     assert code == 2 and "another scenario file content" in err, err
+
+
+WALL = {"positioning": "gps", "floor": {"height_m": 0.0},
+        "walls": [{"name": "ahead", "centre_m": [1.5, 0.0, -1.5], "size_m": [0.2, 6.0, 3.0]}]}
+DASH = {"name": "dash", "duration_s": 3.0,
+        "changes": [{"t_s": 0.0, "z": -1.0}, {"t_s": 0.5, "x": 4.0}]}
+
+
+def test_spec_world_flies_in_it_and_a_wall_hit_is_a_crash(tmp_path, capsys):
+    """`world:` in the SPEC (a file relative to the SPEC, or a built-in name): every flight
+    flies in it (FlightConfig.world, as `fly --world`). A dash north into a wall 1.5 m ahead
+    is a crash row (the hull's collision above its crash speed, `world_contacts` >= 1); the
+    same SPEC outdoors flies past the wall's place without a contact. Before anything flies:
+    a world file that cannot be read, or a start pose inside the geometry, is one line naming
+    the world, exit 2, and no folder."""
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "wall.yaml").write_text(yaml.safe_dump(WALL))
+    (tmp_path / "dash.yaml").write_text(yaml.safe_dump(DASH))
+    inside = {**WALL, "walls": [{**WALL["walls"][0], "centre_m": [0.0, 0.0, -1.5]}]}
+    (tmp_path / "w" / "inside.yaml").write_text(yaml.safe_dump(inside))
+    spec = tmp_path / "spec.yaml"
+    doc = {"seed": 3, "scenario": "dash.yaml", "world": "w/wall.yaml",
+           "inputs": {"mass_scale": {"uniform": [0.95, 1.05]}}}
+    spec.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "out"
+    code, err = _main(capsys, str(spec), "--flights", "2", "--out", str(out), "--no-plots")
+    assert code == 0, err
+    rows = _rows(out)
+    assert [r["outcome"] for r in rows.values()] == ["crash", "crash"], rows
+    assert all(int(r["world_contacts"]) >= 1 and float(r["crash_time_s"]) < 3.0
+               for r in rows.values())
+    assert json.loads((out / "campaign.json").read_text())["spec"]["world"] == "w/wall.yaml"
+    outdoor = tmp_path / "outdoor.yaml"
+    outdoor.write_text(yaml.safe_dump({k: v for k, v in doc.items() if k != "world"}))
+    code, err = _main(capsys, str(outdoor), "--flights", "1", "--out", str(tmp_path / "o2"),
+                      "--no-plots")
+    assert code == 0, err
+    row = _rows(tmp_path / "o2")[0]
+    assert row["outcome"] != "crash" and int(row["world_contacts"]) == 0, row
+    for bad, needle in (({**doc, "world": "w/none.yaml"}, "none.yaml"),
+                        ({**doc, "world": "w/inside.yaml"}, "world:"),
+                        ({**doc, "world": 7}, "world must be")):
+        spec.write_text(yaml.safe_dump(bad))
+        code, err = _main(capsys, str(spec), "--flights", "2", "--out", str(tmp_path / "x"))
+        assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "x").exists()

@@ -242,37 +242,6 @@ def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
     assert dev.max() < 0.10
 
 
-def test_stack_px4_flies_the_paper_scenario_in_the_room(px4_build, tmp_path):
-    """`stack --autopilot px4 --world room` (default noise, real time): the attitude-level
-    companion gives EKF2 its origin (--ekf-origin, set by stack where the world has no GPS),
-    flies the paper's scenario through real PX4 on motion capture, PX4 lands (AUTO.LAND) and
-    disarms. Truth RMSE (the plant's log against the reference) <= 2 cm per axis (issue 14), no
-    failsafe in PX4's console, no contact with the room."""
-    import json
-    import subprocess
-    import sys
-
-    out = tmp_path / "stack"
-    with px4_instance() as n:
-        r = subprocess.run([sys.executable, "-m", "octo_sitl.cli", "stack", "--autopilot",
-                            "px4", "--px4-build", str(px4_build), "--instance", str(n),
-                            "--world", "room", "--no-figures", "--out", str(out)],
-                           capture_output=True, text=True, timeout=400)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    m = json.loads((out / "metrics.json").read_text())
-    rmse = m["rmse_m"]
-    events = m["run"]["events"]
-    print(f"\nstack --autopilot px4 --world room: truth RMSE "
-          f"{ {a: round(100 * rmse[a], 2) for a in 'xyz'} } cm; events {events}")
-    assert max(rmse[a] for a in "xyz") <= 0.02, rmse
-    assert "landing (AUTO.LAND)" in events and "disarmed" in events
-    console = (out / "px4" / "px4.log").read_text(errors="replace")
-    assert "failsafe" not in console.lower()
-    plant = (out / "plant" / "events.log").read_text()
-    assert "EKF2 positioning mocap" in plant and "no GPS: HIL_GPS not sent" in plant
-    assert " contact: " not in plant and " crash: " not in plant
-
-
 def test_px4_v115_does_not_fuse_mocap_typed_odometry(px4_build, tmp_path):
     """`--mocap-estimator mocap`: ODOMETRY with estimator_type MOCAP reaches PX4 (its
     simulator_mavlink publishes it as vehicle_mocap_odometry), but EKF2 v1.15 reads only

@@ -237,21 +237,6 @@ def test_ceiling_and_yawed_wall():
     assert log["y"].min() < -0.3 and log["x"].max() > 1.0
 
 
-def test_stack_flies_in_a_world(tmp_path):
-    """`stack --world room`: the plant process gets the world (its `world` event: it sends
-    motion capture, and GPS too since our autopilot positions on GPS only so far), the flight
-    ends normally and the run folder has world.png."""
-    out = tmp_path / "stack"
-    r = cli("stack", "--world", "room", "--duration", "8", "--out", str(out), "--no-noise")
-    assert r.returncode == 0, r.stderr
-    events = (out / "plant" / "events.log").read_text()
-    assert "world: world 'room': 5 primitives" in events
-    assert "mocap: ODOMETRY (estimator vision) at 100 Hz" in events
-    assert "no GPS" not in events  # --gps always, for our autopilot
-    assert " crash: " not in events and " contact: " not in events
-    assert (out / "world.png").stat().st_size > 10_000
-
-
 # ---------------------------------------------------------------------------- the plant
 
 

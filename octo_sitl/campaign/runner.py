@@ -2,7 +2,8 @@
 figures). `fly_one` is what every engine runs on its workers; it is a plain top-level
 function of picklable arguments, deterministic for a given (SPEC, flight).
 
-Outcome of a flight: `crash` (hit the ground too fast or too tilted), `flip` (turned over
+Outcome of a flight: `crash` (hit the ground too fast or too tilted, or the SPEC's world's
+walls, pipe or ceiling above the hull's crash speed), `flip` (turned over
 without a crash), `degraded` (completed, some axis' position RMSE above DEGRADED_RMSE_M),
 `ok`, or `error` (the flight raised, or its worker was lost too often; the message is in
 `error`). `check_flights` runs in the driver before anything flies and refuses, as one
@@ -36,12 +37,21 @@ DEGRADED_RMSE_M = 0.05
 OUTCOMES = ("ok", "degraded", "flip", "crash", "error")
 METRICS = ("rmse_x", "rmse_y", "rmse_z", "max_tilt_deg", "saturated_fraction",
            "crash_time_s", "flip_time_s", "detected_rotor", "detection_latency_s",
-           "touchdown_speed_m_s", "sim_time_s", "wall_s")
+           "touchdown_speed_m_s", "world_contacts", "sim_time_s", "wall_s")
 COLUMNS = ("flight", *INPUTS, "outcome", *METRICS, "error")
 
 
 MAX_LOG_BYTES = 2 << 30  # one flight's log (and wind) arrays must fit in 2 GiB
 TRACE_ENV = "OCTO_SITL_CAMPAIGN_TRACE"
+
+
+@functools.lru_cache(maxsize=4)
+def _world_of(payload_world: tuple[str | None, str | None, str | None]):
+    """The World of a SPEC's (world, world_file, world_text), parsed once per worker."""
+    world, world_file, world_text = payload_world
+    spec = CampaignSpec(0, "paper", None, world=world, world_file=world_file,
+                        world_text=world_text)
+    return spec.load_world()
 
 
 @functools.lru_cache(maxsize=4)
@@ -139,6 +149,7 @@ def flight_setup(spec: CampaignSpec, inputs: dict[str, Any]):
         # The gust's own stream (SPEC.sample uses [seed, flight, j] with j < len(INPUTS)).
         seed=int(np.random.SeedSequence([spec.seed, inputs["_flight"], 1_000])
                  .generate_state(1)[0]),
+        world=_world_of((spec.world, spec.world_file, spec.world_text)),
     )
     return airframe, plant, scenario, config
 
@@ -149,7 +160,14 @@ def check_flights(spec: CampaignSpec, flights: int) -> None:
     the rates, the log's size."""
     from octo_sitl.sim.loop import N_COLUMNS
 
-    _, scenario = _nominal(spec)
+    airframe, scenario = _nominal(spec)
+    try:
+        world = _world_of((spec.world, spec.world_file, spec.world_text))
+        if world is not None:  # the start pose inside the geometry: every flight would fail
+            world.check_start((scenario.initial["x"], scenario.initial["y"], 0.0),
+                              airframe.hull_radius)
+    except ConfigError as e:
+        raise ConfigError(f"world: {e}") from None
     duration = spec.duration if spec.duration is not None else scenario.duration
     seen: set[tuple] = set()
     for f in range(flights):
@@ -251,6 +269,7 @@ def _fly(payload: str, flight: int) -> dict[str, Any]:
             "detection_latency_s": (det[1] - injected) if det and injected is not None
             else math.nan,
             "touchdown_speed_m_s": td.speed if td else math.nan,
+            "world_contacts": res.contacts,
             "sim_time_s": float(log["t"][-1]) if len(log) else 0.0,
             "error": "",
         })

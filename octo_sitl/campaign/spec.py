@@ -4,6 +4,8 @@ sampled, seeded per flight.
     seed: 0                  # campaign seed (int)
     scenario: paper          # 'paper' or a scenario YAML path (relative to the SPEC file)
     duration_s: 30           # optional: shorten the scenario
+    world: room              # optional: a built-in world or a world YAML (relative to the
+                             # SPEC file); its walls, pipes and ceiling meet the hull
     inputs:                  # any of INPUTS; an input left out takes its default
       mass_scale: {uniform: [0.9, 1.1]}
       failure_rotor: {choice: [0, 1, 2, 3, 4, 5, 6, 7, 8]}   # 0: no failure
@@ -19,7 +21,9 @@ Every flight's inputs are drawn and checked before anything flies: an unknown ke
 distribution that cannot be sampled or a value outside its input's domain (a rotor index
 outside 0..8) is a ConfigError naming the key. The scenario file is read by the driver and
 its text goes to the workers with the SPEC, so a flight on any engine flies the file the
-driver read (and `fingerprint` covers it).
+driver read (and `fingerprint` covers it); a world file likewise. A flight that hits the
+world's geometry above the hull's crash speed is a `crash` (its row's `world_contacts` counts
+the contacts, that one included).
 """
 
 from __future__ import annotations
@@ -96,7 +100,7 @@ INPUTS: dict[str, Input] = {
     "control_rate_hz": Input(10_000.0, _num(1.0, 100_000.0), "a rate in [1, 100000] Hz"),
     "reallocation": Input(True, _boolean, "true or false", numeric=False),
 }
-TOP_KEYS = ("seed", "scenario", "duration_s", "inputs")
+TOP_KEYS = ("seed", "scenario", "duration_s", "inputs", "world")
 
 # With no SPEC: the paper's scenario (Table 6 vehicle, 10 kHz fuzzy PIV, command
 # disturbance) with Table 6's mass and inertia uncertain by 10 % and 20 %, motor lag up to
@@ -202,6 +206,9 @@ class CampaignSpec:
     document: dict = field(default_factory=dict)  # as given (for campaign.json)
     scenario_file: str | None = None  # the scenario YAML's resolved path (None: paper)
     scenario_text: str | None = None  # its text, as the driver read it
+    world: str | None = None  # a built-in world's name or a world YAML path (None: outdoor)
+    world_file: str | None = None  # the world YAML's resolved path (None: built-in or none)
+    world_text: str | None = None  # its text, as the driver read it
     # Hook for `octo-sitl tune` (octo_sitl/tune/), empty for a campaign: "airframe_text"
     # (the airframe YAML every flight flies, with the trial's gain set), "extra_delay_steps"
     # (FlightConfig's link delay) and "step_metrics" (rows also get the worst overshoot and
@@ -211,19 +218,42 @@ class CampaignSpec:
     def with_files(self, base: str | Path = ".") -> CampaignSpec:
         """This SPEC with its scenario file read, a relative path taken from `base` (the
         SPEC file's folder); ConfigError naming the file when it cannot be read."""
-        if self.scenario == "paper" or self.scenario_text is not None:
-            return self
-        p = Path(self.scenario).expanduser()
-        if not p.is_absolute():
-            p = Path(base) / p
-        text = read_text(p, f"scenario {self.scenario!r}")
-        return replace(self, scenario_file=str(p.resolve()), scenario_text=text)
+        out = self
+        if self.scenario != "paper" and self.scenario_text is None:
+            p = Path(self.scenario).expanduser()
+            if not p.is_absolute():
+                p = Path(base) / p
+            text = read_text(p, f"scenario {self.scenario!r}")
+            out = replace(out, scenario_file=str(p.resolve()), scenario_text=text)
+        if self.world is not None and self.world_text is None:
+            from octo_sitl.physics.world import builtin_worlds
+
+            if self.world not in builtin_worlds():
+                p = Path(self.world).expanduser()
+                if not p.is_absolute():
+                    p = Path(base) / p
+                text = read_text(p, f"world {self.world!r}")
+                out = replace(out, world_file=str(p.resolve()), world_text=text)
+        return out
+
+    def load_world(self):
+        """The World of this SPEC (None: outdoor, no geometry); ConfigError naming it."""
+        from octo_sitl import yaml_io
+        from octo_sitl.physics.world import load_world, parse_world
+
+        if self.world is None:
+            return None
+        if self.world_text is None:
+            return load_world(self.world)
+        where = self.world_file or self.world
+        return parse_world(yaml_io.load_mapping(self.world_text, where), where)
 
     def payload(self) -> str:
         """What a worker needs to fly any flight of this SPEC (JSON: the SPEC and the text of
         the files it names)."""
         doc = {"spec": self.document, "scenario_file": self.scenario_file,
-               "scenario_text": self.scenario_text}
+               "scenario_text": self.scenario_text, "world_file": self.world_file,
+               "world_text": self.world_text}
         if self.overrides:
             doc["overrides"] = self.overrides
         return json.dumps(doc, sort_keys=True)
@@ -232,14 +262,18 @@ class CampaignSpec:
     def from_payload(cls, payload: str) -> CampaignSpec:
         d = json.loads(payload)
         return replace(cls.from_doc(d["spec"]), scenario_file=d["scenario_file"],
-                       scenario_text=d["scenario_text"], overrides=d.get("overrides", {}))
+                       scenario_text=d["scenario_text"], world_file=d.get("world_file"),
+                       world_text=d.get("world_text"), overrides=d.get("overrides", {}))
 
     def fingerprint(self) -> str:
         """sha256 over everything that decides a flight: the SPEC and the content of the
         files it names (not their paths' spelling)."""
         files = {"scenario": None if self.scenario_text is None else
                  hashlib.sha256(self.scenario_text.encode()).hexdigest()}
-        doc = {k: v for k, v in self.document.items() if k != "scenario"}
+        if self.world_text is not None:  # a world file: its content, not its path
+            files["world"] = hashlib.sha256(self.world_text.encode()).hexdigest()
+        doc = {k: v for k, v in self.document.items()
+               if k != "scenario" and not (k == "world" and self.world_text is not None)}
         text = json.dumps({"spec": doc, "files": files}, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -262,6 +296,10 @@ class CampaignSpec:
         duration = doc.get("duration_s")
         if duration is not None and not _num(0.0, lo_open=True)(duration):
             raise ConfigError(f"{where}: duration_s must be a number > 0, got {duration!r}")
+        world = doc.get("world")
+        if world is not None and (not isinstance(world, str) or not world):
+            raise ConfigError(f"{where}: world must be a built-in world's name or a world "
+                              f"YAML path, got {world!r}")
         raw = doc.get("inputs") or {}
         if not isinstance(raw, Mapping):
             raise ConfigError(f"{where}: inputs must be a mapping")
@@ -272,7 +310,7 @@ class CampaignSpec:
                                   f"{', '.join(INPUTS)})")
             inputs[k] = parse_distribution(k, v)
         return cls(seed, scenario, None if duration is None else float(duration), inputs,
-                   dict(doc))
+                   dict(doc), world=world)
 
     def sample(self, flight: int) -> dict[str, Any]:
         """The inputs of flight `flight` (every input, in INPUTS order); ConfigError when a
