@@ -197,3 +197,58 @@ def test_px4_flies_the_same_room_flight_and_ours_matches_it(px4_build, room_stac
           f"PX4 { {a: round(100 * diff[a], 2) for a in 'xyz'} } cm")
     assert max(rmse[a] for a in "xyz") <= 0.02, rmse
     assert max(diff.values()) <= 0.02, diff
+
+
+def test_link_takes_vision_poses_and_counts_bad_ones():
+    """The autopilot's simulator link against a bare simulator socket: an ODOMETRY pose
+    (estimator VISION) rides with the next HIL_SENSOR, stamped with the previous HIL_SENSOR's
+    time (PX4 stamps it on receipt, SimulatorMavlink.cpp handle_message_odometry); one before
+    any HIL_SENSOR has no stamp and is dropped; a MOCAP-typed pose is counted and not fused (PX4
+    v1.15 publishes it to vehicle_mocap_odometry, which EKF2 does not read); a NaN position, a
+    zero quaternion or a body frame is a bad frame, never a crash."""
+    from dataclasses import replace
+
+    from octo_sitl.mavlink.autopilot_link import AutopilotLink
+    from octo_sitl.mavlink.simulator_link import (
+        SimulatorServer,
+        hil_sensor_message,
+        odometry_message,
+    )
+    from octo_sitl.physics.mocap import MocapSample
+    from octo_sitl.physics.sensors import SensorSample
+
+    def sensor(t: int) -> SensorSample:
+        return SensorSample(t, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), (2e-5, 0.0, 4e-5), 95460.0,
+                            488.0, 285.0, True, True)
+
+    pose = MocapSample(0, (1.0, -2.0, -0.5), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.001,
+                       0.01, 0.01)
+    vision = mavutil.mavlink.MAV_ESTIMATOR_TYPE_VISION
+    nan_pose = odometry_message(replace(pose, position=(math.nan, 0.0, 0.0)), vision)
+    zero_q = odometry_message(replace(pose, quaternion=(0.0, 0.0, 0.0, 0.0)), vision)
+    body = odometry_message(pose, vision)
+    body.frame_id = mavutil.mavlink.MAV_FRAME_BODY_FRD
+    server = SimulatorServer("127.0.0.1", 0)
+    link = AutopilotLink("127.0.0.1", server.port)
+    try:
+        assert link.connect(10.0)
+        conn = server.accept(10.0)
+        assert conn is not None
+        data = (conn.pack(odometry_message(pose, vision))  # before any HIL_SENSOR: no stamp
+                + conn.pack(hil_sensor_message(sensor(4000)))
+                + conn.pack(odometry_message(pose, vision))
+                + conn.pack(hil_sensor_message(sensor(8000)))
+                + conn.pack(odometry_message(pose, mavutil.mavlink.MAV_ESTIMATOR_TYPE_MOCAP))
+                + b"".join(conn.pack(m) for m in (nan_pose, zero_q, body))
+                + conn.pack(hil_sensor_message(sensor(12000))))
+        conn.send(data)
+        steps = [link.next_step(10.0) for _ in range(3)]
+        assert [s.sensor.time_usec for s in steps] == [4000, 8000, 12000]
+        assert steps[0].vision is None and steps[2].vision is None
+        v = steps[1].vision
+        assert v is not None and v.time_usec == 4000 and v.position == (1.0, -2.0, -0.5)
+        assert link.stats.odometry == 1 and link.stats.other["ODOMETRY (not fused)"] == 1
+        assert link.stats.bad_frames == 3
+    finally:
+        link.close()
+        server.close()

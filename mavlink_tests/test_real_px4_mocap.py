@@ -181,6 +181,8 @@ def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
 
 
 DROP = (25.0, 27.0)  # s of sim time: motion capture lost for 2 s while hovering
+AUTO_LAND = 6 << 24 | 4 << 16  # PX4 custom mode AUTO.LAND
+LOST = (36.0, 90.0)  # then lost for good (the reaction after EKF2_NOAID_TOUT)
 
 
 def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
@@ -195,10 +197,16 @@ def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
     is no failsafe: PX4 stays in Hold, says nothing, and resumes fusing when the poses return
     (measured in the ULog: cs_ev_pos 0 and inertial dead reckoning from 25.5 s, eph up to
     0.125 m, fusion again at 27.5 s). Asserted here: no mode change and no message from PX4
-    from the dropout to 13 s after it, the truth within 10 cm of the hover point, no contact;
-    PX4 lands and disarms."""
+    from the dropout to 9 s after it, the truth within 10 cm of the hover point, no contact.
+
+    Then lost for good (`--mocap-dropout 36:90`): after EKF2_NOAID_TOUT of dead reckoning the
+    local position is invalid; Hold needs it, and commander's failsafe falls back to Descend
+    (src/modules/commander/failsafe/failsafe.cpp, the mode-requirement fallback), which PX4
+    reports as AUTO.LAND (src/modules/commander/px4_custom_mode.h). Measured: AUTO.LAND in the
+    heartbeat at 41.2 s, landed and disarmed (Hold again) by 49.2 s, no STATUSTEXT."""
     run = tmp_path / "run"
-    args = ["--speed", "2", "--world", "room", "--mocap-dropout", f"{DROP[0]:g}:{DROP[1]:g}"]
+    args = ["--speed", "2", "--world", "room", "--mocap-dropout", f"{DROP[0]:g}:{DROP[1]:g}",
+            "--mocap-dropout", f"{LOST[0]:g}:{LOST[1]:g}"]
     with px4_instance() as n, Px4Sitl(px4_build, run, n, args=args) as sitl:
         v = RoomVehicle(sitl.api_port)
         try:
@@ -214,17 +222,20 @@ def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
                    "the take-off to end in Hold")
             hover_t = v.t
             assert hover_t < DROP[0] - 2.0, f"Hold reached at {hover_t} s: too late"
-            v.wait(lambda: v.t >= DROP[1] + 13.0, "13 s after the dropout")
+            v.wait(lambda: v.t >= LOST[0], "the second dropout")
             modes_after = [(t, m) for t, m in v.modes if t >= DROP[0]]
             texts_after = [(round(t, 1), s) for t, s in v.texts if t >= DROP[0] - 0.5]
-            v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
-            v.wait(lambda: not v.armed, "PX4 to land and disarm")
+            v.wait(lambda: not v.armed, "PX4 to land and disarm by itself", 240.0)
+            lost_modes = [(round(t, 1), m) for t, m in v.modes if t >= LOST[0]]
+            lost_texts = [(round(t, 1), s) for t, s in v.texts if t >= LOST[0]]
+            print(f"\nPX4, mocap lost for good from {LOST[0]:g} s: disarmed by {v.t:.1f} s; "
+                  f"modes {lost_modes}; texts {lost_texts}")
         finally:
             v.close()
         assert sitl.stop() == 0, sitl.tail()
     events = (run / "events.log").read_text()
     marks = [ln for ln in events.splitlines() if " mocap: dropout" in ln]
-    assert len(marks) == 2 and f"sim={DROP[0]:.3f}s" in marks[0], marks
+    assert len(marks) >= 3 and f"sim={DROP[0]:.3f}s" in marks[0], marks
     assert " contact: " not in events and " crash: " not in events
     log = read_log(run / "log.csv")
     t = log["time_usec"] * 1e-6
@@ -240,6 +251,10 @@ def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
     assert -log["z"][-1] < 0.05
     assert modes_after == [] and texts_after == []
     assert dev.max() < 0.10
+    # lost for good: AUTO.LAND (Descend) once the position is invalid, seen in the 1 Hz
+    # heartbeat within [36 + 5, 36 + 5 + 1.5] s; landed and disarmed without a command
+    land = [t for t, m in lost_modes if m == AUTO_LAND]
+    assert land and LOST[0] + 4.9 <= land[0] <= LOST[0] + 6.6, lost_modes
 
 
 def test_px4_v115_does_not_fuse_mocap_typed_odometry(px4_build, tmp_path):

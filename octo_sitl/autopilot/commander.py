@@ -166,10 +166,10 @@ class Commander:
             if not h.gps:
                 return (f"GPS quality insufficient ({g.satellites} satellites, eph "
                         f"{g.eph:.1f} m, epv {g.epv:.1f} m)")
-        if not self._position_ok():
-            return "no valid position estimate"
         if self.est.home is None:
             return "home position not set"
+        if not self._position_ok():
+            return "no valid position estimate"
         if self.attitude_failure.failed:
             e = self.est.euler
             return f"attitude failure ({self.attitude_failure.describe(e[0], e[1])})"

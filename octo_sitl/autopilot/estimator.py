@@ -32,6 +32,13 @@ Position / velocity (strapdown INS with complementary corrections, per NED axis)
     flat-earth error is far below a millimetre per metre. Before home the horizontal position is
     held at 0 and reported invalid.
 
+External vision (motion capture, `vision_fusion.py`; EKF2_EV_CTRL, EKF2_HGT_REF 3,
+EKF2_MAG_TYPE 5, EKF2_GPS_CTRL 0, EKF2_EV_DELAY, EKF2_NOAID_TOUT: `AidingSettings`): each
+ODOMETRY pose corrects position, velocity and c_a per axis (third-order filter, triple pole
+at ev_omega) and the heading, against the estimate at its measurement time; the first pose
+resets position and heading. Without GPS the geodetic origin and home come from
+SET_GPS_GLOBAL_ORIGIN (`set_origin`). Measured in the room: docs/positioning.md.
+
 Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take-off, then a
 6 m x 4 m box at up to 5 m/s with altitude and 90 deg yaw changes, 17 s recorded):
 - clean sensors: position rms 1.5 / 0.8 / 0.05 cm (N/E/D), max 4.4 cm; velocity rms <= 1.4
