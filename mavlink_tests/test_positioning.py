@@ -203,7 +203,8 @@ def test_pipe_sends_distance_sensors():
     """The pipe (flow + range, no GPS): DISTANCE_SENSOR from four lasers at 20 Hz (2 s: 40 per
     laser), ids 0-3 with PX4's orientations (down 25, up 24, right 2, left 6), covariance
     1 cm^2; at rest on the floor: up 1.25 m to the shell, right and left 0.56 m, down below its
-    0.05 m minimum: "no object" (max + 1 cm, quality 1); no HIL_GPS, no ODOMETRY."""
+    0.05 m minimum: "no object" (max + 1 cm, quality 1); HIL_OPTICAL_FLOW at 50 Hz (quality 0
+    on the floor: nothing in focus); no HIL_GPS, no ODOMETRY."""
     steps, events = _fly(PlantConfig(world=load_world("pipe")), 500)
     assert not any(s.gps for s in steps) and not _odometry(steps)
     ds = [m for s in steps for m in s.other if m.get_type() == "DISTANCE_SENSOR"]
@@ -218,4 +219,58 @@ def test_pipe_sends_distance_sensors():
     assert all(m.covariance == 1 and m.min_distance == 5 and m.max_distance == 800 for m in ds)
     world = [t for k, t, _ in events if k == "world"][0]
     assert "range: DISTANCE_SENSOR down, up, right, left at 20 Hz" in world
-    assert "not served yet: flow" in world
+    # optical flow, 50 Hz: on the floor the camera sees nothing in focus (below 0.08 m)
+    of = [m for s in steps for m in s.other if m.get_type() == "HIL_OPTICAL_FLOW"]
+    assert 98 <= len(of) <= 101, len(of)
+    assert all(m.quality == 0 and m.distance == -1.0 and m.integration_time_us == 20000
+               and abs(m.integrated_x) < 3e-3 and abs(m.integrated_xgyro) < 1e-3 for m in of)
+    assert "flow: HIL_OPTICAL_FLOW at 50 Hz" in world and "not served yet" not in world
+
+
+def test_optical_flow_model_signs_quality_and_rates():
+    """physics/optical_flow.py against hand-computed integrals over one 20 ms interval, in
+    the sensor's convention (MAVLink HIL_OPTICAL_FLOW: a right-handed rotation about X gives
+    positive flow, a motion along +Y negative, along +X positive): level 1 m above the room's
+    floor at 1 m/s north, integrated_y = v T / d = 0.02 rad; 0.5 m/s east, integrated_x =
+    -0.01 rad; rolling at 0.5 rad/s at rest, flow = gyro = 0.01 rad (compensated 0). Quality
+    255 looking straight down at rest, 255 (1 - 1/8) at 1 rad/s; 0 when rolled 80 deg outdoors
+    (grazing view of the floor), 0 when the compensated flow exceeds 8 rad/s (0.1 m above the
+    floor at 1 m/s: 10 rad/s), 0 with nothing within 10 m (the ray out of the pipe's open
+    end)."""
+    from octo_sitl.physics.optical_flow import OpticalFlowSensor
+    from octo_sitl.physics.sensors import Truth
+
+    room = load_world("room")
+
+    def sample(truth: Truth, world=room):
+        f = OpticalFlowSensor(world, step=0.004, noise=False)
+        out = [f.step(t, truth) for t in range(0, 24000, 4000)]
+        assert out[:5] == [None] * 5 and out[5] is not None
+        return out[5]
+
+    level = (1.0, 0.0, 0.0, 0.0)
+    north = sample(Truth((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), level, (0.0, 0.0, 0.0),
+                         (0.0, 0.0, -9.81)))
+    assert north.integration_us == 20000 and north.distance == pytest.approx(1.0)
+    assert north.flow == pytest.approx((0.0, 0.02))
+    assert north.quality == round(255 * (1 - 1.0 / 8.0))  # 1 rad/s of the 8 rad/s blur limit
+    east = sample(Truth((0.0, 0.0, -1.0), (0.0, 0.5, 0.0), level, (0.0, 0.0, 0.0),
+                        (0.0, 0.0, -9.81)))
+    assert east.flow == pytest.approx((-0.01, 0.0))
+    roll = sample(Truth((0.0, 0.0, -1.0), (0.0, 0.0, 0.0), level, (0.5, 0.0, 0.0),
+                        (0.0, 0.0, -9.81)))
+    assert roll.flow == pytest.approx((0.01, 0.0)) and roll.gyro == pytest.approx((0.01, 0, 0))
+    assert roll.quality == 255  # straight down, no compensated flow
+    a = math.radians(80.0)
+    tilted = sample(Truth((0.0, 0.0, -1.0), (0.0, 0.0, 0.0),
+                          (math.cos(a / 2), math.sin(a / 2), 0.0, 0.0), (0.0, 0.0, 0.0),
+                          (0.0, 0.0, -9.81)), load_world("outdoor"))
+    assert tilted.distance == pytest.approx(1.0 / math.cos(a)) and tilted.quality == 0
+    blur = sample(Truth((0.0, 0.0, -0.1), (1.0, 0.0, 0.0), level, (0.0, 0.0, 0.0),
+                        (0.0, 0.0, -9.81)))
+    assert blur.flow[1] == pytest.approx(0.2) and blur.quality == 0
+    pitch_up = math.radians(90.0)  # the camera along north, out of the pipe's open end
+    out = sample(Truth((0.0, 0.0, -0.5), (0.0, 0.0, 0.0),
+                       (math.cos(pitch_up / 2), 0.0, math.sin(pitch_up / 2), 0.0),
+                       (0.0, 0.0, 0.0), (0.0, 0.0, -9.81)), load_world("pipe"))
+    assert out.distance == -1.0 and out.quality == 0

@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from octo_sitl.actuators import ActuatorCommand  # noqa: E402
 from octo_sitl.physics.environment import GAUSS_PER_TESLA  # noqa: E402
 from octo_sitl.physics.mocap import MocapSample  # noqa: E402
+from octo_sitl.physics.optical_flow import FlowSample  # noqa: E402
 from octo_sitl.physics.rangefinder import RangeSample  # noqa: E402
 from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
 
@@ -252,6 +253,14 @@ def distance_sensor_values(r: RangeSample) -> tuple:
     return (max(0, r.time_usec) // 1000 & 0xFFFFFFFF, lo, hi, cur,
             mavlink.MAV_DISTANCE_SENSOR_LASER, r.sensor_id, r.orientation, cov, 0.0, 0.0,
             (0.0, 0.0, 0.0, 0.0), quality)
+
+
+def hil_optical_flow_values(f: FlowSample) -> tuple:
+    """HIL_OPTICAL_FLOW fields of one flow sample: sensor 0, the integration time, the flow
+    and gyro integrals (rad), temperature 20 degC (cdegC), quality, distance m (-1 unknown)."""
+    return (max(0, f.time_usec), 0, max(0, min(2**32 - 1, f.integration_us)), f.flow[0],
+            f.flow[1], f.gyro[0], f.gyro[1], f.gyro[2], 2000, max(0, min(255, f.quality)), 0,
+            f.distance)
 
 
 def odometry_message(m: MocapSample, estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION
@@ -619,8 +628,10 @@ class SimulatorConnection:
     def send_step(self, sensor: SensorSample, gps: GpsSample | None = None,
                   state: StateSample | None = None, odometry: MocapSample | None = None,
                   estimator: int = mavlink.MAV_ESTIMATOR_TYPE_VISION,
-                  ranges: list[RangeSample] | None = None) -> None:
-        """One step's messages in one write: HIL_GPS, ODOMETRY, HIL_STATE_QUATERNION, then
+                  ranges: list[RangeSample] | None = None,
+                  flow: FlowSample | None = None) -> None:
+        """One step's messages in one write: HIL_GPS, ODOMETRY, DISTANCE_SENSOR,
+        HIL_OPTICAL_FLOW, HIL_STATE_QUATERNION, then
         HIL_SENSOR (PX4's clock and control loop advance on HIL_SENSOR, so the others come
         first; PX4 stamps ODOMETRY with its clock on receipt, i.e. the previous step's time)."""
         enc = self._encoder
@@ -632,6 +643,9 @@ class SimulatorConnection:
                 data += FAST_ODOMETRY.pack(enc, odometry_values(odometry, estimator))
             for r in ranges or ():
                 data += FAST_DISTANCE.pack(enc, distance_sensor_values(r))
+            if flow is not None:
+                data += self.pack(mavlink.MAVLink_hil_optical_flow_message(
+                    *hil_optical_flow_values(flow)))
             if state is not None:
                 data += FAST_HIL_STATE.pack(enc, hil_state_values(state))
             data += FAST_HIL_SENSOR.pack(enc, hil_sensor_values(sensor))
@@ -645,6 +659,9 @@ class SimulatorConnection:
                 v = distance_sensor_values(r)
                 data += self.pack(mavlink.MAVLink_distance_sensor_message(*v[:10], list(v[10]),
                                                                           v[11]))
+            if flow is not None:
+                data += self.pack(mavlink.MAVLink_hil_optical_flow_message(
+                    *hil_optical_flow_values(flow)))
             if state is not None:
                 data += self.pack(hil_state_message(state))
             data += self.pack(hil_sensor_message(sensor))

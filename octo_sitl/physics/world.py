@@ -23,7 +23,7 @@ from octo_sitl.errors import ConfigError
 from octo_sitl.physics import collision as col
 
 POSITIONING = ("gps", "mocap", "flow", "range")  # sources a world may declare
-FLOWN_POSITIONING = ("gps", "mocap", "range")  # what the plant serves; flow: declared only
+FLOWN_POSITIONING = ("gps", "mocap", "range", "flow")  # what the plant serves
 DEFAULT_WORLD = "outdoor"
 PIPE_WALL_THICKNESS = 0.01  # m, default shell thickness
 

@@ -63,6 +63,7 @@ from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import PX4_HOME, Home, MagneticField, earth_field
 from octo_sitl.physics.faults import RotorFault, rotor_health
 from octo_sitl.physics.mocap import MocapConfig, MocapSensor
+from octo_sitl.physics.optical_flow import OpticalFlowSensor
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
 from octo_sitl.physics.rangefinder import RangeFinders
 from octo_sitl.physics.sensors import SensorConfig, SensorSuite, Truth
@@ -383,6 +384,9 @@ class PlantRunner:
         self.send_gps = w is None or w.has_gps or config.gps_always
         self.ranges = (RangeFinders(w, noise=config.noise, seed=self.sensors.seed)
                        if w is not None and "range" in w.positioning else None)
+        self.flow = (OpticalFlowSensor(w, step=self.step, noise=config.noise,
+                                       seed=self.sensors.seed)
+                     if w is not None and "flow" in w.positioning else None)
         self._estimator = ESTIMATOR_TYPES[config.mocap.estimator]
         self.actuators = Actuators(self.map)
         self._c_a = effectiveness(airframe)
@@ -440,6 +444,10 @@ class PlantRunner:
             rc = self.ranges.config
             parts.append(f"range: DISTANCE_SENSOR down, up, right, left at {rc.rate_hz:g} Hz, "
                          f"{rc.min_m:g}-{rc.max_m:g} m, noise {rc.noise_m * 100:g} cm")
+        if self.flow is not None:
+            fc = self.flow.config
+            parts.append(f"flow: HIL_OPTICAL_FLOW at {fc.rate_hz:g} Hz, {fc.min_m:g}-"
+                         f"{fc.max_m:g} m, noise {fc.noise_rad_s:g} rad/s")
         if not self.send_gps:
             parts.append("no GPS: HIL_GPS not sent")
         if later:
@@ -493,6 +501,8 @@ class PlantRunner:
             self.mocap.reset()
         if self.ranges is not None:
             self.ranges.reset()
+        if self.flow is not None:
+            self.flow.reset()
         self.actuators.reset()
         ev.emit("connected", f"autopilot connected from {conn.peer} (connection {number}); "
                              f"seed {self.sensors.seed}, noise {'on' if c.noise else 'off'}, "
@@ -568,6 +578,7 @@ class PlantRunner:
                     odom = mocap.step(t_us, sim_t, truth)
                     self._report_mocap(mocap, sim_t)
                 rng = self.ranges.step(t_us, truth) if self.ranges is not None else None
+                flow = self.flow.step(t_us, truth) if self.flow is not None else None
                 state = None
                 if ss.state_interval > 0 and t_us >= ss.next_state_us:
                     state = self._state(t_us, truth)
@@ -575,10 +586,10 @@ class PlantRunner:
                     if ss.next_state_us <= t_us:
                         ss.next_state_us = t_us + ss.state_interval
                 try:
-                    if odom is None and not rng:
+                    if odom is None and not rng and flow is None:
                         conn.send_step(sample, gps, state)
                     else:
-                        conn.send_step(sample, gps, state, odom, self._estimator, rng)
+                        conn.send_step(sample, gps, state, odom, self._estimator, rng, flow)
                 except LinkClosed as e:
                     raise self._dropped(str(e), sim_t, t_us, "sending HIL_SENSOR") from None
                 answer = self._wait_answer(conn, stop, res, ss, t_us, sim_t, boot_wait)
