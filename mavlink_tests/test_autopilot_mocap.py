@@ -252,3 +252,29 @@ def test_link_takes_vision_poses_and_counts_bad_ones():
     finally:
         link.close()
         server.close()
+
+
+def test_origin_is_refused_when_invalid_or_when_gps_gives_it():
+    """`set_global_origin` (SET_GPS_GLOBAL_ORIGIN): a latitude beyond 90 deg or a NaN is
+    refused and leaves no home; a valid one sets home and the projection (New NED origin
+    event); where a GPS fix set home, the origin stays the GPS's (EKF2 does not move an origin
+    GPS gives)."""
+    from octo_sitl.autopilot.core import AutopilotCore
+    from octo_sitl.physics.sensors import GpsSample, SensorSample
+
+    core = AutopilotCore()
+    assert not core.set_global_origin(91.0, 8.0, 0.0)
+    assert not core.set_global_origin(math.nan, 8.0, 0.0)
+    assert core.estimator.home is None and core.status().home is None
+    assert core.set_global_origin(47.0, 8.0, 0.0)
+    assert core.status().home == (47.0, 8.0, 0.0)
+    assert any("New NED origin" in e.text for e in core.drain_events()
+               if hasattr(e, "text"))
+    gps_core = AutopilotCore()
+    s = SensorSample(4000, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), (2e-5, 0.0, 4e-5), 95460.0,
+                     488.0, 285.0, True, True)
+    gps_core.step(s, GpsSample(4000, 47.397742, 8.545594, 488.0, (0.0, 0.0, 0.0), 0.5, 0.8,
+                               3, 10))
+    assert gps_core.estimator.home is not None
+    assert not gps_core.set_global_origin(47.0, 8.0, 0.0)
+    assert gps_core.status().home[0] == pytest.approx(47.397742)
