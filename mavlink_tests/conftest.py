@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import pytest
 from real_px4 import require_px4_build
@@ -24,6 +26,14 @@ def warm_numba_cache() -> None:
     fill the cache; later processes load it (a second or so). OCTO_SITL_NO_WARM=1 skips."""
     if os.environ.get("OCTO_SITL_NO_WARM") == "1":
         return
+    # pytest-xdist workers: one compiles while the others wait, then finds the cache warm.
+    lock_path = Path(tempfile.gettempdir()) / f"octo-sitl-warm-{os.getuid()}.lock"
+    with open(lock_path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        _warm_stacks()
+
+
+def _warm_stacks() -> None:
     with tempfile.TemporaryDirectory(prefix="octo-sitl-warm-") as tmp:
         for output in ("actuators", "attitude"):
             try:

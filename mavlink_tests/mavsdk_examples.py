@@ -8,7 +8,7 @@ Each example gets one fresh vehicle on PX4 instance 0's ports (the examples conn
 or `octo-sitl plant` + `octo-sitl autopilot`, at real time (the examples sleep on the wall
 clock). They are written for MAVSDK-Python's gRPC API (`mavsdk<4`, with its own
 mavsdk_server), which the project's `mavsdk` 4.x native binding does not have, so they run in a
-venv of their own (`.venv-mavsdk-grpc/` in the repository, made on first use).
+venv of their own (`~/.cache/octo-sitl/venv-mavsdk-grpc-*`, made on first use).
 
 What counts, per run:
 - the script: exit code (or "timeout": examples that loop for ever are bounded and judged on
@@ -25,6 +25,7 @@ What counts, per run:
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import signal
 import subprocess
@@ -37,13 +38,18 @@ from pathlib import Path
 import numpy as np
 from real_px4 import LOCK_DIR, REPO, OurSitl, Px4Sitl
 
+from octo_sitl._numba_cache import user_cache_dir
 from octo_sitl.autopilot.interface import FlightMode
 
 EXAMPLES = REPO.parent / "shared" / "mavsdk-python-examples"
-GRPC_VENV = REPO / ".venv-mavsdk-grpc"
 # What the examples import: the gRPC API, anyio (upload_params, offboard_from_csv), tqdm.
 GRPC_PACKAGES = ("mavsdk<4", "anyio", "tqdm")
 GRPC_PACKAGES_LINE = " ".join(GRPC_PACKAGES) + "\n"
+# A third-party tool's venv: in the user's cache (one per Python and package list), so that a
+# second clone of the repository (CI) reuses it instead of installing it again.
+GRPC_VENV = user_cache_dir() / (
+    f"venv-mavsdk-grpc-py{sys.version_info[0]}{sys.version_info[1]}-"
+    + hashlib.sha256(GRPC_PACKAGES_LINE.encode()).hexdigest()[:8])
 
 # Examples that apply to this vehicle in SITL, with a wall-clock bound (s). Those that never
 # end by themselves (telemetry streams, shells) are stopped at their bound and judged on their
@@ -72,8 +78,8 @@ AFTER_S = 30.0  # wall s the vehicle is watched after the script ends, while sti
 
 def grpc_python(given: str | None = None) -> Path:
     """A Python with MAVSDK-Python's gRPC API (`mavsdk<4`, and anyio, which some examples
-    import): `given`, or the repository's
-    .venv-mavsdk-grpc/, made on first use (under a lock: tests and the tool may race)."""
+    import): `given`, or GRPC_VENV in the user's cache, made on first use (under a lock:
+    tests and the tool may race)."""
     if given:
         return Path(given)
     py = GRPC_VENV / "bin" / "python"
@@ -81,7 +87,8 @@ def grpc_python(given: str | None = None) -> Path:
     if not ok.is_file() or ok.read_text() != GRPC_PACKAGES_LINE:
         import fcntl
 
-        with open(REPO / ".venv-mavsdk-grpc.lock", "w") as lock:
+        GRPC_VENV.parent.mkdir(parents=True, exist_ok=True)
+        with open(GRPC_VENV.with_name(GRPC_VENV.name + ".lock"), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             if not ok.is_file() or ok.read_text() != GRPC_PACKAGES_LINE:
                 subprocess.run([sys.executable, "-m", "venv", "--clear", str(GRPC_VENV)],

@@ -42,7 +42,8 @@ def test_short_flight_writes_log_metrics_and_figures(tmp_path):
 
 def test_body_disturbance_flips_and_ends_cleanly(tmp_path):
     out = tmp_path / "flip"
-    res = run_cli("fly", "--disturbance", "body", "--duration", "14", "--out", str(out))
+    res = run_cli("fly", "--disturbance", "body", "--duration", "14", "--no-figures",
+                  "--out", str(out))
     assert res.returncode == 0, res.stderr
     assert "FLIPPED at t =" in res.stdout and "CRASHED at t =" in res.stdout
     metrics = strict_json(out / "metrics.json")
@@ -57,7 +58,7 @@ def test_body_disturbance_flips_and_ends_cleanly(tmp_path):
     expected = 4.0 * np.exp(-((log["t"] - 9.0) ** 2) / 2.0)
     np.testing.assert_allclose(log["dist_phi"], expected, rtol=1e-12)
     assert np.all(log["dist_phi_cmd"] == 0.0)
-    assert len(list(out.glob("fig*.png"))) == 9
+    assert not list(out.glob("*.png"))  # --no-figures (the short flight draws all nine)
 
 
 @pytest.mark.parametrize("args, needle", [

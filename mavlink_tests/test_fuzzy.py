@@ -105,9 +105,9 @@ def _test_inputs(ft: FuzzyTables, s: int, rng: np.random.Generator) -> tuple[np.
     emax, rmax = ft.input_max[s]
     ev = np.union1d(ft.inputs[s, 0].ravel(), [0.0, emax])
     rv = np.union1d(ft.inputs[s, 1].ravel(), [0.0, rmax])
-    n = 1000
-    e = [rng.uniform(0.0, 1.3 * emax, n), rng.choice(ev, 200), rng.uniform(0.0, emax, 200)]
-    r = [rng.uniform(0.0, 1.3 * rmax, n), rng.uniform(0.0, rmax, 200), rng.choice(rv, 200)]
+    n, m = 300, 100  # skfuzzy's simulation costs ~10 ms a point: the vertices carry the rest
+    e = [rng.uniform(0.0, 1.3 * emax, n), rng.choice(ev, m), rng.uniform(0.0, emax, m)]
+    r = [rng.uniform(0.0, 1.3 * rmax, n), rng.uniform(0.0, rmax, m), rng.choice(rv, m)]
     ge, gr = np.meshgrid(ev, rv)
     e.append(ge.ravel())
     r.append(gr.ravel())
@@ -121,7 +121,7 @@ def test_matches_skfuzzy(tables: FuzzyTables, system: str) -> None:
     s = SYSTEMS.index(system)
     rng = np.random.default_rng(1234 + s)
     e, r = _test_inputs(tables, s, rng)
-    assert e.size >= 1000
+    assert e.size >= 500
 
     sim = _skfuzzy_sim(tables, s)
     sim.input["error"] = e

@@ -8,7 +8,7 @@ Each example gets one fresh vehicle on PX4 instance 0's ports (the examples conn
 or `octo-sitl plant` + `octo-sitl autopilot`, at real time (the examples sleep on the wall
 clock). The examples are written for MAVSDK-Python's gRPC API (`mavsdk<4`, with its own
 mavsdk_server), which the project's `mavsdk` 4.x native binding does not have, so they run in a
-venv of their own (`.venv-mavsdk-grpc/`, made on first use, or `--grpc-python`).
+venv of their own (`~/.cache/octo-sitl/venv-mavsdk-grpc-*`, made on first use, or `--grpc-python`).
 
 What counts, per run (printed as a table and written to OUT/examples.json):
 - the script: exit code (or "timeout": examples that loop for ever are bounded and judged on
