@@ -16,7 +16,6 @@ import random
 import socket
 import struct
 import time
-from collections import deque
 
 import pytest
 
@@ -370,9 +369,7 @@ def _sim_stream(rng: random.Random, n: int) -> bytes:
 def _fed_link(data: bytes, chunk: int, fast: bool, monkeypatch) -> tuple[list, dict]:
     from octo_sitl.mavlink import autopilot_link as al
     lk = AutopilotLink()
-    lk._new_parser()
-    lk._pending = deque()
-    lk._gps = lk._truth = None
+    lk._reset_stream()  # what connect() does once the socket is up
     with monkeypatch.context() as mp:
         if not fast:
             mp.setattr(al, "_SIM_DECODER", link.FastDecoder([]))

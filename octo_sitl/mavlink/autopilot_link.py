@@ -185,16 +185,20 @@ class AutopilotLink:
             self._sock = sock
             self._poll = select.poll()
             self._poll.register(sock.fileno(), select.POLLIN)
-            self._new_parser()
-            self._pending: deque = deque()
-            self._gps: GpsSample | None = None
-            self._truth: StateSample | None = None
-            self._vision: MocapSample | None = None
-            self._last_sensor_usec: int | None = None
-            self._partial_since: float | None = None
-            self.stats = LinkStats()
+            self._reset_stream()
             self.closed = False
             return True
+
+    def _reset_stream(self) -> None:
+        """A new connection's parser, pending steps, latest samples and counters."""
+        self._new_parser()
+        self._pending: deque = deque()
+        self._gps: GpsSample | None = None
+        self._truth: StateSample | None = None
+        self._vision: MocapSample | None = None
+        self._last_sensor_usec: int | None = None
+        self._partial_since: float | None = None
+        self.stats = LinkStats()
 
     def handshake(self, state_interval_us: int = STATE_INTERVAL_US) -> None:
         """PX4's opening: one HEARTBEAT, one SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION)."""
