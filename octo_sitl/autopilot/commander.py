@@ -26,7 +26,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from octo_sitl.autopilot import commander_params, failsafe, geofence, land_detector, manual
+from octo_sitl.autopilot import (
+    air_commands,
+    commander_params,
+    failsafe,
+    geofence,
+    land_detector,
+    manual,
+    plan_commands,
+    prearm,
+)
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.failure_detector import AttitudeFailure
 from octo_sitl.autopilot.flight_control import FlightControl
@@ -51,16 +60,12 @@ from octo_sitl.autopilot.navigation.base import (  # noqa: F401 (SEV_WARNING: re
     fly_reference,
     reference_from_estimate,
 )
-from octo_sitl.autopilot.navigation.fence import item_ned
 from octo_sitl.autopilot.navigation.land import Land
 from octo_sitl.autopilot.navigation.loiter import Loiter
 from octo_sitl.autopilot.navigation.manual_flight import ManualFlight
 from octo_sitl.autopilot.navigation.mission import (
-    DO_LAND_START,
-    NAV_LAND,
     Mission,
     infeasible,
-    rejected,
 )
 from octo_sitl.autopilot.navigation.offboard import Offboard, clean_setpoint
 from octo_sitl.autopilot.navigation.orbit import Orbit, OrbitStatus
@@ -73,14 +78,13 @@ from octo_sitl.autopilot.navigation.trajectory import (
     T_GOTO,
     T_VELOCITY,
 )
+from octo_sitl.autopilot.prearm import NOT_ARMABLE
 
 MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
                  FlightMode.AUTO_READY)
 POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
                   FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, FlightMode.ORBIT, *MODES_AS_HOLD)
-# PX4 modePreventsArming (and not remembered as the mode after a disarm)
-NOT_ARMABLE = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.ORBIT)
 
 
 class Commander:
@@ -152,32 +156,8 @@ class Commander:
     # -- checks
 
     def prearm_failure(self) -> str:
-        """Why arming would be denied now ("" when armable)."""
-        h = self.est.health(self.now_us)
-        for name, ok in (("gyro", h.gyro), ("accelerometer", h.accel), ("magnetometer", h.mag),
-                         ("barometer", h.baro)):
-            if not ok:
-                return f"{name} not healthy"
-        g = self.est.last_gps
-        if g is None or g.fix_type < 3:
-            return "no 3D GPS fix"
-        if not h.gps:
-            return (f"GPS quality insufficient ({g.satellites} satellites, eph {g.eph:.1f} m, "
-                    f"epv {g.epv:.1f} m)")
-        if self.est.home is None:
-            return "home position not set"
-        if self.attitude_failure.failed:
-            e = self.est.euler
-            return f"attitude failure ({self.attitude_failure.describe(e[0], e[1])})"
-        if not self.landed:
-            return "vehicle not landed"
-        if self.mode in NOT_ARMABLE:
-            return f"not armable in {self.mode.name}"
-        if self.mode == FlightMode.OFFBOARD and not self.offboard_stream_ok():
-            return "no offboard setpoint stream"
-        if self.mode == FlightMode.AUTO_MISSION:
-            return self.mission_infeasible() or ("" if self.mission_items else "no mission")
-        return ""
+        """Why arming would be denied now ("" when armable; `prearm.py`)."""
+        return prearm.prearm_failure(self)
 
     def mission_infeasible(self) -> str:
         """PX4's feasibility verdict on the stored mission ("" when it may start)."""
@@ -300,62 +280,24 @@ class Commander:
         return CommandResult.ACCEPTED, ""
 
     def set_mission(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
-        why = rejected(items)
-        if why:
-            return CommandResult.DENIED, why
-        self.mission_items = list(items)
-        self.mission_current = 0 if items else -1
-        self.mission_mode.nav = None
-        if self.mode == FlightMode.AUTO_MISSION:
-            if items and self.armed:
-                self.mission_mode.on_activation(self)
-            elif not items:
-                self._enter(FlightMode.AUTO_LOITER)
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_mission(self, items)
 
     def set_current_mission_item(self, seq: int) -> tuple[CommandResult, str]:
-        if not 0 <= seq < len(self.mission_items):
-            return CommandResult.DENIED, f"Mission item {seq} does not exist"
-        self.mission_current = seq
-        self.mission_mode.nav = None
-        if self.mode == FlightMode.AUTO_MISSION and self.armed:
-            self.mission_mode.load_item(self)
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_current_mission_item(self, seq)
 
     def start_mission(self) -> tuple[CommandResult, str]:
-        why = self.mission_infeasible()
-        if why:
-            return CommandResult.DENIED, why
-        if not self._position_ok():
-            return CommandResult.DENIED, "Mission denied: no valid position estimate"
-        if self.mission_current < 0 or self.mission_current >= len(self.mission_items):
-            self.mission_current = 0
-        self._enter(FlightMode.AUTO_MISSION)
-        self._intend(FlightMode.AUTO_MISSION)
-        if self.armed:
-            self.mission_mode.on_activation(self)
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.start_mission(self)
 
     def set_geofence(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
-        """Replace the geofence (mission type 1 items; empty: none)."""
-        try:
-            fence = geofence.from_items(items, lambda it: item_ned(self.est, it)[:2])
-        except ValueError as e:
-            return CommandResult.DENIED, f"Geofence rejected: {e}"
-        self.fence = fence
-        self._fence_inside = True
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_geofence(self, items)
 
     def set_rally(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
-        """Replace the rally points (mission type 2, MAV_CMD_NAV_RALLY_POINT 5100)."""
-        try:
-            points = [item_ned(self.est, it) for it in items if it.command == 5100]
-        except ValueError as e:
-            return CommandResult.DENIED, f"Rally points rejected: {e}"
-        if len(points) != len(items):
-            return CommandResult.DENIED, "Rally points rejected: only NAV_RALLY_POINT items"
-        self.rally_points = points
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_rally(self, items)
 
     def manual_control(self, x: float, y: float, z: float, r: float) -> None:
         """Manual sticks (x, y, r in [-1, 1], z throttle in [0, 1]); non-finite ignored."""
@@ -374,46 +316,13 @@ class Commander:
 
     def reposition(self, lat: float | None, lon: float | None, alt: float | None,
                    yaw: float | None) -> tuple[CommandResult, str]:
-        """DO_REPOSITION: Hold at (lat, lon) deg, `alt` m above home, heading `yaw` rad (None:
-        keep each). A point outside the geofence (GF_ACTION above warning) is not flown to:
-        Hold here, "Reposition is outside geofence" (PX4)."""
-        if not self.armed or self.landed:
-            return CommandResult.DENIED, "Reposition denied: not in the air"
-        if not self._position_ok() or self.est.projection is None or self.est.home is None:
-            return CommandResult.DENIED, "Reposition denied: no valid position estimate"
-        self._enter(FlightMode.AUTO_LOITER)
-        self._intend(FlightMode.AUTO_LOITER)
-        ne: tuple[float, float] | None = None
-        if lat is not None and lon is not None:
-            n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
-            if self.gf_action not in (geofence.GF_NONE, geofence.GF_WARN) and \
-                    not self.fence.inside(n, e):
-                # PX4 navigator_main.cpp (geofence_allows_position): the point is ignored,
-                # the vehicle holds where it is; Commander has switched to Hold and accepts
-                self.emit(StatusText(SEV_CRITICAL, "Reposition is outside geofence"))
-                return CommandResult.ACCEPTED, ""
-            ne = (n, e)
-        self._loiter.reposition(self, ne, alt, yaw)
-        return CommandResult.ACCEPTED, ""
+        """DO_REPOSITION (`air_commands.py`)."""
+        return air_commands.reposition(self, lat, lon, alt, yaw)
 
     def orbit(self, radius: float, velocity: float, yaw_behaviour: float, lat: float,
               lon: float, alt: float | None) -> tuple[CommandResult, str]:
-        """MAV_CMD_DO_ORBIT (navigation/orbit.py): radius m (sign: direction), tangential
-        speed m/s, ORBIT_YAW_BEHAVIOUR, centre lat/lon deg, `alt` m above home (NaN / None:
-        keep or the current). PX4 Commander.cpp: switch to ORBIT (in the air here)."""
-        if not self.armed or self.landed:
-            return CommandResult.DENIED, "Orbit denied: not in the air"
-        if not self._position_ok() or self.est.projection is None or self.est.home is None:
-            return CommandResult.DENIED, "Orbit denied: no valid position estimate"
-        ne = None
-        if math.isfinite(lat) and math.isfinite(lon):
-            n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
-            ne = (n, e)
-        if self.mode != FlightMode.ORBIT:
-            self._enter(FlightMode.ORBIT)
-        self._orbit.command(self, radius, velocity, yaw_behaviour, ne,
-                            None if alt is None else -alt)
-        return CommandResult.ACCEPTED, ""
+        """MAV_CMD_DO_ORBIT (`air_commands.py`)."""
+        return air_commands.orbit(self, radius, velocity, yaw_behaviour, lat, lon, alt)
 
     @property
     def orbit_status(self) -> OrbitStatus | None:
@@ -421,25 +330,9 @@ class Commander:
         return self._orbit.status() if self.mode == FlightMode.ORBIT else None
 
     def start_landing(self) -> tuple[CommandResult, str]:
-        """MAV_CMD_DO_LAND_START: fly the mission from its DO_LAND_START item (else its first
-        NAV_LAND, as PX4's mavlink_mission.cpp marks the landing sequence)."""
-        items = self.mission_items
-        start = next((it.seq for it in items if it.command == DO_LAND_START), None)
-        if start is None:
-            start = next((it.seq for it in items if it.command == NAV_LAND), None)
-        if start is None:
-            return CommandResult.DENIED, "Landing denied: the mission has no landing sequence"
-        if not self.armed or self.landed:
-            return CommandResult.DENIED, "Landing denied: not in the air"
-        if not self._position_ok():
-            return CommandResult.DENIED, "Landing denied: no valid position estimate"
-        self.mission_current = start
-        self.mission_mode.nav = None
-        self._enter(FlightMode.AUTO_MISSION)
-        self._intend(FlightMode.AUTO_MISSION)
-        self.mission_mode.climb_first = False
-        self.mission_mode.load_item(self)
-        return CommandResult.ACCEPTED, ""
+        """MAV_CMD_DO_LAND_START (`air_commands.py`)."""
+        return air_commands.start_landing(self)
+
 
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
         """Store the latest setpoint (non-finite components dropped) and its arrival time."""
