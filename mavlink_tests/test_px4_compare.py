@@ -1,7 +1,8 @@
 """The same MAVLink requests against our autopilot and the real PX4 v1.15.4 SITL (both on our
 plant, real processes, the API link): the mission protocol's answers to an unknown mission
-type (src/modules/mavlink/mavlink_mission.cpp) and MAVLink FTP's answer for a file that does
-not exist (src/modules/mavlink/mavlink_ftp.cpp) must be the same. Where we deliberately
+type, the frames of a downloaded mission (a GLOBAL_RELATIVE_ALT item comes back as frame 6 in
+MISSION_ITEM_INT; src/modules/mavlink/mavlink_mission.cpp) and MAVLink FTP's answer for a file
+that does not exist (src/modules/mavlink/mavlink_ftp.cpp) must be the same. Where we deliberately
 differ, the test says so: PX4 v1.15.4 accepts a waypoint at latitude 95 deg, we refuse it
 (MAV_MISSION_INVALID_PARAM5_X).
 
@@ -11,6 +12,7 @@ OCTO_SITL_REQUIRE_PX4=1.
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import subprocess
@@ -59,6 +61,38 @@ def _answers(conn, sysid: int) -> dict:
     return out
 
 
+FRAME_ITEMS = (  # seq, frame, command, current, autocontinue, params 1-4, x, y, z, type
+    (0, 3, 16, 0, 1, 0, 0, 0, math.nan, 473977420, 85455940, 10.0, 0),  # GLOBAL_RELATIVE_ALT
+    (1, 0, 16, 0, 1, 0, 0, 0, math.nan, 473978420, 85455940, 498.0, 0),  # GLOBAL (AMSL)
+    (2, 2, 20, 0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0),  # MISSION: RETURN_TO_LAUNCH
+)
+
+
+def _frames_read_back(conn, sysid: int) -> dict:
+    """Upload FRAME_ITEMS (MISSION_ITEM_INT), read them back with MISSION_REQUEST_INT and with
+    MISSION_REQUEST: the frames each download carries."""
+    conn.mav.mission_ack_send(sysid, 1, 0, 0)  # no download left open
+    conn.mav.mission_count_send(sysid, 1, len(FRAME_ITEMS), 0)
+    for _ in FRAME_ITEMS:
+        req = _reply(conn, ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), sysid)
+        assert req is not None and req.get_type() != "MISSION_ACK", req
+        conn.mav.mission_item_int_send(sysid, 1, *FRAME_ITEMS[req.seq])
+    ack = _reply(conn, ("MISSION_ACK",), sysid)
+    out: dict = {"ack": None if ack is None else ack.type}
+    for kind, request in (("MISSION_ITEM_INT", conn.mav.mission_request_int_send),
+                          ("MISSION_ITEM", conn.mav.mission_request_send)):
+        conn.mav.mission_request_list_send(sysid, 1, 0)
+        count = _reply(conn, ("MISSION_COUNT",), sysid)
+        frames = []
+        for seq in range(0 if count is None else count.count):
+            request(sysid, 1, seq, 0)
+            m = _reply(conn, (kind,), sysid)
+            frames.append(None if m is None else m.frame)
+        conn.mav.mission_ack_send(sysid, 1, 0, 0)
+        out[kind] = frames
+    return out
+
+
 def _upload_lat_95(conn, sysid: int):
     conn.mav.mission_count_send(sysid, 1, 1, 0)
     req = _reply(conn, ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), sysid)
@@ -77,6 +111,9 @@ EXPECTED = {  # mavlink_mission.cpp / mavlink_ftp.cpp
 }
 
 
+FRAMES_READ_BACK = {"ack": 0, "MISSION_ITEM_INT": [6, 5, 2], "MISSION_ITEM": [3, 0, 2]}
+
+
 def test_ours_and_px4_answer_alike(px4_build, tmp_path):
     with px4_instance() as n, Px4Sitl(px4_build, tmp_path / "px4", n) as sitl:
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sitl.api_port}",
@@ -85,6 +122,7 @@ def test_ours_and_px4_answer_alike(px4_build, tmp_path):
             assert conn.wait_heartbeat(timeout=TIMEOUT) is not None, sitl.tail()
             sitl.wait_console("Ready for takeoff", timeout=TIMEOUT)
             px4 = _answers(conn, n + 1)
+            px4_frames = _frames_read_back(conn, n + 1)
             px4_lat95 = _upload_lat_95(conn, n + 1)
         finally:
             conn.close()
@@ -102,11 +140,16 @@ def test_ours_and_px4_answer_alike(px4_build, tmp_path):
                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             assert conn.wait_heartbeat(timeout=TIMEOUT) is not None
             ours = _answers(conn, 1)
+            ours_frames = _frames_read_back(conn, 1)
             ours_lat95 = _upload_lat_95(conn, 1)
     finally:
         conn.close()
     print(f"\nPX4: {px4}, latitude 95: {px4_lat95}\nours: {ours}, latitude 95: {ours_lat95}")
+    print(f"frames read back: PX4 {px4_frames}, ours {ours_frames}")
     assert px4 == EXPECTED, px4
     assert ours == px4
+    # mavlink_mission.cpp keeps "relative altitude or not": frame 3 comes back as 6 (INT) / 3
+    assert px4_frames == FRAMES_READ_BACK, px4_frames
+    assert ours_frames == px4_frames
     assert px4_lat95 == 0  # MAV_MISSION_ACCEPTED: PX4 v1.15.4 takes it (measured, issue 8)
     assert ours_lat95 == mavutil.mavlink.MAV_MISSION_INVALID_PARAM5_X  # we refuse it

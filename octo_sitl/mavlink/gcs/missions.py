@@ -337,17 +337,18 @@ class Missions:
         it = down.items[seq]
         mt = down.mtype
         current = 1 if mt == MISSION and seq == ep.vehicle().mission_current else 0
-        if m.get_msgId() == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST:
+        int_mode = m.get_msgId() != mavlink.MAVLINK_MSG_ID_MISSION_REQUEST
+        frame = readback_frame(it.frame, int_mode) if mt == MISSION else it.frame
+        if not int_mode:
             scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1e-4
             lk.emit(mavlink.MAVLink_mission_item_message(
-                down.sysid, down.compid, seq, it.frame, it.command, current,
-                int(it.autocontinue), it.param1, it.param2, it.param3, it.param4,
-                it.x * scale, it.y * scale, it.z, mt))
+                down.sysid, down.compid, seq, frame, it.command, current, int(it.autocontinue),
+                it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z, mt))
         else:
             lk.emit(mavlink.MAVLink_mission_item_int_message(
-                down.sysid, down.compid, seq, it.frame, it.command, current,
-                int(it.autocontinue), f32(it.param1), f32(it.param2), f32(it.param3),
-                f32(it.param4), it.x, it.y, f32(it.z), mt))
+                down.sysid, down.compid, seq, frame, it.command, current, int(it.autocontinue),
+                f32(it.param1), f32(it.param2), f32(it.param3), f32(it.param4), it.x, it.y,
+                f32(it.z), mt))
 
     def _on_ack(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m, mission=True):
@@ -417,6 +418,18 @@ class Missions:
 
 _BAD_LAT = mavlink.MAV_MISSION_INVALID_PARAM5_X
 _BAD_LON = mavlink.MAV_MISSION_INVALID_PARAM6_Y
+
+
+def readback_frame(frame: int, int_mode: bool) -> int:
+    """The MAV_FRAME a downloaded item carries, as PX4 v1.15.4's mavlink_mission.cpp (it keeps
+    only "altitude relative or not"; measured, test_px4_compare.py): a global frame comes back
+    as GLOBAL_INT (5) / GLOBAL_RELATIVE_ALT_INT (6) in MISSION_ITEM_INT, as GLOBAL (0) /
+    GLOBAL_RELATIVE_ALT (3) in MISSION_ITEM; other frames as uploaded."""
+    if frame in (0, 5):
+        return 5 if int_mode else 0
+    if frame in (3, 6):
+        return 6 if int_mode else 3
+    return frame
 
 
 def _coordinates_invalid(frame: int, command: int, x: int, y: int) -> int:
