@@ -284,25 +284,48 @@ def test_return_to_launch(plant):
 
 
 def test_three_waypoint_mission(plant):
+    """Three waypoints without a yaw (param4 NaN), then RETURN_TO_LAUNCH, as PX4 v1.15.4 flies
+    them (measured with the same items on real PX4): the vehicle heads toward each waypoint
+    (FlightTaskAuto.cpp _set_heading_from_mode, MPC_YAW_MODE 0); the RTL item hands over to
+    the Return mode (mission_block.cpp issue_command): AUTO.RTL, never reported reached, still
+    the current item; after the landing's disarm the mode is the user's Mission again."""
     with Flight(plant, RTL_RETURN_ALT=0.0) as f:
         f.ready()
-        items = [local_item(0, f, 5.0, 0.0, 3.0, param1=1.0),
-                 local_item(1, f, 5.0, 5.0, 4.0),
-                 local_item(2, f, 0.0, 5.0, 3.0),
+        items = [local_item(0, f, 5.0, 0.0, 3.0, param1=1.0, param4=math.nan),
+                 local_item(1, f, 5.0, 5.0, 4.0, param4=math.nan),
+                 local_item(2, f, 0.0, 5.0, 3.0, param4=math.nan),
                  MissionItem(3, 2, NAV_RETURN_TO_LAUNCH)]
         assert f.core.set_mission(items) == (CommandResult.ACCEPTED, "")
         assert f.core.mission() == items and f.core.status().mission_count == 4
         assert f.core.arm()[0] == CommandResult.ACCEPTED
         assert f.core.start_mission()[0] == CommandResult.ACCEPTED
         seen: list[tuple[int, tuple]] = []
+        legs: dict[int, list[float]] = {1: [], 2: []}  # item -> yaw (deg) late in its leg
+        modes: list[FlightMode] = []
 
         def progress() -> bool:
             for e in f.events[len(seen):]:
                 seen.append((e.seq if isinstance(e, MissionReached) else -1, f.truth()[0]))
+            p, _, euler = f.truth()
+            cur, mode = f.core.status().mission_current, f.core.status().mode
+            if not modes or modes[-1] != mode:
+                modes.append(mode)
+            if cur in legs and mode == FlightMode.AUTO_MISSION and \
+                    3.0 < (p[1] if cur == 1 else 5.0 - p[0]) < 4.0:
+                legs[cur].append(math.degrees(euler[2]))
             return not f.core.armed
 
         assert f.run(90.0, progress), f.reached()
-        assert f.reached() == [0, 1, 2, 3]
+        assert f.reached() == [0, 1, 2]
+        assert modes[:2] == [FlightMode.AUTO_MISSION, FlightMode.AUTO_RTL], modes
+        assert f.core.status().mission_current == 3
+        assert f.core.status().mode == FlightMode.AUTO_MISSION  # the user's mode after disarm
+        # east to (5, 5), south to (0, 5); the 90 deg turns slew at MPC_YAWRAUTO_MAX (45 deg/s)
+        for cur, heading in ((1, 90.0), (2, 180.0)):
+            yaw = np.array(legs[cur])
+            err = (yaw - heading + 180.0) % 360.0 - 180.0
+            print(f"leg to item {cur}: yaw {yaw.min():.0f}..{yaw.max():.0f} deg")
+            assert len(yaw) > 10 and np.abs(err).max() < 10.0, (cur, yaw)
         at = {seq: p for seq, p in seen if seq >= 0}
         for seq, (n, e, alt) in enumerate([(5, 0, 3), (5, 5, 4), (0, 5, 3)]):
             p = at[seq]
@@ -310,7 +333,6 @@ def test_three_waypoint_mission(plant):
             assert abs(-p[2] - alt) < 0.8 + 0.2  # NAV_MC_ALT_RAD
         p = f.truth()[0]
         assert math.hypot(p[0], p[1]) < 1.0 and not f.crashed()
-        assert "Mission finished" in f.texts()
 
 
 def test_offboard_entry_follows_px4_v1_15(plant):

@@ -1,13 +1,13 @@
 """AUTO.MISSION (PX4 v1.15 navigator mission.cpp, mission_block.cpp): NAV_WAYPOINT (param1 hold
-s, param2 acceptance radius, 0: NAV_ACC_RAD; param4 yaw deg, NaN: keep), NAV_LOITER_TIME,
-NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH; DO_CHANGE_SPEED (param2 m/s > 0:
-the horizontal speed limit until the mission ends) and DO_LAND_START (the landing sequence's
-marker) are done at once, other commands are skipped with a notice, and each of these
-non-navigation items is reported reached as PX4 does. An item is reached within its acceptance
-radius horizontally and NAV_MC_ALT_RAD vertically (after its hold time); then MissionReached
-and the next item. Started on the ground without a take-off item, the vehicle first climbs
-vertically to the first item's altitude (at least MIS_TAKEOFF_ALT). After the last item: Hold
-(or landed, if it landed)."""
+s, param2 acceptance radius, 0: NAV_ACC_RAD; param4 yaw deg, NaN: toward the waypoint as
+MPC_YAW_MODE 0), NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH;
+DO_CHANGE_SPEED (param2 m/s > 0: the horizontal speed limit until the mission ends) and
+DO_LAND_START (the landing sequence's marker) are done at once, other commands are skipped with
+a notice, and each of these non-navigation items is reported reached as PX4 does. An item is
+reached within its acceptance radius horizontally and NAV_MC_ALT_RAD vertically (after its hold
+time); then MissionReached and the next item. Started on the ground without a take-off item, the
+vehicle first climbs vertically to the first item's altitude (at least MIS_TAKEOFF_ALT). After
+the last item: Hold (or landed, if it landed)."""
 
 from __future__ import annotations
 
@@ -128,6 +128,11 @@ class Mission(NavigationMode):
         if nav.yaw is not None:
             ctx.tpsi = nav.yaw
         if nav.command == NAV_RETURN_TO_LAUNCH:
+            # PX4 v1.15 (measured on v1.15.4, test_autopilot_core.py): the item hands over to
+            # the Return mode (mission_block.cpp issue_command -> Commander: AUTO.RTL); it is
+            # never reported reached and stays the mission's current item
+            self.nav = None
+            ctx.mode = FlightMode.AUTO_RTL
             self.rtl.on_activation(ctx)
             return
         if ctx.landed:
@@ -179,11 +184,9 @@ class Mission(NavigationMode):
                 self.climb_first = False
                 self.load_item(ctx)
             return False
-        if nav.command == NAV_RETURN_TO_LAUNCH:
-            if self.rtl.step(ctx, dt):
-                self._reached(ctx, nav)
-            return False
         if nav.command == NAV_LAND:
+            if ctx.phase == "approach" and nav.yaw is None:
+                heading_to_target(ctx, nav.radius)
             if ctx.phase == "approach" and at(ctx, ctx.tp, nav.radius, 1e9):
                 ctx.phase = "land"
                 ctx.tmode = T_DESCEND
@@ -191,6 +194,8 @@ class Mission(NavigationMode):
                 self._reached(ctx, nav)
             return False
         assert nav.position is not None
+        if nav.yaw is None and ctx.phase == "waypoint":
+            heading_to_target(ctx, nav.radius)
         if not at(ctx, ctx.tp, nav.radius, ctx.alt_rad):
             self.reached_since_us = None
             return False
@@ -206,6 +211,17 @@ class Mission(NavigationMode):
         ctx.emit(MissionReached(nav.seq))
         ctx.mission_current += 1
         self.load_item(ctx)
+
+
+def heading_to_target(ctx: MissionContext, radius: float) -> None:
+    """An item without a yaw (param4 NaN): head toward the target while farther than its
+    acceptance radius, then keep the heading (PX4 v1.15 FlightTaskAuto.cpp
+    _set_heading_from_mode, MPC_YAW_MODE 0 "towards waypoint", the default; the slew is
+    MPC_YAWRAUTO_MAX's)."""
+    p = ctx.est.position
+    dn, de = ctx.tp[0] - p[0], ctx.tp[1] - p[1]
+    if dn * dn + de * de > radius * radius:
+        ctx.tpsi = math.atan2(de, dn)
 
 
 def infeasible(ctx: MissionContext) -> str:
