@@ -135,6 +135,7 @@ class AutopilotCore:
         self._controls: tuple[float, ...] = self.fc.off()
         self.failed_motors = 0  # bit k-1: motor k's output held at 0 (failure injection)
         self._last_t: int | None = None
+        self.last_sample: SensorSample | None = None  # the latest estimated from (HIGHRES_IMU)
         self._dt = 0.004  # s, the period of the last step (set by estimate)
         self._status: VehicleStatus | None = None
         self._battery_acc = 0.0
@@ -257,6 +258,7 @@ class AutopilotCore:
         if self.params.revision != self._rev:
             self._apply_params()
         self.estimator.update(sample, gps)
+        self.last_sample = sample
         for line in self.calibration.step(t, sample.accel):
             self.emit(line)
         self._status = None

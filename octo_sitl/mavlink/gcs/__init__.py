@@ -7,6 +7,7 @@ plugins are cut):
 - `heartbeat`: HEARTBEAT, modes (SET_MODE, DO_SET_MODE), AUTOPILOT_VERSION, PROTOCOL_VERSION
 - `commands`: COMMAND_LONG / COMMAND_INT dispatch and the vehicle commands
 - `telemetry`: the streams and their commands (message intervals, REQUEST_MESSAGE)
+- `highres_imu`: the HIGHRES_IMU stream from the core's sensor samples
 - `params`: the parameter protocol
 - `missions`: the mission protocol and mission commands
 - `offboard`: offboard setpoints

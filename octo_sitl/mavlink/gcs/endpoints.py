@@ -10,6 +10,7 @@ from octo_sitl.mavlink.gcs.core import Dispatch
 from octo_sitl.mavlink.gcs.failure_injection import FailureInjection
 from octo_sitl.mavlink.gcs.ftp import Ftp
 from octo_sitl.mavlink.gcs.heartbeat import Heartbeat
+from octo_sitl.mavlink.gcs.highres_imu import HighresImu
 from octo_sitl.mavlink.gcs.ids import (
     API_LOCAL_PORT,
     API_PORT,
@@ -36,7 +37,7 @@ class GcsEndpoints(Dispatch):
     `stats` sums both links' counters, `link_stats[name]` holds each link's ("gcs", "api").
     The microservices are attributes: `commands`, `telemetry`, `heartbeat`, `params`,
     `missions`, `offboard`, `manual`, `ftp`, `metadata`, `failures`, `shell`, `calibration`,
-    `logs`.
+    `logs`, `highres_imu`.
     """
 
     def __init__(self, core: VehicleCore, *, host: str = "127.0.0.1", gcs_port: int = GCS_PORT,
@@ -56,6 +57,7 @@ class GcsEndpoints(Dispatch):
         self.telemetry = Telemetry(self, self.commands,
                                    {"gcs": NORMAL_RATES, "api": ONBOARD_RATES})
         self.heartbeat = Heartbeat(self, self.commands, self.telemetry)
+        self.highres_imu = HighresImu(self, self.telemetry)
         self.params = Parameters(self)
         self.missions = Missions(self, self.commands, self.telemetry)
         self.offboard = Offboard(self)

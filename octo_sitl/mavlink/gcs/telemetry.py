@@ -111,6 +111,8 @@ class Telemetry:
             EXTENDED_SYS_STATE: self._extended_sys_state, BATTERY_STATUS: self._battery,
             VFR_HUD: self._vfr_hud,
         }  # HEARTBEAT and MISSION_CURRENT: added by their microservices
+        self.streamable = set(STREAMABLE)  # microservices add theirs (`add_stream`)
+        self.min_interval: dict[int, int] = {}
         self.requestable: dict[int, Callable[[Link], None]] = {}
         self.after_stream: dict[int, Callable[[Link], None]] = {}
         # pre-built messages of the high-rate streams, refilled in place
@@ -131,13 +133,15 @@ class Telemetry:
     def set_interval(self, link: str, msg_id: int, interval_us: int) -> bool:
         """As SET_MESSAGE_INTERVAL: > 0 interval, 0 the link's default, -1 off."""
         sched = self.schedules[link]
-        if msg_id not in STREAMABLE or interval_us < -1:
+        if msg_id not in self.streamable or interval_us < -1:
             return False
         if interval_us == 0:
             hz = sched.default_rates.get(msg_id, 0.0)
             interval_us = int(round(1e6 / hz)) if hz > 0 else -1
         now = self.ep.now
         interval_us = int(interval_us)
+        if interval_us > 0:
+            interval_us = max(interval_us, self.min_interval.get(msg_id, 0))
         sched.interval[msg_id] = interval_us
         # Due now, then on the sim-time grid of the interval: streams given the same interval
         # go out at the same steps whenever each was set (a companion pairs ATTITUDE and
@@ -145,6 +149,20 @@ class Telemetry:
         sched.due[msg_id] = now - now % interval_us if interval_us > 0 else now
         sched.next_due = min(sched.next_due, now)
         return True
+
+    def add_stream(self, msg_id: int, builder: Builder, rates: dict[str, float],
+                   min_interval_us: int = 0) -> None:
+        """A microservice's stream: its builder, its default rate per link (Hz, 0: off) and
+        the shortest interval it can have (us; a shorter request is flown at this one)."""
+        self.streamable.add(msg_id)
+        self.builders[msg_id] = builder
+        if min_interval_us > 0:
+            self.min_interval[msg_id] = min_interval_us
+        for name, sched in self.schedules.items():
+            hz = rates.get(name, 0.0)
+            sched.default_rates = {**sched.default_rates, msg_id: hz}
+            sched.interval[msg_id] = int(round(1e6 / hz)) if hz > 0 else -1
+            sched.due[msg_id] = 0
 
     def interval(self, link: str, msg_id: int) -> int:
         """The current interval of a stream in us (-1 off, 0 not a stream we have)."""
@@ -232,7 +250,7 @@ class Telemetry:
         if not (math.isfinite(msg_id) and math.isfinite(interval)) or interval < -1:
             return CommandResult.DENIED, ""
         mid = int(msg_id)
-        if mid not in STREAMABLE:
+        if mid not in self.streamable:
             return CommandResult.UNSUPPORTED, ""
         self.set_interval(lk.name, mid, -1 if interval < 0 else int(interval))
         return CommandResult.ACCEPTED, ""
