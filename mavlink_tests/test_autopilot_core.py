@@ -227,12 +227,28 @@ def test_prearm_refusal_without_gps_fix(plant):
 
 
 def test_takeoff_hold_land_auto_disarm(plant):
+    """Arm then MAV_CMD_NAV_TAKEOFF at once (as MAVSDK's takeoff_and_land): the motors spool
+    up for COM_SPOOLUP_TIME, then the take-off ramp (MPC_TKO_RAMP_T, from -g/MPC_Z_VEL_P_ACC)
+    lifts the vehicle off as PX4 v1.15's Takeoff.cpp does. PX4 v1.15.4 on this plant, same
+    sequence (tools/liftoff_timing.py): the estimate 0.1 m up 2.39 s and 1 m up 3.77 s after
+    the arm. Then Hold at MIS_TAKEOFF_ALT, land, COM_DISARM_LAND."""
     with Flight(plant) as f:
         f.ready()
         assert f.core.status().landed_state == LandedState.ON_GROUND
+        z0 = f.core.estimator.position[2]
         assert f.core.arm() == (CommandResult.ACCEPTED, "")
+        t_arm = f.t
         assert f.core.takeoff() == (CommandResult.ACCEPTED, "")
-        assert f.run(2.0, lambda: f.core.status().landed_state == LandedState.TAKEOFF)
+        assert f.run(1.0, lambda: abs(f.truth()[0][2]) > 0.01) is False  # spooling up
+        assert f.run(4.0, lambda: f.core.estimator.position[2] < z0 - 0.1)
+        t_lift = f.t - t_arm
+        assert f.core.status().landed_state == LandedState.TAKEOFF
+        assert f.run(4.0, lambda: f.core.estimator.position[2] < z0 - 1.0)
+        t_1m = f.t - t_arm
+        print(f"\nlift-off {t_lift:.2f} s, 1 m {t_1m:.2f} s after the arm (PX4 2.39, 3.77)")
+        # ours 2.81 / 3.98 s (was 0.63 / 1.38 before the spool-up and ramp): PX4's law, but
+        # our reference starts the climb jerk-limited where PX4's velocity loop jumps to it
+        assert abs(t_lift - 2.39) < 0.6 and abs(t_1m - 3.77) < 0.5
         assert f.run(15.0, lambda: f.core.status().mode == FlightMode.AUTO_LOITER)
         assert "Takeoff complete" in f.texts()
         assert f.core.disarm() == (CommandResult.DENIED, "Disarming denied: not landed")

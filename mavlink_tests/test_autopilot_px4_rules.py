@@ -103,3 +103,26 @@ def test_attitude_failure_detected_as_fd_fail_r(plant):  # noqa: F811
         if abs(e[0]) > math.radians(60) or abs(e[1]) > math.radians(60):  # lies on its side
             assert f.core.arm()[0] == CommandResult.DENIED
             assert "attitude failure" in f.core.status().prearm_failure
+
+
+def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa: F811
+    """PX4 v1.15 commander: armed, a switch to POSCTL without manual input is refused
+    (UserModeIntention::change, HealthAndArmingChecks/checks/rcAndDataLinkCheck.cpp "No
+    manual control input"; disarmed it is taken and arming is denied: test_px4_compare.py on
+    real PX4 v1.15.4); with input it flies, and the input lost for COM_RC_LOSS_T in POSCTL
+    runs NAV_RCL_ACT (2: Return; commander/failsafe/failsafe.cpp manual_control_signal_lost),
+    once."""
+    with Flight(plant) as f:
+        f.take_off(2.5)
+        result, why = f.core.set_mode(int(FlightMode.POSCTL))
+        assert result == CommandResult.TEMPORARILY_REJECTED and "manual control" in why
+        assert f.core.status().mode == FlightMode.AUTO_LOITER
+        f.core.manual_control(0.0, 0.0, 0.5, 0.0)
+        assert f.core.set_mode(int(FlightMode.POSCTL))[0] == CommandResult.ACCEPTED
+        f.run(0.4)
+        assert f.core.status().mode == FlightMode.POSCTL  # within COM_RC_LOSS_T (0.5 s)
+        assert f.run(1.0, lambda: f.core.status().mode == FlightMode.AUTO_RTL)
+        assert f.texts().count("Manual control lost: Return") == 1
+        assert f.run(40.0, lambda: not f.core.armed) and not f.crashed()
+        p = f.truth()[0]
+        assert math.hypot(p[0], p[1]) < 1.0

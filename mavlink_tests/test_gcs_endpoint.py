@@ -435,8 +435,8 @@ def test_set_message_interval_in_sim_time(h):
     h.command(h.gcs, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE)
     mi = h.wait(h.gcs, _is("MESSAGE_INTERVAL"), start=h.mark)
     assert mi.interval_us == 66_667
-    assert h.command(h.gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 105, 1000).result == \
-        UNSUPPORTED  # HIGHRES_IMU: not a stream we have
+    assert h.command(h.gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 132, 1000).result == \
+        UNSUPPORTED  # DISTANCE_SENSOR: not a stream we have
     # REQUEST_MESSAGE answers once
     ack = h.command(h.gcs, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     assert ack.result == ACCEPTED

@@ -186,11 +186,19 @@ def test_set_position_target_global_int_in_offboard(plant):
 def test_manual_control_flies_posctl_and_rc_override_too(plant):
     """PX4 mavlink_receiver.cpp handle_message_manual_control (x forward, z throttle 0..1000)
     in POSCTL: full forward stick flies north at MPC_VEL_MANUAL; centred sticks hold.
-    RC_CHANNELS_OVERRIDE (MAVProxy `rc`) maps channels 1-4 as PX4 SITL's RC_MAP."""
+    RC_CHANNELS_OVERRIDE (MAVProxy `rc`) maps channels 1-4 as PX4 SITL's RC_MAP. As PX4
+    v1.15 (commander UserModeIntention, rcAndDataLinkCheck.cpp, failsafe.cpp): armed, POSCTL
+    is refused without manual input; input lost in POSCTL: NAV_RCL_ACT (2: Return)."""
     with Live(plant) as v:
         v.take_off(2.0)
         v.gcs.send(mavlink.MAVLink_command_long_message(
             1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))  # POSCTL
+        ack = v.wait(v.gcs, lambda m: m.get_type() == "COMMAND_ACK")
+        assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # no manual input yet
+        v.gcs.send(mavlink.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
+        v.run(0.1)
+        v.gcs.send(mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))
         v.run(0.2)
         assert v.core.status().mode == FlightMode.POSCTL
         p0 = _pos(v)
@@ -207,15 +215,19 @@ def test_manual_control_flies_posctl_and_rc_override_too(plant):
         v.run(5.0, lambda: moved(mavlink.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
               and False)  # centred: brake (MPC_ACC_HOR) and hold
         held = _pos(v)
-        v.run(2.0)  # the input goes stale (COM_RC_LOSS_T): still holding
-        p = _pos(v)
-        assert math.hypot(p[0] - held[0], p[1] - held[1]) < 1.0  # settling, no runaway
-        assert math.hypot(*v.core.estimator.velocity[:2]) < 0.5
-        # RC override: channel 1 (roll) right -> east
-        e0 = _pos(v)[1]
-        n.clear()
+        # the input goes stale (COM_RC_LOSS_T 0.5 s): NAV_RCL_ACT 2, Return
+        assert v.run(2.0, lambda: v.core.status().mode == FlightMode.AUTO_RTL)
+        assert "Manual control lost: Return" in _texts(v)
+        assert math.hypot(_pos(v)[0] - held[0], _pos(v)[1] - held[1]) < 1.0
+        # RC override: channel 1 (roll) right -> east, back in POSCTL
         rc = mavlink.MAVLink_rc_channels_override_message(1, 1, 2000, 1500, 1500, 1500,
                                                           0, 0, 0, 0)
+        v.gcs.send(rc)
+        v.run(0.1)
+        v.gcs.send(mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))
+        e0 = _pos(v)[1]
+        n.clear()
 
         def east() -> bool:
             if len(n) % 5 == 0:
@@ -251,6 +263,8 @@ def test_geofence_breach_runs_gf_action_hold(plant):
     with Live(plant) as v:
         v.take_off(2.0)
         _upload_fence(v, [(6.0, 6.0), (6.0, -6.0), (-6.0, -6.0), (-6.0, 6.0)])
+        v.gcs.send(mavlink.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
+        v.run(0.1)  # manual input first: PX4 refuses POSCTL without it
         v.gcs.send(mavlink.MAVLink_command_long_message(
             1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))  # POSCTL
         n = []

@@ -8,13 +8,15 @@ Arming (pre-arm checks; MAV_CMD_COMPONENT_ARM_DISARM param2 21196 = force bypass
 healthy gyro, accelerometer, magnetometer and barometer, a good 3D GPS fix, home set, landed,
 and a mode that can arm (not Land or Return; Offboard only with a setpoint stream; Mission
 only with a feasible mission, `feasibility.py`). Disarming in the air needs force.
-Auto-disarm and the land detector: `land_detector.py`. Failsafes: `failsafe.py`.
+Auto-disarm and the land detector: `land_detector.py`. Failsafes: `failsafe.py`. Spool-up
+and the take-off ramp (COM_SPOOLUP_TIME, MPC_TKO_RAMP_T): `takeoff_ramp.py`.
 
 Modes (PX4 custom_mode values, `FlightMode`): AUTO.TAKEOFF, AUTO.LOITER, AUTO.LAND, AUTO.RTL,
 AUTO.MISSION; OFFBOARD (entering needs the latest setpoint younger than COM_OF_LOSS_T, sim
 time, as PX4 v1.15.4 offboardCheck.cpp; attitude and actuator setpoints bypass the
-references); MANUAL, STABILIZED, ALTCTL, POSCTL from manual control input (without fresh
-input, COM_RC_LOSS_T, they hold the position). A DO_REPOSITION to a point outside the
+references); MANUAL, STABILIZED, ALTCTL, POSCTL from manual control input (armed, a switch to
+one without fresh input, COM_RC_LOSS_T, is refused; input lost in flight: NAV_RCL_ACT,
+`failsafe.py`; until then they hold the position). A DO_REPOSITION to a point outside the
 geofence is not flown (Hold here, as PX4's navigator). Low battery only warns (PX4's
 COM_LOW_BAT_ACT default).
 """
@@ -35,6 +37,7 @@ from octo_sitl.autopilot import (
     manual,
     plan_commands,
     prearm,
+    takeoff_ramp,
 )
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.failure_detector import AttitudeFailure
@@ -78,9 +81,8 @@ from octo_sitl.autopilot.navigation.trajectory import (
     T_GOTO,
     T_VELOCITY,
 )
-from octo_sitl.autopilot.prearm import NOT_ARMABLE
+from octo_sitl.autopilot.prearm import MANUAL_MODES, NOT_ARMABLE
 
-MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
                  FlightMode.AUTO_READY)
 POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
@@ -146,6 +148,9 @@ class Commander:
         self.rtl_target = (0.0, 0.0, 0.0)  # the destination of the RTL in progress
         self.attitude_failure = AttitudeFailure()
         self.takeoff_us = 0  # sim time of the last take-off detected
+        self.ramp_start_us: int | None = None  # the take-off ramp's start (takeoff_ramp.py)
+        self.climb_limit = math.inf  # m/s, the take-off ramp's climb-rate limit
+        self.manual_lost_at_arming = True  # no manual input at arming: no RC-loss failsafe
 
     # -- parameters
 
@@ -188,6 +193,8 @@ class Commander:
         self.armed = True
         self.has_flown = False
         self.armed_since_us = self.now_us
+        self.ramp_start_us = None
+        self.manual_lost_at_arming = not self.sticks.fresh(self.now_us, self.rc_loss_t)
         self.fc.reset()
         self.emit(StatusText(SEV_INFO, "Armed" + (" (forced)" if force else "")))
         if self.mode == FlightMode.AUTO_TAKEOFF:
@@ -224,6 +231,11 @@ class Commander:
             return CommandResult.UNSUPPORTED, f"Mode {custom_mode} not supported"
         if mode == self.mode and mode != FlightMode.AUTO_MISSION:
             return CommandResult.ACCEPTED, ""
+        if mode in MANUAL_MODES and self.armed and not self._sticks_fresh():
+            # PX4 v1.15 UserModeIntention::change: armed, a mode that cannot run is refused
+            # (rcAndDataLinkCheck.cpp: "No manual control input"); disarmed it is taken
+            return CommandResult.TEMPORARILY_REJECTED, \
+                f"Mode {mode.name} denied: no manual control input"
         if mode in POSITION_MODES and not self._position_ok():
             return CommandResult.DENIED, f"Mode {mode.name} denied: no valid position estimate"
         if mode == FlightMode.OFFBOARD:
@@ -306,8 +318,11 @@ class Commander:
         self.sticks = manual.Sticks(max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)),
                                     max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)), self.now_us)
 
+    def _sticks_fresh(self) -> bool:
+        return self.sticks.fresh(self.now_us, self.rc_loss_t)
+
     def _manual_active(self) -> bool:
-        return self.mode in MANUAL_MODES and self.sticks.fresh(self.now_us, self.rc_loss_t)
+        return self.mode in MANUAL_MODES and self._sticks_fresh()
 
     @property
     def attitude_setpoint(self) -> tuple | None:
@@ -383,6 +398,7 @@ class Commander:
             self._kind_prev = FlightControl.OFF
             return FlightControl.OFF
         failsafe.geofence_breach(self)
+        failsafe.manual_loss(self, self.mode in MANUAL_MODES)
         kind = self._navigate(dt)
         if kind == FlightControl.POSITION:
             failsafe.position_loss(self)
@@ -426,7 +442,12 @@ class Commander:
         if m in MANUAL_MODES and not manual_on and self.tmode == T_VELOCITY:
             self._loiter.on_activation(self)  # input lost: hold
         if self.landed and not self.wants_air():
+            takeoff_ramp.reset(self)
             return FlightControl.IDLE
+        climb = takeoff_ramp.climb_limit(self)
+        if climb is None:
+            return FlightControl.IDLE  # spooling up, or the take-off ramp still presses down
+        self.climb_limit = climb
         if self._kind_prev != FlightControl.POSITION:
             reference_from_estimate(self)
             if self._kind_prev == FlightControl.IDLE or self.landed:

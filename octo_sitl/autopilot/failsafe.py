@@ -8,7 +8,10 @@ HealthAndArmingChecks/checks/offboardCheck.cpp; navigator geofence breach reacti
   6 Terminate, 7 Disarm; without RC 0-2 map to Hold; 6 and 7 stop the motors);
 - geofence breach (`navigation/fence.py`): GF_ACTION once (0 none, 1 warning, 2 Hold,
   3 Return, 4 Terminate, 5 Land);
-- position loss in a position mode: AUTO.LAND.
+- position loss in a position mode: AUTO.LAND;
+- manual control loss in a manual mode (input older than COM_RC_LOSS_T, sim time; not when
+  there was none at arming, as PX4's Failsafe.cpp `_manual_control_lost_at_arming`): the
+  NAV_RCL_ACT action once (1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm; 0 none).
 """
 
 from __future__ import annotations
@@ -80,6 +83,34 @@ def _enter_after_offboard(c: Commander, mode: FlightMode) -> None:
     if not isinstance(c.offboard_sp, PositionSetpoint):
         reference_from_estimate(c)  # the reference was not driven
     c._enter(mode)
+
+
+# NAV_RCL_ACT
+RCL_NONE, RCL_HOLD, RCL_RETURN, RCL_LAND, RCL_TERMINATE, RCL_DISARM = 0, 1, 2, 3, 5, 6
+RCL_NAMES = {RCL_NONE: "none", RCL_HOLD: "Hold", RCL_RETURN: "Return", RCL_LAND: "Land",
+             RCL_TERMINATE: "Terminate", RCL_DISARM: "Disarm"}
+
+
+def manual_loss(c: Commander, manual_mode: bool) -> None:
+    """PX4 v1.15 commander/failsafe/failsafe.cpp (manual_control_signal_lost, NAV_RCL_ACT):
+    the input was there (at arming or since) and is lost while a manual mode flies."""
+    if c.sticks.fresh(c.now_us, c.rc_loss_t):
+        c.manual_lost_at_arming = False
+        return
+    if not manual_mode or c.manual_lost_at_arming or c.landed:
+        return
+    act = c.rcl_action if c.rcl_action in RCL_NAMES else RCL_LAND
+    if act == RCL_RETURN and c.est.home is None:
+        act = RCL_LAND
+    c.emit(StatusText(SEV_CRITICAL if act >= RCL_TERMINATE else SEV_WARNING,
+                      f"Manual control lost: {RCL_NAMES[act]}"))
+    c.manual_lost_at_arming = True  # once, until the input is back
+    if act in (RCL_TERMINATE, RCL_DISARM):
+        c.disarm(True, "manual control loss: " + RCL_NAMES[act].lower())
+    elif act != RCL_NONE:
+        reference_from_estimate(c)
+        c._enter({RCL_HOLD: FlightMode.AUTO_LOITER, RCL_RETURN: FlightMode.AUTO_RTL,
+                  RCL_LAND: FlightMode.AUTO_LAND}[act])
 
 
 def geofence_breach(c: Commander) -> None:

@@ -11,8 +11,9 @@ mc_att_control's stabilized mode:
   horizontal position is held too, a documented simplification);
 - MANUAL and STABILIZED: roll and pitch angles up to MPC_MAN_TILT_MAX, yaw rate, throttle as
   the collective thrust (0..1 of the maximum);
-- input older than COM_RC_LOSS_T s (sim time) is lost: the modes then hold the position (PX4
-  would run its RC-loss failsafe, NAV_RCL_ACT).
+- input older than COM_RC_LOSS_T s (sim time) is lost: the modes hold the position, and the
+  commander runs PX4's manual-control-loss failsafe (NAV_RCL_ACT, `failsafe.py`); armed, a
+  switch to one of these modes without fresh input is refused.
 """
 
 from __future__ import annotations

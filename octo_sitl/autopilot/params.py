@@ -46,6 +46,13 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
     d("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0,
       description="take-off altitude above home, m")
     d("MPC_TKO_SPEED", 1.5, minimum=0.2, maximum=5.0, description="take-off climb rate, m/s")
+    d("COM_SPOOLUP_TIME", 1.0, minimum=0.0, maximum=30.0,
+      description="motor spool-up after arming before a take-off may start, s")
+    d("MPC_TKO_RAMP_T", 3.0, minimum=0.1, maximum=10.0,
+      description="take-off ramp: the climb-rate limit ramps to MPC_TKO_SPEED in this time, s")
+    d("MPC_Z_VEL_P_ACC", 12.1, minimum=2.0, maximum=15.0,
+      description="here only the take-off ramp's start, -g / this value, m/s (PX4's vertical "
+      "velocity gain, 12.1 in the project's PX4 airframe)")
     d("SYS_FAILURE_EN", 0, kind=i, minimum=0, maximum=1,
       description="accept MAV_CMD_INJECT_FAILURE (failure injection for testing)")
     d("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0,
@@ -65,6 +72,9 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
       "3 both, 4 both or neither")
     d("COM_RC_LOSS_T", 0.5, minimum=0.0, maximum=35.0,
       description="manual control loss timeout, s (sim time; PX4 0.5)")
+    d("NAV_RCL_ACT", 2, kind=i, minimum=0, maximum=6,
+      description="manual control loss action in a manual mode: 0 none, 1 Hold, 2 Return, "
+      "3 Land, 5 Terminate, 6 Disarm")
     d("MPC_VEL_MANUAL", 5.0, minimum=0.5, maximum=20.0,
       description="horizontal speed at full stick in POSCTL, m/s (PX4 10)")
     d("MPC_MAN_Y_MAX", 150.0, minimum=0.0, maximum=400.0,

@@ -14,6 +14,7 @@ if TYPE_CHECKING:
 
 # PX4 modePreventsArming (and not remembered as the mode after a disarm)
 NOT_ARMABLE = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.ORBIT)
+MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 
 
 def prearm_failure(c: Commander) -> str:
@@ -38,6 +39,8 @@ def prearm_failure(c: Commander) -> str:
         return "vehicle not landed"
     if c.mode in NOT_ARMABLE:
         return f"not armable in {c.mode.name}"
+    if c.mode in MANUAL_MODES and not c.sticks.fresh(c.now_us, c.rc_loss_t):
+        return "No manual control input"  # PX4 rcAndDataLinkCheck.cpp
     if c.mode == FlightMode.OFFBOARD and not c.offboard_stream_ok():
         return "no offboard setpoint stream"
     if c.mode == FlightMode.AUTO_MISSION:

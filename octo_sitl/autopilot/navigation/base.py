@@ -102,11 +102,12 @@ class ReferenceContext(NavContext, Protocol):
     land_speed: float  # m/s, MPC_LAND_SPEED
     land_alt2: float  # m, MPC_LAND_ALT2
     _yaw_rate_sp: float | None  # rad/s, an offboard yaw rate being flown
+    climb_limit: float  # m/s, the take-off ramp's climb-rate limit (inf: none)
 
 
 def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
     """Advance the reference by dt s toward the mode's target (`traj_step`) with the limits of
-    the phase (take-off speed, landing speed below MPC_LAND_ALT2, offboard yaw rate and
+    the phase (take-off speed and ramp, landing speed below MPC_LAND_ALT2, offboard yaw rate and
     velocity-loop acceleration); writes fc.ref and fc.acc. `offboard`: OFFBOARD was the mode
     at the start of the step."""
     # vertical speed limits of the phase
@@ -121,6 +122,7 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
             lim[L_AXY] = max(axy, ctx.acc_tilt)
     if ctx.phase == "takeoff":
         lim[L_VUP] = min(vup, ctx.takeoff_speed)
+    lim[L_VUP] = min(lim[L_VUP], ctx.climb_limit)
     descending = ctx.tmode == T_DESCEND
     if descending:
         height = -ctx.est.position[2]
