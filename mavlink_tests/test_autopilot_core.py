@@ -203,7 +203,8 @@ def test_prearm_refusal_without_gps_fix(plant):
             st = f.core.status()
             assert st.gps_fix_type == 0 and st.home is None
             assert not st.armable and st.prearm_failure == "no 3D GPS fix"
-            assert f.core.arm() == (CommandResult.DENIED, "Arming denied: no 3D GPS fix")
+            assert f.core.arm() == (CommandResult.TEMPORARILY_REJECTED,
+                                    "Arming denied: no 3D GPS fix")
             res, why = f.core.takeoff()
             assert res == CommandResult.DENIED and "position" in why
             assert f.core.set_mode(FlightMode.AUTO_MISSION)[0] == CommandResult.DENIED

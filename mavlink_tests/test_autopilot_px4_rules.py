@@ -101,7 +101,7 @@ def test_attitude_failure_detected_as_fd_fail_r(plant):  # noqa: F811
         f.run(5.0)
         e = f.core.estimator.euler
         if abs(e[0]) > math.radians(60) or abs(e[1]) > math.radians(60):  # lies on its side
-            assert f.core.arm()[0] == CommandResult.DENIED
+            assert f.core.arm()[0] == CommandResult.TEMPORARILY_REJECTED
             assert "attitude failure" in f.core.status().prearm_failure
 
 

@@ -188,8 +188,8 @@ class Commander:
             return CommandResult.ACCEPTED, ""
         if not force:
             why = self.prearm_failure()
-            if why:
-                return CommandResult.DENIED, f"Arming denied: {why}"
+            if why:  # PX4 v1.15.4 answers a failed pre-arm check so (measured)
+                return CommandResult.TEMPORARILY_REJECTED, f"Arming denied: {why}"
         self.armed = True
         self.has_flown = False
         self.armed_since_us = self.now_us

@@ -1,9 +1,10 @@
 """The geofence of PX4 v1.15 (src/modules/navigator/geofence.cpp, mission_type 1 items):
 polygon vertices (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION 5001 / _EXCLUSION 5002, param1 =
 the polygon's vertex count) and circles (_CIRCLE_INCLUSION 5003 / _EXCLUSION 5004, param1 =
-radius, m). As PX4: the vehicle is inside when it is inside at least one inclusion zone
-(when there are any) and inside no exclusion zone. A breach (going from
-inside to outside) triggers GF_ACTION once: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate,
+radius, m; 0 is stored, as PX4 v1.15.4 stores it, and contains nothing; NaN or negative is
+refused, stricter than PX4). As PX4: the vehicle is inside when it is inside at least one
+inclusion zone (when there are any) and inside no exclusion zone. A breach (going from inside to
+outside) triggers GF_ACTION once: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate,
 5 Land (PX4's values; default 2, Hold).
 
 Zones are kept in local NED metres from home (converted once, when the fence is stored).
@@ -46,7 +47,7 @@ class Geofence:
             elif hit:
                 return False
         for inclusion, (cn, ce), r in self.circles:
-            hit = math.hypot(n - cn, e - ce) <= r
+            hit = r > 0 and math.hypot(n - cn, e - ce) <= r
             if inclusion:
                 any_inclusion = True
                 in_inclusion |= hit
@@ -76,7 +77,9 @@ def from_items(items: Sequence[MissionItem],
             k += count
             continue
         if it.command in (CIRCLE_IN, CIRCLE_OUT):
-            if not (math.isfinite(it.param1) and it.param1 > 0):
+            # PX4 v1.15.4 stores a zero radius (MAVSDK's geofence example uploads one at
+            # 0, 0: measured) and accepts the upload; a zone that contains no point
+            if not (math.isfinite(it.param1) and it.param1 >= 0):
                 raise ValueError(f"fence item {it.seq}: circle radius {it.param1:g} m")
             fence.circles.append((it.command == CIRCLE_IN, to_ned(it), float(it.param1)))
         elif it.command != RETURN_POINT:

@@ -85,7 +85,8 @@ class Commands:
         for f in follow:
             f()
         if result != CommandResult.ACCEPTED and reason:
-            self.ep.statustext(mavlink.MAV_SEVERITY_CRITICAL if result == CommandResult.DENIED
+            critical = result in (CommandResult.DENIED, CommandResult.TEMPORARILY_REJECTED)
+            self.ep.statustext(mavlink.MAV_SEVERITY_CRITICAL if critical
                                else mavlink.MAV_SEVERITY_WARNING, reason)
 
     # -- vehicle commands

@@ -338,7 +338,7 @@ class Missions:
         mt = down.mtype
         current = 1 if mt == MISSION and seq == ep.vehicle().mission_current else 0
         int_mode = m.get_msgId() != mavlink.MAVLINK_MSG_ID_MISSION_REQUEST
-        frame = readback_frame(it.frame, int_mode) if mt == MISSION else it.frame
+        frame = readback_frame(it.frame, int_mode) if mt in (MISSION, FENCE) else it.frame
         if not int_mode:
             scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1e-4
             lk.emit(mavlink.MAVLink_mission_item_message(
@@ -424,7 +424,8 @@ def readback_frame(frame: int, int_mode: bool) -> int:
     """The MAV_FRAME a downloaded item carries, as PX4 v1.15.4's mavlink_mission.cpp (it keeps
     only "altitude relative or not"; measured, test_px4_compare.py): a global frame comes back
     as GLOBAL_INT (5) / GLOBAL_RELATIVE_ALT_INT (6) in MISSION_ITEM_INT, as GLOBAL (0) /
-    GLOBAL_RELATIVE_ALT (3) in MISSION_ITEM; other frames as uploaded."""
+    GLOBAL_RELATIVE_ALT (3) in MISSION_ITEM; other frames as uploaded. Mission and fence items
+    (a fence vertex uploaded in frame 0 comes back in frame 5: measured)."""
     if frame in (0, 5):
         return 5 if int_mode else 0
     if frame in (3, 6):
