@@ -663,7 +663,8 @@ def test_real_core_parameters_modes_missions(real_core_factory, tmp_path):
         hb = h.wait(h.api, _is("HEARTBEAT"))
         assert hb.custom_mode == int(core.status().mode) and hb.type == 14
         ack = h.command(h.gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        assert ack.result == DENIED  # no sensor data yet
+        # no sensor data yet: a failed pre-arm check, TEMPORARILY_REJECTED as PX4 v1.15.4
+        assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         h.step()
         assert any(t.startswith("Arming denied") for t in _texts(h.gcs))
         assert _upload(h, h.gcs, _items(3)).type == mavlink.MAV_MISSION_ACCEPTED

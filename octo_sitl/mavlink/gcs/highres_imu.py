@@ -42,9 +42,10 @@ class HighresImu:
     def __init__(self, ep: Dispatch, telemetry: Telemetry) -> None:
         self.ep = ep
         rate = float(getattr(ep.core, "control_rate", 250.0))
-        telemetry.add_stream(HIGHRES_IMU, self.message, RATES, min_interval_us(rate))
+        telemetry.add_stream(HIGHRES_IMU, self.message, RATES, min_interval_us(rate),
+                             needs_status=False)
 
-    def message(self, s: VehicleStatus) -> mavlink.MAVLink_message | None:
+    def message(self, s: VehicleStatus | None = None) -> mavlink.MAVLink_message | None:
         """The latest sample as HIGHRES_IMU (None before the first one)."""
         smp = getattr(self.ep.core, "last_sample", None)
         if smp is None:

@@ -113,6 +113,7 @@ class Telemetry:
         }  # HEARTBEAT and MISSION_CURRENT: added by their microservices
         self.streamable = set(STREAMABLE)  # microservices add theirs (`add_stream`)
         self.min_interval: dict[int, int] = {}
+        self.statusless: set[int] = set()  # builders that do not read the status
         self.requestable: dict[int, Callable[[Link], None]] = {}
         self.after_stream: dict[int, Callable[[Link], None]] = {}
         # pre-built messages of the high-rate streams, refilled in place
@@ -151,10 +152,13 @@ class Telemetry:
         return True
 
     def add_stream(self, msg_id: int, builder: Builder, rates: dict[str, float],
-                   min_interval_us: int = 0) -> None:
-        """A microservice's stream: its builder, its default rate per link (Hz, 0: off) and
-        the shortest interval it can have (us; a shorter request is flown at this one)."""
+                   min_interval_us: int = 0, needs_status: bool = True) -> None:
+        """A microservice's stream: its builder, its default rate per link (Hz, 0: off), the
+        shortest interval it can have (us; a shorter request is flown at this one) and
+        whether its builder reads the status (else it is called with None)."""
         self.streamable.add(msg_id)
+        if not needs_status:
+            self.statusless.add(msg_id)
         self.builders[msg_id] = builder
         if min_interval_us > 0:
             self.min_interval[msg_id] = min_interval_us
@@ -201,6 +205,8 @@ class Telemetry:
             if d <= now:
                 if mid in _KINEMATIC_STREAMS:
                     msg = builders[mid](ep.kinematic())
+                elif mid in self.statusless:
+                    msg = builders[mid](None)  # type: ignore[arg-type]
                 else:
                     if s is None:
                         s = ep.vehicle()
