@@ -404,7 +404,8 @@ def test_mission_progress_messages(h):
     assert any(m.seq == 2 for m in h.api.of("MISSION_CURRENT"))
     h.step(500)
     last = h.gcs.of("MISSION_CURRENT")[-1]
-    assert last.mission_state == mavlink.MISSION_STATE_COMPLETE
+    # PX4 v1.15.4 leaves mission_state UNKNOWN (measured); MAVSDK's progress counts on it
+    assert last.mission_state == mavlink.MISSION_STATE_UNKNOWN and last.seq == 2
     assert "Mission finished, loitering" in _texts(h.api)
     h.gcs.send(mavlink.MAVLink_mission_set_current_message(1, 1, 1))
     assert h.wait(h.gcs, _is("MISSION_CURRENT")).seq == 1 and h.core.current == 1

@@ -86,7 +86,6 @@ class Missions:
         self._last_reached = -1
         self._reached_at = 0
         self._resends = {lk: 0 for lk in ep.all_links}
-        self._started = False
         self._last_current = -2
         self.stored: dict[int, list[MissionItem]] = {FENCE: [], RALLY: []}
         on = ep.on
@@ -137,23 +136,15 @@ class Missions:
             lk.emit(mavlink.MAVLink_mission_item_reached_message(self._last_reached))
 
     def mission_current(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+        """MISSION_CURRENT as PX4 v1.15.4 sends it (measured, its flight with our plant):
+        mission_state MISSION_STATE_UNKNOWN (0) whatever the state, which MAVSDK's mission
+        progress relies on (with a state it reports the state, not the items reached)."""
         count = max(0, int(s.mission_count))
         seq = max(0, min(65535, int(s.mission_current)))
         in_mission = s.mode == FlightMode.AUTO_MISSION
-        if in_mission:
-            self._started = True
-        if count == 0:
-            state = mavlink.MISSION_STATE_NO_MISSION
-        elif in_mission:
-            state = mavlink.MISSION_STATE_ACTIVE
-        elif self._last_reached >= count - 1 and self._started:
-            state = mavlink.MISSION_STATE_COMPLETE
-        elif self._started:
-            state = mavlink.MISSION_STATE_PAUSED
-        else:
-            state = mavlink.MISSION_STATE_NOT_STARTED
         return mavlink.MAVLink_mission_current_message(
-            seq, count if count > 0 else 65535, state, 1 if in_mission else 2)
+            seq, count if count > 0 else 65535, mavlink.MISSION_STATE_UNKNOWN,
+            1 if in_mission else 2)
 
     def emit_current_all(self) -> None:
         ep = self.ep
@@ -301,7 +292,6 @@ class Missions:
             self._last_reached = -1
             for k in self._resends:
                 self._resends[k] = 0
-            self._started = False
             self.emit_current_all()
         elif reason:
             ep.statustext(mavlink.MAV_SEVERITY_CRITICAL, reason)
