@@ -117,7 +117,9 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
         result, why = f.core.set_mode(int(FlightMode.POSCTL))
         assert result == CommandResult.TEMPORARILY_REJECTED and "manual control" in why
         assert f.core.status().mode == FlightMode.AUTO_LOITER
-        f.core.manual_control(0.0, 0.0, 0.5, 0.0)
+        f.core.manual_control(0.0, 0.0, 0.5, 0.0)  # one input with the switch: refused
+        assert f.core.set_mode(int(FlightMode.POSCTL))[0] == CommandResult.TEMPORARILY_REJECTED
+        f.run(0.02)  # seen by a commander cycle (MAVSDK's manual_control example: PX4 denies)
         assert f.core.set_mode(int(FlightMode.POSCTL))[0] == CommandResult.ACCEPTED
         f.run(0.4)
         assert f.core.status().mode == FlightMode.POSCTL  # within COM_RC_LOSS_T (0.5 s)

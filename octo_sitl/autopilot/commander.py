@@ -231,7 +231,7 @@ class Commander:
             return CommandResult.UNSUPPORTED, f"Mode {custom_mode} not supported"
         if mode == self.mode and mode != FlightMode.AUTO_MISSION:
             return CommandResult.ACCEPTED, ""
-        if mode in MANUAL_MODES and self.armed and not self._sticks_fresh():
+        if mode in MANUAL_MODES and self.armed and not self._sticks_valid():
             # PX4 v1.15 UserModeIntention::change: armed, a mode that cannot run is refused
             # (rcAndDataLinkCheck.cpp: "No manual control input"); disarmed it is taken
             return CommandResult.TEMPORARILY_REJECTED, \
@@ -315,11 +315,20 @@ class Commander:
         """Manual sticks (x, y, r in [-1, 1], z throttle in [0, 1]); non-finite ignored."""
         if not all(map(math.isfinite, (x, y, z, r))):
             return
+        since = self.sticks.since_us if self._sticks_fresh() else self.now_us
         self.sticks = manual.Sticks(max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)),
-                                    max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)), self.now_us)
+                                    max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)), self.now_us,
+                                    since)
 
     def _sticks_fresh(self) -> bool:
         return self.sticks.fresh(self.now_us, self.rc_loss_t)
+
+    def _sticks_valid(self) -> bool:
+        """Fresh, and since one of PX4's commander cycles at least (MANUAL_VALID_AFTER_US: its
+        checks see new input on their next run, so an input sent together with the mode
+        switch, as MAVSDK's manual_control example does, is refused by PX4 v1.15.4)."""
+        return self._sticks_fresh() and \
+            self.now_us - self.sticks.since_us >= manual.MANUAL_VALID_AFTER_US
 
     def _manual_active(self) -> bool:
         return self.mode in MANUAL_MODES and self._sticks_fresh()

@@ -21,6 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+MANUAL_VALID_AFTER_US = 10_000  # PX4 v1.15 commander's cycle (COMMANDER_MONITORING_INTERVAL)
+
 
 @dataclass
 class Sticks:
@@ -31,6 +33,7 @@ class Sticks:
     z: float = 0.5
     r: float = 0.0
     time_us: int = -(10**12)
+    since_us: int = -(10**12)  # the start of the input's fresh run (sim us)
 
     def fresh(self, now_us: int, loss_t: float) -> bool:
         return (now_us - self.time_us) * 1e-6 <= loss_t
