@@ -407,7 +407,7 @@ class Commander:
             self._kind_prev = FlightControl.OFF
             return FlightControl.OFF
         failsafe.geofence_breach(self)
-        failsafe.manual_loss(self, self.mode in MANUAL_MODES)
+        failsafe.manual_loss(self, failsafe.rc_loss_applies(self))
         kind = self._navigate(dt)
         if kind == FlightControl.POSITION:
             failsafe.position_loss(self)

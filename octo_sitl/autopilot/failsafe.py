@@ -9,9 +9,10 @@ HealthAndArmingChecks/checks/offboardCheck.cpp; navigator geofence breach reacti
 - geofence breach (`navigation/fence.py`): GF_ACTION once (0 none, 1 warning, 2 Hold,
   3 Return, 4 Terminate, 5 Land);
 - position loss in a position mode: AUTO.LAND;
-- manual control loss in a manual mode (input older than COM_RC_LOSS_T, sim time; not when
-  there was none at arming, as PX4's Failsafe.cpp `_manual_control_lost_at_arming`): the
-  NAV_RCL_ACT action once (1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm; 0 none).
+- manual control loss (input older than COM_RC_LOSS_T, sim time) in any mode but those
+  COM_RCL_EXCEPT excepts; not when there was none at arming, as PX4's Failsafe.cpp
+  `_manual_control_lost_at_arming`: the NAV_RCL_ACT action once (1 Hold, 2 Return, 3 Land,
+  5 Terminate, 6 Disarm; 0 none).
 """
 
 from __future__ import annotations
@@ -89,6 +90,17 @@ def _enter_after_offboard(c: Commander, mode: FlightMode) -> None:
 RCL_NONE, RCL_HOLD, RCL_RETURN, RCL_LAND, RCL_TERMINATE, RCL_DISARM = 0, 1, 2, 3, 5, 6
 RCL_NAMES = {RCL_NONE: "none", RCL_HOLD: "Hold", RCL_RETURN: "Return", RCL_LAND: "Land",
              RCL_TERMINATE: "Terminate", RCL_DISARM: "Disarm"}
+
+
+def rc_loss_applies(c: Commander) -> bool:
+    """PX4 v1.15 failsafe.cpp: manual control loss counts in every mode but those excepted
+    by COM_RCL_EXCEPT (bit 0 Mission, 1 Hold and take-off, 2 Offboard; default none) and
+    the Return and Land that already run."""
+    m, ex = c.mode, c.rcl_except
+    return not (m in (FlightMode.AUTO_RTL, FlightMode.AUTO_LAND)
+                or (m == FlightMode.AUTO_MISSION and ex & 1)
+                or (m in (FlightMode.AUTO_LOITER, FlightMode.AUTO_TAKEOFF) and ex & 2)
+                or (m == FlightMode.OFFBOARD and ex & 4))
 
 
 def manual_loss(c: Commander, manual_mode: bool) -> None:
