@@ -110,8 +110,8 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
     (UserModeIntention::change, HealthAndArmingChecks/checks/rcAndDataLinkCheck.cpp "No
     manual control input"; disarmed it is taken and arming is denied: test_px4_compare.py on
     real PX4 v1.15.4); with input it flies, and the input lost for COM_RC_LOSS_T in POSCTL
-    runs NAV_RCL_ACT (2: Return; commander/failsafe/failsafe.cpp manual_control_signal_lost),
-    once."""
+    runs NAV_RCL_ACT (2: Return; commander/failsafe/failsafe.cpp manual_control_signal_lost)
+    COM_FAIL_ACT_T (5 s) later, once."""
     with Flight(plant) as f:
         f.take_off(2.5)
         result, why = f.core.set_mode(int(FlightMode.POSCTL))
@@ -123,7 +123,8 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
         assert f.core.set_mode(int(FlightMode.POSCTL))[0] == CommandResult.ACCEPTED
         f.run(0.4)
         assert f.core.status().mode == FlightMode.POSCTL  # within COM_RC_LOSS_T (0.5 s)
-        assert f.run(1.0, lambda: f.core.status().mode == FlightMode.AUTO_RTL)
+        assert f.run(4.0, lambda: f.core.status().mode != FlightMode.POSCTL) is False
+        assert f.run(2.0, lambda: f.core.status().mode == FlightMode.AUTO_RTL)  # COM_FAIL_ACT_T
         assert f.texts().count("Manual control lost: Return") == 1
         assert f.run(40.0, lambda: not f.core.armed) and not f.crashed()
         p = f.truth()[0]

@@ -215,8 +215,9 @@ def test_manual_control_flies_posctl_and_rc_override_too(plant):
         v.run(5.0, lambda: moved(mavlink.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
               and False)  # centred: brake (MPC_ACC_HOR) and hold
         held = _pos(v)
-        # the input goes stale (COM_RC_LOSS_T 0.5 s): NAV_RCL_ACT 2, Return
-        assert v.run(2.0, lambda: v.core.status().mode == FlightMode.AUTO_RTL)
+        # the input goes stale (COM_RC_LOSS_T 0.5 s): NAV_RCL_ACT 2, Return, COM_FAIL_ACT_T
+        # (5 s) later; holding meanwhile
+        assert v.run(7.0, lambda: v.core.status().mode == FlightMode.AUTO_RTL)
         assert "Manual control lost: Return" in _texts(v)
         assert math.hypot(_pos(v)[0] - held[0], _pos(v)[1] - held[1]) < 1.0
         # RC override: channel 1 (roll) right -> east, back in POSCTL

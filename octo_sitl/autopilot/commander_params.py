@@ -50,6 +50,7 @@ def read(c: Commander) -> None:
     c.rc_loss_t = g("COM_RC_LOSS_T")
     c.rcl_action = int(g("NAV_RCL_ACT"))
     c.rcl_except = int(g("COM_RCL_EXCEPT"))
+    c.fail_act_t = g("COM_FAIL_ACT_T")
     c.man = (g("MPC_VEL_MANUAL"), math.radians(g("MPC_MAN_Y_MAX")),
                 math.radians(g("MPC_MAN_TILT_MAX")), g("MAN_DEADZONE"))
     c.takeoff_alt = g("MIS_TAKEOFF_ALT")

@@ -12,7 +12,7 @@ HealthAndArmingChecks/checks/offboardCheck.cpp; navigator geofence breach reacti
 - manual control loss (input older than COM_RC_LOSS_T, sim time) in any mode but those
   COM_RCL_EXCEPT excepts; not when there was none at arming, as PX4's Failsafe.cpp
   `_manual_control_lost_at_arming`: the NAV_RCL_ACT action once (1 Hold, 2 Return, 3 Land,
-  5 Terminate, 6 Disarm; 0 none).
+  5 Terminate, 6 Disarm; 0 none), COM_FAIL_ACT_T s after the loss.
 """
 
 from __future__ import annotations
@@ -111,6 +111,8 @@ def manual_loss(c: Commander, manual_mode: bool) -> None:
         return
     if not manual_mode or c.manual_lost_at_arming or c.landed:
         return
+    if (c.now_us - c.sticks.time_us) * 1e-6 < c.rc_loss_t + c.fail_act_t:
+        return  # PX4 COM_FAIL_ACT_T: the action waits (the mode holds meanwhile)
     act = c.rcl_action if c.rcl_action in RCL_NAMES else RCL_LAND
     if act == RCL_RETURN and c.est.home is None:
         act = RCL_LAND

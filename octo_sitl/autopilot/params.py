@@ -75,6 +75,8 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
     d("NAV_RCL_ACT", 2, kind=i, minimum=0, maximum=6,
       description="manual control loss action in a manual mode: 0 none, 1 Hold, 2 Return, "
       "3 Land, 5 Terminate, 6 Disarm")
+    d("COM_FAIL_ACT_T", 5.0, minimum=0.0, maximum=25.0,
+      description="delay of the manual control loss action after the loss, s")
     d("COM_RCL_EXCEPT", 0, kind=i, minimum=0, maximum=7,
       description="modes without the manual control loss failsafe: bit 0 Mission, 1 Hold, "
       "2 Offboard")
