@@ -203,7 +203,8 @@ def test_prearm_refusal_without_gps_fix(plant):
             st = f.core.status()
             assert st.gps_fix_type == 0 and st.home is None
             assert not st.armable and st.prearm_failure == "no 3D GPS fix"
-            assert f.core.arm() == (CommandResult.DENIED, "Arming denied: no 3D GPS fix")
+            assert f.core.arm() == (CommandResult.TEMPORARILY_REJECTED,
+                                    "Arming denied: no 3D GPS fix")
             res, why = f.core.takeoff()
             assert res == CommandResult.DENIED and "position" in why
             assert f.core.set_mode(FlightMode.AUTO_MISSION)[0] == CommandResult.DENIED
@@ -227,12 +228,28 @@ def test_prearm_refusal_without_gps_fix(plant):
 
 
 def test_takeoff_hold_land_auto_disarm(plant):
+    """Arm then MAV_CMD_NAV_TAKEOFF at once (as MAVSDK's takeoff_and_land): the motors spool
+    up for COM_SPOOLUP_TIME, then the take-off ramp (MPC_TKO_RAMP_T, from -g/MPC_Z_VEL_P_ACC)
+    lifts the vehicle off as PX4 v1.15's Takeoff.cpp does. PX4 v1.15.4 on this plant, same
+    sequence (tools/liftoff_timing.py): the estimate 0.1 m up 2.39 s and 1 m up 3.77 s after
+    the arm. Then Hold at MIS_TAKEOFF_ALT, land, COM_DISARM_LAND."""
     with Flight(plant) as f:
         f.ready()
         assert f.core.status().landed_state == LandedState.ON_GROUND
+        z0 = f.core.estimator.position[2]
         assert f.core.arm() == (CommandResult.ACCEPTED, "")
+        t_arm = f.t
         assert f.core.takeoff() == (CommandResult.ACCEPTED, "")
-        assert f.run(2.0, lambda: f.core.status().landed_state == LandedState.TAKEOFF)
+        assert f.run(1.0, lambda: abs(f.truth()[0][2]) > 0.01) is False  # spooling up
+        assert f.run(4.0, lambda: f.core.estimator.position[2] < z0 - 0.1)
+        t_lift = f.t - t_arm
+        assert f.core.status().landed_state == LandedState.TAKEOFF
+        assert f.run(4.0, lambda: f.core.estimator.position[2] < z0 - 1.0)
+        t_1m = f.t - t_arm
+        print(f"\nlift-off {t_lift:.2f} s, 1 m {t_1m:.2f} s after the arm (PX4 2.39, 3.77)")
+        # ours 2.81 / 3.98 s (was 0.63 / 1.38 before the spool-up and ramp): PX4's law, but
+        # our reference starts the climb jerk-limited where PX4's velocity loop jumps to it
+        assert abs(t_lift - 2.39) < 0.6 and abs(t_1m - 3.77) < 0.5
         assert f.run(15.0, lambda: f.core.status().mode == FlightMode.AUTO_LOITER)
         assert "Takeoff complete" in f.texts()
         assert f.core.disarm() == (CommandResult.DENIED, "Disarming denied: not landed")
@@ -284,25 +301,48 @@ def test_return_to_launch(plant):
 
 
 def test_three_waypoint_mission(plant):
+    """Three waypoints without a yaw (param4 NaN), then RETURN_TO_LAUNCH, as PX4 v1.15.4 flies
+    them (measured with the same items on real PX4): the vehicle heads toward each waypoint
+    (FlightTaskAuto.cpp _set_heading_from_mode, MPC_YAW_MODE 0); the RTL item hands over to
+    the Return mode (mission_block.cpp issue_command): AUTO.RTL, never reported reached, still
+    the current item; after the landing's disarm the mode is the user's Mission again."""
     with Flight(plant, RTL_RETURN_ALT=0.0) as f:
         f.ready()
-        items = [local_item(0, f, 5.0, 0.0, 3.0, param1=1.0),
-                 local_item(1, f, 5.0, 5.0, 4.0),
-                 local_item(2, f, 0.0, 5.0, 3.0),
+        items = [local_item(0, f, 5.0, 0.0, 3.0, param1=1.0, param4=math.nan),
+                 local_item(1, f, 5.0, 5.0, 4.0, param4=math.nan),
+                 local_item(2, f, 0.0, 5.0, 3.0, param4=math.nan),
                  MissionItem(3, 2, NAV_RETURN_TO_LAUNCH)]
         assert f.core.set_mission(items) == (CommandResult.ACCEPTED, "")
         assert f.core.mission() == items and f.core.status().mission_count == 4
         assert f.core.arm()[0] == CommandResult.ACCEPTED
         assert f.core.start_mission()[0] == CommandResult.ACCEPTED
         seen: list[tuple[int, tuple]] = []
+        legs: dict[int, list[float]] = {1: [], 2: []}  # item -> yaw (deg) late in its leg
+        modes: list[FlightMode] = []
 
         def progress() -> bool:
             for e in f.events[len(seen):]:
                 seen.append((e.seq if isinstance(e, MissionReached) else -1, f.truth()[0]))
+            p, _, euler = f.truth()
+            cur, mode = f.core.status().mission_current, f.core.status().mode
+            if not modes or modes[-1] != mode:
+                modes.append(mode)
+            if cur in legs and mode == FlightMode.AUTO_MISSION and \
+                    3.0 < (p[1] if cur == 1 else 5.0 - p[0]) < 4.0:
+                legs[cur].append(math.degrees(euler[2]))
             return not f.core.armed
 
         assert f.run(90.0, progress), f.reached()
-        assert f.reached() == [0, 1, 2, 3]
+        assert f.reached() == [0, 1, 2]
+        assert modes[:2] == [FlightMode.AUTO_MISSION, FlightMode.AUTO_RTL], modes
+        assert f.core.status().mission_current == 3
+        assert f.core.status().mode == FlightMode.AUTO_MISSION  # the user's mode after disarm
+        # east to (5, 5), south to (0, 5); the 90 deg turns slew at MPC_YAWRAUTO_MAX (45 deg/s)
+        for cur, heading in ((1, 90.0), (2, 180.0)):
+            yaw = np.array(legs[cur])
+            err = (yaw - heading + 180.0) % 360.0 - 180.0
+            print(f"leg to item {cur}: yaw {yaw.min():.0f}..{yaw.max():.0f} deg")
+            assert len(yaw) > 10 and np.abs(err).max() < 10.0, (cur, yaw)
         at = {seq: p for seq, p in seen if seq >= 0}
         for seq, (n, e, alt) in enumerate([(5, 0, 3), (5, 5, 4), (0, 5, 3)]):
             p = at[seq]
@@ -310,7 +350,6 @@ def test_three_waypoint_mission(plant):
             assert abs(-p[2] - alt) < 0.8 + 0.2  # NAV_MC_ALT_RAD
         p = f.truth()[0]
         assert math.hypot(p[0], p[1]) < 1.0 and not f.crashed()
-        assert "Mission finished" in f.texts()
 
 
 def test_offboard_entry_follows_px4_v1_15(plant):

@@ -404,7 +404,8 @@ def test_mission_progress_messages(h):
     assert any(m.seq == 2 for m in h.api.of("MISSION_CURRENT"))
     h.step(500)
     last = h.gcs.of("MISSION_CURRENT")[-1]
-    assert last.mission_state == mavlink.MISSION_STATE_COMPLETE
+    # PX4 v1.15.4 leaves mission_state UNKNOWN (measured); MAVSDK's progress counts on it
+    assert last.mission_state == mavlink.MISSION_STATE_UNKNOWN and last.seq == 2
     assert "Mission finished, loitering" in _texts(h.api)
     h.gcs.send(mavlink.MAVLink_mission_set_current_message(1, 1, 1))
     assert h.wait(h.gcs, _is("MISSION_CURRENT")).seq == 1 and h.core.current == 1
@@ -435,8 +436,8 @@ def test_set_message_interval_in_sim_time(h):
     h.command(h.gcs, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE)
     mi = h.wait(h.gcs, _is("MESSAGE_INTERVAL"), start=h.mark)
     assert mi.interval_us == 66_667
-    assert h.command(h.gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 105, 1000).result == \
-        UNSUPPORTED  # HIGHRES_IMU: not a stream we have
+    assert h.command(h.gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 132, 1000).result == \
+        UNSUPPORTED  # DISTANCE_SENSOR: not a stream we have
     # REQUEST_MESSAGE answers once
     ack = h.command(h.gcs, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     assert ack.result == ACCEPTED
@@ -663,7 +664,8 @@ def test_real_core_parameters_modes_missions(real_core_factory, tmp_path):
         hb = h.wait(h.api, _is("HEARTBEAT"))
         assert hb.custom_mode == int(core.status().mode) and hb.type == 14
         ack = h.command(h.gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        assert ack.result == DENIED  # no sensor data yet
+        # no sensor data yet: a failed pre-arm check, TEMPORARILY_REJECTED as PX4 v1.15.4
+        assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         h.step()
         assert any(t.startswith("Arming denied") for t in _texts(h.gcs))
         assert _upload(h, h.gcs, _items(3)).type == mavlink.MAV_MISSION_ACCEPTED

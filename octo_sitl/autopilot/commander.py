@@ -9,13 +9,15 @@ healthy gyro, accelerometer, magnetometer and barometer, a good 3D GPS fix (unle
 SYS_HAS_GPS 0), a valid position estimate (GPS or external vision), home set, landed,
 and a mode that can arm (not Land or Return; Offboard only with a setpoint stream; Mission
 only with a feasible mission, `feasibility.py`). Disarming in the air needs force.
-Auto-disarm and the land detector: `land_detector.py`. Failsafes: `failsafe.py`.
+Auto-disarm and the land detector: `land_detector.py`. Failsafes: `failsafe.py`. Spool-up
+and the take-off ramp (COM_SPOOLUP_TIME, MPC_TKO_RAMP_T): `takeoff_ramp.py`.
 
 Modes (PX4 custom_mode values, `FlightMode`): AUTO.TAKEOFF, AUTO.LOITER, AUTO.LAND, AUTO.RTL,
 AUTO.MISSION; OFFBOARD (entering needs the latest setpoint younger than COM_OF_LOSS_T, sim
 time, as PX4 v1.15.4 offboardCheck.cpp; attitude and actuator setpoints bypass the
-references); MANUAL, STABILIZED, ALTCTL, POSCTL from manual control input (without fresh
-input, COM_RC_LOSS_T, they hold the position). A DO_REPOSITION to a point outside the
+references); MANUAL, STABILIZED, ALTCTL, POSCTL from manual control input (armed, a switch to
+one without fresh input, COM_RC_LOSS_T, is refused; input lost in flight: NAV_RCL_ACT,
+`failsafe.py`; until then they hold the position). A DO_REPOSITION to a point outside the
 geofence is not flown (Hold here, as PX4's navigator). Low battery only warns (PX4's
 COM_LOW_BAT_ACT default).
 """
@@ -27,7 +29,17 @@ from collections.abc import Callable
 
 import numpy as np
 
-from octo_sitl.autopilot import commander_params, failsafe, geofence, land_detector, manual
+from octo_sitl.autopilot import (
+    air_commands,
+    commander_params,
+    failsafe,
+    geofence,
+    land_detector,
+    manual,
+    plan_commands,
+    prearm,
+    takeoff_ramp,
+)
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.failure_detector import AttitudeFailure
 from octo_sitl.autopilot.flight_control import FlightControl
@@ -52,16 +64,12 @@ from octo_sitl.autopilot.navigation.base import (  # noqa: F401 (SEV_WARNING: re
     fly_reference,
     reference_from_estimate,
 )
-from octo_sitl.autopilot.navigation.fence import item_ned
 from octo_sitl.autopilot.navigation.land import Land
 from octo_sitl.autopilot.navigation.loiter import Loiter
 from octo_sitl.autopilot.navigation.manual_flight import ManualFlight
 from octo_sitl.autopilot.navigation.mission import (
-    DO_LAND_START,
-    NAV_LAND,
     Mission,
     infeasible,
-    rejected,
 )
 from octo_sitl.autopilot.navigation.offboard import Offboard, clean_setpoint
 from octo_sitl.autopilot.navigation.orbit import Orbit, OrbitStatus
@@ -74,14 +82,12 @@ from octo_sitl.autopilot.navigation.trajectory import (
     T_GOTO,
     T_VELOCITY,
 )
+from octo_sitl.autopilot.prearm import MANUAL_MODES, NOT_ARMABLE
 
-MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
                  FlightMode.AUTO_READY)
 POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
                   FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, FlightMode.ORBIT, *MODES_AS_HOLD)
-# PX4 modePreventsArming (and not remembered as the mode after a disarm)
-NOT_ARMABLE = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.ORBIT)
 
 
 class Commander:
@@ -143,6 +149,9 @@ class Commander:
         self.rtl_target = (0.0, 0.0, 0.0)  # the destination of the RTL in progress
         self.attitude_failure = AttitudeFailure()
         self.takeoff_us = 0  # sim time of the last take-off detected
+        self.ramp_start_us: int | None = None  # the take-off ramp's start (takeoff_ramp.py)
+        self.climb_limit = math.inf  # m/s, the take-off ramp's climb-rate limit
+        self.manual_lost_at_arming = True  # no manual input at arming: no RC-loss failsafe
 
     # -- parameters
 
@@ -153,35 +162,8 @@ class Commander:
     # -- checks
 
     def prearm_failure(self) -> str:
-        """Why arming would be denied now ("" when armable)."""
-        h = self.est.health(self.now_us)
-        for name, ok in (("gyro", h.gyro), ("accelerometer", h.accel), ("magnetometer", h.mag),
-                         ("barometer", h.baro)):
-            if not ok:
-                return f"{name} not healthy"
-        g = self.est.last_gps
-        if self.has_gps:  # SYS_HAS_GPS 0: commander's GNSS checks are off (PX4)
-            if g is None or g.fix_type < 3:
-                return "no 3D GPS fix"
-            if not h.gps:
-                return (f"GPS quality insufficient ({g.satellites} satellites, eph "
-                        f"{g.eph:.1f} m, epv {g.epv:.1f} m)")
-        if self.est.home is None:
-            return "home position not set"
-        if not self._position_ok():
-            return "no valid position estimate"
-        if self.attitude_failure.failed:
-            e = self.est.euler
-            return f"attitude failure ({self.attitude_failure.describe(e[0], e[1])})"
-        if not self.landed:
-            return "vehicle not landed"
-        if self.mode in NOT_ARMABLE:
-            return f"not armable in {self.mode.name}"
-        if self.mode == FlightMode.OFFBOARD and not self.offboard_stream_ok():
-            return "no offboard setpoint stream"
-        if self.mode == FlightMode.AUTO_MISSION:
-            return self.mission_infeasible() or ("" if self.mission_items else "no mission")
-        return ""
+        """Why arming would be denied now ("" when armable; `prearm.py`)."""
+        return prearm.prearm_failure(self)
 
     def mission_infeasible(self) -> str:
         """PX4's feasibility verdict on the stored mission ("" when it may start)."""
@@ -207,11 +189,13 @@ class Commander:
             return CommandResult.ACCEPTED, ""
         if not force:
             why = self.prearm_failure()
-            if why:
-                return CommandResult.DENIED, f"Arming denied: {why}"
+            if why:  # PX4 v1.15.4 answers a failed pre-arm check so (measured)
+                return CommandResult.TEMPORARILY_REJECTED, f"Arming denied: {why}"
         self.armed = True
         self.has_flown = False
         self.armed_since_us = self.now_us
+        self.ramp_start_us = None
+        self.manual_lost_at_arming = not self.sticks.fresh(self.now_us, self.rc_loss_t)
         self.fc.reset()
         self.emit(StatusText(SEV_INFO, "Armed" + (" (forced)" if force else "")))
         if self.mode == FlightMode.AUTO_TAKEOFF:
@@ -248,6 +232,11 @@ class Commander:
             return CommandResult.UNSUPPORTED, f"Mode {custom_mode} not supported"
         if mode == self.mode and mode != FlightMode.AUTO_MISSION:
             return CommandResult.ACCEPTED, ""
+        if mode in MANUAL_MODES and self.armed and not self._sticks_valid():
+            # PX4 v1.15 UserModeIntention::change: armed, a mode that cannot run is refused
+            # (rcAndDataLinkCheck.cpp: "No manual control input"); disarmed it is taken
+            return CommandResult.TEMPORARILY_REJECTED, \
+                f"Mode {mode.name} denied: no manual control input"
         if mode in POSITION_MODES and not self._position_ok():
             return CommandResult.DENIED, f"Mode {mode.name} denied: no valid position estimate"
         if mode == FlightMode.OFFBOARD:
@@ -304,72 +293,46 @@ class Commander:
         return CommandResult.ACCEPTED, ""
 
     def set_mission(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
-        why = rejected(items)
-        if why:
-            return CommandResult.DENIED, why
-        self.mission_items = list(items)
-        self.mission_current = 0 if items else -1
-        self.mission_mode.nav = None
-        if self.mode == FlightMode.AUTO_MISSION:
-            if items and self.armed:
-                self.mission_mode.on_activation(self)
-            elif not items:
-                self._enter(FlightMode.AUTO_LOITER)
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_mission(self, items)
 
     def set_current_mission_item(self, seq: int) -> tuple[CommandResult, str]:
-        if not 0 <= seq < len(self.mission_items):
-            return CommandResult.DENIED, f"Mission item {seq} does not exist"
-        self.mission_current = seq
-        self.mission_mode.nav = None
-        if self.mode == FlightMode.AUTO_MISSION and self.armed:
-            self.mission_mode.load_item(self)
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_current_mission_item(self, seq)
 
     def start_mission(self) -> tuple[CommandResult, str]:
-        why = self.mission_infeasible()
-        if why:
-            return CommandResult.DENIED, why
-        if not self._position_ok():
-            return CommandResult.DENIED, "Mission denied: no valid position estimate"
-        if self.mission_current < 0 or self.mission_current >= len(self.mission_items):
-            self.mission_current = 0
-        self._enter(FlightMode.AUTO_MISSION)
-        self._intend(FlightMode.AUTO_MISSION)
-        if self.armed:
-            self.mission_mode.on_activation(self)
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.start_mission(self)
 
     def set_geofence(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
-        """Replace the geofence (mission type 1 items; empty: none)."""
-        try:
-            fence = geofence.from_items(items, lambda it: item_ned(self.est, it)[:2])
-        except ValueError as e:
-            return CommandResult.DENIED, f"Geofence rejected: {e}"
-        self.fence = fence
-        self._fence_inside = True
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_geofence(self, items)
 
     def set_rally(self, items: list[MissionItem]) -> tuple[CommandResult, str]:
-        """Replace the rally points (mission type 2, MAV_CMD_NAV_RALLY_POINT 5100)."""
-        try:
-            points = [item_ned(self.est, it) for it in items if it.command == 5100]
-        except ValueError as e:
-            return CommandResult.DENIED, f"Rally points rejected: {e}"
-        if len(points) != len(items):
-            return CommandResult.DENIED, "Rally points rejected: only NAV_RALLY_POINT items"
-        self.rally_points = points
-        return CommandResult.ACCEPTED, ""
+        """See `plan_commands.py`."""
+        return plan_commands.set_rally(self, items)
 
     def manual_control(self, x: float, y: float, z: float, r: float) -> None:
         """Manual sticks (x, y, r in [-1, 1], z throttle in [0, 1]); non-finite ignored."""
         if not all(map(math.isfinite, (x, y, z, r))):
             return
+        since = self.sticks.since_us if self._sticks_fresh() else self.now_us
         self.sticks = manual.Sticks(max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)),
-                                    max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)), self.now_us)
+                                    max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)), self.now_us,
+                                    since)
+
+    def _sticks_fresh(self) -> bool:
+        return self.sticks.fresh(self.now_us, self.rc_loss_t)
+
+    def _sticks_valid(self) -> bool:
+        """Fresh, and since one of PX4's commander cycles at least (MANUAL_VALID_AFTER_US: its
+        checks see new input on their next run, so an input sent together with the mode
+        switch, as MAVSDK's manual_control example does, is refused by PX4 v1.15.4)."""
+        return self._sticks_fresh() and \
+            self.now_us - self.sticks.since_us >= manual.MANUAL_VALID_AFTER_US
 
     def _manual_active(self) -> bool:
-        return self.mode in MANUAL_MODES and self.sticks.fresh(self.now_us, self.rc_loss_t)
+        return self.mode in MANUAL_MODES and self._sticks_fresh()
 
     @property
     def attitude_setpoint(self) -> tuple | None:
@@ -378,46 +341,13 @@ class Commander:
 
     def reposition(self, lat: float | None, lon: float | None, alt: float | None,
                    yaw: float | None) -> tuple[CommandResult, str]:
-        """DO_REPOSITION: Hold at (lat, lon) deg, `alt` m above home, heading `yaw` rad (None:
-        keep each). A point outside the geofence (GF_ACTION above warning) is not flown to:
-        Hold here, "Reposition is outside geofence" (PX4)."""
-        if not self.armed or self.landed:
-            return CommandResult.DENIED, "Reposition denied: not in the air"
-        if not self._position_ok() or self.est.projection is None or self.est.home is None:
-            return CommandResult.DENIED, "Reposition denied: no valid position estimate"
-        self._enter(FlightMode.AUTO_LOITER)
-        self._intend(FlightMode.AUTO_LOITER)
-        ne: tuple[float, float] | None = None
-        if lat is not None and lon is not None:
-            n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
-            if self.gf_action not in (geofence.GF_NONE, geofence.GF_WARN) and \
-                    not self.fence.inside(n, e):
-                # PX4 navigator_main.cpp (geofence_allows_position): the point is ignored,
-                # the vehicle holds where it is; Commander has switched to Hold and accepts
-                self.emit(StatusText(SEV_CRITICAL, "Reposition is outside geofence"))
-                return CommandResult.ACCEPTED, ""
-            ne = (n, e)
-        self._loiter.reposition(self, ne, alt, yaw)
-        return CommandResult.ACCEPTED, ""
+        """DO_REPOSITION (`air_commands.py`)."""
+        return air_commands.reposition(self, lat, lon, alt, yaw)
 
     def orbit(self, radius: float, velocity: float, yaw_behaviour: float, lat: float,
               lon: float, alt: float | None) -> tuple[CommandResult, str]:
-        """MAV_CMD_DO_ORBIT (navigation/orbit.py): radius m (sign: direction), tangential
-        speed m/s, ORBIT_YAW_BEHAVIOUR, centre lat/lon deg, `alt` m above home (NaN / None:
-        keep or the current). PX4 Commander.cpp: switch to ORBIT (in the air here)."""
-        if not self.armed or self.landed:
-            return CommandResult.DENIED, "Orbit denied: not in the air"
-        if not self._position_ok() or self.est.projection is None or self.est.home is None:
-            return CommandResult.DENIED, "Orbit denied: no valid position estimate"
-        ne = None
-        if math.isfinite(lat) and math.isfinite(lon):
-            n, e, _ = self.est.projection.to_ned(lat, lon, self.est.home.altitude_m)
-            ne = (n, e)
-        if self.mode != FlightMode.ORBIT:
-            self._enter(FlightMode.ORBIT)
-        self._orbit.command(self, radius, velocity, yaw_behaviour, ne,
-                            None if alt is None else -alt)
-        return CommandResult.ACCEPTED, ""
+        """MAV_CMD_DO_ORBIT (`air_commands.py`)."""
+        return air_commands.orbit(self, radius, velocity, yaw_behaviour, lat, lon, alt)
 
     @property
     def orbit_status(self) -> OrbitStatus | None:
@@ -425,25 +355,9 @@ class Commander:
         return self._orbit.status() if self.mode == FlightMode.ORBIT else None
 
     def start_landing(self) -> tuple[CommandResult, str]:
-        """MAV_CMD_DO_LAND_START: fly the mission from its DO_LAND_START item (else its first
-        NAV_LAND, as PX4's mavlink_mission.cpp marks the landing sequence)."""
-        items = self.mission_items
-        start = next((it.seq for it in items if it.command == DO_LAND_START), None)
-        if start is None:
-            start = next((it.seq for it in items if it.command == NAV_LAND), None)
-        if start is None:
-            return CommandResult.DENIED, "Landing denied: the mission has no landing sequence"
-        if not self.armed or self.landed:
-            return CommandResult.DENIED, "Landing denied: not in the air"
-        if not self._position_ok():
-            return CommandResult.DENIED, "Landing denied: no valid position estimate"
-        self.mission_current = start
-        self.mission_mode.nav = None
-        self._enter(FlightMode.AUTO_MISSION)
-        self._intend(FlightMode.AUTO_MISSION)
-        self.mission_mode.climb_first = False
-        self.mission_mode.load_item(self)
-        return CommandResult.ACCEPTED, ""
+        """MAV_CMD_DO_LAND_START (`air_commands.py`)."""
+        return air_commands.start_landing(self)
+
 
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
         """Store the latest setpoint (non-finite components dropped) and its arrival time."""
@@ -494,6 +408,7 @@ class Commander:
             self._kind_prev = FlightControl.OFF
             return FlightControl.OFF
         failsafe.geofence_breach(self)
+        failsafe.manual_loss(self, failsafe.rc_loss_applies(self))
         kind = self._navigate(dt)
         if kind == FlightControl.POSITION:
             failsafe.position_loss(self)
@@ -537,7 +452,12 @@ class Commander:
         if m in MANUAL_MODES and not manual_on and self.tmode == T_VELOCITY:
             self._loiter.on_activation(self)  # input lost: hold
         if self.landed and not self.wants_air():
+            takeoff_ramp.reset(self)
             return FlightControl.IDLE
+        climb = takeoff_ramp.climb_limit(self)
+        if climb is None:
+            return FlightControl.IDLE  # spooling up, or the take-off ramp still presses down
+        self.climb_limit = climb
         if self._kind_prev != FlightControl.POSITION:
             reference_from_estimate(self)
             if self._kind_prev == FlightControl.IDLE or self.landed:

@@ -11,14 +11,17 @@ mc_att_control's stabilized mode:
   horizontal position is held too, a documented simplification);
 - MANUAL and STABILIZED: roll and pitch angles up to MPC_MAN_TILT_MAX, yaw rate, throttle as
   the collective thrust (0..1 of the maximum);
-- input older than COM_RC_LOSS_T s (sim time) is lost: the modes then hold the position (PX4
-  would run its RC-loss failsafe, NAV_RCL_ACT).
+- input older than COM_RC_LOSS_T s (sim time) is lost: the modes hold the position, and the
+  commander runs PX4's manual-control-loss failsafe (NAV_RCL_ACT, `failsafe.py`); armed, a
+  switch to one of these modes without fresh input is refused.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+MANUAL_VALID_AFTER_US = 10_000  # PX4 v1.15 commander's cycle (COMMANDER_MONITORING_INTERVAL)
 
 
 @dataclass
@@ -30,6 +33,7 @@ class Sticks:
     z: float = 0.5
     r: float = 0.0
     time_us: int = -(10**12)
+    since_us: int = -(10**12)  # the start of the input's fresh run (sim us)
 
     def fresh(self, now_us: int, loss_t: float) -> bool:
         return (now_us - self.time_us) * 1e-6 <= loss_t

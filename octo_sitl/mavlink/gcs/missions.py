@@ -86,7 +86,6 @@ class Missions:
         self._last_reached = -1
         self._reached_at = 0
         self._resends = {lk: 0 for lk in ep.all_links}
-        self._started = False
         self._last_current = -2
         self.stored: dict[int, list[MissionItem]] = {FENCE: [], RALLY: []}
         on = ep.on
@@ -137,23 +136,15 @@ class Missions:
             lk.emit(mavlink.MAVLink_mission_item_reached_message(self._last_reached))
 
     def mission_current(self, s: VehicleStatus) -> mavlink.MAVLink_message:
+        """MISSION_CURRENT as PX4 v1.15.4 sends it (measured, its flight with our plant):
+        mission_state MISSION_STATE_UNKNOWN (0) whatever the state, which MAVSDK's mission
+        progress relies on (with a state it reports the state, not the items reached)."""
         count = max(0, int(s.mission_count))
         seq = max(0, min(65535, int(s.mission_current)))
         in_mission = s.mode == FlightMode.AUTO_MISSION
-        if in_mission:
-            self._started = True
-        if count == 0:
-            state = mavlink.MISSION_STATE_NO_MISSION
-        elif in_mission:
-            state = mavlink.MISSION_STATE_ACTIVE
-        elif self._last_reached >= count - 1 and self._started:
-            state = mavlink.MISSION_STATE_COMPLETE
-        elif self._started:
-            state = mavlink.MISSION_STATE_PAUSED
-        else:
-            state = mavlink.MISSION_STATE_NOT_STARTED
         return mavlink.MAVLink_mission_current_message(
-            seq, count if count > 0 else 65535, state, 1 if in_mission else 2)
+            seq, count if count > 0 else 65535, mavlink.MISSION_STATE_UNKNOWN,
+            1 if in_mission else 2)
 
     def emit_current_all(self) -> None:
         ep = self.ep
@@ -301,7 +292,6 @@ class Missions:
             self._last_reached = -1
             for k in self._resends:
                 self._resends[k] = 0
-            self._started = False
             self.emit_current_all()
         elif reason:
             ep.statustext(mavlink.MAV_SEVERITY_CRITICAL, reason)
@@ -337,17 +327,18 @@ class Missions:
         it = down.items[seq]
         mt = down.mtype
         current = 1 if mt == MISSION and seq == ep.vehicle().mission_current else 0
-        if m.get_msgId() == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST:
+        int_mode = m.get_msgId() != mavlink.MAVLINK_MSG_ID_MISSION_REQUEST
+        frame = readback_frame(it.frame, int_mode) if mt in (MISSION, FENCE) else it.frame
+        if not int_mode:
             scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1e-4
             lk.emit(mavlink.MAVLink_mission_item_message(
-                down.sysid, down.compid, seq, it.frame, it.command, current,
-                int(it.autocontinue), it.param1, it.param2, it.param3, it.param4,
-                it.x * scale, it.y * scale, it.z, mt))
+                down.sysid, down.compid, seq, frame, it.command, current, int(it.autocontinue),
+                it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z, mt))
         else:
             lk.emit(mavlink.MAVLink_mission_item_int_message(
-                down.sysid, down.compid, seq, it.frame, it.command, current,
-                int(it.autocontinue), f32(it.param1), f32(it.param2), f32(it.param3),
-                f32(it.param4), it.x, it.y, f32(it.z), mt))
+                down.sysid, down.compid, seq, frame, it.command, current, int(it.autocontinue),
+                f32(it.param1), f32(it.param2), f32(it.param3), f32(it.param4), it.x, it.y,
+                f32(it.z), mt))
 
     def _on_ack(self, lk: Link, m: mavlink.MAVLink_message) -> None:
         if not self.ep.for_us(lk, m, mission=True):
@@ -417,6 +408,19 @@ class Missions:
 
 _BAD_LAT = mavlink.MAV_MISSION_INVALID_PARAM5_X
 _BAD_LON = mavlink.MAV_MISSION_INVALID_PARAM6_Y
+
+
+def readback_frame(frame: int, int_mode: bool) -> int:
+    """The MAV_FRAME a downloaded item carries, as PX4 v1.15.4's mavlink_mission.cpp (it keeps
+    only "altitude relative or not"; measured, test_px4_compare.py): a global frame comes back
+    as GLOBAL_INT (5) / GLOBAL_RELATIVE_ALT_INT (6) in MISSION_ITEM_INT, as GLOBAL (0) /
+    GLOBAL_RELATIVE_ALT (3) in MISSION_ITEM; other frames as uploaded. Mission and fence items
+    (a fence vertex uploaded in frame 0 comes back in frame 5: measured)."""
+    if frame in (0, 5):
+        return 5 if int_mode else 0
+    if frame in (3, 6):
+        return 6 if int_mode else 3
+    return frame
 
 
 def _coordinates_invalid(frame: int, command: int, x: int, y: int) -> int:
