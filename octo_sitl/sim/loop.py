@@ -143,6 +143,95 @@ class FlightResult:
     payload_time: float | None = None  # s, when the payload was picked up or dropped
 
 
+# inline="always": numba pastes the body into each caller (a call with ~40 array arguments
+# per control step measured about 20 % slower than fly_rows with the body written in).
+@nb.njit(cache=True, nogil=True, inline="always")
+def vehicle_step(k, t, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, gains,
+                 reference, log, events, detector, realloc, fs, gyro_noise, jj, detected,
+                 w_delay, scratch, w_cmd, w_apply, g_sum):
+    """One control step of one vehicle up to its physics, the body every loop shares
+    (`fly_rows` for one vehicle, swarm_loop.swarm_rows for each): measure the state s,
+    reference at t (s), failure detector on the last commands w_cmd (8, rad/s) and the
+    measured rates (a named rotor is taken out of the allocation when `realloc`; two named:
+    land, control/failsafe.py), position and attitude control; on the row's `first` control
+    step, log row `row` of `log` (rows, N_COLUMNS). gyro_noise (m, 3): added to the measured
+    p, q, r (rad/s) at index jj, or m = 0. w_delay (n, 8): ring of the last n commands
+    (transport delay of n control steps; n = 0: none); w_apply (8) gets the command to apply
+    over control step k. Adds gamma to g_sum (4), counts steps and saturated steps in
+    events. Grouped (under 30 arguments, so that numba can inline the call): fuzzy = (inputs,
+    outputs, rules, input_max), reference = (axis, t0, delta, base, transition s), detector =
+    (effectiveness, inertia, params, state), scratch = (meas, ref, att_sp, gamma, aux).
+    Returns (detected rotor 1..8 or 0 so far, rotors at a limit this step)."""
+    fz_in, fz_out, rules, in_max = fuzzy
+    r_axis, r_t0, r_delta, r_base, r_duration = reference
+    c_a, inertia, dp, ds = detector
+    meas, ref, att_sp, gamma, aux = scratch
+    ctl.measurement_from_state(s, meas)
+    reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
+    if gyro_noise.shape[0] > 0:
+        for a in range(3):
+            meas[9 + a] += gyro_noise[jj, a]
+    named = fd.detect(t, meas, w_cmd, dt_c, sched, c_a, inertia, dp, ds)
+    if named > 0:
+        detected = named
+        if realloc:
+            alloc.remove_rotor(c_a, cp[ctl.C_ROTOR_OFF :], pinv, named - 1)
+            cp[ctl.C_REALLOC] = 1.0
+    if realloc:
+        failsafe.land_reference(t, ds[fd.S_COUNT], meas, ref, fs)
+    ctl.position_control(meas, ref, dt_c, sched, cp, fz_in, fz_out, rules, in_max, integ,
+                         gains, att_sp)
+    ctl.attitude_control(t, meas, att_sp, dt_c, sched, cp, pinv, fz_in, fz_out, rules,
+                         in_max, integ, gains, gamma, w_cmd, aux)
+    if first:
+        log[row, L_T] = t
+        for a in range(3):
+            log[row, L_POS + a] = meas[a]
+            log[row, L_VEL + a] = meas[3 + a]
+            log[row, L_EULER + a] = meas[6 + a]
+            log[row, L_RATES + a] = s[dyn.OMEGA + a]
+            log[row, L_REF + a] = ref[a]
+            log[row, L_VREF + a] = ref[4 + a]
+        log[row, L_PSI_REF] = ref[3]
+        log[row, L_PHI_REF] = aux[ctl.A_PHI_D]
+        log[row, L_THETA_REF] = aux[ctl.A_THETA_D]
+        log[row, L_DIST] = dyn.disturbance_torque(t, pp) if pp[dyn.P_DIST_BODY] != 0.0 else 0.0
+        log[row, L_DIST_CMD] = aux[ctl.A_DIST_CMD]
+        for a in range(6):
+            for g in range(3):
+                log[row, L_GAINS + 3 * a + g] = gains[a, g]
+        for m in range(8):
+            stuck = pp[dyn.P_STUCK_W + m] >= 0.0
+            log[row, L_HEALTH + m] = -1.0 if stuck else pp[dyn.P_HEALTH + m]
+        log[row, L_DETECTED] = detected
+    for a in range(4):
+        g_sum[a] += gamma[a]
+    n_sat = aux[ctl.A_N_SAT]
+    if n_sat > 0:
+        events[E_SAT_STEPS] += 1.0
+    events[E_STEPS] += 1.0
+    n_delay = w_delay.shape[0]
+    if n_delay > 0:
+        slot = k % n_delay
+        for m in range(8):
+            w_apply[m] = w_delay[slot, m]
+            w_delay[slot, m] = w_cmd[m]
+    else:
+        for m in range(8):
+            w_apply[m] = w_cmd[m]
+    return detected, n_sat
+
+
+@nb.njit(cache=True, nogil=True)
+def finish_row(row, done, phys_per_ctrl, log, g_sum, u_sum, n_sat_max):
+    """Log row `row`'s mean thrusts and rotor speeds over the `done` control steps flown."""
+    for a in range(4):
+        log[row, L_GAMMA + a] = g_sum[a] / done
+    for m in range(8):
+        log[row, L_W + m] = math.sqrt(u_sum[m] / (done * phys_per_ctrl))
+    log[row, L_SAT] = n_sat_max
+
+
 @nb.njit(cache=True, nogil=True)
 def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
              s, pp, inertia, inertia_inv, torque_map,
@@ -150,30 +239,29 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
              r_axis, r_t0, r_delta, r_base, r_duration, log, events,
              c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise, world):
     """Fly log rows row0 .. row0 + n_rows - 1 (control step step0 at the first); returns the
-    number of rows written (fewer after a crash). Each control step first runs the failure
-    detector on the last commands and the measured rates; a rotor it names is taken out of
-    the allocation when `realloc`, and with two named the vehicle lands (control/failsafe.py).
-    `air` (rows, 3): air velocity (m/s NED) per log row for the drag model, or empty.
-    `w_delay` (n, 8): ring of the last n rotor commands (transport delay of n control steps;
-    n = 0: none); the command of step k is applied over step k + n. `gyro_noise` (m, 3): added
-    to the controller's p, q, r at the row's control steps (m = n_rows per_row), or m = 0.
-    `world`: the geometry the hull meets (physics/collision.py; 0 rows: the ground only).
+    number of rows written (fewer after a crash). Each control step is `vehicle_step`, then
+    the physics. `air` (rows, 3): air velocity (m/s NED) per log row for the drag model, or
+    empty. `w_delay` (n, 8): ring of the last n rotor commands (transport delay of n control
+    steps; n = 0: none). `gyro_noise` (m, 3): added to the controller's p, q, r at the row's
+    control steps (m = n_rows per_row), or m = 0. `world`: the geometry the hull meets
+    (physics/collision.py; 0 rows: the ground only).
     """
-    n_delay = w_delay.shape[0]
-    noisy = gyro_noise.shape[0] > 0
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
     att_sp = np.zeros(ctl.N_ATT_SP)
     gamma = np.zeros(4)
     w_cmd = np.zeros(8)
-    w_out = np.zeros(8)
+    w_apply = np.zeros(8)
     aux = np.zeros(4)
     work = np.zeros((6, dyn.N_STATE))
     u_mean = np.zeros(8)
     u_sum = np.zeros(8)
     g_sum = np.zeros(4)
     dt_p = dt_c / phys_per_ctrl
-    body_dist = pp[dyn.P_DIST_BODY] != 0.0
+    fuzzy = (fz_in, fz_out, rules, in_max)
+    reference = (r_axis, r_t0, r_delta, r_base, r_duration)
+    detector = (c_a, inertia, dp, ds)
+    scratch = (meas, ref, att_sp, gamma, aux)
     detected = 0.0
     for m in range(8):
         if ds[fd.S_NAMED + m] == ds[fd.S_LAST_T]:
@@ -190,62 +278,12 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
         for j in range(per_row):
             k = step0 + i * per_row + j
             t = k * dt_c
-            ctl.measurement_from_state(s, meas)
-            reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
-            if noisy:
-                jj = i * per_row + j
-                for a in range(3):
-                    meas[9 + a] += gyro_noise[jj, a]
-            sched = k % sched_every == 0
-            named = fd.detect(t, meas, w_cmd, dt_c, sched, c_a, inertia, dp, ds)
-            if named > 0:
-                detected = named
-                if realloc:
-                    alloc.remove_rotor(c_a, cp[ctl.C_ROTOR_OFF :], pinv,
-                                       named - 1)
-                    cp[ctl.C_REALLOC] = 1.0
-            if realloc:
-                failsafe.land_reference(t, ds[fd.S_COUNT], meas, ref, fs)
-            ctl.position_control(meas, ref, dt_c, sched, cp, fz_in, fz_out, rules, in_max, integ,
-                                 gains, att_sp)
-            ctl.attitude_control(t, meas, att_sp, dt_c, sched, cp, pinv, fz_in, fz_out, rules,
-                                 in_max, integ, gains, gamma, w_cmd, aux)
-            if j == 0:
-                log[row, L_T] = t
-                for a in range(3):
-                    log[row, L_POS + a] = meas[a]
-                    log[row, L_VEL + a] = meas[3 + a]
-                    log[row, L_EULER + a] = meas[6 + a]
-                    log[row, L_RATES + a] = s[dyn.OMEGA + a]
-                    log[row, L_REF + a] = ref[a]
-                    log[row, L_VREF + a] = ref[4 + a]
-                log[row, L_PSI_REF] = ref[3]
-                log[row, L_PHI_REF] = aux[ctl.A_PHI_D]
-                log[row, L_THETA_REF] = aux[ctl.A_THETA_D]
-                log[row, L_DIST] = dyn.disturbance_torque(t, pp) if body_dist else 0.0
-                log[row, L_DIST_CMD] = aux[ctl.A_DIST_CMD]
-                for a in range(6):
-                    for g in range(3):
-                        log[row, L_GAINS + 3 * a + g] = gains[a, g]
-                for m in range(8):
-                    stuck = pp[dyn.P_STUCK_W + m] >= 0.0
-                    log[row, L_HEALTH + m] = -1.0 if stuck else pp[dyn.P_HEALTH + m]
-                log[row, L_DETECTED] = detected
-            for a in range(4):
-                g_sum[a] += gamma[a]
-            n_sat = aux[ctl.A_N_SAT]
+            detected, n_sat = vehicle_step(
+                k, t, row, j == 0, dt_c, k % sched_every == 0, s, pp, cp, pinv, fuzzy, integ,
+                gains, reference, log, events, detector, realloc, fs, gyro_noise,
+                i * per_row + j, detected, w_delay, scratch, w_cmd, w_apply, g_sum)
             if n_sat > n_sat_max:
                 n_sat_max = n_sat
-            if n_sat > 0:
-                events[E_SAT_STEPS] += 1.0
-            events[E_STEPS] += 1.0
-            w_apply = w_cmd
-            if n_delay > 0:
-                slot = k % n_delay
-                for m in range(8):
-                    w_out[m] = w_delay[slot, m]
-                    w_delay[slot, m] = w_cmd[m]
-                w_apply = w_out
             code = dyn.physics_steps(t, s, w_apply, dt_p, phys_per_ctrl, pp, inertia, inertia_inv,
                                      torque_map, work, u_mean, u_sum, world)
             qx, qy = s[dyn.QUAT + 1], s[dyn.QUAT + 2]
@@ -255,11 +293,7 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 events[E_CRASH] = t + dt_c
                 done = j + 1
                 break
-        for a in range(4):
-            log[row, L_GAMMA + a] = g_sum[a] / done
-        for m in range(8):
-            log[row, L_W + m] = math.sqrt(u_sum[m] / (done * phys_per_ctrl))
-        log[row, L_SAT] = n_sat_max
+        finish_row(row, done, phys_per_ctrl, log, g_sum, u_sum, n_sat_max)
         if not math.isnan(events[E_CRASH]):
             return i + 1
     return n_rows

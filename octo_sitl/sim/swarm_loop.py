@@ -1,12 +1,12 @@
 """The in-process swarm: N vehicles with the paper's controller, stepped together in one
 compiled kernel (issue 15, docs/swarm.md).
 
-`swarm_rows` is `sim/loop.py`'s `fly_rows` with a loop over vehicles inside each control step:
-the same kernels (`reference_at`, the failure detector, `position_control`,
-`attitude_control`, `physics_steps`) on per-vehicle rows of stacked arrays, so one vehicle
-logs bitwise what `fly` logs. The physics runs one step at a time for all vehicles, and after
-each step the vehicle-vehicle hull contacts (physics/swarm.py) act on every pair of vehicles
-still flying. A crashed vehicle stops: its log ends at the crash row, the others fly on.
+`swarm_rows` runs `sim/loop.py`'s per-vehicle control step (`vehicle_step`, the body of
+`fly_rows`) for each vehicle inside each control step, on per-vehicle rows of stacked arrays,
+and the same `physics_steps`, so one vehicle logs bitwise what `fly` logs. The physics runs
+one step at a time for all vehicles, and after each step the vehicle-vehicle hull contacts
+(physics/swarm.py) act on every pair of vehicles still flying. A crashed vehicle stops: its
+log ends at the crash row, the others fly on.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 import numba as nb
 import numpy as np
 
-from octo_sitl.control import allocation as alloc
 from octo_sitl.control import cascade as ctl
 from octo_sitl.control import failsafe
 from octo_sitl.control import failure_detector as fd
@@ -38,103 +37,17 @@ from octo_sitl.sim.loop import (
     E_FLIP,
     E_SAT_STEPS,
     E_STEPS,
-    L_DETECTED,
-    L_DIST,
-    L_DIST_CMD,
-    L_EULER,
-    L_GAINS,
-    L_GAMMA,
-    L_HEALTH,
-    L_PHI_REF,
-    L_POS,
-    L_PSI_REF,
-    L_RATES,
-    L_REF,
-    L_SAT,
-    L_T,
-    L_THETA_REF,
-    L_VEL,
-    L_VREF,
-    L_W,
     N_COLUMNS,
     FlightConfig,
     FlightResult,
 )
-from octo_sitl.sim.references import N_REF, reference_at
+from octo_sitl.sim.references import N_REF
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
 AIR_DENSITY = 1.225  # kg/m^3, ISA sea level, for the downwash model
 H_RADIUS, H_MASS, H_CRASH_SPEED = 0, 1, 2  # columns of the hull array (m, kg, m/s)
 MAX_EVENTS = 10_000  # vehicle-vehicle contact rows kept (the count goes on)
-
-
-@nb.njit(cache=True, nogil=True)
-def _vehicle_control(v, t, row, first, dt_c, sched, s, pp, cp, pinv, fz_in, fz_out,
-                     rules, in_max, integ, gains, r_axis, r_t0, r_delta, r_base, r_duration,
-                     log, events, c_a, inertia, dp, ds, realloc, fs, gyro_noise, jj,
-                     detected, meas, ref, att_sp, gamma, w_cmd, aux, g_sum, n_sat_max):
-    """One control step of vehicle v (as fly_rows' body up to the physics): fills w_cmd[v]."""
-    ctl.measurement_from_state(s[v], meas)
-    reference_at(t, r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration, ref)
-    if gyro_noise.shape[1] > 0:
-        for a in range(3):
-            meas[9 + a] += gyro_noise[v, jj, a]
-    named = fd.detect(t, meas, w_cmd[v], dt_c, sched, c_a[v], inertia, dp, ds[v])
-    if named > 0:
-        detected[v] = named
-        if realloc:
-            alloc.remove_rotor(c_a[v], cp[v, ctl.C_ROTOR_OFF:], pinv[v], named - 1)
-            cp[v, ctl.C_REALLOC] = 1.0
-    if realloc:
-        failsafe.land_reference(t, ds[v, fd.S_COUNT], meas, ref, fs[v])
-    ctl.position_control(meas, ref, dt_c, sched, cp[v], fz_in, fz_out, rules, in_max, integ[v],
-                         gains[v], att_sp)
-    ctl.attitude_control(t, meas, att_sp, dt_c, sched, cp[v], pinv[v], fz_in, fz_out, rules,
-                         in_max, integ[v], gains[v], gamma, w_cmd[v], aux)
-    if first:
-        lg = log[v]
-        sv = s[v]
-        p = pp[v]
-        lg[row, L_T] = t
-        for a in range(3):
-            lg[row, L_POS + a] = meas[a]
-            lg[row, L_VEL + a] = meas[3 + a]
-            lg[row, L_EULER + a] = meas[6 + a]
-            lg[row, L_RATES + a] = sv[dyn.OMEGA + a]
-            lg[row, L_REF + a] = ref[a]
-            lg[row, L_VREF + a] = ref[4 + a]
-        lg[row, L_PSI_REF] = ref[3]
-        lg[row, L_PHI_REF] = aux[ctl.A_PHI_D]
-        lg[row, L_THETA_REF] = aux[ctl.A_THETA_D]
-        lg[row, L_DIST] = dyn.disturbance_torque(t, p) if p[dyn.P_DIST_BODY] != 0.0 else 0.0
-        lg[row, L_DIST_CMD] = aux[ctl.A_DIST_CMD]
-        g = gains[v]
-        for a in range(6):
-            for b in range(3):
-                lg[row, L_GAINS + 3 * a + b] = g[a, b]
-        for m in range(8):
-            stuck = p[dyn.P_STUCK_W + m] >= 0.0
-            lg[row, L_HEALTH + m] = -1.0 if stuck else p[dyn.P_HEALTH + m]
-        lg[row, L_DETECTED] = detected[v]
-    for a in range(4):
-        g_sum[v, a] += gamma[a]
-    n_sat = aux[ctl.A_N_SAT]
-    if n_sat > n_sat_max[v]:
-        n_sat_max[v] = n_sat
-    if n_sat > 0:
-        events[v, E_SAT_STEPS] += 1.0
-    events[v, E_STEPS] += 1.0
-
-
-@nb.njit(cache=True, nogil=True)
-def _finish_row(v, row, done, phys_per_ctrl, log, g_sum, u_sum, n_sat_max):
-    """The row's mean thrusts and rotor speeds over the `done` control steps flown."""
-    for a in range(4):
-        log[v, row, L_GAMMA + a] = g_sum[v, a] / done
-    for m in range(8):
-        log[v, row, L_W + m] = math.sqrt(u_sum[v, m] / (done * phys_per_ctrl))
-    log[v, row, L_SAT] = n_sat_max[v]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -234,7 +147,6 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     adds to the constant down force `wind_down` (N). Returns the number of vehicles still
     flying."""
     nv = s.shape[0]
-    n_delay = w_delay.shape[1]
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
     att_sp = np.zeros(ctl.N_ATT_SP)
@@ -252,6 +164,8 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     active = np.zeros(nv, dtype=np.bool_)
     detected = np.zeros(nv)
     dt_p = dt_c / phys_per_ctrl
+    fuzzy = (fz_in, fz_out, rules, in_max)
+    scratch = (meas, ref, att_sp, gamma, aux)
     ev_work = np.zeros(sw.EV_FIELDS)
     thrust = np.zeros(nv)
     force = np.zeros((nv, 3))
@@ -277,18 +191,14 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             for v in range(nv):
                 if not flying[v]:
                     continue
-                _vehicle_control(v, t, row, j == 0, dt_c, sched, s, pp, cp, pinv,
-                                 fz_in, fz_out, rules, in_max, integ, gains, r_axis, r_t0,
-                                 r_delta, r_base, r_duration, log, events, c_a, inertia, dp,
-                                 ds, realloc, fs, gyro_noise, i * per_row + j, detected, meas,
-                                 ref, att_sp, gamma, w_cmd, aux, g_sum, n_sat_max)
-                if n_delay > 0:
-                    slot = k % n_delay
-                    for m in range(8):
-                        w_apply[v, m] = w_delay[v, slot, m]
-                        w_delay[v, slot, m] = w_cmd[v, m]
-                else:
-                    w_apply[v, :] = w_cmd[v, :]
+                detected[v], n_sat = loop.vehicle_step(
+                    k, t, row, j == 0, dt_c, sched, s[v], pp[v], cp[v], pinv[v], fuzzy,
+                    integ[v], gains[v], (r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration),
+                    log[v], events[v], (c_a[v], inertia, dp, ds[v]), realloc, fs[v],
+                    gyro_noise[v], i * per_row + j, detected[v], w_delay[v], scratch, w_cmd[v],
+                    w_apply[v], g_sum[v])
+                if n_sat > n_sat_max[v]:
+                    n_sat_max[v] = n_sat
             for v in range(nv):
                 active[v] = flying[v]
             if downwash:
@@ -305,8 +215,8 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                         events[v, E_CRASH] = t + dt_c
                         flying[v] = False
                         done[v] = j + 1
-                        _finish_row(v, row, j + 1, phys_per_ctrl, log, g_sum, u_sum,
-                                    n_sat_max)
+                        loop.finish_row(row, j + 1, phys_per_ctrl, log[v], g_sum[v], u_sum[v],
+                                        n_sat_max[v])
                         rows_done[v] = i + 1 + row0
                 new = _contacts(tq + dt_p, s, flying, hull, touching, ev_work, ev_buf, ev_log,
                                 n_ev)
@@ -318,8 +228,8 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                             events[v, E_CRASH] = tq + dt_p
                             flying[v] = False
                             done[v] = j + 1
-                            _finish_row(v, row, j + 1, phys_per_ctrl, log, g_sum, u_sum,
-                                        n_sat_max)
+                            loop.finish_row(row, j + 1, phys_per_ctrl, log[v], g_sum[v],
+                                            u_sum[v], n_sat_max[v])
                             rows_done[v] = row + 1
             for v in range(nv):
                 if not active[v]:
@@ -330,7 +240,8 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
         n_flying = 0
         for v in range(nv):
             if flying[v]:
-                _finish_row(v, row, per_row, phys_per_ctrl, log, g_sum, u_sum, n_sat_max)
+                loop.finish_row(row, per_row, phys_per_ctrl, log[v], g_sum[v], u_sum[v],
+                                n_sat_max[v])
                 rows_done[v] = row + 1
                 n_flying += 1
         if n_flying == 0:
