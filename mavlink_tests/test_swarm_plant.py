@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from px4_helpers import FakePX4  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -424,3 +425,73 @@ def test_px4_vehicles_2_starts_two_real_px4_instances_on_one_plant(px4_build, tm
         d = run / f"vehicle-{i}"
         assert (d / "log.csv").stat().st_size > 1000, sorted(run.iterdir())
         assert "connected" in (d / "events.log").read_text()
+
+
+# ------------------------------------------------------------- start poses from a formation
+
+FORMATION = """\
+name: tee
+slots: [{north_m: 0.0, east_m: 0.0}, {north_m: 3.0, east_m: 0.0}, {north_m: 0.0, east_m: -2.0}]
+"""
+SWAP = """\
+name: swap
+slots:                       # two vehicles trade places at t = 8 s: through each other
+  - {north_m: 0.0, east_m: -1.0, changes: [{t_s: 8.0, east_m: 1.0}]}
+  - {north_m: 0.0, east_m: 1.0, changes: [{t_s: 8.0, east_m: -1.0}]}
+"""
+
+
+def test_plant_formation_starts_each_vehicle_under_its_slot(tmp_path):
+    """`plant --vehicles 3 --formation FILE`: vehicle i starts at slot i's offset (not on the
+    grid), as the swarm events line says and every vehicle's log.csv shows from its first
+    row, after 25 lockstep steps answered by three clients."""
+    from octo_sitl.log import FlightLog
+
+    f = tmp_path / "tee.yaml"
+    f.write_text(FORMATION)
+    d = tmp_path / "run"
+    proc = subprocess.Popen([EXE, "plant", "--vehicles", "3", "--formation", str(f),
+                             "--port", "0", "--speed", "0", "--no-noise", "--once",
+                             "--duration", "0.1", "--boot-wait", "30", "--log-dir", str(d),
+                             "--quiet"], start_new_session=True)
+    try:
+        deadline = time.monotonic() + WALL
+        while not (line := _events(d / "events.log", "swarm")):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.returncode
+            time.sleep(0.05)
+        assert "start poses (0, 0, 0) (3, 0, 0) (0, -2, 0)" in line[0], line
+        ports = [int(p) for p in line[0].split("TCP ports ")[1].split(";")[0].split(", ")]
+        clients = [FakePX4(p) for p in ports]
+        try:
+            for _ in range(25):
+                for c in clients:
+                    c.answer(c.next_step())
+        finally:
+            for c in clients:
+                c.close()
+        assert proc.wait(WALL) == 0
+    finally:
+        _stop([proc])
+    for i, (north, east) in enumerate([(0.0, 0.0), (3.0, 0.0), (0.0, -2.0)]):
+        log = FlightLog.read_csv(d / f"vehicle-{i}" / "log.csv")
+        assert len(log["t"]) == 25
+        assert np.allclose(log["x"], north, atol=1e-6) and np.allclose(log["y"], east,
+                                                                        atol=1e-6), i
+
+
+def test_plant_refuses_a_formation_through_itself_before_opening_ports(capsys, tmp_path):
+    """The planner check (sim/formation.py) runs before any port opens: a formation whose
+    slots swap places is one line naming the slots, exit 2, no log folder; a formation for
+    another vehicle count and --formation with --spacing are one-line errors too."""
+    f = tmp_path / "swap.yaml"
+    f.write_text(SWAP)
+    d = tmp_path / "run"
+    for args, msg in ((["--vehicles", "2", "--formation", str(f)], "slots 0 and 1"),
+                      (["--vehicles", "3", "--formation", str(f)], "2 slots for 3 vehicles"),
+                      (["--vehicles", "2", "--formation", str(f), "--spacing", "2"],
+                       "exclude each other"),
+                      (["--vehicles", "1", "--formation", str(f)], "need --vehicles N > 1")):
+        assert main(["plant", *args, "--port", "0", "--log-dir", str(d)]) == 2, args
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and msg in err, (args, err)
+        assert not d.exists()

@@ -174,6 +174,14 @@ def load_formation(path: str | Path, n_vehicles: int, hull_radius: float) -> For
                      sep, where)
 
 
+def start_positions(formation: Formation, origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                    ) -> tuple[tuple[float, float, float], ...]:
+    """Start pose of each slot's vehicle (m, NED): `origin` (the reference point's start)
+    moved by the slot's offset at t = 0, so each vehicle starts under its slot."""
+    x0, y0, z0 = origin
+    return tuple((x0 + s.north, y0 + s.east, z0) for s in formation.slots)
+
+
 def _cruise_altitude(scenario: Scenario) -> float:
     """Highest altitude (m, -z) the scenario's reference reaches."""
     axis, t0, delta, base = scenario.change_arrays()

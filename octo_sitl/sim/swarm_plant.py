@@ -174,9 +174,11 @@ class SwarmPlant:
         except ConfigError:
             self.close()
             raise
+        start = (f"start grid {self.spacing:g} m" if self.swarm.positions is None else
+                 "start poses " + " ".join(f"({p[0]:g}, {p[1]:g}, {p[2]:g})"
+                                           for p in self.positions))
         self.events.emit("swarm", f"{len(self.runners)} vehicles on TCP ports "
-                                  f"{', '.join(str(p) for p in self.ports)}; start grid "
-                                  f"{self.spacing:g} m; seeds "
+                                  f"{', '.join(str(p) for p in self.ports)}; {start}; seeds "
                                   f"{self.runners[0].sensors.seed}..{self.runners[-1].sensors.seed}"
                                   f"; downwash {'on' if self.swarm.downwash else 'off'}")
         self.ready.set()
