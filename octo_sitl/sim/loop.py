@@ -143,15 +143,17 @@ class FlightResult:
     payload_time: float | None = None  # s, when the payload was picked up or dropped
 
 
-# inline="always": numba pastes the body into each caller (a call with ~40 array arguments
-# per control step measured about 20 % slower than fly_rows with the body written in).
+# inline="always": numba pastes the body into each caller (a plain call with ~40 array
+# arguments per control step measured about 20 % slower than the body written in fly_rows).
+# At most 30 arguments: CPython compiles a longer call as f(*args), which numba cannot inline;
+# the scratch arrays stay separate (packed in a tuple too they cost ~10 % in fly).
 @nb.njit(cache=True, nogil=True, inline="always")
-def vehicle_step(k, t, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, gains,
+def vehicle_step(k, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, gains,
                  reference, log, events, detector, realloc, fs, gyro_noise, jj, detected,
-                 w_delay, scratch, w_cmd, w_apply, g_sum):
+                 w_delay, meas, ref, att_sp, gamma, aux, w_cmd, w_apply, g_sum):
     """One control step of one vehicle up to its physics, the body every loop shares
     (`fly_rows` for one vehicle, swarm_loop.swarm_rows for each): measure the state s,
-    reference at t (s), failure detector on the last commands w_cmd (8, rad/s) and the
+    reference at t = k dt_c (s), failure detector on the last commands w_cmd (8, rad/s) and the
     measured rates (a named rotor is taken out of the allocation when `realloc`; two named:
     land, control/failsafe.py), position and attitude control; on the row's `first` control
     step, log row `row` of `log` (rows, N_COLUMNS). gyro_noise (m, 3): added to the measured
@@ -160,12 +162,12 @@ def vehicle_step(k, t, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, g
     over control step k. Adds gamma to g_sum (4), counts steps and saturated steps in
     events. Grouped (under 30 arguments, so that numba can inline the call): fuzzy = (inputs,
     outputs, rules, input_max), reference = (axis, t0, delta, base, transition s), detector =
-    (effectiveness, inertia, params, state), scratch = (meas, ref, att_sp, gamma, aux).
+    (effectiveness, inertia, params, state); meas, ref, att_sp, gamma, aux: scratch arrays.
     Returns (detected rotor 1..8 or 0 so far, rotors at a limit this step)."""
+    t = k * dt_c
     fz_in, fz_out, rules, in_max = fuzzy
     r_axis, r_t0, r_delta, r_base, r_duration = reference
     c_a, inertia, dp, ds = detector
-    meas, ref, att_sp, gamma, aux = scratch
     ctl.measurement_from_state(s, meas)
     reference_at(t, r_axis, r_t0, r_delta, r_base, r_duration, ref)
     if gyro_noise.shape[0] > 0:
@@ -261,7 +263,6 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     fuzzy = (fz_in, fz_out, rules, in_max)
     reference = (r_axis, r_t0, r_delta, r_base, r_duration)
     detector = (c_a, inertia, dp, ds)
-    scratch = (meas, ref, att_sp, gamma, aux)
     detected = 0.0
     for m in range(8):
         if ds[fd.S_NAMED + m] == ds[fd.S_LAST_T]:
@@ -279,9 +280,10 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             k = step0 + i * per_row + j
             t = k * dt_c
             detected, n_sat = vehicle_step(
-                k, t, row, j == 0, dt_c, k % sched_every == 0, s, pp, cp, pinv, fuzzy, integ,
+                k, row, j == 0, dt_c, k % sched_every == 0, s, pp, cp, pinv, fuzzy, integ,
                 gains, reference, log, events, detector, realloc, fs, gyro_noise,
-                i * per_row + j, detected, w_delay, scratch, w_cmd, w_apply, g_sum)
+                i * per_row + j, detected, w_delay, meas, ref, att_sp, gamma, aux, w_cmd,
+                w_apply, g_sum)
             if n_sat > n_sat_max:
                 n_sat_max = n_sat
             code = dyn.physics_steps(t, s, w_apply, dt_p, phys_per_ctrl, pp, inertia, inertia_inv,

@@ -165,7 +165,6 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     detected = np.zeros(nv)
     dt_p = dt_c / phys_per_ctrl
     fuzzy = (fz_in, fz_out, rules, in_max)
-    scratch = (meas, ref, att_sp, gamma, aux)
     ev_work = np.zeros(sw.EV_FIELDS)
     thrust = np.zeros(nv)
     force = np.zeros((nv, 3))
@@ -192,11 +191,11 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 if not flying[v]:
                     continue
                 detected[v], n_sat = loop.vehicle_step(
-                    k, t, row, j == 0, dt_c, sched, s[v], pp[v], cp[v], pinv[v], fuzzy,
+                    k, row, j == 0, dt_c, sched, s[v], pp[v], cp[v], pinv[v], fuzzy,
                     integ[v], gains[v], (r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration),
                     log[v], events[v], (c_a[v], inertia, dp, ds[v]), realloc, fs[v],
-                    gyro_noise[v], i * per_row + j, detected[v], w_delay[v], scratch, w_cmd[v],
-                    w_apply[v], g_sum[v])
+                    gyro_noise[v], i * per_row + j, detected[v], w_delay[v], meas, ref, att_sp,
+                    gamma, aux, w_cmd[v], w_apply[v], g_sum[v])
                 if n_sat > n_sat_max[v]:
                     n_sat_max[v] = n_sat
             for v in range(nv):
