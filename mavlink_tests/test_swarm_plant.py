@@ -495,3 +495,9 @@ def test_plant_refuses_a_formation_through_itself_before_opening_ports(capsys, t
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and msg in err, (args, err)
         assert not d.exists()
+    # `px4 --vehicles 2 --formation` checks it before it looks for a PX4 build.
+    assert main(["px4", "--px4-build", str(tmp_path / "no-build"), "--vehicles", "2",
+                 "--formation", str(f), "--run-dir", str(d)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "slots 0 and 1" in err, err
+    assert not d.exists()

@@ -356,3 +356,35 @@ def load_flight(args: argparse.Namespace, level: str = "actuators"):
     if requested is not None and args.gain_set is None:
         notes = [n.replace("(requested)", "(the attitude level's)") for n in notes]
     return airframe, scenario, name, notes
+
+
+def add_formation_options(p: argparse.ArgumentParser) -> None:
+    """--formation, --scenario, --no-separation-check of `plant`/`px4 --vehicles N`."""
+    p.add_argument("--formation", metavar="FILE",
+                   help="with --vehicles: start vehicle i under slot i of this formation YAML "
+                   "(docs/swarm.md) instead of on the grid, after the planner's separation "
+                   "check along --scenario's reference")
+    p.add_argument("--scenario", metavar="FILE",
+                   help="with --formation: the reference the planner checks the slots along "
+                   "(default: the paper's path)")
+    p.add_argument("--no-separation-check", action="store_true",
+                   help="with --formation: skip the planner's separation check")
+
+
+def formation_starts(args: argparse.Namespace, cfg, af, vehicles: int):
+    """Start poses (m, NED) from --formation's slots around the plant's initial position,
+    after the planner check (a one-line ConfigError before any port opens); None: the grid."""
+    if args.formation is None:
+        if args.scenario is not None or args.no_separation_check:
+            raise ConfigError("--scenario and --no-separation-check need --formation")
+        return None
+    from octo_sitl.scenario import load_scenario
+    from octo_sitl.sim.formation import check_separation, load_formation, start_positions
+
+    if args.spacing is not None:
+        raise ConfigError("--spacing and --formation exclude each other (the formation's "
+                          "slots are the start poses)")
+    formation = load_formation(args.formation, vehicles, af.hull_radius)
+    if not args.no_separation_check:
+        check_separation(formation, load_scenario(args.scenario))
+    return start_positions(formation, cfg.initial_position)

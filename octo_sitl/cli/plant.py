@@ -7,7 +7,9 @@ import argparse
 import sys
 
 from octo_sitl.cli.common import (
+    add_formation_options,
     add_sim_options,
+    formation_starts,
     load_airframe_option,
     plant_config,
     settle_for_loop,
@@ -44,38 +46,11 @@ def register(subparsers) -> None:
                    "'Several vehicles')")
     p.add_argument("--spacing", type=float, metavar="M",
                    help="start grid spacing with --vehicles, m (default 8 hull radii)")
-    p.add_argument("--formation", metavar="FILE",
-                   help="with --vehicles: start vehicle i under slot i of this formation YAML "
-                   "(docs/swarm.md) instead of on the grid, after the planner's separation "
-                   "check along --scenario's reference")
-    p.add_argument("--scenario", metavar="FILE",
-                   help="with --formation: the reference the planner checks the slots along "
-                   "(default: the paper's path)")
-    p.add_argument("--no-separation-check", action="store_true",
-                   help="with --formation: skip the planner's separation check")
+    add_formation_options(p)
     p.add_argument("--downwash", action="store_true",
                    help="with --vehicles: the momentum-theory wake of a vehicle pushes down on "
                    "a vehicle below it (an unvalidated model; docs/worlds.md)")
     p.set_defaults(func=cmd_plant)
-
-
-def _formation_starts(args: argparse.Namespace, cfg, af, vehicles: int):
-    """Start poses (m, NED) from --formation's slots around the plant's initial position,
-    after the planner check (a one-line ConfigError before any port opens); None: the grid."""
-    if args.formation is None:
-        if args.scenario is not None or args.no_separation_check:
-            raise ConfigError("--scenario and --no-separation-check need --formation")
-        return None
-    from octo_sitl.scenario import load_scenario
-    from octo_sitl.sim.formation import check_separation, load_formation, start_positions
-
-    if args.spacing is not None:
-        raise ConfigError("--spacing and --formation exclude each other (the formation's "
-                          "slots are the start poses)")
-    formation = load_formation(args.formation, vehicles, af.hull_radius)
-    if not args.no_separation_check:
-        check_separation(formation, load_scenario(args.scenario))
-    return start_positions(formation, cfg.initial_position)
 
 
 def _cmd_swarm(args: argparse.Namespace, cfg, af, vehicles: int) -> int:
@@ -85,7 +60,7 @@ def _cmd_swarm(args: argparse.Namespace, cfg, af, vehicles: int) -> int:
     from octo_sitl.sim.plant_runner import EventLog, default_log_dir
     from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant
 
-    positions = _formation_starts(args, cfg, af, vehicles)
+    positions = formation_starts(args, cfg, af, vehicles)
     log_dir = absolute(args.log_dir) if args.log_dir else default_log_dir()
     swarm_cfg = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash,
                             positions=positions)

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from octo_sitl.cli.common import add_sim_options, load_airframe_option, plant_config
+from octo_sitl.cli.common import (
+    add_formation_options,
+    add_sim_options,
+    formation_starts,
+    load_airframe_option,
+    plant_config,
+)
 from octo_sitl.errors import ConfigError
 
 
@@ -32,6 +38,7 @@ def register(subparsers) -> None:
                    help="start grid spacing with --vehicles, m (default 8 hull radii)")
     x.add_argument("--downwash", action="store_true",
                    help="with --vehicles: the momentum-theory wake on a vehicle below another")
+    add_formation_options(x)
     x.set_defaults(func=cmd_px4)
 
 
@@ -46,10 +53,11 @@ def cmd_px4(args: argparse.Namespace) -> int:
     af = load_airframe_option(args, cfg)
     swarm = None
     if vehicles > 1:
-        swarm = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash)
+        swarm = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash,
+                            positions=formation_starts(args, cfg, af, vehicles))
         swarm.validate(af.hull_radius)
-    elif args.spacing is not None or args.downwash:
-        raise ConfigError("--spacing and --downwash need --vehicles N > 1")
+    elif args.spacing is not None or args.downwash or args.formation is not None:
+        raise ConfigError("--spacing, --downwash and --formation need --vehicles N > 1")
     build = Px4Build.find(args.px4_build)
     launcher = Px4Launcher(build, af, cfg, instance=args.instance,
                            run_dir=absolute(args.run_dir) if args.run_dir else None,
