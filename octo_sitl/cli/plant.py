@@ -7,7 +7,9 @@ import argparse
 import sys
 
 from octo_sitl.cli.common import (
+    add_formation_options,
     add_sim_options,
+    formation_starts,
     load_airframe_option,
     plant_config,
     settle_for_loop,
@@ -44,6 +46,7 @@ def register(subparsers) -> None:
                    "'Several vehicles')")
     p.add_argument("--spacing", type=float, metavar="M",
                    help="start grid spacing with --vehicles, m (default 8 hull radii)")
+    add_formation_options(p)
     p.add_argument("--downwash", action="store_true",
                    help="with --vehicles: the momentum-theory wake of a vehicle pushes down on "
                    "a vehicle below it (an unvalidated model; docs/worlds.md)")
@@ -57,8 +60,10 @@ def _cmd_swarm(args: argparse.Namespace, cfg, af, vehicles: int) -> int:
     from octo_sitl.sim.plant_runner import EventLog, default_log_dir
     from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant
 
+    positions = formation_starts(args, cfg, af, vehicles)
     log_dir = absolute(args.log_dir) if args.log_dir else default_log_dir()
-    swarm_cfg = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash)
+    swarm_cfg = SwarmConfig(vehicles=vehicles, spacing=args.spacing, downwash=args.downwash,
+                            positions=positions)
     swarm_cfg.validate(af.hull_radius)
     if cfg.port and cfg.port + vehicles - 1 > 65535:
         raise ConfigError(f"ports {cfg.port}..{cfg.port + vehicles - 1} go beyond 65535")
@@ -98,8 +103,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
     af = load_airframe_option(args, cfg)
     if vehicles > 1:
         return _cmd_swarm(args, cfg, af, vehicles)
-    if args.spacing is not None or args.downwash:
-        raise ConfigError("--spacing and --downwash need --vehicles N > 1")
+    if args.spacing is not None or args.downwash or args.formation is not None:
+        raise ConfigError("--spacing, --downwash and --formation need --vehicles N > 1")
     log_dir = absolute(args.log_dir) if args.log_dir else default_log_dir()
     log_dir.mkdir(parents=True, exist_ok=True)
     cfg.log_dir = log_dir
