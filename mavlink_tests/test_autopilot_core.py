@@ -106,7 +106,7 @@ class Flight:
                 if record:
                     est = self.core.estimator
                     self.samples.append((self.t, est.position, est.velocity, est.euler, p, v,
-                                         e))
+                                         e, self.plant.runner.sensors.gps_slow_error))
             if until is not None and until():
                 return True
         return until is None

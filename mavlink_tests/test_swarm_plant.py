@@ -184,12 +184,14 @@ def test_two_vehicles_two_autopilots_one_gcs_port_and_a_collision_crashes_both(t
                 ack = gcs.command(i, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
                                   math.nan, math.nan, deadline=deadline)
                 assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-            # both in the air (2.5 m, MIS_TAKEOFF_ALT): relative altitude above 2 m
-            for i in ids:
-                gcs.wait(lambda m, i=i: m.get_type() == "GLOBAL_POSITION_INT"
-                         and m.get_srcSystem() == i and m.relative_alt > 2000, deadline)
-            p0, p1 = (gcs.wait(lambda m, i=i: m.get_type() == "GLOBAL_POSITION_INT"
-                               and m.get_srcSystem() == i, deadline) for i in ids)
+            # both settled at 2.5 m (MIS_TAKEOFF_ALT): the same altitude within 5 cm and no
+            # climb, so that the hulls meet head-on (a vehicle still climbing when it is
+            # aimed at gives a glancing touch, a contact, not a crash)
+            def settled(m, i):
+                return (m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == i
+                        and abs(m.relative_alt - 2500) < 50 and abs(m.vz) < 5)
+            p0, p1 = (gcs.wait(lambda m, i=i: settled(m, i), deadline) for i in ids)
+            p0 = gcs.wait(lambda m: settled(m, ids[0]), deadline)  # vehicle 0 still there
             # vehicle 1 to the point as far beyond vehicle 0 as it is now: through vehicle 0
             # at full speed (noise off: both estimates are the truth, at the same altitude)
             gcs.send(ids[1], mavlink.MAVLink_command_int_message(

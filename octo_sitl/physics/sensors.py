@@ -404,6 +404,12 @@ class SensorSuite:
         self._pressure_alt = isa_altitude(p)
         self._temperature = isa_temperature(alt)
 
+    @property
+    def gps_slow_error(self) -> tuple[float, float, float]:
+        """The GPS's Gauss-Markov position error now (NED, m): the part of its error that no
+        estimator fusing this GPS can remove (white noise and delay aside)."""
+        return (self._e_gps[0], self._e_gps[1], self._e_gps[2])
+
     def gps(self, time_usec: int) -> GpsSample | None:
         """The GPS fix at `time_usec` when one is due (call after `sample` of that step)."""
         if self._next_gps_us is not None and time_usec < self._next_gps_us:
