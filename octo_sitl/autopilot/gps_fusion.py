@@ -10,12 +10,12 @@ import numba as nb
 from octo_sitl.autopilot.ins import (
     _JIT,
     H_P,
-    H_T,
     H_V,
     X_AM,
     X_CR,
     X_CR_T,
     _apply_corrections,
+    history_index,
 )
 
 
@@ -29,16 +29,7 @@ def gps_step(x, hist, t_meas_us, n, e, vn, ve, vd, gains, dt_gps):
     acceleration err by eps x (R f), so eps += k_tilt T (R f) x dv / |R f|^2 (horizontal
     components only; the heading is the magnetometer's). Returns the horizontal position
     innovation norm (m)."""
-    best = -1
-    best_dt = 1e18
-    for i in range(hist.shape[0]):
-        t = hist[i, H_T]
-        if t < 0.0:
-            continue
-        d = abs(t - t_meas_us)
-        if d < best_dt:
-            best_dt = d
-            best = i
+    best = history_index(hist, t_meas_us)
     if best < 0:
         return 0.0
     ep_n = n - hist[best, H_P]

@@ -46,6 +46,23 @@ N_H = 8
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 @nb.njit(**_JIT)
+def history_index(hist: np.ndarray, t_meas_us: float) -> int:
+    """The history row stored nearest to `t_meas_us` (a measurement's time, us); -1 when the
+    history is still empty (rows with t < 0)."""
+    best = -1
+    best_dt = 1e18
+    for i in range(hist.shape[0]):
+        t = hist[i, H_T]
+        if t < 0.0:
+            continue
+        d = abs(t - t_meas_us)
+        if d < best_dt:
+            best_dt = d
+            best = i
+    return best
+
+
+@nb.njit(**_JIT)
 def _euler(x: np.ndarray) -> None:
     w, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
     x[X_EUL] = math.atan2(2.0 * (qy * qz + w * qx), 1.0 - 2.0 * (qx * qx + qy * qy))

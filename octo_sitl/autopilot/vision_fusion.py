@@ -27,7 +27,6 @@ from octo_sitl.autopilot.ins import (
     _JIT,
     H_P,
     H_PSI,
-    H_T,
     H_V,
     X_BG,
     X_CA,
@@ -35,6 +34,7 @@ from octo_sitl.autopilot.ins import (
     X_Q,
     X_V,
     _euler,
+    history_index,
 )
 from octo_sitl.physics.dynamics import rotation
 
@@ -60,16 +60,7 @@ def ev_step(x, hist, t_meas_us, n, e, d, yaw, fuse_xy, fuse_z, fuse_yaw, w, k_ya
             dt_ev, reset):
     """Fuse one vision pose (see the module docstring). Returns the horizontal position
     innovation norm (m)."""
-    best = -1
-    best_dt = 1e18
-    for i in range(hist.shape[0]):
-        t = hist[i, H_T]
-        if t < 0.0:
-            continue
-        dd = abs(t - t_meas_us)
-        if dd < best_dt:
-            best_dt = dd
-            best = i
+    best = history_index(hist, t_meas_us)
     if best < 0:
         return 0.0
     T = min(max(dt_ev, 0.002), 0.1)

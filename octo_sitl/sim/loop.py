@@ -301,6 +301,24 @@ def fly_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     return n_rows
 
 
+def last_hit_name(pp: np.ndarray, world_names: tuple[str, ...]) -> str:
+    """The name of the world primitive of the hull's last contact ("" for none)."""
+    k = int(pp[dyn.P_HIT_INDEX])
+    return world_names[k] if 0 <= k < len(world_names) else ""
+
+
+def crash_reason(pp: np.ndarray, last_hit: str, crash_t: float | None,
+                 flip_t: float | None) -> str:
+    """Why the flight crashed, from the physics params ("" when it did not)."""
+    if crash_t is not None and pp[dyn.P_WALL_CRASHES] > 0:
+        return (f"the hull hit {last_hit} at {pp[dyn.P_HIT_SPEED]:.2f} m/s (crash above "
+                f"{pp[dyn.P_HULL_CRASH_SPEED]:g} m/s)")
+    if crash_t is not None:
+        return ("hit the ground upside down or tilted" if flip_t is not None
+                else "hit the ground too fast or too tilted")
+    return ""
+
+
 def fly(
     airframe: Airframe,
     scenario: Scenario,
@@ -371,17 +389,10 @@ def fly(
     wall = time.perf_counter() - start
     crash_t = None if math.isnan(events[E_CRASH]) else float(events[E_CRASH])
     flip_t = None if math.isnan(events[E_FLIP]) else float(events[E_FLIP])
-    reason = ""
     pp = pm.params
     n_contacts = int(pp[dyn.P_CONTACTS])
-    hit = int(pp[dyn.P_HIT_INDEX])
-    last_hit = pm.world_names[hit] if 0 <= hit < len(pm.world_names) else ""
-    if crash_t is not None and pp[dyn.P_WALL_CRASHES] > 0:
-        reason = (f"the hull hit {last_hit} at {pp[dyn.P_HIT_SPEED]:.2f} m/s (crash above "
-                  f"{pp[dyn.P_HULL_CRASH_SPEED]:g} m/s)")
-    elif crash_t is not None:
-        reason = ("hit the ground upside down or tilted" if flip_t is not None
-                  else "hit the ground too fast or too tilted")
+    last_hit = last_hit_name(pp, pm.world_names)
+    reason = crash_reason(pp, last_hit, crash_t, flip_t)
     steps = int(events[E_STEPS])
     return FlightResult(
         log=FlightLog(COLUMNS, log[:row]),

@@ -40,6 +40,8 @@ from octo_sitl.sim.loop import (
     N_COLUMNS,
     FlightConfig,
     FlightResult,
+    crash_reason,
+    last_hit_name,
 )
 from octo_sitl.sim.references import N_REF
 from octo_sitl.vehicle.airframe import Airframe
@@ -405,20 +407,14 @@ def _vehicle_result(log: np.ndarray, events: np.ndarray, pp: np.ndarray, ds: np.
     crash_t = None if math.isnan(events[E_CRASH]) else float(events[E_CRASH])
     flip_t = None if math.isnan(events[E_FLIP]) else float(events[E_FLIP])
     n_contacts = int(pp[dyn.P_CONTACTS])
-    k = int(pp[dyn.P_HIT_INDEX])
-    last_hit = world_names[k] if 0 <= k < len(world_names) else ""
-    reason = ""
+    last_hit = last_hit_name(pp, world_names)
     hit = [c for c in contacts if c.crash and v in (c.i, c.j) and c.t == crash_t]
     if hit:
         c = hit[0]
         reason = (f"collided with vehicle {c.j if v == c.i else c.i} at {c.speed:.2f} m/s "
                   f"(crash above the lower hull crash speed)")
-    elif crash_t is not None and pp[dyn.P_WALL_CRASHES] > 0:
-        reason = (f"the hull hit {last_hit} at {pp[dyn.P_HIT_SPEED]:.2f} m/s (crash above "
-                  f"{pp[dyn.P_HULL_CRASH_SPEED]:g} m/s)")
-    elif crash_t is not None:
-        reason = ("hit the ground upside down or tilted" if flip_t is not None
-                  else "hit the ground too fast or too tilted")
+    else:
+        reason = crash_reason(pp, last_hit, crash_t, flip_t)
     steps = int(events[E_STEPS])
     return FlightResult(
         log=FlightLog(COLUMNS, log),
