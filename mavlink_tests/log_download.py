@@ -26,6 +26,18 @@ class LogEntry:
     time_utc: int  # s
 
 
+def byte_mismatch(got: bytes, want: bytes) -> str:
+    """'' when `got` equals `want`; else one line: both sizes and the first differing offset
+    (a test's message, instead of pytest's dump of two megabyte strings)."""
+    if got == want:
+        return ""
+    n = min(len(got), len(want))
+    first = next((i for i in range(n) if got[i] != want[i]), n)
+    return (f"{len(got)} bytes against {len(want)} expected; first difference at byte {first} "
+            f"(got {got[first:first + 8].hex() or 'end'}, expected "
+            f"{want[first:first + 8].hex() or 'end'})")
+
+
 def connect(url: str, timeout: float = 60.0):
     """A pymavlink connection that has seen the autopilot's heartbeat (component 1)."""
     conn = mavutil.mavlink_connection(url, source_system=246, source_component=190)

@@ -218,8 +218,9 @@ def test_our_autopilot_logs_and_serves_its_ulog(tmp_path):
         assert len(files) == 1
         disk = files[0].read_bytes()
         assert logs[0].size == len(disk)
-        assert data == disk
-        assert (run / "autopilot" / "log.ulg").read_bytes() == disk
+        assert not (diff := ld.byte_mismatch(data, disk)), diff
+        latest = (run / "autopilot" / "log.ulg").read_bytes()
+        assert not (diff := ld.byte_mismatch(latest, disk)), diff
         print(f"\npymavlink: {len(disk)} bytes in {dt_pymavlink:.2f} s "
               f"({len(disk) / dt_pymavlink / 1e3:.0f} kB/s)")
 
@@ -227,12 +228,12 @@ def test_our_autopilot_logs_and_serves_its_ulog(tmp_path):
             out = tmp_path / "mavproxy.ulg"
             finished, _ = mavproxy_download(gcs_port, out, tmp_path)
             print(finished)
-            assert out.read_bytes() == disk
+            assert not (diff := ld.byte_mismatch(out.read_bytes(), disk)), diff
 
         out = tmp_path / "mavsdk.ulg"
         entries, dt = mavsdk_download(sitl.api_port, out)
         assert [e.size_bytes for e in entries] == [len(disk)]
-        assert out.read_bytes() == disk
+        assert not (diff := ld.byte_mismatch(out.read_bytes(), disk)), diff
         print(f"MAVSDK: {len(disk)} bytes in {dt:.2f} s")
         assert sitl.stop() == [0, 0], sitl.tail()
 
@@ -355,7 +356,7 @@ def test_px4_log_download_by_pymavlink_mavproxy_and_mavsdk(px4_build, tmp_path):
         assert files, "PX4 wrote no log"
         disk = files[-1].read_bytes()
         assert logs[-1].size == len(disk)
-        assert data == disk
+        assert not (diff := ld.byte_mismatch(data, disk)), diff
         print(f"\nPX4, pymavlink: {len(data)} bytes in {dt:.1f} s "
               f"({len(data) / dt / 1e3:.0f} kB/s)")
         assert "logging 23 topics from logger_topics.txt" in sitl.console()
@@ -366,11 +367,11 @@ def test_px4_log_download_by_pymavlink_mavproxy_and_mavsdk(px4_build, tmp_path):
                                                target_system=n + 1)
             print(f"PX4, MAVProxy: {finished} ({time.monotonic() - t0:.1f} s in all; "
                   f"{next(ln for ln in said if ln.startswith('(LOG_ENTRY'))})")
-            assert out.read_bytes() == disk
+            assert not (diff := ld.byte_mismatch(out.read_bytes(), disk)), diff
         out = tmp_path / "mavsdk.ulg"
         entries, dt = mavsdk_download(sitl.api_port, out)
         assert [e.size_bytes for e in entries][-1] == len(disk)
-        assert out.read_bytes() == disk
+        assert not (diff := ld.byte_mismatch(out.read_bytes(), disk)), diff
         print(f"PX4, MAVSDK: {len(disk)} bytes in {dt:.1f} s")
         assert sitl.stop() == 0, sitl.tail()
     u = pyulog.ULog(str(files[-1]))
