@@ -5,6 +5,13 @@ then the level horizon. Both must answer the same (COMMAND_ACK results) and say 
 accelerometer_calibration.cpp, level_calibration.cpp; measured on PX4 v1.15.4 SITL: the gyro
 takes 1.06 s, an accelerometer request at once after it is TEMPORARILY_REJECTED, a later one
 runs and fails after 26 s with "timeout: no motion" since nobody turns the vehicle over).
+
+PX4's gyro calibration compares the mean of its 250 samples with the median of the last 9
+and retries the whole run when they differ by more than 0.6 deg/s ("motion, retrying..",
+without the "[cal]" prefix: gyro_calibration.cpp, do_gyro_calibration). On our noisy gyro it
+did so once in the suite at load 15 (which samples PX4 reads depends on its scheduling). Ours
+replays PX4's nominal run and never retries: a PX4 retry is taken out of its lines before
+they are compared, and printed.
 """
 
 from __future__ import annotations
@@ -20,6 +27,22 @@ from octo_sitl.autopilot.interface import CommandResult
 
 GYRO, ACCEL, LEVEL = (1, 0, 0, 0, 0, 0, 0), (0, 0, 0, 0, 1, 0, 0), (0, 0, 0, 0, 2, 0, 0)
 TIMEOUT = 90.0  # wall s for one step, generous for a loaded machine
+MOTION_RETRY = "motion, retrying"  # PX4 gyro_calibration.cpp
+
+
+def without_motion_retries(lines: list[str]) -> tuple[list[str], int]:
+    """`lines` without PX4's gyro motion retries (each retried attempt's progress run and its
+    "motion, retrying.." line), and how many there were."""
+    out: list[str] = []
+    retries = 0
+    for text in lines:
+        if text.startswith(MOTION_RETRY):
+            retries += 1
+            starts = [i for i, t in enumerate(out) if t == "[cal] progress <0>"]
+            del out[starts[-1] if starts else len(out):]
+        else:
+            out.append(text)
+    return out, retries
 
 
 class Client:
@@ -38,7 +61,8 @@ class Client:
             self._beat = time.monotonic()
         m = self.conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True,
                                  timeout=timeout)
-        if m is not None and m.get_type() == "STATUSTEXT" and m.text.startswith("[cal]"):
+        if m is not None and m.get_type() == "STATUSTEXT" and (
+                m.text.startswith("[cal]") or m.text.startswith(MOTION_RETRY)):
             self.cal.append(m.text)
         return m
 
@@ -90,4 +114,16 @@ def test_calibration_matches_px4(px4_build, tmp_path):
     print("PX4:", px4, "\nours:", ours)
     assert px4[0] == [CommandResult.ACCEPTED, CommandResult.TEMPORARILY_REJECTED], px4[0]
     assert ours[0] == px4[0]
-    assert ours[1] == px4[1]
+    px4_lines, retries = without_motion_retries(px4[1])
+    if retries:
+        print(f"PX4 retried its gyro calibration {retries} time(s) on motion")
+    assert MOTION_RETRY not in " ".join(ours[1])
+    assert ours[1] == px4_lines
+
+
+def test_a_px4_motion_retry_is_taken_out_whole():
+    first = ["[cal] calibration started: 2 gyro"] + [f"[cal] progress <{k}>" for k in (0, 50)]
+    done = [f"[cal] progress <{k}>" for k in (0, 50, 100)] + ["[cal] calibration done: gyro"]
+    lines = first + ["[cal] progress <100>", "motion, retrying.."] + done
+    assert without_motion_retries(lines) == (first[:1] + done, 1)
+    assert without_motion_retries(first[:1] + done) == (first[:1] + done, 0)

@@ -9,6 +9,7 @@ Ray Client addresses (`ray://host:10001`) are refused: they need `ray[client]`, 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,6 +26,43 @@ from octo_sitl.campaign.engines import (
 )
 from octo_sitl.campaign.runner import fly_one
 from octo_sitl.errors import ConfigError
+
+LOCAL_START_ATTEMPTS = 3  # Ray gives its raylet 30 s to register (fixed in ray/_private/node.py)
+LOCAL_START_S = 200.0  # wall s for all attempts to start a local cluster
+
+
+def _start_local(ray: Any, workers: int, kw: dict[str, Any]) -> None:
+    """`ray.init(address="local")`, tried again when Ray's raylet did not register within
+    Ray's fixed 30 s (seen on a heavily loaded 2-core machine); the processes a failed
+    attempt started are stopped first (with psutil, which Dask installs; without it they end
+    with this process, as Ray ties them to it). ClusterError (one line) when it never starts."""
+    try:
+        import psutil
+        me = psutil.Process()
+    except ImportError:
+        me = None
+    for attempt in range(1, LOCAL_START_ATTEMPTS + 1):
+        before = {p.pid for p in me.children(recursive=True)} if me is not None else set()
+        try:
+            ray.init(address="local", num_cpus=workers, **kw)
+            return
+        except Exception as e:  # noqa: BLE001 - Ray raises a bare Exception for the time-out
+            why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            try:
+                ray.shutdown()
+            except Exception:  # noqa: BLE001, S110 - the cluster is half started
+                pass
+            for p in me.children(recursive=True) if me is not None else ():
+                if p.pid not in before:
+                    try:
+                        p.kill()
+                    except psutil.Error:
+                        pass
+            if "timed out during startup" not in why or attempt == LOCAL_START_ATTEMPTS:
+                raise ClusterError(f"the local Ray cluster did not start ({why})") from None
+            print(f"warning: the local Ray cluster did not start within Ray's 30 s (attempt "
+                  f"{attempt} of {LOCAL_START_ATTEMPTS}, a loaded machine?): starting it "
+                  "again", file=sys.stderr, flush=True)
 
 
 def _gcs_address(ray: Any, address: str) -> str:
@@ -71,8 +109,9 @@ class RayEngine:
         kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                               "configure_logging": False}
         if not address:
-            with deadline(120.0, "the local Ray cluster did not start within 120 s"):
-                ray.init(address="local", num_cpus=workers, **kw)
+            with deadline(LOCAL_START_S, f"the local Ray cluster did not start within "
+                                         f"{LOCAL_START_S:g} s"):
+                _start_local(ray, workers, kw)
             gcs = ray.get_runtime_context().gcs_address
             return cls(ray, None, gcs)
         gcs = _gcs_address(ray, address)
