@@ -15,6 +15,7 @@ from octo_sitl.cli.common import (
     parse_signing_key,
     settle_for_loop,
 )
+from octo_sitl.cli.fly_swarm import vehicles as vehicle_count
 from octo_sitl.errors import ConfigError
 
 SAMPLE_RATE_HZ = 250.0  # the lockstep step rate (4 ms)
@@ -50,6 +51,16 @@ def register(subparsers) -> None:
                    help="wall seconds to wait for the autopilot's first HEARTBEAT (default "
                         "180: its first start after an install compiles its kernels)")
     c.add_argument("--out", metavar="DIR", help="run folder (default runs/companion-<time>)")
+    c.add_argument("--slot", type=int, metavar="I",
+                   help="fly slot I of the formation of --vehicles N (--formation FILE, "
+                   "default the built-in circle; docs/swarm.md) instead of the scenario's "
+                   "reference: `stack --vehicles N` gives each companion its slot")
+    c.add_argument("--vehicles", type=vehicle_count, default=1, metavar="N",
+                   help="with --slot: the formation's number of vehicles")
+    c.add_argument("--formation", metavar="FILE", help="with --slot: formation YAML")
+    c.add_argument("--start-at", type=float, metavar="S",
+                   help="begin the pre-flight (OFFBOARD, arm) at the autopilot's sim time S s "
+                   "at the earliest: companions given one start fly on one clock")
     add_flight_options(c)
     c.set_defaults(func=cmd_companion)
 
@@ -77,13 +88,18 @@ def cmd_companion(args: argparse.Namespace) -> int:
                      "the autopilot computes at the attitude level: not applied in this flight")
     for n in notes:
         print(f"octo-sitl companion: {n}", file=sys.stderr)
+    slot = formation_slot(args, airframe, scenario)
+    if args.start_at is not None and not 0.0 <= args.start_at <= 3600.0:  # also NaN
+        raise ConfigError(f"--start-at must be in [0, 3600] s, got {args.start_at}")
     out = make_run_dir(args.out, "companion")
     config = CompanionConfig(output=args.output, fuzzy=not args.fixed_gains,
                              heartbeat_timeout=args.timeout,
                              acc_feedforward=0.0 if args.no_feedforward else 1.0,
                              extra_latency_s=args.extra_latency,
                              telemetry_interval_us=interval_us,
-                             ekf_origin=origin)
+                             ekf_origin=origin, slot=slot,
+                             start_usec=None if args.start_at is None
+                             else int(round(args.start_at * 1e6)))
     client = OffboardClient(args.connect, signing_key=parse_signing_key(args.signing_key))
     progress = Progress("companion")
     wall0 = time.perf_counter()
@@ -104,7 +120,9 @@ def cmd_companion(args: argparse.Namespace) -> int:
            "events": result.events, "landed": result.landed, "failure": result.failure,
            "disturbance_applied": args.output == "actuators" and dist.placement == "command",
            "start_time_usec": result.start_time_usec, "origin_m": list(result.origin),
-           "state_source": "the autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE)"}
+           "state_source": "the autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE)",
+           **({} if slot is None else {"slot": args.slot, "vehicles": args.vehicles,
+                                       "slot_offset_m": [slot.north, slot.east]})}
     outcome = FlightOutcome()
     metrics, figures = write_run_folder(out, result.log, scenario, airframe, outcome, run,
                                         figures=not args.no_figures)
@@ -115,6 +133,26 @@ def cmd_companion(args: argparse.Namespace) -> int:
         print(f"octo-sitl companion: {result.failure}", file=sys.stderr)
         return EXIT_FLIGHT
     return 0
+
+
+def formation_slot(args: argparse.Namespace, airframe, scenario):
+    """--slot I of --vehicles N's formation (the formation `fly --vehicles` builds:
+    cli/fly_swarm.plan, without its planner check: the stack ran it); None without --slot.
+    ConfigError (one line) for a slot out of range or formation options without --slot."""
+    if args.slot is None:
+        if args.formation is not None or args.vehicles != 1:
+            raise ConfigError("--formation and --vehicles need --slot I")
+        return None
+    from types import SimpleNamespace
+
+    from octo_sitl.cli.fly_swarm import plan
+
+    if not 0 <= args.slot < args.vehicles:
+        raise ConfigError(f"--slot must be in [0, {args.vehicles - 1}] for --vehicles "
+                          f"{args.vehicles}, got {args.slot}")
+    formation, _ = plan(SimpleNamespace(vehicles=args.vehicles, formation=args.formation,
+                                        no_separation_check=True), airframe, scenario)
+    return formation.slots[args.slot]
 
 
 def setpoint_interval_us(rate_hz: float, output: str) -> int:

@@ -47,7 +47,8 @@ def register(subparsers) -> None:
     s.add_argument("--px4-build", metavar="PATH", help="PX4 build directory (with --autopilot "
                    "px4): build/px4_sitl_default or the unpacked v1.15.4 SITL")
     s.add_argument("--instance", type=int, metavar="N", help="PX4 instance (with --autopilot "
-                   "px4; default: the first whose ports are free)")
+                   "px4; default: the first whose ports are free); with --vehicles the first "
+                   "of N (vehicle i is instance N + i, for our autopilot too)")
     s.add_argument("--output", choices=("actuators", "attitude"), default=None,
                    help="companion output level (default: actuators with our autopilot, "
                    "attitude with PX4, which ignores actuator setpoints)")
@@ -72,6 +73,10 @@ def register(subparsers) -> None:
     add_mocap_options(s, gps=False)  # likewise
     # Rotor faults and the wind model, passed to the plant (octo_sitl/sim/fault_wind_options.py).
     add_fault_wind_options(s, reallocation=False, wind=True)
+    # Several vehicles (octo_sitl/cli/stack_swarm.py, docs/swarm.md).
+    from octo_sitl.cli.stack_swarm import add_swarm_options
+
+    add_swarm_options(s)
     s.set_defaults(func=cmd_stack)
 
 
@@ -152,7 +157,8 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
         args.output = "attitude"
         args.realtime = True  # PX4 does not wait for the companion: real time only
     else:
-        for opt in ("px4_build", "instance"):
+        swarm = args.vehicles > 1 or args.formation is not None
+        for opt in ("px4_build",) if swarm else ("px4_build", "instance"):
             if getattr(args, opt) is not None:
                 raise ConfigError(f"--{opt.replace('_', '-')} needs --autopilot px4")
         args.output = args.output or "actuators"
@@ -175,9 +181,15 @@ def _write_mocap_params(path: Path, airframe, mocap) -> None:
 
 def cmd_stack(args: argparse.Namespace) -> int:
     """`octo-sitl stack`."""
+    from octo_sitl.cli.stack_swarm import cmd_stack_swarm, is_swarm
     from octo_sitl.run_dir import absolute, make_run_dir
 
     _check_autopilot_options(args)
+    if is_swarm(args):
+        return cmd_stack_swarm(args)
+    for opt in ("no_separation_check", "downwash", "start_at"):
+        if getattr(args, opt):
+            raise ConfigError(f"--{opt.replace('_', '-')} needs --vehicles N")
     px4 = args.autopilot == "px4"
     if px4:
         from octo_sitl.px4.launcher import Px4Build, free_instance

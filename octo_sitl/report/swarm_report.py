@@ -28,14 +28,23 @@ MAX_FRAMES = 200  # a flight longer than 20 s is shown faster (the frames say th
 
 def positions(logs: Sequence[FlightLog]) -> tuple[np.ndarray, np.ndarray]:
     """(times (T,), positions (N, T, 3)) on the longest log's rows; NaN after a vehicle's log
-    ends (a crash)."""
+    ends (a crash). Logs on other times (the processes of `stack --vehicles`: each log on its
+    own samples) are interpolated linearly onto those times, NaN outside their span."""
     longest = max(logs, key=len)
     times = np.asarray(longest["t"]) if len(longest) else np.zeros(0)
     pos = np.full((len(logs), len(times), 3), np.nan)
     for i, lg in enumerate(logs):
         n = len(lg)
-        if n:
-            pos[i, :n] = np.column_stack([lg["x"], lg["y"], lg["z"]])
+        if not n:
+            continue
+        t = np.asarray(lg["t"])
+        xyz = np.column_stack([lg["x"], lg["y"], lg["z"]])
+        if n <= len(times) and np.array_equal(t, times[:n]):
+            pos[i, :n] = xyz
+            continue
+        inside = (times >= t[0]) & (times <= t[-1])
+        for k in range(3):
+            pos[i, inside, k] = np.interp(times[inside], t, xyz[:, k])
     return times, pos
 
 

@@ -36,6 +36,7 @@ from octo_sitl.mavlink.offboard_client import (
 )
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.scenario import Scenario
+from octo_sitl.sim.formation import Slot, slot_reference
 from octo_sitl.sim.loop import (
     COLUMNS,
     L_DIST,
@@ -95,6 +96,14 @@ class CompanionConfig:
     # Without GPS (motion capture): EKF2's origin (lat deg, lon deg, alt m), sent once per sim
     # second until healthy; PX4 v1.15 sets no home and fails pre-arm in Hold without one.
     ekf_origin: tuple[float, float, float] | None = None
+    # A formation slot (sim/formation.py, `stack --vehicles N`): fly the slot's reference
+    # (the scenario's plus the slot's offset and its changes) relative to the slot's start,
+    # where this vehicle stands; None: the scenario's reference.
+    slot: Slot | None = None
+    # Autopilot (sim) time, us, before which the pre-flight does not begin even when healthy:
+    # N companions given one start arm together and fly the formation on one clock (in
+    # lockstep, deterministically). None: as soon as healthy.
+    start_usec: int | None = None
 
 
 @dataclass(frozen=True)
@@ -163,7 +172,9 @@ def fly_companion(
         return "HOME_POSITION" in client.last or (
             st is not None and bool(st.onboard_control_sensors_health & (1 << 28)))
 
-    sample = client.next_sample(config.telemetry_timeout)
+    # The first sample may take as long as the heartbeat: a swarm plant's world starts only
+    # when every vehicle's autopilot is connected (each may still be loading its kernels).
+    sample = client.next_sample(max(config.telemetry_timeout, config.heartbeat_timeout))
     deadline = sample.time_usec + int(config.health_timeout_s * 1e6)
     origin_sent = None
     while not healthy():
@@ -177,11 +188,18 @@ def fly_companion(
         _send_hold(client, config, sample)
         sample = client.next_sample(config.telemetry_timeout)
     note("autopilot healthy")
+    if config.start_usec is not None:
+        if sample.time_usec > config.start_usec:
+            note(f"healthy at {sample.time_usec * 1e-6:.3f} s, after the common start "
+                 f"{config.start_usec * 1e-6:.3f} s: this vehicle starts late")
+        while sample.time_usec < config.start_usec:
+            _send_hold(client, config, sample)
+            sample = client.next_sample(config.telemetry_timeout)
 
     first = sample
     origin = np.array(first.position)
     origin[2] = 0.0 if abs(first.position[2]) < 0.2 else first.position[2]
-    r_axis, r_t0, r_delta, r_base = scenario.change_arrays()
+    r_axis, r_t0, r_delta, r_base = _reference_arrays(scenario, config.slot)
     r_base = r_base + np.array([origin[0], origin[1], origin[2], 0.0])
     r_base[3] += first.attitude[2] - scenario.initial["psi"]
 
@@ -293,6 +311,18 @@ def fly_companion(
     data = np.array(rows) if rows else np.empty((0, len(COLUMNS)))
     return CompanionResult(FlightLog(COLUMNS, data), events, landed, t0_usec,
                            (float(origin[0]), float(origin[1]), float(origin[2])), failure)
+
+
+def _reference_arrays(scenario: Scenario, slot: Slot | None):
+    """(axis, t0, delta, base) of the reference to fly relative to the start point: the
+    scenario's, or the slot's less its offset at the start (the vehicle stands there)."""
+    if slot is None:
+        return scenario.change_arrays()
+    r = slot_reference(scenario, slot)
+    base = r.base.copy()
+    base[0] -= slot.north
+    base[1] -= slot.east
+    return r.axis, r.t0, r.delta, base
 
 
 def _tilt(sample: VehicleSample) -> float:

@@ -159,6 +159,17 @@ class SwarmPlant:
         self.crashes = 0  # vehicle-vehicle crashes (pairs) so far
         self.contacts = 0  # slower vehicle-vehicle contacts (pairs) so far
         self._states: list[_Lockstep | None] = []  # the running session's vehicles (None: left)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load (after a source change: compile, tens of seconds on a loaded machine) the
+        contact and wake kernels now, before any port opens: compiled at the first step, an
+        autopilot's peers would time out waiting for telemetry."""
+        pos = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+        two = np.ones(2)
+        swarm.vehicle_contacts(0.0, pos.copy(), np.zeros((2, 3)), two, two, two,
+                               np.zeros((2, 2), np.uint8), swarm.event_buffer(2))
+        swarm.downwash_force(pos, two, two, AIR_DENSITY, True, np.empty((2, 3)))
 
     # -- lifecycle
 
