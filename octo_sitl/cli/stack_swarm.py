@@ -8,8 +8,8 @@ Every companion begins its pre-flight at the same sim time (`START_S`), so the N
 together and fly the formation on one clock (in lockstep: deterministically).
 
 Run folder: vehicle-<i>/ (log.csv and metrics.json: the plant's truth on the companion's
-clock, as a single `stack` writes them; plant/, autopilot/, companion/: each process's own
-logs), plant/events.log (the world's events: vehicle contacts and collisions),
+clock, as a single `stack` writes them; plant/, autopilot/ or px4.ulg, companion/: each
+process's own logs), plant/events.log (the world's events: vehicle contacts and collisions),
 formation.json (the formation every process flew), swarm.json, swarm.png, swarm.gif.
 """
 
@@ -282,9 +282,7 @@ def cmd_stack_swarm(args: argparse.Namespace) -> int:
     if gcs_sink is not None:
         gcs_sink.close()
     if px4:
-        from octo_sitl.cli.stack import _copy_ulog
-
-        _copy_ulog(out)
+        _copy_ulogs(out, n)
     if code not in (0, EXIT_FLIGHT, 130):
         from octo_sitl.cli.stack import _failure_lines
 
@@ -413,6 +411,18 @@ def _report(out: Path, args: argparse.Namespace, flight: tuple, formation, plann
     if metrics["collisions"] or metrics["crashed_vehicles"]:
         return EXIT_FLIGHT
     return code
+
+
+def _copy_ulogs(out: Path, n: int) -> None:
+    """PX4 instance i's flight log(s) (px4/rootfs[-i]/log/<date>/<time>.ulg, as `px4
+    --vehicles` names the working directories) copied to vehicle-<i>/px4.ulg (px4-2.ulg, ...
+    for more than one)."""
+    for i in range(n):
+        root = out / "px4" / ("rootfs" if i == 0 else f"rootfs-{i}")
+        vdir = out / f"vehicle-{i}"
+        vdir.mkdir(parents=True, exist_ok=True)
+        for k, src in enumerate(sorted(root.glob("log/*/*.ulg"))):
+            shutil.copy2(src, vdir / ("px4.ulg" if k == 0 else f"px4-{k + 1}.ulg"))
 
 
 def _start_offset(formation, i: int) -> tuple[float, float, float]:
