@@ -18,7 +18,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from test_gcs_live import ACCEPTED, Live, plant  # noqa: F401  (the module fixture)
 
@@ -149,10 +148,9 @@ def test_position_velocity_setpoint_50_m_away_flies_limited_and_holds(plant):  #
               f"{np.round(p_arr, 2)} (PX4: x = {settle_x:.2f})")
         assert peak["h"] < vmax + 0.5
         assert abs(p_arr[0] - settle_x) < 0.3 and abs(p_arr[2] + 10.0) < 0.3
-        if peak["up"] >= vup + 0.5:  # a known regression, open in issue 17: reported, not hidden
-            pytest.xfail(f"climb peaks at {peak['up']:.2f} m/s over MPC_Z_VEL_MAX_UP {vup:g} "
-                         f"(3.33 before the take-off ramp merge, the estimate agrees: the "
-                         f"position loop lets the velocity through)")
+        # PX4 v1.15 PositionControl.cpp: the velocity setpoint is constrained to
+        # MPC_Z_VEL_MAX_UP; our reference stays within it (3.59 m/s when it did not)
+        assert peak["up"] < vup + 0.5
         _set_mode(v, 4, 3)  # AUTO.LOITER (Hold)
         assert v.run(2.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
         v.run(3.0)

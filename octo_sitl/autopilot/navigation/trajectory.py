@@ -126,15 +126,21 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
             a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
             s = _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake, lim[L_JERK])
             vd[2] = _clamp(s if dz > 0.0 else -s, -lim[L_VUP], lim[L_VDN])
-    # desired acceleration, limited, then jerk-limited
-    an = K_VEL * (vd[0] - r[R_V])
-    ae = K_VEL * (vd[1] - r[R_V + 1])
+    # desired acceleration, limited, then jerk-limited; never more than the jerk limit can
+    # take back before the velocity reaches vd (sqrt(2 J |dv|)), so the reference velocity
+    # does not overshoot its limits (PX4's jerk-limited setpoints stay within MPC_*_VEL_MAX)
+    jerk = lim[L_JERK]
+    en, ee = vd[0] - r[R_V], vd[1] - r[R_V + 1]
+    an, ae = K_VEL * en, K_VEL * ee
     h = math.sqrt(an * an + ae * ae)
-    if h > lim[L_AXY]:
-        an *= lim[L_AXY] / h
-        ae *= lim[L_AXY] / h
-    ad = _clamp(K_VEL * (vd[2] - r[R_V + 2]), -lim[L_AUP], lim[L_ADN])
-    dj = lim[L_JERK] * dt
+    axy = min(lim[L_AXY], math.sqrt(2.0 * jerk * math.sqrt(en * en + ee * ee)))
+    if h > axy:
+        an *= axy / h
+        ae *= axy / h
+    ez = vd[2] - r[R_V + 2]
+    az = math.sqrt(2.0 * jerk * abs(ez))
+    ad = _clamp(_clamp(K_VEL * ez, -az, az), -lim[L_AUP], lim[L_ADN])
+    dj = jerk * dt
     r[R_A] += _clamp(an - r[R_A], -dj, dj)
     r[R_A + 1] += _clamp(ae - r[R_A + 1], -dj, dj)
     r[R_A + 2] += _clamp(ad - r[R_A + 2], -dj, dj)
