@@ -162,3 +162,46 @@ def test_position_velocity_setpoint_50_m_away_flies_limited_and_holds(plant):  #
         assert np.all(dev < 0.3)
     assert plant.events.count("crash") == crashes
 
+
+
+def test_hold_after_an_attitude_climb_brakes_at_minimum_thrust(plant):  # noqa: F811
+    """After MAVSDK's offboard_attitude (thrust 0.7: a climb far over MPC_Z_VEL_MAX_UP) the
+    switch to Hold brakes as PX4 v1.15 does: PositionControl.cpp constrains the velocity
+    setpoint to MPC_Z_VEL_MAX_UP whatever the trajectory (FlightTaskAuto, started at the
+    vehicle's velocity) holds, so the velocity loop saturates at its minimum thrust
+    (MPC_THR_MIN 0.12 of 51 N: g (1 - 0.12 / 0.34) = 6.3 m/s^2) until the climb is within
+    the limit; ours braked along the trajectory's 3 m/s^2 before."""
+    crashes = plant.events.count("crash")
+    with Live(plant) as v:
+        vup = v.core.params.get("MPC_Z_VEL_MAX_UP")
+        v.take_off(3.0)
+
+        def attitude(thrust: float) -> Callable[[], None]:
+            def send() -> None:
+                v.api.send(mavlink.MAVLink_set_attitude_target_message(
+                    int(v.t * 1000) & 0xFFFFFFFF, 1, 1, 0b111, [1.0, 0.0, 0.0, 0.0],
+                    0.0, 0.0, 0.0, thrust))
+            return send
+        _fly(v, 0.5, attitude(0.34))
+        _set_mode(v, 6)
+        assert _fly(v, 2.0, attitude(0.34), lambda: v.core.status().mode == FlightMode.OFFBOARD)
+        _fly(v, 1.5, attitude(0.7))
+        climb0 = -_truth(v)[1][2]
+        _set_mode(v, 4, 3)  # Hold, as MAVSDK's offboard.stop()
+        assert v.run(1.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
+        t0, thrust = v.t, []
+        v.run(1.0, lambda: thrust.append(v.core.fc.commanded_thrust) and False)
+        climb1 = -_truth(v)[1][2]
+        brake = (climb0 - climb1) / (v.t - t0)
+        peak_after = []
+        v.run(3.0)
+        v.run(2.0, lambda: peak_after.append(-_truth(v)[1][2]) and False)
+        tmax = v.core.fc.thrust_max
+        print(f"\nHold after a climb at {climb0:.1f} m/s: braked {brake:.1f} m/s^2 at "
+              f"{max(thrust) / tmax:.2f} of full thrust; climb 3 s later "
+              f"{max(peak_after):.2f} m/s (MPC_Z_VEL_MAX_UP {vup:g})")
+        assert climb0 > vup + 5.0  # the climb was well over the limit
+        assert brake > 5.0  # PX4: ~6.3 m/s^2 at minimum thrust; the trajectory's 3 before
+        assert max(thrust) < 0.2 * tmax
+        assert max(peak_after) < vup + 0.5
+    assert plant.events.count("crash") == crashes

@@ -77,6 +77,10 @@ class NavigationMode:
         return False
 
 
+OVER_LIMIT = 0.5  # m/s over the vertical speed limit from which the reference altitude
+# follows the vehicle (`fly_reference`)
+
+
 def reference_from_estimate(ctx: NavContext) -> None:
     """Restart the reference at the estimate (at rest when landed)."""
     r = ctx.r
@@ -132,4 +136,10 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
         ctx.z_floor = math.nan
     traj_step(ctx.r, ctx.tmode, ctx.tp, ctx.tv, ctx.tpsi, lim, dt, ctx.z_floor,
               ctx.fc.ref, ctx.fc.acc)
+    vz = ctx.est.velocity[2]
+    if vz < -lim[L_VUP] - OVER_LIMIT or vz > lim[L_VDN] + OVER_LIMIT:
+        # faster than the climb / descent limit (traj_step holds the reference velocity at
+        # it): PX4 brakes with its velocity loop alone, its position setpoint travelling
+        # with the vehicle, so the reference altitude does too until the limit is reached
+        ctx.r[R_P + 2] = ctx.fc.ref[2] = ctx.est.position[2]
     lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY] = vup, vdn, yawrate, axy

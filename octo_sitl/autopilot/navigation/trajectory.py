@@ -79,6 +79,14 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
     velocity feedforward (T_TRACK: PX4's offboard position + velocity, velocity-limited).
     `z_floor`: the reference z is kept <= it (NaN: no bound). Writes the cascade reference
     `ref` (x, y, z, psi, vx, vy, vz) and the acceleration feedforward `acc`."""
+    # PX4 PositionControl.cpp constrains every velocity setpoint to the climb / descent
+    # limits, whatever the trajectory holds: a mode entered at a faster vertical speed (after
+    # offboard attitude, say) brakes with the velocity loop (PX4: at minimum thrust), not
+    # along the trajectory's MPC_ACC_DOWN_MAX
+    vz = _clamp(r[R_V + 2], -lim[L_VUP], lim[L_VDN])
+    if vz != r[R_V + 2]:
+        r[R_V + 2] = vz
+        r[R_A + 2] = 0.0  # at the limit: no acceleration beyond it
     # desired velocity
     vd = np.zeros(3)
     if mode == T_TRACK:
