@@ -5,13 +5,15 @@ HIL_ACTUATOR_CONTROLS and the plant's rotor runs down to its minimum speed."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from gcs_helpers import FakeCore, Harness
 from px4_helpers import PlantThread
 from pymavlink.dialects.v20 import common as mavlink
 from test_autopilot_core import Flight
 
-from octo_sitl.autopilot.interface import CommandResult
+from octo_sitl.autopilot.interface import CommandResult, FlightMode
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.sim.plant_runner import PlantConfig
 
@@ -76,3 +78,28 @@ def test_motor_off_in_flight_stops_that_rotor_in_the_plant(clean_plant):
         assert plant.s[dyn.ROTOR + 3] > 5 * w_min  # the others still fly
         assert core.inject_failure(MOTOR, OK, 0)[0] == CommandResult.ACCEPTED
         assert f.run(1.0, lambda: plant.s[dyn.ROTOR + 2] > 5 * w_min)
+
+
+def test_gps_off_in_flight_lands_blind(clean_plant):
+    """MAVSDK's failure_injection: SYS_FAILURE_EN 1, GPS OFF (unit 4, instance 0) in Hold.
+    PX4 v1.15 SITL accepts it (simulation/simulator_mavlink/SimulatorMavlink.cpp blocks the
+    GPS publication); without a position the commander's failsafe lands on the barometer's
+    height and a dead-reckoned horizontal estimate (commander/failsafe/framework.cpp mode
+    fallback to Land/Descend) and the land detector disarms. GPS OK restores the fix."""
+    with Flight(clean_plant) as f:
+        f.take_off(4.0)
+        core = f.core
+        assert core.inject_failure(4, OFF, 0)[0] == CommandResult.DENIED  # SYS_FAILURE_EN 0
+        core.params.set("SYS_FAILURE_EN", 1)
+        assert core.inject_failure(4, 2, 0)[0] == CommandResult.UNSUPPORTED  # stuck
+        start = f.truth()[0]
+        assert core.inject_failure(4, OFF, 0) == (CommandResult.ACCEPTED, "")
+        assert f.run(3.0, lambda: core.status().mode == FlightMode.AUTO_LAND)
+        assert any("GPS lost" in t for t in f.texts())
+        assert f.run(30.0, lambda: not core.status().armed), "landed and disarmed"
+        end = f.truth()[0]
+        drift = math.dist(start[:2], end[:2])
+        print(f"\nGPS off at 4 m: blind land, {drift:.2f} m from where it started")
+        assert drift < 3.0 and not f.crashed()
+        assert core.inject_failure(4, OK, 0)[0] == CommandResult.ACCEPTED
+        assert f.run(3.0, lambda: core.estimator.position_valid)

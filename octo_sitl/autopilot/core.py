@@ -44,6 +44,7 @@ from octo_sitl.physics.sensors import GpsSample, SensorSample
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
 # MAV_CMD_INJECT_FAILURE (PX4 vehicle_command FAILURE_UNIT_* / FAILURE_TYPE_*)
+FAILURE_UNIT_GPS = 4
 FAILURE_UNIT_MOTOR = 101
 FAILURE_TYPE_OK = 0
 FAILURE_TYPE_OFF = 1
@@ -80,6 +81,7 @@ class AutopilotCore:
         self._apply_params()
         self._controls: tuple[float, ...] = self.fc.off()
         self.failed_motors = 0  # bit k-1: motor k's output held at 0 (failure injection)
+        self.gps_off = False  # GPS failure injected: the estimator gets no GPS sample
         self._last_t: int | None = None
         self.last_sample: SensorSample | None = None  # the latest estimated from (HIGHRES_IMU)
         self._dt = 0.004  # s, the period of the last step (set by estimate)
@@ -210,7 +212,7 @@ class AutopilotCore:
         self._last_t = t
         if self.params.revision != self._rev:
             self._apply_params()
-        self.estimator.update(sample, gps, vision)
+        self.estimator.update(sample, None if self.gps_off else gps, vision)
         self.last_sample = sample
         for line in self.calibration.step(t, sample.accel):
             self.emit(line)
@@ -222,13 +224,20 @@ class AutopilotCore:
         return self.calibration.start(params, self._last_t or 0, self.armed)
 
     def inject_failure(self, unit: int, kind: int, instance: int) -> tuple[CommandResult, str]:
-        """MAV_CMD_INJECT_FAILURE as PX4 v1.15 takes it for motors (DENIED unless
-        SYS_FAILURE_EN = 1, mavlink_receiver.cpp; unit 101 motor, type 0 OK / 1 OFF, instance
-        1..8 or 0 = all, commander/failure_detector/FailureInjector.cpp). An OFF motor's
-        output goes to 0 in HIL_ACTUATOR_CONTROLS: that is how the failure reaches the plant
-        (its rotor runs down to the minimum speed)."""
+        """MAV_CMD_INJECT_FAILURE as PX4 v1.15 SITL takes it (DENIED unless SYS_FAILURE_EN = 1,
+        mavlink_receiver.cpp), type 0 OK / 1 OFF. Unit 101 motor, instance 1..8 or 0 = all
+        (commander/failure_detector/FailureInjector.cpp): an OFF motor's output goes to 0 in
+        HIL_ACTUATOR_CONTROLS, so its rotor runs down to the minimum speed. Unit 4 GPS, any
+        instance (simulation/simulator_mavlink/SimulatorMavlink.cpp blocks the receiver): the
+        estimator gets no GPS sample until OK; without a position the commander lands blind
+        (`failsafe.position_loss`)."""
         if int(self.params.get("SYS_FAILURE_EN")) != 1:
             return CommandResult.DENIED, "Failure injection disabled (SYS_FAILURE_EN)"
+        if unit == FAILURE_UNIT_GPS and kind in (FAILURE_TYPE_OK, FAILURE_TYPE_OFF):
+            self.gps_off = kind == FAILURE_TYPE_OFF
+            self.emit(StatusText(SEV_WARNING if self.gps_off else SEV_INFO,
+                                 f"Failure injection: GPS {'off' if self.gps_off else 'ok'}"))
+            return CommandResult.ACCEPTED, ""
         if unit != FAILURE_UNIT_MOTOR or kind not in (FAILURE_TYPE_OK, FAILURE_TYPE_OFF):
             return CommandResult.UNSUPPORTED, ""
         if not 0 <= instance <= len(self.amap.channels):
