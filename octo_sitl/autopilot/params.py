@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from octo_sitl.autopilot import commander_params
 from octo_sitl.autopilot.interface import PARAM_INT32, ParamStore
 from octo_sitl.autopilot.logger import define_params as define_logger_params
 from octo_sitl.control import px4_multicopter as px4
@@ -43,104 +44,7 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
     `tilt_deg`: the automatic gain set's tilt limit."""
     d = params.define
     i = PARAM_INT32
-    d("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0,
-      description="take-off altitude above home, m")
-    d("MPC_TKO_SPEED", 1.5, minimum=0.2, maximum=5.0, description="take-off climb rate, m/s")
-    d("COM_SPOOLUP_TIME", 1.0, minimum=0.0, maximum=30.0,
-      description="motor spool-up after arming before a take-off may start, s")
-    d("MPC_TKO_RAMP_T", 3.0, minimum=0.1, maximum=10.0,
-      description="take-off ramp: the climb-rate limit ramps to MPC_TKO_SPEED in this time, s")
-    d("MPC_Z_VEL_P_ACC", 12.1, minimum=2.0, maximum=15.0,
-      description="here only the take-off ramp's start, -g / this value, m/s (PX4's vertical "
-      "velocity gain, 12.1 in the project's PX4 airframe)")
-    d("SYS_FAILURE_EN", 0, kind=i, minimum=0, maximum=1,
-      description="accept MAV_CMD_INJECT_FAILURE (failure injection for testing)")
-    d("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0,
-      description="offboard setpoint loss timeout, s (sim time)")
-    d("COM_OBL_RC_ACT", 4, kind=i, minimum=0, maximum=7,
-      description="offboard loss action: 0 Position, 1 Altitude, 2 Stabilized (no RC: "
-      "Hold), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm")
-    d("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0,
-      description="auto-disarm after landing, s (<= 0: off)")
-    d("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=60.0,
-      description="auto-disarm when not taking off after arming, s (<= 0: off)")
-    d("MIS_DIST_1WP", 200.0, minimum=-1.0, maximum=10000.0,
-      description="maximum horizontal distance of the first waypoint from home, m (<= 0: "
-      "off; PX4 900)")
-    d("MIS_TKO_LAND_REQ", 0, kind=i, minimum=0, maximum=4,
-      description="mission take-off/land items required: 0 none, 1 take-off, 2 land, "
-      "3 both, 4 both or neither")
-    d("COM_RC_LOSS_T", 0.5, minimum=0.0, maximum=35.0,
-      description="manual control loss timeout, s (sim time; PX4 0.5)")
-    d("NAV_RCL_ACT", 2, kind=i, minimum=0, maximum=6,
-      description="manual control loss action in a manual mode: 0 none, 1 Hold, 2 Return, "
-      "3 Land, 5 Terminate, 6 Disarm")
-    d("COM_FAIL_ACT_T", 5.0, minimum=0.0, maximum=25.0,
-      description="delay of the manual control loss action after the loss, s")
-    d("COM_RCL_EXCEPT", 0, kind=i, minimum=0, maximum=7,
-      description="modes without the manual control loss failsafe: bit 0 Mission, 1 Hold, "
-      "2 Offboard")
-    d("MPC_VEL_MANUAL", 5.0, minimum=0.5, maximum=20.0,
-      description="horizontal speed at full stick in POSCTL, m/s (PX4 10)")
-    d("MPC_MAN_Y_MAX", 150.0, minimum=0.0, maximum=400.0,
-      description="yaw rate at full stick, deg/s (PX4 150)")
-    d("MPC_MAN_TILT_MAX", 35.0, minimum=0.0, maximum=90.0,
-      description="tilt at full stick in MANUAL/STABILIZED, deg (PX4 35)")
-    d("MAN_DEADZONE", 0.1, minimum=0.0, maximum=0.5,
-      description="stick dead zone around the centres, fraction (PX4 0.1)")
-    d("GF_ACTION", 2, kind=i, minimum=0, maximum=5,
-      description="geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return, "
-      "4 Terminate, 5 Land")
-    d("NAV_ACC_RAD", 1.0, minimum=0.05, maximum=200.0,
-      description="mission acceptance radius, m (PX4 default 10 m: too coarse here)")
-    d("NAV_MC_ALT_RAD", 0.8, minimum=0.05, maximum=10.0,
-      description="mission altitude acceptance, m")
-    d("MPC_XY_VEL_MAX", 5.0, minimum=0.1, maximum=20.0,
-      description="horizontal speed limit of the references, m/s (PX4 12)")
-    d("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.1, maximum=8.0, description="climb rate limit, m/s")
-    d("MPC_Z_VEL_MAX_DN", 1.5, minimum=0.1, maximum=4.0,
-      description="descent rate limit, m/s")
-    d("MPC_ACC_HOR", 2.0, minimum=0.2, maximum=10.0,
-      description="horizontal acceleration limit of the references, m/s^2 (PX4 3)")
-    d("MPC_ACC_UP_MAX", 4.0, minimum=0.2, maximum=10.0,
-      description="upward acceleration limit, m/s^2")
-    d("MPC_ACC_DOWN_MAX", 3.0, minimum=0.2, maximum=10.0,
-      description="downward acceleration limit, m/s^2")
-    d("MPC_JERK_AUTO", 4.0, minimum=0.5, maximum=80.0,
-      description="jerk limit of the references, m/s^3")
-    d("MC_ORBIT_RAD_MAX", 1000.0, minimum=1.0, maximum=10000.0,
-      description="maximum radius of an orbit (MAV_CMD_DO_ORBIT), m")
-    d("MPC_YAWRAUTO_MAX", 45.0, minimum=5.0, maximum=360.0,
-      description="yaw rate limit of the references, deg/s")
-    d("MPC_LAND_SPEED", 0.7, minimum=0.1, maximum=2.0,
-      description="final descent rate when landing, m/s")
-    d("MPC_LAND_ALT2", 5.0, minimum=0.0, maximum=100.0,
-      description="height above home below which landing descends at MPC_LAND_SPEED, m")
-    d("RTL_RETURN_ALT", 15.0, minimum=0.0, maximum=500.0,
-      description="return altitude above the destination, m (PX4 60: for this small "
-      "vehicle 15)")
-    d("RTL_DESCEND_ALT", 5.0, minimum=0.0, maximum=500.0,
-      description="altitude above the destination to descend to before landing, m "
-      "(PX4 30)")
-    d("RTL_MIN_DIST", 10.0, minimum=0.0, maximum=500.0,
-      description="horizontal distance from the destination within which the return "
-      "altitude follows the cone RTL_CONE_ANG, m (PX4 10)")
-    d("RTL_CONE_ANG", 45, kind=i, minimum=0, maximum=90,
-      description="half angle of the return cone, deg (0: always RTL_RETURN_ALT; PX4 45)")
-    d("FD_FAIL_R", 60, kind=i, minimum=0, maximum=180,
-      description="roll failure threshold, deg (0: off; PX4 60)")
-    d("FD_FAIL_P", 60, kind=i, minimum=0, maximum=180,
-      description="pitch failure threshold, deg (0: off; PX4 60)")
-    d("FD_FAIL_R_TTRI", 0.3, minimum=0.02, maximum=5.0,
-      description="roll failure trigger time, s (PX4 0.3)")
-    d("FD_FAIL_P_TTRI", 0.3, minimum=0.02, maximum=5.0,
-      description="pitch failure trigger time, s (PX4 0.3)")
-    d("COM_LKDOWN_TKO", 3.0, minimum=-1.0, maximum=5.0,
-      description="after take-off, an attitude failure within this time locks the motors "
-      "down, s (PX4 3)")
-    d("CBRK_FLIGHTTERM", 121212, kind=i, minimum=0, maximum=121212,
-      description="flight termination circuit breaker: 121212 engaged (an attitude "
-      "failure is only reported), other values terminate (motors off)")
+    commander_params.define(params)  # the commander's (commander_params.TABLE)
     gps_delay_ms = SensorConfig.from_airframe(airframe).gps_delay * 1e3
     d("EKF2_GPS_DELAY", gps_delay_ms, minimum=0.0, maximum=500.0,
       description="GPS measurement delay, ms (default: the airframe's sensors.gps.delay_s)")
