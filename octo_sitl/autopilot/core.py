@@ -7,13 +7,7 @@ map uses channels above 7). Commands (arm, set_mode, ...) are plain calls; event
 (StatusText, MissionReached) queue up for `drain_events`. Parameters live in `params` (a
 `ParamStore`); a change takes effect at the next step, in flight too.
 
-Battery (a documented model, not the paper's): a 4S LiPo of BAT1_CAPACITY mAh. Electrical
-power = 5 W of avionics + sum over rotors of f_k^1.5 / sqrt(2 rho A) / (FM eta), momentum
-theory with rho = 1.225 kg/m^3, A = pi R^2 for R = d sin(22.5 deg) (the largest propeller that
-fits between neighbouring arms, 44 mm), figure of merit FM = 0.6 and motor/ESC efficiency
-eta = 0.8 (octo_mini hovers at about 440 W). The pack's open-circuit voltage follows a
-typical LiPo curve of the state of charge (4.2 V/cell full, 3.3 V/cell empty) minus
-I BAT1_R_INTERNAL; remaining = 1 - energy drawn / nominal energy (3.7 V/cell x capacity).
+The battery model: `battery.py`.
 """
 
 from __future__ import annotations
@@ -21,13 +15,13 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.autopilot import params
+from octo_sitl.autopilot.battery import Battery
 from octo_sitl.autopilot.calibration import Calibration
 from octo_sitl.autopilot.commander import SEV_INFO, SEV_WARNING, Commander
 from octo_sitl.autopilot.estimator import AidingSettings, Estimator
@@ -50,60 +44,12 @@ from octo_sitl.physics.sensors import GpsSample, SensorSample
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
 # MAV_CMD_INJECT_FAILURE (PX4 vehicle_command FAILURE_UNIT_* / FAILURE_TYPE_*)
+FAILURE_UNIT_GPS = 4
 FAILURE_UNIT_MOTOR = 101
 FAILURE_TYPE_OK = 0
 FAILURE_TYPE_OFF = 1
 
 CONTROL_RATE = 250.0  # Hz, one step per HIL_SENSOR
-_OCV = ((0.0, 3.30), (0.05, 3.60), (0.10, 3.69), (0.20, 3.73), (0.50, 3.82), (0.80, 3.98),
-        (0.90, 4.08), (1.00, 4.20))  # state of charge -> V per cell
-
-
-def _ocv(soc: float) -> float:
-    s = min(1.0, max(0.0, soc))
-    for (s0, v0), (s1, v1) in zip(_OCV, _OCV[1:], strict=False):
-        if s <= s1:
-            return v0 + (v1 - v0) * (s - s0) / (s1 - s0)
-    return _OCV[-1][1]
-
-
-@dataclass
-class Battery:
-    """4S LiPo energy model (see the module docstring). SI: J, W, V, A."""
-
-    cells: int = 4
-    capacity_mah: float = 5000.0
-    r_internal: float = 0.02  # ohm, pack
-    rotor_radius: float = 0.044  # m
-    figure_of_merit: float = 0.6
-    efficiency: float = 0.8
-    avionics_w: float = 5.0
-    used_j: float = 0.0
-    voltage: float = field(default=16.8)
-    current: float = 0.0
-
-    @property
-    def nominal_j(self) -> float:
-        return self.capacity_mah * 1e-3 * 3600.0 * 3.7 * self.cells
-
-    @property
-    def remaining(self) -> float:
-        return min(1.0, max(0.0, 1.0 - self.used_j / self.nominal_j))
-
-    def power(self, thrust_1p5_sum: float) -> float:
-        """Electrical power (W) for sum over rotors of f_k^1.5 (N^1.5)."""
-        area = math.pi * self.rotor_radius ** 2
-        induced = thrust_1p5_sum / math.sqrt(2.0 * 1.225 * area)
-        return self.avionics_w + induced / (self.figure_of_merit * self.efficiency)
-
-    def draw(self, thrust_1p5_sum: float, dt: float) -> None:
-        """Draw the power of `thrust_1p5_sum` for dt s; update voltage and current."""
-        p = self.power(thrust_1p5_sum)
-        self.used_j += p * dt
-        ocv = self.cells * _ocv(self.remaining)
-        i = p / max(ocv, 1.0)
-        self.current = i
-        self.voltage = max(0.0, ocv - i * self.r_internal)
 
 
 class AutopilotCore:
@@ -135,6 +81,7 @@ class AutopilotCore:
         self._apply_params()
         self._controls: tuple[float, ...] = self.fc.off()
         self.failed_motors = 0  # bit k-1: motor k's output held at 0 (failure injection)
+        self.gps_off = False  # GPS failure injected: the estimator gets no GPS sample
         self._last_t: int | None = None
         self.last_sample: SensorSample | None = None  # the latest estimated from (HIGHRES_IMU)
         self._dt = 0.004  # s, the period of the last step (set by estimate)
@@ -265,7 +212,7 @@ class AutopilotCore:
         self._last_t = t
         if self.params.revision != self._rev:
             self._apply_params()
-        self.estimator.update(sample, gps, vision)
+        self.estimator.update(sample, None if self.gps_off else gps, vision)
         self.last_sample = sample
         for line in self.calibration.step(t, sample.accel):
             self.emit(line)
@@ -277,13 +224,20 @@ class AutopilotCore:
         return self.calibration.start(params, self._last_t or 0, self.armed)
 
     def inject_failure(self, unit: int, kind: int, instance: int) -> tuple[CommandResult, str]:
-        """MAV_CMD_INJECT_FAILURE as PX4 v1.15 takes it for motors (DENIED unless
-        SYS_FAILURE_EN = 1, mavlink_receiver.cpp; unit 101 motor, type 0 OK / 1 OFF, instance
-        1..8 or 0 = all, commander/failure_detector/FailureInjector.cpp). An OFF motor's
-        output goes to 0 in HIL_ACTUATOR_CONTROLS: that is how the failure reaches the plant
-        (its rotor runs down to the minimum speed)."""
+        """MAV_CMD_INJECT_FAILURE as PX4 v1.15 SITL takes it (DENIED unless SYS_FAILURE_EN = 1,
+        mavlink_receiver.cpp), type 0 OK / 1 OFF. Unit 101 motor, instance 1..8 or 0 = all
+        (commander/failure_detector/FailureInjector.cpp): an OFF motor's output goes to 0 in
+        HIL_ACTUATOR_CONTROLS, so its rotor runs down to the minimum speed. Unit 4 GPS, any
+        instance (simulation/simulator_mavlink/SimulatorMavlink.cpp blocks the receiver): the
+        estimator gets no GPS sample until OK; without a position the commander lands blind
+        (`failsafe.position_loss`)."""
         if int(self.params.get("SYS_FAILURE_EN")) != 1:
             return CommandResult.DENIED, "Failure injection disabled (SYS_FAILURE_EN)"
+        if unit == FAILURE_UNIT_GPS and kind in (FAILURE_TYPE_OK, FAILURE_TYPE_OFF):
+            self.gps_off = kind == FAILURE_TYPE_OFF
+            self.emit(StatusText(SEV_WARNING if self.gps_off else SEV_INFO,
+                                 f"Failure injection: GPS {'off' if self.gps_off else 'ok'}"))
+            return CommandResult.ACCEPTED, ""
         if unit != FAILURE_UNIT_MOTOR or kind not in (FAILURE_TYPE_OK, FAILURE_TYPE_OFF):
             return CommandResult.UNSUPPORTED, ""
         if not 0 <= instance <= len(self.amap.channels):
