@@ -62,6 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octo_sitl.autopilot.flow_fusion import HGT_REF_RANGE, FlowAiding
 from octo_sitl.autopilot.gps_fusion import gps_step
 from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for its users)
     BARO_INIT,
@@ -183,6 +184,7 @@ class Estimator:
         c = self.config
         self._gps_gains = np.array([c.gps_pos_gain, c.gps_vel_gain, c.gps_pv_gain,
                                     c.tilt_gain])
+        self.flow = FlowAiding()  # optical flow + range (flow_fusion.py; its settings there)
         self.reset()
 
     def reset(self) -> None:
@@ -211,6 +213,9 @@ class Estimator:
         self.ev_fused = 0
         self.ev_innovation = 0.0  # m, last horizontal position innovation
         self.origin_set = False  # home from SET_GPS_GLOBAL_ORIGIN (not from a GPS fix)
+        self.flow.reset()
+        self._mag: tuple[float, float, float] | None = None  # the last good magnetometer, T
+        self._aux: tuple = (None, None)  # the next step's flow sample and range reading
 
     def configure(self, aiding: AidingSettings) -> None:
         """Apply the EKF2_* settings (at the next step; a change of source starts anew)."""
@@ -224,7 +229,13 @@ class Estimator:
     def _has_horizontal(self) -> bool:
         """A horizontal position source has been fused (GPS home, or vision)."""
         return (self.gps_fused and self.home is not None and not self.origin_set) or \
-            self.ev_started
+            self.ev_started or self.flow.starts > 0
+
+    def queue_flow(self, flow, range_down) -> None:
+        """The optical flow sample (physics.optical_flow.FlowSample) and the downward range
+        reading (physics.rangefinder.RangeSample) that arrived with the next IMU sample: fused
+        by the next `update` (the autopilot's runner hands them over before its step)."""
+        self._aux = (flow, range_down)
 
     # -- per step
 
@@ -246,6 +257,7 @@ class Estimator:
         mag_ok = 0.1 < mnorm < 1.5
         if s.mag_updated and mag_ok:
             self.last_mag_usec = t
+            self._mag = (mx, my, mz)
         if not acc_ok:
             ax, ay, az = 0.0, 0.0, -G
         if not gyr_ok:
@@ -267,7 +279,8 @@ class Estimator:
         # reference is the floor at the start, as the room's z), as EKF2 falls back
         vision_height = self.aiding.hgt_ref == HGT_REF_VISION and self.ev_started and \
             self.vision_recent
-        self.k[K_BARO_FUSE] = 0.0 if vision_height else 1.0
+        range_height = self.flow.settings.hgt_ref == HGT_REF_RANGE and self.flow.rng_height
+        self.k[K_BARO_FUSE] = 0.0 if vision_height or range_height else 1.0
         imu_step(self.x, self.hist, self._slot, float(t), ax, ay, az, gx, gy, gz, mx, my, mz,
                  mag_fuse, baro, baro_dt, dt, self.k, self.meas)
         self._slot = (self._slot + 1) % HIST
@@ -275,6 +288,11 @@ class Estimator:
             self._gps(gps, mx, my, mz, mag_fuse)
         if vision is not None and self.aiding.ev_ctrl & (EV_HPOS | EV_VPOS | EV_YAW):
             self._vision(vision)
+        flow, rng = self._aux
+        if flow is not None or rng is not None:
+            self._aux = (None, None)
+            self._flow(flow, rng, t)
+        self.flow.check_timeout(t)
         if not self._has_horizontal:  # no horizontal position before a source
             x = self.x
             x[X_P] = x[X_P + 1] = 0.0
@@ -310,11 +328,22 @@ class Estimator:
         for i in range(3):
             m[i], m[3 + i], m[6 + i] = x[X_P + i], x[X_V + i], x[X_EUL + i]
 
+    def _flow(self, flow, rng, t: int) -> None:
+        """Fuse a range reading and a flow sample (flow_fusion.py); publish the state anew."""
+        if rng is not None:
+            self.flow.range(self, rng.distance, rng.time_usec)
+        if flow is not None:
+            self.flow.flow(self, flow, flow.time_usec)
+        x, m = self.x, self.meas
+        for i in range(3):
+            m[i], m[3 + i] = x[X_P + i], x[X_V + i]
+
     def set_origin(self, latitude_deg: float, longitude_deg: float, altitude_m: float) -> bool:
         """SET_GPS_GLOBAL_ORIGIN: the local frame's geodetic origin where GPS does not give
         it (PX4 v1.15 EKF2.cpp, VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN -> setEkfGlobalOrigin).
         Home is set there too (commander sets home at the vehicle's position once the global
-        position is valid; the vehicle starts at the room's origin). False when refused
+        position is valid; the vehicle starts at the room's origin); where the magnetometer is
+        fused the heading is re-aligned with the origin's declination. False when refused
         (invalid numbers, or GPS already gives the origin)."""
         if not (math.isfinite(latitude_deg) and math.isfinite(longitude_deg)
                 and math.isfinite(altitude_m) and abs(latitude_deg) <= 90.0
@@ -327,6 +356,10 @@ class Estimator:
         self.declination = earth_field(self.home).declination
         self.x[X_DECL] = self.declination
         self.origin_set = True
+        if self._mag is not None and self.aiding.mag_type != MAG_TYPE_NONE:
+            # the heading re-aligned with the origin's declination, as on a GPS home (the
+            # magnetometer term alone takes ~5 s to remove the 3 deg of Zurich's declination)
+            align(self.x, 0.0, 0.0, -G, *self._mag, self.declination, True)
         return True
 
     def _gps(self, g: GpsSample, mx: float, my: float, mz: float, mag_ok: bool) -> None:
@@ -374,9 +407,12 @@ class Estimator:
 
     @property
     def position_valid(self) -> bool:
-        """A local position exists: GPS (home set, a good fix within 1 s) or external vision
-        (fused within EKF2_NOAID_TOUT: EKF2 dead-reckons that long on the IMU)."""
+        """A local position exists: GPS (home set, a good fix within 1 s), external vision
+        or optical flow (fused within EKF2_NOAID_TOUT: EKF2 dead-reckons that long on the
+        IMU)."""
         t = self.time_usec
+        if self.flow.aiding(t):
+            return True
         if self.ev_started and self.last_ev_usec is not None and \
                 (t - self.last_ev_usec) * 1e-6 <= self.aiding.noaid_tout_s:
             return True

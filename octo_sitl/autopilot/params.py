@@ -151,12 +151,37 @@ def define(params: ParamStore, airframe: Airframe, tilt_deg: float, gain_set_nam
       description="external vision aiding bits: 1 horizontal position, 2 vertical position, "
       "4 velocity (not fused), 8 yaw")
     d("EKF2_HGT_REF", 0, kind=i, minimum=0, maximum=3,
-      description="height reference: 3 vision, else the barometer (PX4's default 1, GPS, is "
-      "flown as 0: the SITL airframe file's value)")
+      description="height reference: 3 vision, 2 the range finder, else the barometer (PX4's "
+      "default 1, GPS, is flown as 0: the SITL airframe file's value)")
     d("EKF2_MAG_TYPE", 0, kind=i, minimum=0, maximum=6,
       description="magnetometer fusion: 5 none (heading from vision), else heading fused")
     d("EKF2_EV_DELAY", 0.0, minimum=0.0, maximum=300.0,
       description="vision delay relative to the IMU, ms")
+    # optical flow + range finder (autopilot/flow_fusion.py: FlowSettings)
+    d("EKF2_OF_CTRL", 0, kind=i, minimum=0, maximum=1,
+      description="optical flow aiding: 1 the flow's velocity is fused")
+    d("EKF2_OF_QMIN", 1, kind=i, minimum=0, maximum=255,
+      description="minimum flow quality in the air")
+    d("EKF2_OF_QMIN_GND", 0, kind=i, minimum=0, maximum=255,
+      description="minimum flow quality on the ground")
+    d("EKF2_OF_N_MIN", 0.15, minimum=0.05, maximum=1.0,
+      description="flow noise at the best quality, rad/s")
+    d("EKF2_OF_N_MAX", 0.5, minimum=0.05, maximum=10.0,
+      description="flow noise at EKF2_OF_QMIN, rad/s")
+    d("EKF2_OF_DELAY", 20.0, minimum=0.0, maximum=300.0,
+      description="flow delay relative to the IMU, ms")
+    d("EKF2_OF_GYR_SRC", 0, kind=i, minimum=0, maximum=1,
+      description="flow gyro compensation: 0 the sensor's gyro when it sends one, 1 the IMU")
+    d("EKF2_RNG_CTRL", 1, kind=i, minimum=0, maximum=2,
+      description="range finder height aiding: 0 off, 1 conditional (slow and low), 2 on")
+    d("EKF2_RNG_DELAY", 5.0, minimum=0.0, maximum=300.0,
+      description="range finder delay relative to the IMU, ms")
+    d("EKF2_RNG_A_HMAX", 5.0, minimum=1.0, maximum=10.0,
+      description="conditional range aiding: maximum height above the terrain, m")
+    d("EKF2_RNG_A_VMAX", 1.0, minimum=0.1, maximum=2.0,
+      description="conditional range aiding: maximum horizontal speed, m/s")
+    d("EKF2_MIN_RNG", 0.1, minimum=0.01, maximum=0.5,
+      description="range finder reading on the ground (ground clearance), m")
     d("EKF2_NOAID_TOUT", 5_000_000, kind=i, minimum=500_000, maximum=10_000_000,
       description="dead reckoning after the last aiding before the position is invalid, us")
     d("SYS_HAS_GPS", 1, kind=i, minimum=0, maximum=1,

@@ -52,6 +52,7 @@ from typing import Any, Protocol, TextIO
 
 from octo_sitl.autopilot.core import AutopilotCore
 from octo_sitl.autopilot.flight_control import quaternion_to_euler
+from octo_sitl.autopilot.flow_fusion import flow_settings
 from octo_sitl.autopilot.interface import FlightMode, MissionReached, StatusText
 from octo_sitl.autopilot.logger import AutopilotLogger, define_params
 from octo_sitl.mavlink.autopilot_link import PX4_SIM_PORT, AutopilotLink, LinkClosed, SimStep
@@ -204,6 +205,7 @@ class AutopilotRunner:
             af = load_airframe(c.airframe)
             core = AutopilotCore(af, param_file=c.param_file)
         self.core = core
+        self._flow_rev = -1  # the parameter revision of the estimator's flow settings
         define_params(core.params)  # SDLOG_MODE, before the endpoints list the parameters
         # PX4's logger: ULog files under log_dir/log/ (served over the log protocol)
         self.ulog = AutopilotLogger(c.log_dir, core.params) if c.log_dir else None
@@ -288,6 +290,20 @@ class AutopilotRunner:
 
     # -- one step
 
+    def _hand_flow(self, s: SimStep) -> None:
+        """The step's optical flow and downward range to the estimator (flow_fusion.py), with
+        the EKF2_OF_* / EKF2_RNG_* settings when they changed and the land detector's state
+        (EKF2's in_air: the flow's quality minimum)."""
+        core = self.core
+        est = core.estimator
+        rev = core.params.revision
+        if rev != self._flow_rev:
+            est.flow.settings = flow_settings(core.params.get)
+            self._flow_rev = rev
+        est.flow.in_air = not core.commander.landed
+        if s.flow is not None or s.range_down is not None:
+            est.queue_flow(s.flow, s.range_down)
+
     def step(self, timeout: float = 10.0) -> SimStep | None:
         """Wait for one HIL_SENSOR, run the core, answer, service the endpoints. None when
         nothing arrived within `timeout` wall s. LinkClosed when the plant left."""
@@ -298,6 +314,7 @@ class AutopilotRunner:
         t = s.sensor.time_usec
         self.time_usec = t
         ep = self.endpoints
+        self._hand_flow(s)
         if ep is not None and self.config.deterministic:
             # Telemetry of t out, the companion's answer to it in, then the motors: the
             # setpoint computed from the state at t acts on [t, t + 4 ms], as in `fly`.

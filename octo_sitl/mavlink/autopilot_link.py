@@ -14,8 +14,13 @@ pressure_alt m, temperature degC -> K; mag/baro "updated" from fields_updated), 
 `MocapSample` stamped on receipt with the time of the last HIL_SENSOR, as PX4's
 simulator_mavlink stamps it with its clock (estimator types UNKNOWN, NAIVE, VISION, VIO only:
 PX4 v1.15 publishes MOCAP to vehicle_mocap_odometry, which EKF2 does not fuse; a pose with a
-non-finite position, an unusable quaternion or another frame is counted bad). Each HIL_SENSOR
-closes a `SimStep` with the GPS fix, truth and pose that preceded it.
+non-finite position, an unusable quaternion or another frame is counted bad), HIL_OPTICAL_FLOW
+-> `FlowSample` and the downward DISTANCE_SENSOR (orientation PITCH_270) -> `RangeSample`, both
+stamped on receipt as PX4's simulator_mavlink stamps them (handle_message_optical_flow,
+handle_message_distance_sensor: timestamp hrt_absolute_time; an integration time beyond 0.5 s,
+a non-finite integral or a reading with 0 % signal quality is kept as a sample the fusion
+rejects, a malformed one is counted bad). Each HIL_SENSOR closes a `SimStep` with the GPS fix,
+truth, pose, flow and range that preceded it.
 
 Robustness: the parser resynchronises on garbage and bad CRCs (counted, skipped): a bad frame
 is re-parsed from its second byte, so that a forged length cannot swallow the real frames
@@ -49,6 +54,8 @@ from octo_sitl.mavlink.simulator_link import (  # noqa: E402
     StateSample,
 )
 from octo_sitl.physics.mocap import MocapSample  # noqa: E402
+from octo_sitl.physics.optical_flow import FlowSample  # noqa: E402
+from octo_sitl.physics.rangefinder import RangeConfig, RangeSample  # noqa: E402
 from octo_sitl.physics.sensors import GpsSample, SensorSample  # noqa: E402
 
 GAUSS_PER_TESLA = 1.0e4
@@ -76,6 +83,8 @@ class LinkStats:
     gps: int = 0
     states: int = 0
     odometry: int = 0  # ODOMETRY poses taken (estimator types EKF2 fuses)
+    flow: int = 0  # HIL_OPTICAL_FLOW samples taken
+    ranges: int = 0  # downward DISTANCE_SENSOR readings taken
     answers: int = 0  # HIL_ACTUATOR_CONTROLS sent
     bad_frames: int = 0  # bad CRC / undecodable
     resyncs: int = 0
@@ -91,6 +100,8 @@ class SimStep:
     truth: StateSample | None  # the latest HIL_STATE_QUATERNION since the previous step
     sensor_id: int = 0
     vision: MocapSample | None = None  # the latest ODOMETRY pose since the previous step
+    flow: FlowSample | None = None  # the latest HIL_OPTICAL_FLOW since the previous step
+    range_down: RangeSample | None = None  # the latest downward DISTANCE_SENSOR since then
 
 
 def sensor_sample(m: mavlink.MAVLink_hil_sensor_message) -> SensorSample:
@@ -138,6 +149,35 @@ def odometry_sample(m: mavlink.MAVLink_odometry_message, stamp_usec: int) -> Moc
     sa = math.sqrt(cov[15]) if math.isfinite(cov[15]) and cov[15] > 0 else math.nan
     v = (float(m.vx), float(m.vy), float(m.vz))
     return MocapSample(stamp_usec, p, q, v, sp, sa, math.nan)
+
+
+RANGE_DOWN = mavlink.MAV_SENSOR_ROTATION_PITCH_270  # 25, the downward facing laser
+
+
+def flow_sample(m: mavlink.MAVLink_hil_optical_flow_message, stamp_usec: int) -> FlowSample:
+    """HIL_OPTICAL_FLOW -> FlowSample stamped `stamp_usec` (rad, the sensor's convention;
+    distance m, -1 unknown). ValueError for a negative integration time."""
+    span = int(m.integration_time_us)
+    if span < 0:
+        raise ValueError("integration time")
+    return FlowSample(stamp_usec, span, (float(m.integrated_x), float(m.integrated_y)),
+                      (float(m.integrated_xgyro), float(m.integrated_ygyro),
+                       float(m.integrated_zgyro)), float(m.distance), int(m.quality))
+
+
+def range_sample(m: mavlink.MAVLink_distance_sensor_message, stamp_usec: int
+                 ) -> RangeSample | None:
+    """The downward DISTANCE_SENSOR -> RangeSample stamped `stamp_usec` (None: another
+    orientation). Outside [min, max] or at signal quality 1 (PX4's 0 %) the distance is None."""
+    if m.orientation != RANGE_DOWN:
+        return None
+    lo, hi, cur = m.min_distance * 0.01, m.max_distance * 0.01, m.current_distance * 0.01
+    if not hi > lo:
+        raise ValueError("range limits")
+    cov = float(m.covariance) if m.covariance not in (0, 255) else 1.0
+    cfg = RangeConfig(min_m=lo, max_m=hi, noise_m=math.sqrt(cov) * 0.01)
+    ok = lo <= cur <= hi and m.signal_quality != 1
+    return RangeSample(stamp_usec, int(m.id), int(m.orientation), cur if ok else None, cfg)
 
 
 def state_sample(m: mavlink.MAVLink_hil_state_quaternion_message) -> StateSample:
@@ -196,6 +236,8 @@ class AutopilotLink:
         self._gps: GpsSample | None = None
         self._truth: StateSample | None = None
         self._vision: MocapSample | None = None
+        self._flow: FlowSample | None = None
+        self._range: RangeSample | None = None
         self._last_sensor_usec: int | None = None
         self._partial_since: float | None = None
         self.stats = LinkStats()
@@ -375,10 +417,13 @@ class AutopilotLink:
                 st.bad_frames += 1
                 return
             st.sensors += 1
-            self._pending.append(SimStep(s, self._gps, self._truth, int(m.id), self._vision))
+            self._pending.append(SimStep(s, self._gps, self._truth, int(m.id), self._vision,
+                                         self._flow, self._range))
             self._gps = None
             self._truth = None
             self._vision = None
+            self._flow = None
+            self._range = None
             self._last_sensor_usec = s.time_usec
         elif mid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
             try:
@@ -403,6 +448,24 @@ class AutopilotLink:
             else:
                 self._vision = v
                 st.odometry += 1
+        elif mid == mavlink.MAVLINK_MSG_ID_HIL_OPTICAL_FLOW and \
+                self._last_sensor_usec is not None:
+            try:
+                self._flow = flow_sample(m, self._last_sensor_usec)
+                st.flow += 1
+            except (TypeError, ValueError, OverflowError):
+                st.bad_frames += 1
+        elif mid == mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._last_sensor_usec is not None:
+            try:
+                r = range_sample(m, self._last_sensor_usec)
+            except (TypeError, ValueError, OverflowError):
+                st.bad_frames += 1
+                return
+            if r is None:
+                st.other["DISTANCE_SENSOR"] = st.other.get("DISTANCE_SENSOR", 0) + 1
+            else:
+                self._range = r
+                st.ranges += 1
         elif mid in (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN):
             st.bad_frames += 1
         else:

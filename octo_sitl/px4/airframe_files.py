@@ -322,6 +322,12 @@ def ekf2_flow_params(airframe: Any) -> dict[str, float]:
             "EKF2_RNG_CTRL": 1, "EKF2_HGT_REF": 0}
 
 
+def ours_flow_params(airframe: Any) -> dict[str, float]:
+    """Our autopilot's parameters on optical flow + range: PX4's (`ekf2_flow_params`), all of
+    which it honours (autopilot/flow_fusion.py; docs/positioning.md)."""
+    return dict(ekf2_flow_params(airframe))
+
+
 def sitl_post(airframe: Any, positioning: str = "gps", mocap: Any = None) -> str:
     """Text of the SITL .post file (EKF2 settings of `ekf2_sitl_params`, and for `mocap` or
     `flow` positioning those of `ekf2_mocap_params` / `ekf2_flow_params` over them)."""
