@@ -16,12 +16,11 @@ import os
 import numpy as np
 import pytest
 from real_px4 import OurSitl, px4_instance
-from test_real_px4_flight import AUTO_LOITER, read_log
-from test_real_px4_mocap import RoomVehicle
+from room_vehicle import RoomVehicle
+from test_real_px4_flight import read_log
 
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.flow_fusion import FlowSettings, flow_noise
-from octo_sitl.physics.environment import PX4_HOME, Home, LocalProjection
 from octo_sitl.physics.optical_flow import FlowSample
 from octo_sitl.physics.rangefinder import RangeConfig, RangeSample
 from octo_sitl.physics.sensors import SensorSample
@@ -160,8 +159,6 @@ def test_our_autopilot_flies_the_pipe_on_flow(tmp_path):
     run.mkdir()
     params = {**ours_flow_params(load_airframe()), "MPC_XY_VEL_MAX": 1.0}
     (run / "params.json").write_text(json.dumps(params))
-    proj = LocalProjection(Home(PX4_HOME.latitude_deg, PX4_HOME.longitude_deg, 0.0))
-    marks: dict[str, float] = {}
     with px4_instance() as n, OurSitl(run, n, plant_args=["--world", "pipe",
                                                           "--speed", "0"]) as sitl:
         v = RoomVehicle(sitl.api_port)
@@ -171,23 +168,10 @@ def test_our_autopilot_flies_the_pipe_on_flow(tmp_path):
             assert v.global_count == 0
             v.conn.mav.param_set_send(v.conn.target_system, 1, b"MIS_TAKEOFF_ALT", ALT,
                                       mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-            v.set_origin()
-            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
-            v.arm()
-            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                      math.nan, ALT)
-            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2, "Hold")
+            v.take_off_to_hold(ALT)
             t0 = v.t
             v.wait(lambda: v.t > t0 + 1.0, "1 s of Hold")
-            for target in (RUN_M, 0.0):
-                lat, lon, _ = proj.to_geodetic(target, 0.0, 0.0)
-                marks[f"go {target:g}"] = v.t
-                v.conn.mav.command_int_send(
-                    v.conn.target_system, 1, 0, mavutil.mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-                    1.0, 1, 0, math.nan, round(lat * 1e7), round(lon * 1e7), ALT)
-                v.wait(lambda target=target: v.local is not None
-                       and abs(v.local[0] - target) < 0.2, f"{target:g} m", 300.0)
-                marks[f"at {target:g}"] = v.t
+            marks = v.legs_along_x((RUN_M, 0.0), ALT, tol=0.2)
             v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
             v.wait(lambda: not v.armed, "landing and disarming", 300.0)
         finally:

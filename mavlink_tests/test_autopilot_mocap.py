@@ -22,8 +22,8 @@ import sys
 import numpy as np
 import pytest
 from real_px4 import OurSitl, px4_instance
-from test_real_px4_flight import AUTO_LOITER, TAKEOFF_ALT, read_log
-from test_real_px4_mocap import RoomVehicle
+from room_vehicle import RoomVehicle, check_dropout_events, hover_excursion
+from test_real_px4_flight import TAKEOFF_ALT, read_log
 
 from octo_sitl.px4.airframe_files import ours_mocap_params
 from octo_sitl.vehicle.airframe import load_airframe
@@ -111,13 +111,7 @@ def test_our_autopilot_mocap_lost_while_hovering(tmp_path):
             v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
             v.wait(lambda: v.t >= 1.0, "1 s of sim time")
             assert v.global_count == 0  # no global position before the origin is set
-            v.set_origin()
-            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
-            v.arm()
-            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                      math.nan, math.nan)
-            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
-                   "the take-off to end in Hold")
+            v.take_off_to_hold()
             assert v.t < DROP[0] - 2.0, f"Hold reached at {v.t} s: too late"
             v.wait(lambda: v.t >= LOST[0], "the second dropout")
             modes_drop = [(t, m) for t, m in v.modes if t >= DROP[0]]
@@ -136,21 +130,13 @@ def test_our_autopilot_mocap_lost_while_hovering(tmp_path):
           f"AUTO.LAND in the heartbeat (1 Hz) at {land[0][0]:.2f} s")
     assert LOST[0] + 4.9 <= lost[0][0] <= LOST[0] + 5.6
     assert lost[0][0] <= land[0][0] <= lost[0][0] + 1.5
-    events = (run / "plant" / "events.log").read_text()
-    marks = [ln for ln in events.splitlines() if " mocap: dropout" in ln]
-    assert len(marks) >= 3 and f"sim={DROP[0]:.3f}s" in marks[0], marks
-    assert " contact: " not in events and " crash: " not in events
+    check_dropout_events((run / "plant" / "events.log").read_text(), DROP)
     log = read_log(run / "plant" / "log.csv")
-    t = log["time_usec"] * 1e-6
-    before = (t >= DROP[0] - 5.0) & (t < DROP[0])
-    during = (t >= DROP[0]) & (t < DROP[1] + 3.0)
-    x0, y0, z0 = (float(np.mean(log[k][before])) for k in ("x", "y", "z"))
-    dev = np.sqrt((log["x"][during] - x0) ** 2 + (log["y"][during] - y0) ** 2
-                  + (log["z"][during] - z0) ** 2)
+    dev, z0 = hover_excursion(log, DROP)
     print(f"ours, mocap lost {DROP[0]:g}-{DROP[1]:g} s: largest truth excursion from the "
-          f"hover point {dev.max() * 100:.1f} cm; hover altitude {-z0:.3f} m "
+          f"hover point {dev * 100:.1f} cm; hover altitude {-z0:.3f} m "
           f"(target {TAKEOFF_ALT} m)")
-    assert dev.max() < 0.10
+    assert dev < 0.10
     assert abs(-z0 - TAKEOFF_ALT) < 0.05
     assert -log["z"][-1] < 0.05
 

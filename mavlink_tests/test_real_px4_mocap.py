@@ -21,107 +21,18 @@ OCTO_SITL_REQUIRE_PX4=1.
 
 from __future__ import annotations
 
-import math
 import os
-import time
 
 import numpy as np
 from real_px4 import Px4Sitl, px4_instance
-from test_real_px4_flight import AUTO_LOITER, TAKEOFF_ALT, read_log
-
-from octo_sitl.physics.environment import PX4_HOME
+from room_vehicle import RoomVehicle, check_dropout_events, hover_excursion
+from test_real_px4_flight import TAKEOFF_ALT, read_log
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 HOVER_S = 10.0
 ALT_TOL = 0.05
-
-
-class RoomVehicle:
-    """The API link to PX4: sim time, armed, mode, landed state, local position, GPS fix,
-    texts."""
-
-    def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245)
-        self.t = 0.0
-        self.armed = False
-        self.mode = 0
-        self.landed_state = 0
-        self.local = None  # last LOCAL_POSITION_NED (x, y, z)
-        self.local_count = 0
-        self.gps_fix: list[int] = []  # GPS_RAW_INT fix types seen
-        self.global_count = 0  # GLOBAL_POSITION_INT messages
-        self.texts: list[tuple[float, str]] = []
-        self.modes: list[tuple[float, int]] = []
-
-    def pump(self, timeout: float = 0.2) -> None:
-        m = self.conn.recv_match(blocking=True, timeout=timeout)
-        while m is not None:
-            k = m.get_type()
-            if m.get_srcSystem() == self.conn.target_system:
-                if k == "ATTITUDE":
-                    self.t = m.time_boot_ms * 1e-3
-                elif k == "HEARTBEAT" and m.get_srcComponent() == 1:
-                    self.armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                    if m.custom_mode != self.mode:
-                        self.modes.append((self.t, m.custom_mode))
-                    self.mode = m.custom_mode
-                elif k == "EXTENDED_SYS_STATE":
-                    self.landed_state = m.landed_state
-                elif k == "LOCAL_POSITION_NED":
-                    self.local = (m.x, m.y, m.z)
-                    self.local_count += 1
-                elif k == "GPS_RAW_INT":
-                    self.gps_fix.append(m.fix_type)
-                elif k == "GLOBAL_POSITION_INT":
-                    self.global_count += 1
-                elif k == "STATUSTEXT":
-                    self.texts.append((self.t, m.text))
-            m = self.conn.recv_match(blocking=False)
-
-    @property
-    def altitude(self) -> float:
-        return -self.local[2] if self.local else 0.0
-
-    def command(self, cmd: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.conn.mav.command_long_send(self.conn.target_system, 1, cmd, 0, *p)
-
-    def wait(self, cond, what: str, wall_timeout: float = 180.0) -> None:
-        deadline = time.monotonic() + wall_timeout
-        while not cond():
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}; PX4 said "
-                                     f"{[s for _, s in self.texts[-6:]]}; local position "
-                                     f"{self.local}, mode {self.mode}, landed "
-                                     f"{self.landed_state}")
-            self.pump()
-
-    def set_origin(self) -> None:
-        """SET_GPS_GLOBAL_ORIGIN at the plant's home latitude and longitude, altitude 0 (the
-        room's floor). With the home's 488 m, EKF2 (vertical aiding active, vision height
-        reference) moved its local z by the origin's altitude: measured z = 485.5 m while
-        hovering 2.5 m above the floor, so the altitude target was never met."""
-        h = PX4_HOME
-        self.conn.mav.set_gps_global_origin_send(
-            self.conn.target_system, round(h.latitude_deg * 1e7), round(h.longitude_deg * 1e7),
-            0, 0)
-
-    def arm(self) -> None:
-        last = -10.0
-
-        def armed() -> bool:
-            nonlocal last
-            if not self.armed and self.t - last > 1.0:
-                self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                last = self.t
-            return self.armed
-
-        self.wait(armed, "arming")
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
@@ -139,13 +50,7 @@ def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
             v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
             boot_t = v.t
             assert v.global_count == 0  # no global position before the origin is set
-            v.set_origin()
-            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
-            v.arm()
-            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                      math.nan, math.nan)
-            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
-                   "the take-off to end in Hold")
+            v.take_off_to_hold()
             v.wait(lambda: abs(v.altitude - TAKEOFF_ALT) < ALT_TOL, "the take-off altitude")
             t0, t1 = v.t, v.t + HOVER_S
             v.wait(lambda: v.t >= t1, "the hover")
@@ -214,13 +119,7 @@ def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
             assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
             sitl.wait_console("Ready for takeoff", timeout=180)
             v.wait(lambda: v.local_count > 10, "LOCAL_POSITION_NED")
-            v.set_origin()
-            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
-            v.arm()
-            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                      math.nan, math.nan)
-            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
-                   "the take-off to end in Hold")
+            v.take_off_to_hold()
             hover_t = v.t
             assert hover_t < DROP[0] - 2.0, f"Hold reached at {hover_t} s: too late"
             v.wait(lambda: v.t >= LOST[0], "the second dropout")
@@ -234,24 +133,17 @@ def test_px4_mocap_lost_for_2_s_while_hovering(px4_build, tmp_path):
         finally:
             v.close()
         assert sitl.stop() == 0, sitl.tail()
-    events = (run / "events.log").read_text()
-    marks = [ln for ln in events.splitlines() if " mocap: dropout" in ln]
-    assert len(marks) >= 3 and f"sim={DROP[0]:.3f}s" in marks[0], marks
-    assert " contact: " not in events and " crash: " not in events
+    check_dropout_events((run / "events.log").read_text(), DROP)
     log = read_log(run / "log.csv")
     t = log["time_usec"] * 1e-6
-    before = (t >= DROP[0] - 5.0) & (t < DROP[0])
-    during = (t >= DROP[0]) & (t < DROP[1] + 3.0)
-    x0, y0, z0 = (float(np.mean(log[k][before])) for k in ("x", "y", "z"))
-    dev = np.sqrt((log["x"][during] - x0) ** 2 + (log["y"][during] - y0) ** 2
-                  + (log["z"][during] - z0) ** 2)
+    dev, _ = hover_excursion(log, DROP)
     print(f"\nmocap lost {DROP[0]:g}-{DROP[1]:g} s: largest truth excursion from the hover "
-          f"point {dev.max() * 100:.1f} cm (to {DROP[1] + 3:g} s), altitude at the end of "
+          f"point {dev * 100:.1f} cm (to {DROP[1] + 3:g} s), altitude at the end of "
           f"the dropout {-float(np.interp(DROP[1], t, log['z'])):.3f} m; PX4 modes from "
           f"{DROP[0]:g} s {modes_after}; texts {texts_after}")
     assert -log["z"][-1] < 0.05
     assert modes_after == [] and texts_after == []
-    assert dev.max() < 0.10
+    assert dev < 0.10
     # lost for good: AUTO.LAND (Descend) once the position is invalid, about EKF2_NOAID_TOUT
     # after the last pose (seen in the 1 Hz heartbeat at 40.8 and 41.2 s in two runs);
     # landed and disarmed without a command

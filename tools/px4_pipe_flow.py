@@ -14,7 +14,6 @@ rather than a test: it costs about a minute of real time (PX4 runs at --speed 2)
 from __future__ import annotations
 
 import argparse
-import math
 import shutil
 import sys
 import tempfile
@@ -27,10 +26,8 @@ sys.path.insert(0, str(ROOT / "mavlink_tests"))  # the real-PX4 helpers of the t
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from real_px4 import Px4Sitl, px4_instance, require_px4_build  # noqa: E402
-from test_real_px4_flight import AUTO_LOITER, read_log  # noqa: E402
-from test_real_px4_mocap import RoomVehicle  # noqa: E402
-
-from octo_sitl.physics.environment import PX4_HOME, Home, LocalProjection  # noqa: E402
+from room_vehicle import RoomVehicle  # noqa: E402
+from test_real_px4_flight import read_log  # noqa: E402
 
 ALT = 0.5  # m, the pipe's axis above its bed
 RUN_M = 20.0
@@ -43,8 +40,6 @@ def main() -> int:
     args = ap.parse_args()
     run = args.out or Path(tempfile.mkdtemp(prefix="px4-pipe-"))
     shutil.rmtree(run, ignore_errors=True)
-    proj = LocalProjection(Home(PX4_HOME.latitude_deg, PX4_HOME.longitude_deg, 0.0))
-    marks: dict[str, float] = {}
     build = require_px4_build()
     with px4_instance() as n, Px4Sitl(build, run, n,
                                       args=["--speed", f"{args.speed:g}", "--world",
@@ -55,24 +50,11 @@ def main() -> int:
             sitl.wait_console("Ready for takeoff", timeout=180)
             v.conn.mav.param_set_send(v.conn.target_system, 1, b"MIS_TAKEOFF_ALT", ALT,
                                       mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-            v.set_origin()
-            v.wait(lambda: v.global_count > 10, "GLOBAL_POSITION_INT after the origin")
-            v.arm()
-            v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                      math.nan, ALT)
-            v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2, "Hold")
+            v.take_off_to_hold(ALT)
             v.wait(lambda: abs(v.altitude - ALT) < 0.1, "the take-off altitude")
             t0 = v.t
             v.wait(lambda: v.t > t0 + 2.0, "2 s of Hold")
-            for target in (RUN_M, 0.0):
-                lat, lon, _ = proj.to_geodetic(target, 0.0, 0.0)
-                marks[f"go {target:g}"] = v.t
-                v.conn.mav.command_int_send(
-                    v.conn.target_system, 1, 0, mavutil.mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-                    1.0, 1, 0, math.nan, round(lat * 1e7), round(lon * 1e7), ALT)
-                v.wait(lambda target=target: v.local is not None
-                       and abs(v.local[0] - target) < 0.3, f"{target:g} m", 300.0)
-                marks[f"at {target:g}"] = v.t
+            marks = v.legs_along_x((RUN_M, 0.0), ALT)
             v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
             v.wait(lambda: not v.armed, "PX4 to land and disarm", 200.0)
         finally:

@@ -36,7 +36,9 @@ External vision (motion capture, `vision_fusion.py`; EKF2_EV_CTRL, EKF2_HGT_REF 
 EKF2_MAG_TYPE 5, EKF2_GPS_CTRL 0, EKF2_EV_DELAY, EKF2_NOAID_TOUT: `AidingSettings`): each
 ODOMETRY pose corrects position, velocity and c_a per axis (third-order filter, triple pole
 at ev_omega) and the heading, against the estimate at its measurement time; the first pose
-resets position and heading. Without GPS the geodetic origin and home come from
+resets position and heading. Optical flow + range (`flow_fusion.py`; EKF2_OF_*, EKF2_RNG_*,
+EKF2_HGT_REF 2): the flow's body velocity corrects the horizontal velocity and the tilt, the
+range the height or the terrain. Without GPS the geodetic origin and home come from
 SET_GPS_GLOBAL_ORIGIN (`set_origin`). Measured in the room: docs/positioning.md.
 
 Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take-off, then a
