@@ -199,3 +199,66 @@ def test_our_autopilot_flies_the_pipe_on_flow(tmp_path):
     if rms > 0.15 or contacts:
         pytest.xfail(f"truth lateral RMS {rms * 100:.1f} cm (issue 14: <= 15 cm), "
                      f"{len(contacts)} contacts: the take-off drift and the heading error")
+
+
+def test_link_takes_flow_and_the_downward_range_and_counts_bad_ones():
+    """The autopilot's simulator link against a bare simulator socket: HIL_OPTICAL_FLOW and
+    the downward DISTANCE_SENSOR ride with the next HIL_SENSOR, stamped with the previous
+    HIL_SENSOR's time (PX4's simulator_mavlink stamps them on receipt,
+    SimulatorMavlink.cpp handle_message_optical_flow / handle_message_distance_sensor);
+    the other orientations are counted, not taken (EKF2 fuses a downward range only);
+    "no object" (max + 1 cm, signal quality 1) is a reading without a distance; a negative
+    integration time or crossed range limits are bad frames, never a crash."""
+    from octo_sitl.mavlink.autopilot_link import AutopilotLink
+    from octo_sitl.mavlink.simulator_link import (
+        SimulatorServer,
+        distance_sensor_values,
+        hil_optical_flow_values,
+        hil_sensor_message,
+    )
+
+    def dist(r: RangeSample) -> mavutil.mavlink.MAVLink_distance_sensor_message:
+        v = distance_sensor_values(r)
+        return mavutil.mavlink.MAVLink_distance_sensor_message(*v[:10], list(v[10]), v[11])
+
+    flow = FlowSample(0, 20000, (0.01, -0.02), (0.001, 0.002, 0.003), 0.5, 200)
+    bad_flow = mavutil.mavlink.MAVLink_hil_optical_flow_message(
+        *hil_optical_flow_values(flow))
+    bad_flow.integration_time_us = 0  # fine: a zero interval is dropped by the fusion
+    down = RangeSample(0, 0, 25, 0.52, RangeConfig())
+    up = RangeSample(0, 1, 24, 0.98, RangeConfig())
+    none = RangeSample(0, 0, 25, None, RangeConfig())
+    crossed = dist(down)
+    crossed.min_distance, crossed.max_distance = 800, 5
+    server = SimulatorServer("127.0.0.1", 0)
+    link = AutopilotLink("127.0.0.1", server.port)
+    try:
+        assert link.connect(10.0)
+        conn = server.accept(10.0)
+        assert conn is not None
+        pack = conn.pack
+        data = (pack(mavutil.mavlink.MAVLink_hil_optical_flow_message(
+                    *hil_optical_flow_values(flow)))  # before any HIL_SENSOR: no stamp
+                + pack(hil_sensor_message(_imu(4000)))
+                + pack(mavutil.mavlink.MAVLink_hil_optical_flow_message(
+                    *hil_optical_flow_values(flow)))
+                + pack(dist(up)) + pack(dist(down))
+                + pack(hil_sensor_message(_imu(8000)))
+                + pack(dist(none)) + pack(crossed) + pack(bad_flow)
+                + pack(hil_sensor_message(_imu(12000))))
+        conn.send(data)
+        steps = [link.next_step(10.0) for _ in range(3)]
+        assert [s.sensor.time_usec for s in steps] == [4000, 8000, 12000]
+        assert steps[0].flow is None and steps[0].range_down is None
+        f, r = steps[1].flow, steps[1].range_down
+        assert f is not None and f.time_usec == 4000 and f.quality == 200
+        assert f.flow == pytest.approx((0.01, -0.02)) and f.integration_us == 20000
+        assert f.gyro == pytest.approx((0.001, 0.002, 0.003)) and f.distance == 0.5
+        assert r is not None and r.time_usec == 4000 and r.distance == pytest.approx(0.52)
+        assert steps[2].range_down is not None and steps[2].range_down.distance is None
+        assert steps[2].flow is not None and steps[2].flow.integration_us == 0
+        assert link.stats.flow == 2 and link.stats.ranges == 2
+        assert link.stats.other["DISTANCE_SENSOR"] == 1 and link.stats.bad_frames == 1
+    finally:
+        link.close()
+        server.close()
