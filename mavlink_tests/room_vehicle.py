@@ -151,3 +151,37 @@ def hover_excursion(log: dict, drop: tuple[float, float]) -> tuple[float, float]
     dev = np.sqrt((log["x"][during] - x0) ** 2 + (log["y"][during] - y0) ** 2
                   + (log["z"][during] - z0) ** 2)
     return float(dev.max()), z0
+
+
+PIPE_ALT = 0.5  # m, the pipe world's axis above its bed
+
+
+def fly_pipe(v: RoomVehicle, run_m: float, hold_s: float = 2.0) -> dict[str, float]:
+    """The pipe flight of tools/px4_pipe_flow.py on a booted vehicle (PX4 or ours): the
+    origin, MIS_TAKEOFF_ALT 0.5 m, take-off to Hold, `hold_s` of Hold, DO_REPOSITION at 1 m/s
+    to `run_m` along the axis and back, land, disarm. The legs' sim times (legs_along_x)."""
+    v.conn.mav.param_set_send(v.conn.target_system, 1, b"MIS_TAKEOFF_ALT", PIPE_ALT,
+                              mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    v.take_off_to_hold(PIPE_ALT)
+    v.wait(lambda: abs(v.altitude - PIPE_ALT) < 0.1, "the take-off altitude")
+    t0 = v.t
+    v.wait(lambda: v.t > t0 + hold_s, "the Hold")
+    marks = v.legs_along_x((run_m, 0.0), PIPE_ALT)
+    v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
+    v.wait(lambda: not v.armed, "landing and disarming", 300.0)
+    return marks
+
+
+def pipe_figures(log: dict, events: str, marks: dict[str, float], run_m: float) -> dict:
+    """The truth over the two legs (from "go run_m" to "at 0"): lateral RMS and max (m),
+    height mean / min / max (m), north max (m), the contacts and crashes (event lines), and
+    the legs' durations (s)."""
+    t = log["time_usec"] * 1e-6
+    w = (t >= marks[f"go {run_m:g}"]) & (t <= marks["at 0"])
+    y, z, x = log["y"][w], log["z"][w], log["x"][w]
+    return {"lateral_rms": float(np.sqrt(np.mean(y * y))), "lateral_max": float(np.abs(y).max()),
+            "height_mean": float(-z.mean()), "height_min": float(-z.max()),
+            "height_max": float(-z.min()), "north_max": float(x.max()),
+            "hits": [ln for ln in events.splitlines() if " contact: " in ln or " crash: " in ln],
+            "out_s": marks[f"at {run_m:g}"] - marks[f"go {run_m:g}"],
+            "back_s": marks["at 0"] - marks["go 0"]}

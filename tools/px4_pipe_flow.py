@@ -23,13 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "mavlink_tests"))  # the real-PX4 helpers of the tests
 
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
 from real_px4 import Px4Sitl, px4_instance, require_px4_build  # noqa: E402
-from room_vehicle import RoomVehicle  # noqa: E402
+from room_vehicle import RoomVehicle, fly_pipe, pipe_figures  # noqa: E402
 from test_real_px4_flight import read_log  # noqa: E402
 
-ALT = 0.5  # m, the pipe's axis above its bed
 RUN_M = 20.0
 
 
@@ -48,30 +45,18 @@ def main() -> int:
         try:
             assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
             sitl.wait_console("Ready for takeoff", timeout=180)
-            v.conn.mav.param_set_send(v.conn.target_system, 1, b"MIS_TAKEOFF_ALT", ALT,
-                                      mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-            v.take_off_to_hold(ALT)
-            v.wait(lambda: abs(v.altitude - ALT) < 0.1, "the take-off altitude")
-            t0 = v.t
-            v.wait(lambda: v.t > t0 + 2.0, "2 s of Hold")
-            marks = v.legs_along_x((RUN_M, 0.0), ALT)
-            v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
-            v.wait(lambda: not v.armed, "PX4 to land and disarm", 200.0)
+            marks = fly_pipe(v, RUN_M)
         finally:
             v.close()
         code = sitl.stop()
-    log = read_log(run / "log.csv")
-    t = log["time_usec"] * 1e-6
-    w = (t >= marks["go 20"]) & (t <= marks["at 0"])
-    y, z, x = log["y"][w], log["z"][w], log["x"][w]
-    events = (run / "events.log").read_text()
-    hits = [ln for ln in events.splitlines() if " contact: " in ln or " crash: " in ln]
+    f = pipe_figures(read_log(run / "log.csv"), (run / "events.log").read_text(), marks, RUN_M)
+    hits = f["hits"]
     print(f"PX4 in the pipe on flow + range ({args.speed:g}x real time): out in "
-          f"{marks['at 20'] - marks['go 20']:.1f} s, back in {marks['at 0'] - marks['go 0']:.1f}"
-          f" s; truth lateral error RMS {np.sqrt(np.mean(y * y)) * 100:.1f} cm, max "
-          f"{np.abs(y).max() * 100:.1f} cm; height mean {-z.mean():.3f} m (min "
-          f"{-z.max():.3f}, max {-z.min():.3f}); north max {x.max():.2f} m; contacts "
-          f"{len(hits)}; PX4 exit {code}; run folder {run}")
+          f"{f['out_s']:.1f} s, back in {f['back_s']:.1f} s; truth lateral error RMS "
+          f"{f['lateral_rms'] * 100:.1f} cm, max {f['lateral_max'] * 100:.1f} cm; height mean "
+          f"{f['height_mean']:.3f} m (min {f['height_min']:.3f}, max {f['height_max']:.3f}); "
+          f"north max {f['north_max']:.2f} m; contacts {len(hits)}; PX4 exit {code}; run "
+          f"folder {run}")
     return 0 if code == 0 and not hits else 1
 
 
