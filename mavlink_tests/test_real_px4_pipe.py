@@ -28,7 +28,7 @@ def test_px4_flies_the_pipe_on_flow_without_gps(px4_build, tmp_path):
     average, PX4 exits 0. The truth's lateral RMS over the two legs is printed and bounded at
     25 cm: issue 14 asks 15 cm, which PX4 met in 3 of 4 runs of this flight (3.9, 4.4, 12.3
     cm at 2x real time, 17.6 cm at 1x: PX4's own spread, not the machine's load), so a 15 cm
-    bound would fail one run in four.
+    bound would fail one run in four."""
     run = tmp_path / "run"
     with px4_instance() as n, Px4Sitl(px4_build, run, n,
                                       args=["--speed", "2", "--world", "pipe"]) as sitl:
