@@ -107,16 +107,19 @@ def _now() -> str:
 def run_campaign(spec: CampaignSpec, flights: int, out: Path, *, engine: str = "local",
                  workers: int | None = None, address: str | None = None,
                  plots: bool = True, progress: bool | None = None,
-                 stream: TextIO | None = None) -> CampaignRun:
+                 stream: TextIO | None = None, batch: int = 1) -> CampaignRun:
     """Fly flights 0..flights-1 of `spec` into `out` (those without a row there, or whose
     row is an error). ConfigError before anything is written for a bad input or folder;
-    engines.ClusterError (the folder resumable) for a cluster unreachable or lost."""
+    engines.ClusterError (the folder resumable) for a cluster unreachable or lost. `batch`:
+    flights a local worker flies together in the batched kernel (pool.py)."""
     if isinstance(flights, bool) or not (isinstance(flights, int) and flights >= 1):
         raise ConfigError(f"--flights must be an integer >= 1, got {flights!r}")
     if engine not in engines.ENGINES:
         raise ConfigError(f"--engine must be one of {engines.ENGINES}, got {engine!r}")
     if engine == "local" and address:
         raise ConfigError("--address is for --engine ray or dask")
+    if batch != 1 and engine != "local":
+        raise ConfigError("--batch is for --engine local")
     spec = spec.with_files(Path.cwd())
     check_flights(spec, flights)  # every draw, the scenario, gain sets, rates, log size
     workers = workers or engines.default_workers()
@@ -147,7 +150,7 @@ def run_campaign(spec: CampaignSpec, flights: int, out: Path, *, engine: str = "
         bar.note(f"{len(todo)} flights to fly ({flights - len(todo)} of {flights} done); "
                  f"starting {engine}{where}")
         start = time.perf_counter()
-        eng = engines.open_engine(engine, workers, address)
+        eng = engines.open_engine(engine, workers, address, batch)
         try:
             info = eng.info()
             folder.claim(spec, flights)

@@ -24,7 +24,7 @@ from octo_sitl.campaign.engines import (
     deadline,
     host_port,
     lost_row,
-    probe,
+    reachable,
 )
 from octo_sitl.campaign.runner import fly_one
 from octo_sitl.errors import ConfigError
@@ -56,10 +56,7 @@ class DaskEngine:
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, dashboard_address=None)
                 return cls(Client(cluster), cluster, None)
-        host, port = host_port(address, 8786)  # a ConfigError for a malformed address
-        why = probe(host, port, timeout=CONNECT_TIMEOUT_S / 2)
-        if why is not None:
-            raise ClusterError(f"no Dask scheduler at {address} ({host}:{port}: {why})")
+        reachable("Dask scheduler", address, address, 8786)  # a ConfigError for a malformed address
         try:
             with deadline(CONNECT_TIMEOUT_S + 2, f"the Dask scheduler at {address} did not "
                                                  f"answer within {CONNECT_TIMEOUT_S:g} s"):

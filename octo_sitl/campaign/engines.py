@@ -139,15 +139,30 @@ def deadline(seconds: float, message: str) -> Iterator[None]:
         timer.cancel()
 
 
-def open_engine(engine: str, workers: int, address: str | None = None) -> Engine:
+def reachable(what: str, address: str, target: str, default_port: int) -> tuple[str, int]:
+    """(host, port) of `target` (`address` itself or what it names); ClusterError "no `what`
+    at `address` (target: why)" when nothing accepts TCP there within half
+    CONNECT_TIMEOUT_S: a cluster engine's check before its client connects."""
+    host, port = host_port(target, default_port)
+    why = probe(host, port, timeout=CONNECT_TIMEOUT_S / 2)
+    if why is not None:
+        shown = target if target != address else f"{host}:{port}"
+        raise ClusterError(f"no {what} at {address} ({shown}: {why})")
+    return host, port
+
+
+def open_engine(engine: str, workers: int, address: str | None = None,
+                batch: int = 1) -> Engine:
     """Connect to (or start) the engine; ConfigError for bad options, ClusterError for a
-    cluster that cannot be reached."""
+    cluster that cannot be reached. `batch`: flights a local worker flies together."""
+    if batch != 1 and engine != "local":
+        raise ConfigError("--batch is for --engine local")
     if engine == "local":
         if address:
             raise ConfigError("--address is for --engine ray or dask")
         from octo_sitl.campaign.pool import LocalPool
 
-        return LocalPool(workers)
+        return LocalPool(workers, batch)
     if engine == "ray":
         from octo_sitl.campaign.ray_engine import RayEngine
 
@@ -160,9 +175,9 @@ def open_engine(engine: str, workers: int, address: str | None = None) -> Engine
 
 
 def run(engine: str, payload: str, flights: Sequence[int], workers: int,
-        on_result: OnResult, address: str | None = None) -> None:
+        on_result: OnResult, address: str | None = None, batch: int = 1) -> None:
     """Open `engine`, fly `flights`, close it."""
-    eng = open_engine(engine, workers, address)
+    eng = open_engine(engine, workers, address, batch)
     try:
         eng.run(payload, flights, on_result)
     finally:

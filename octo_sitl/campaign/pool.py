@@ -1,8 +1,11 @@
 """The local engine: `workers` forked processes, one flight each at a time over a pipe, so
 the driver always knows which flight a worker holds. A worker that dies (killed, out of
 memory) costs its flight in progress, which goes back to the front of the queue on a new
-worker (MAX_ATTEMPTS losses: an error row). Workers die with the driver (PR_SET_PDEATHSIG,
-and end of file on their pipe) and ignore Ctrl-C (the driver stops them)."""
+worker (MAX_ATTEMPTS losses: an error row). With `batch` > 1 a worker gets up to that many
+flights at a time and flies them together in the batched kernel (runner.fly_batch, rows
+identical to one by one); a worker lost then costs all the flights of its batch. Workers
+die with the driver (PR_SET_PDEATHSIG, and end of file on their pipe) and ignore Ctrl-C (the
+driver stops them)."""
 
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from octo_sitl.campaign.engines import MAX_ATTEMPTS, OnResult, lost_row
-from octo_sitl.campaign.runner import fly_one
+from octo_sitl.campaign.runner import fly_batch, fly_one
 
 PR_SET_PDEATHSIG = 1
 
@@ -41,7 +44,9 @@ def _serve(conn: Connection, parent: int) -> None:
             return
         if job is None:
             return
-        conn.send(fly_one(*job))
+        payload, flights = job
+        conn.send([fly_one(payload, flights[0])] if len(flights) == 1
+                  else fly_batch(payload, list(flights)))
 
 
 def _why(proc: mp.process.BaseProcess) -> str:
@@ -60,7 +65,7 @@ class _Worker:
         self.proc = ctx.Process(target=_serve, args=(child, os.getpid()), daemon=True)
         self.proc.start()
         child.close()
-        self.flight: int | None = None
+        self.flights: list[int] = []  # the flights it holds
 
 
 class LocalPool:
@@ -68,10 +73,11 @@ class LocalPool:
 
     name = "local"
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, batch: int = 1) -> None:
         methods = mp.get_all_start_methods()
         self._ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         self.workers = workers
+        self.batch = batch
         self._pool: list[_Worker] = []
         self.losses: list[str] = []
 
@@ -83,23 +89,26 @@ class LocalPool:
         attempts: Counter[int] = Counter()
         while len(self._pool) < min(self.workers, len(queue)):
             self._pool.append(_Worker(self._ctx))
-        while queue or any(w.flight is not None for w in self._pool):
+        while queue or any(w.flights for w in self._pool):
             for w in self._pool:
-                if w.flight is None and queue:
-                    w.flight = queue.popleft()
-                    w.conn.send((payload, w.flight))
+                if not w.flights and queue:
+                    # Batches no longer than needed to keep every worker busy to the end.
+                    k = max(1, min(self.batch, -(-len(queue) // self.workers)))
+                    w.flights = [queue.popleft() for _ in range(min(k, len(queue)))]
+                    w.conn.send((payload, w.flights))
             ready = set(wait([w.conn for w in self._pool] +
                              [w.proc.sentinel for w in self._pool], timeout=1.0))
             for i, w in enumerate(self._pool):
                 if w.conn not in ready and w.proc.sentinel not in ready:
                     continue
                 try:
-                    row = w.conn.recv() if w.conn.poll() else None
+                    rows = w.conn.recv() if w.conn.poll() else None
                 except (EOFError, OSError):
-                    row = None
-                if row is not None:
-                    w.flight = None
-                    on_result(row)
+                    rows = None
+                if rows is not None:
+                    w.flights = []
+                    for row in rows:
+                        on_result(row)
                     continue
                 w.proc.join(timeout=5.0)
                 if w.proc.is_alive():
@@ -107,16 +116,15 @@ class LocalPool:
                 why = _why(w.proc)
                 self.losses.append(why)
                 w.conn.close()
-                f = w.flight
+                held = w.flights
                 self._pool[i] = _Worker(self._ctx)
-                if f is None:
-                    continue
-                attempts[f] += 1
-                if attempts[f] >= MAX_ATTEMPTS:
-                    on_result(lost_row(f, f"its worker was lost {attempts[f]} times, last: "
-                                          f"{why}"))
-                else:
-                    queue.appendleft(f)
+                for f in reversed(held):
+                    attempts[f] += 1
+                    if attempts[f] >= MAX_ATTEMPTS:
+                        on_result(lost_row(f, f"its worker was lost {attempts[f]} times, "
+                                              f"last: {why}"))
+                    else:
+                        queue.appendleft(f)
 
     def close(self) -> None:
         for w in self._pool:
@@ -125,7 +133,7 @@ class LocalPool:
             except OSError:
                 pass
         for w in self._pool:
-            if w.flight is not None:  # interrupted mid-flight
+            if w.flights:  # interrupted mid-flight
                 w.proc.kill()
             w.proc.join(timeout=2.0)
             if w.proc.is_alive():

@@ -22,6 +22,7 @@ from octo_sitl.campaign.engines import (
     host_port,
     lost_row,
     probe,
+    reachable,
 )
 from octo_sitl.campaign.runner import fly_one
 from octo_sitl.errors import ConfigError
@@ -76,10 +77,7 @@ class RayEngine:
             gcs = ray.get_runtime_context().gcs_address
             return cls(ray, None, gcs)
         gcs = _gcs_address(ray, address)
-        host, port = host_port(gcs, 6379)
-        why = probe(host, port, timeout=CONNECT_TIMEOUT_S / 2)
-        if why is not None:
-            raise ClusterError(f"no Ray cluster at {address} ({gcs}: {why})")
+        reachable("Ray cluster", address, gcs, 6379)
         with deadline(CONNECT_TIMEOUT_S, f"the Ray cluster at {address} ({gcs}) did not "
                                          f"answer within {CONNECT_TIMEOUT_S:g} s"):
             ray.init(address=gcs, **kw)

@@ -259,6 +259,99 @@ def fly_one(payload: str, flight: int) -> dict[str, Any]:
     return row
 
 
+def fly_batch(payload: str, flights: list[int]) -> list[dict[str, Any]]:
+    """The rows of `flights` of the SPEC, as `fly_one` gives each: the flights that can share
+    the batched kernel (sim/batch.py `batch_key`) fly together, in groups of their key; a
+    flight whose set-up raises is its error row, and a group whose batch raises flies one by
+    one. Each row's `wall_s` is its group's wall time (set-up, flight, metrics) divided among
+    its flights."""
+    from octo_sitl.sim.batch import batch_key
+    from octo_sitl.sim.batch import fly_batch as fly_together
+
+    spec = _spec(payload)
+    rows: dict[int, dict[str, Any]] = {}
+    groups: dict[Any, list[tuple[int, tuple]]] = {}
+    for f in flights:
+        _trace("start", f)
+        start = time.perf_counter()
+        inputs = spec.sample(f)
+        try:
+            setup = flight_setup(spec, {**inputs, "_flight": f})
+            key = batch_key(setup)
+        except Exception:  # noqa: BLE001 - fly_one gives this flight its error row
+            rows[f] = _fly(payload, f)
+            continue
+        groups.setdefault(key, []).append((f, setup, time.perf_counter() - start))
+    for group in groups.values():
+        start = time.perf_counter()
+        try:
+            results = fly_together([setup for _, setup, _ in group])
+        except Exception:  # noqa: BLE001 - each flight flies alone and reports its own error
+            for f, _, _ in group:
+                rows[f] = _fly(payload, f)
+            continue
+        for (f, (_, _, scenario, config), _), res in zip(group, results, strict=True):
+            row: dict[str, Any] = {"flight": f, **spec.sample(f)}
+            try:
+                row.update(_metrics(spec, scenario, config, res))
+            except Exception as exc:  # noqa: BLE001 - as fly_one: a result, not the end
+                row.update(_error(exc))
+            rows[f] = row
+        wall = (time.perf_counter() - start + sum(s for _, _, s in group)) / len(group)
+        for f, _, _ in group:
+            rows[f]["wall_s"] = wall
+    for f in flights:
+        _trace("end", f)
+    return [rows[f] for f in flights]
+
+
+def _metrics(spec: CampaignSpec, scenario, config, res) -> dict[str, Any]:
+    """A flown flight's outcome and METRICS (but wall_s) from its FlightResult."""
+    log = res.log
+    e = rmse(log)
+    cos_tilt = np.clip(np.cos(log["phi"]) * np.cos(log["theta"]), -1.0, 1.0)
+    tilt = np.degrees(np.arccos(cos_tilt))
+    det = res.detections[0] if res.detections else None
+    injected = config.rotor_faults[0].time if config.rotor_faults else None
+    last_change = max((c.t for c in scenario.changes), default=0.0)
+    td = touchdown(log, last_change)
+    if res.crash_time is not None:
+        outcome = "crash"
+    elif res.flip_time is not None:
+        outcome = "flip"
+    elif max(e.values()) > DEGRADED_RMSE_M:
+        outcome = "degraded"
+    else:
+        outcome = "ok"
+    out: dict[str, Any] = {
+        "outcome": outcome,
+        "rmse_x": e["x"], "rmse_y": e["y"], "rmse_z": e["z"],
+        "max_tilt_deg": float(tilt.max()) if len(tilt) else math.nan,
+        "saturated_fraction": res.saturated_fraction,
+        "crash_time_s": res.crash_time if res.crash_time is not None else math.nan,
+        "flip_time_s": res.flip_time if res.flip_time is not None else math.nan,
+        "detected_rotor": det[0] if det else 0,
+        "detection_latency_s": (det[1] - injected) if det and injected is not None
+        else math.nan,
+        "touchdown_speed_m_s": td.speed if td else math.nan,
+        "world_contacts": res.contacts,
+        "sim_time_s": float(log["t"][-1]) if len(log) else 0.0,
+        "error": "",
+    }
+    if spec.overrides.get("step_metrics"):  # the tune hook (CampaignSpec.overrides)
+        out.update(step_metrics(log, scenario))
+    return out
+
+
+def _error(exc: Exception) -> dict[str, Any]:
+    """The METRICS (NaN) and error of a flight that raised."""
+    last = traceback.extract_tb(exc.__traceback__)[-1]
+    row: dict[str, Any] = {k: math.nan for k in METRICS}
+    row.update({"outcome": "error",
+                "error": f"{type(exc).__name__}: {exc} ({last.filename}:{last.lineno})"})
+    return row
+
+
 def _fly(payload: str, flight: int) -> dict[str, Any]:
     from octo_sitl.sim.loop import fly
 
@@ -269,43 +362,8 @@ def _fly(payload: str, flight: int) -> dict[str, Any]:
     try:
         airframe, plant, scenario, config = flight_setup(spec, {**inputs, "_flight": flight})
         res = fly(airframe, scenario, config, plant_airframe=plant)
-        log = res.log
-        e = rmse(log)
-        cos_tilt = np.clip(np.cos(log["phi"]) * np.cos(log["theta"]), -1.0, 1.0)
-        tilt = np.degrees(np.arccos(cos_tilt))
-        det = res.detections[0] if res.detections else None
-        injected = config.rotor_faults[0].time if config.rotor_faults else None
-        last_change = max((c.t for c in scenario.changes), default=0.0)
-        td = touchdown(log, last_change)
-        if res.crash_time is not None:
-            outcome = "crash"
-        elif res.flip_time is not None:
-            outcome = "flip"
-        elif max(e.values()) > DEGRADED_RMSE_M:
-            outcome = "degraded"
-        else:
-            outcome = "ok"
-        row.update({
-            "outcome": outcome,
-            "rmse_x": e["x"], "rmse_y": e["y"], "rmse_z": e["z"],
-            "max_tilt_deg": float(tilt.max()) if len(tilt) else math.nan,
-            "saturated_fraction": res.saturated_fraction,
-            "crash_time_s": res.crash_time if res.crash_time is not None else math.nan,
-            "flip_time_s": res.flip_time if res.flip_time is not None else math.nan,
-            "detected_rotor": det[0] if det else 0,
-            "detection_latency_s": (det[1] - injected) if det and injected is not None
-            else math.nan,
-            "touchdown_speed_m_s": td.speed if td else math.nan,
-            "world_contacts": res.contacts,
-            "sim_time_s": float(log["t"][-1]) if len(log) else 0.0,
-            "error": "",
-        })
-        if spec.overrides.get("step_metrics"):  # the tune hook (CampaignSpec.overrides)
-            row.update(step_metrics(log, scenario))
+        row.update(_metrics(spec, scenario, config, res))
     except Exception as exc:  # a flight that raises is a result, not the campaign's end
-        last = traceback.extract_tb(exc.__traceback__)[-1]
-        row.update({k: math.nan for k in METRICS})
-        row.update({"outcome": "error",
-                    "error": f"{type(exc).__name__}: {exc} ({last.filename}:{last.lineno})"})
+        row.update(_error(exc))
     row["wall_s"] = time.perf_counter() - start
     return row

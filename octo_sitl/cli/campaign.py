@@ -34,6 +34,9 @@ def register(sub) -> None:
                         "tcp://host:8786); default: start a local one")
     p.add_argument("--workers", type=positive(int), metavar="N",
                    help="worker processes for local engines (default: the cores available)")
+    p.add_argument("--batch", type=positive(int), default=1, metavar="N",
+                   help="local engine: up to N flights a worker flies together in the "
+                        "batched kernel (default 1: one at a time)")
     p.add_argument("--out", required=True, metavar="DIR", help="campaign folder")
     p.add_argument("--no-plots", action="store_true", help="skip the plots")
     p.set_defaults(func=cmd_campaign)
@@ -50,7 +53,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         # Absolute: Ray's and Dask's workers need not share this process's current directory.
         run = run_campaign(spec, args.flights, Path(args.out).absolute(), engine=args.engine,
                            workers=args.workers, address=args.address,
-                           plots=not args.no_plots)
+                           plots=not args.no_plots, batch=args.batch)
     except ClusterError as e:
         # One line, then out at once: the folder is consistent (rows whole, summary.json
         # replaced), and a cluster client's exit hooks would wait on the lost cluster.

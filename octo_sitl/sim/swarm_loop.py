@@ -26,6 +26,7 @@ from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm as sw
+from octo_sitl.physics.payload import applied_time
 from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.physics.turbulence import air_velocity
 from octo_sitl.scenario import Scenario
@@ -113,6 +114,51 @@ def _contacts(t, s, flying, hull, touching, work, ev_buf, ev_log, n_ev):
 
 
 @nb.njit(cache=True, nogil=True)
+def _can_meet(s, flying, hull, bound):
+    """False when no two flying hulls can be within CONTACT_MARGIN of touching (then the pair
+    test of `_contacts` would only confirm that none touches: it is skipped, bitwise the same).
+    bound (N + 1, 3): rows 0..N-1 the positions (m NED) at the last full test, bound[N, 0] the
+    smallest gap then, min over flying pairs of |p_i - p_j| - r_i - r_j - CONTACT_MARGIN (m).
+    Since then no pair came closer than that gap minus the two largest displacements
+    (triangle inequality). When the bound fails, the gap is measured again at the current
+    positions and True is returned (the caller runs the pair test)."""
+    nv = s.shape[0]
+    d1 = 0.0
+    d2 = 0.0
+    for v in range(nv):
+        if flying[v]:
+            dx = s[v, dyn.POS] - bound[v, 0]
+            dy = s[v, dyn.POS + 1] - bound[v, 1]
+            dz = s[v, dyn.POS + 2] - bound[v, 2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if d > d1:
+                d2 = d1
+                d1 = d
+            elif d > d2:
+                d2 = d
+    if bound[nv, 0] - d1 - d2 > 1e-9:
+        return False
+    gap = math.inf
+    for i in range(nv):
+        if not flying[i]:
+            continue
+        for a in range(3):
+            bound[i, a] = s[i, dyn.POS + a]
+        for j in range(i + 1, nv):
+            if not flying[j]:
+                continue
+            dx = s[j, dyn.POS] - s[i, dyn.POS]
+            dy = s[j, dyn.POS + 1] - s[i, dyn.POS + 1]
+            dz = s[j, dyn.POS + 2] - s[i, dyn.POS + 2]
+            g = (math.sqrt(dx * dx + dy * dy + dz * dz) - hull[i, H_RADIUS] - hull[j, H_RADIUS]
+                 - sw.CONTACT_MARGIN)
+            if g < gap:
+                gap = g
+    bound[nv, 0] = gap
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
 def _downwash(s, pp, w_apply, flying, hull, wind_down, thrust, force):
     """Each flying vehicle's down force from the wakes above it (physics/swarm.py), set as its
     constant force's down component on top of the configured `wind_down` (N)."""
@@ -136,13 +182,16 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
                r_axis, r_t0, r_delta, r_base, r_duration, log, events, rows_done,
                c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise, world, hull, touching,
-               ev_buf, ev_log, n_ev, downwash, wind_down):
+               ev_buf, ev_log, n_ev, downwash, wind_down, contacts, bound):
     """Fly log rows row0 .. row0 + n_rows - 1 of every vehicle (the first index of each
     stacked array) still flying; `rows_done[v]` counts vehicle v's rows (it stops growing at
     its crash). Arguments as loop.fly_rows, per vehicle: s (N, N_STATE), pp (N, N_PARAMS),
-    cp, pinv, integ, gains, the reference arrays (N, n_changes) and (N, 4), log
-    (N, rows, N_COLUMNS), events (N, 4), c_a, ds, fs, air (N, rows, 3), w_delay (N, n, 8),
-    gyro_noise (N, m, 3). Vehicle contacts after every physics step: `hull` (N, 3) radius m,
+    inertia, inertia_inv (N, 3, 3), torque_map (N, 3, 8), cp, pinv, integ, gains, the
+    reference arrays (N, n_changes) and (N, 4), log (N, rows, N_COLUMNS), events (N, 4), c_a,
+    dp, ds, fs, air (N, rows, 3), w_delay (N, n, 8), gyro_noise (N, m, 3). `contacts`: vehicle
+    contacts after every physics step (False: independent vehicles, a campaign's batch);
+    `bound` (N + 1, 3) keeps the positions of the last full pair test and, in its last row,
+    the smallest gap between hulls then (`_can_meet`). `hull` (N, 3) radius m,
     mass kg, crash speed m/s; `touching` (N, N) uint8 their state; `ev_buf` a
     physics/swarm.py event buffer; `ev_log` (K, EV_FIELDS) and `n_ev` (1,) the contacts so far
     (a crash stops both vehicles at its time). `downwash`: the wake model on (physics/swarm.py)
@@ -195,7 +244,7 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 detected[v], n_sat = loop.vehicle_step(
                     k, row, j == 0, dt_c, sched, s[v], pp[v], cp[v], pinv[v], fuzzy,
                     integ[v], gains[v], (r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration),
-                    log[v], events[v], (c_a[v], inertia, dp, ds[v]), realloc, fs[v],
+                    log[v], events[v], (c_a[v], inertia[v], dp[v], ds[v]), realloc, fs[v],
                     gyro_noise[v], i * per_row + j, detected[v], w_delay[v], meas, ref, att_sp,
                     gamma, aux, w_cmd[v], w_apply[v], g_sum[v])
                 if n_sat > n_sat_max[v]:
@@ -209,9 +258,9 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 for v in range(nv):
                     if not flying[v]:
                         continue
-                    code = dyn.physics_steps(tq, s[v], w_apply[v], dt_p, 1, pp[v], inertia,
-                                             inertia_inv, torque_map, work, u_mean, u_sum[v],
-                                             world)
+                    code = dyn.physics_steps(tq, s[v], w_apply[v], dt_p, 1, pp[v], inertia[v],
+                                             inertia_inv[v], torque_map[v], work, u_mean,
+                                             u_sum[v], world)
                     if code == dyn.STEP_CRASH:
                         events[v, E_CRASH] = t + dt_c
                         flying[v] = False
@@ -219,6 +268,8 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                         loop.finish_row(row, j + 1, phys_per_ctrl, log[v], g_sum[v], u_sum[v],
                                         n_sat_max[v])
                         rows_done[v] = i + 1 + row0
+                if not contacts or not _can_meet(s, flying, hull, bound):
+                    continue
                 new = _contacts(tq + dt_p, s, flying, hull, touching, ev_work, ev_buf, ev_log,
                                 n_ev)
                 for e in range(new):
@@ -325,7 +376,6 @@ def fly_swarm(
     n = formation.n
     if n < 1:
         raise ConfigError("a swarm needs at least one vehicle")
-    dt_c = 1.0 / config.control_rate
     dryden = config.wind_model == "dryden"
     refs = [slot_reference(scenario, slot) for slot in formation.slots]
     starts = [(float(r.base[0]), float(r.base[1]), 0.0) for r in refs]
@@ -368,27 +418,17 @@ def fly_swarm(
     ev_log = np.zeros((MAX_EVENTS, sw.EV_FIELDS))
     n_ev = np.zeros(1, dtype=np.int64)
     wind_down = float(pm.params[dyn.P_WIND + 2])
-    chunk = max(1, int(round(chunk_seconds * config.log_rate)))
-    start = time.perf_counter()
-    row = 0
-    while row < n_rows:
-        m = min(chunk, n_rows - row)
-        noise = (np.zeros((n, 0, 3)) if rngs is None
-                 else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
-        flying = swarm_rows(row * per_row, row, m, per_row, phys_per_ctrl, sched_every, dt_c,
-                            s, pp, pm.inertia, pm.inertia_inv, pm.torque_map,
-                            cp, pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules,
-                            cm.fuzzy_input_max, integ, gains,
-                            r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
-                            log, events, rows_done, c_a, dm.params, ds, config.reallocation,
-                            fs, air, w_delay, noise, pm.world, hull, touching, ev_buf, ev_log,
-                            n_ev, downwash, wind_down)
-        row += m
-        if progress is not None:
-            progress(row / config.log_rate, scenario.duration)
-        if flying == 0:
-            break
-    wall = time.perf_counter() - start
+    wall = run_chunks(
+        n_rows, per_row, phys_per_ctrl, sched_every, config, chunk_seconds, progress,
+        scenario.duration, rngs, sigma,
+        (s, pp, _stack([pm.inertia.copy() for _ in range(n)]),
+         _stack([pm.inertia_inv.copy() for _ in range(n)]),
+         _stack([pm.torque_map.copy() for _ in range(n)]),
+         cp, pinv, cm.fuzzy_inputs, cm.fuzzy_outputs, cm.fuzzy_rules, cm.fuzzy_input_max,
+         integ, gains, r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
+         log, events, rows_done, c_a, _stack([dm.params for _ in range(n)]), ds,
+         config.reallocation, fs, air, w_delay),
+        (pm.world, hull, touching, ev_buf, ev_log, n_ev, downwash, wind_down, True))
     contacts = tuple(VehicleContact(float(e[sw.EV_T]), int(e[sw.EV_I]), int(e[sw.EV_J]),
                                     float(e[sw.EV_SPEED]), int(e[sw.EV_KIND]) == sw.HIT_CRASH,
                                     int(e[sw.EV_STRIKER]))
@@ -397,6 +437,34 @@ def fly_swarm(
                                     pm.world_names, wall, v, contacts) for v in range(n))
     return SwarmResult(results, tuple(refs), contacts, int(n_ev[0]), wall,
                        max(r.control_steps for r in results))
+
+
+def run_chunks(n_rows: int, per_row: int, phys_per_ctrl: int, sched_every: int,
+               config: FlightConfig, chunk_seconds: float,
+               progress: Callable[[float, float], None] | None, duration: float,
+               rngs: list | None, sigma: float, vehicles: tuple, world: tuple) -> float:
+    """Drive `swarm_rows` over the flight in chunks of `chunk_seconds` (gyro noise drawn per
+    chunk from each vehicle's generator in `rngs`); `vehicles`: its arguments s .. w_delay,
+    `world`: world .. contacts. Returns the wall time of the loop, s."""
+    n = vehicles[0].shape[0]
+    dt_c = 1.0 / config.control_rate
+    bound = np.zeros((n + 1, 3))
+    bound[n, 0] = -math.inf  # the first physics step runs the full pair test
+    chunk = max(1, int(round(chunk_seconds * config.log_rate)))
+    start = time.perf_counter()
+    row = 0
+    while row < n_rows:
+        m = min(chunk, n_rows - row)
+        noise = (np.zeros((n, 0, 3)) if rngs is None
+                 else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
+        flying = swarm_rows(row * per_row, row, m, per_row, phys_per_ctrl, sched_every, dt_c,
+                            *vehicles, noise, *world, bound)
+        row += m
+        if progress is not None:
+            progress(row / config.log_rate, duration)
+        if flying == 0:
+            break
+    return time.perf_counter() - start
 
 
 def _vehicle_result(log: np.ndarray, events: np.ndarray, pp: np.ndarray, ds: np.ndarray,
@@ -424,4 +492,5 @@ def _vehicle_result(log: np.ndarray, events: np.ndarray, pp: np.ndarray, ds: np.
         contacts=n_contacts,
         first_contact_time=float(pp[dyn.P_FIRST_CONTACT_T]) if n_contacts else None,
         max_contact_speed=float(pp[dyn.P_MAX_HIT_SPEED]), last_contact=last_hit,
+        payload_time=applied_time(pp),
     )
