@@ -9,11 +9,16 @@ of --repeat runs for each and the ratio to the single-vehicle loop's steps/s (is
 >= 3x at N = 64), by wall time of the flight loop and by this process's CPU time over the
 whole call (set-up included; the kernel runs in one thread, so on a loaded machine the CPU
 figure is the steadier one). Kernels are loaded (or compiled) by a short flight first.
+Then, to show where a step's time goes, the CPU time of the physics part alone (one RK4
+step of `dyn.physics_steps` at the control rate, 100,000 steps hovering 1 m up, best of 5):
+the rest of a single-loop step is the control step (detector, PIV laws, fuzzy scheduling,
+reference, log row).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 
@@ -72,6 +77,38 @@ def main() -> None:
               f"{steps / wall:,.0f}/s = {steps / wall / single:.2f}x; {cpu:.3f} s CPU = "
               f"{steps / cpu:,.0f}/s = {steps / cpu / single_cpu:.2f}x the single loop"
               + (f" ({crashed} crashed)" if crashed else ""))
+    physics = physics_step_cpu(airframe, scenario, 1.0 / config.physics_rate)
+    print(f"physics alone (one RK4 step): {physics * 1e9:,.0f} ns CPU per step = "
+          f"{physics * single_cpu:.0%} of a single-loop step ({1e9 / single_cpu:,.0f} ns)")
+
+
+def physics_step_cpu(airframe, scenario, dt: float, steps: int = 100_000) -> float:
+    """CPU seconds per physics step (dyn.physics_steps, one step of dt s), best of 5."""
+    import numba as nb
+    import numpy as np
+
+    from octo_sitl.physics import dynamics as dyn
+    from octo_sitl.physics.plant import PhysicsModel, initial_state
+
+    @nb.njit
+    def run(n, s, w, pp, inertia, inertia_inv, torque_map, work, u_mean, u_sum, world, dt):
+        for i in range(n):
+            dyn.physics_steps(i * dt, s, w, dt, 1, pp, inertia, inertia_inv, torque_map,
+                              work, u_mean, u_sum, world)
+
+    pm = PhysicsModel.build(airframe, disturbance=scenario.disturbance)
+    s = initial_state((0.0, 0.0, -1.0), yaw=0.0)
+    w = np.full(8, math.sqrt(airframe.mass * 9.81 / (8 * pm.params[dyn.P_CT])))
+    args = (s, w, pm.params, pm.inertia, pm.inertia_inv, pm.torque_map,
+            np.zeros((6, dyn.N_STATE)), np.zeros(8), np.zeros(8), pm.world, dt)
+    run(10, *args)
+    best = math.inf
+    for _ in range(5):
+        s[:] = initial_state((0.0, 0.0, -1.0), yaw=0.0)
+        c0 = time.process_time()
+        run(steps, *args)
+        best = min(best, time.process_time() - c0)
+    return best / steps
 
 
 if __name__ == "__main__":
