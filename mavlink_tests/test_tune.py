@@ -159,7 +159,28 @@ BAD = {
     "unknown_base_set": ({**TUNE, "base_gain_set": "nope"}, "unknown gain set"),
     "fixed_input": ({**TUNE, "flights": {"spec": {"inputs": {"gain_set": "paper"}}}},
                     "set by the tuner"),
+    "unknown_rate_input": ({**TUNE, "attitude_rate_input": "omega"},
+                           "attitude_rate_input must be one of"),
 }
+
+
+def test_attitude_rate_input_is_what_the_trial_flights_fly():
+    """TUNE.yaml `attitude_rate_input` replaces the base set's (the paper's `rate_error`) in
+    the tuned set and in the airframe every trial's flight flies (campaign flight_setup)."""
+    from octo_sitl.campaign.runner import flight_setup
+    from octo_sitl.tune.config import parse_tune
+    from octo_sitl.tune.study import gain_set_doc, resolve_base, trial_spec
+
+    doc = {**TUNE, "base_gain_set": "paper", "tune": {"scales": {"x": {"kp": [0.5, 2.0]}}}}
+    for given, flown in ((None, "rate_error"),
+                         ("filtered_setpoint_rate", "filtered_setpoint_rate")):
+        cfg = parse_tune({**doc, **({"attitude_rate_input": given} if given else {})}, "t",
+                         Path("."))
+        base = resolve_base(cfg)
+        assert gain_set_doc(base, {"x.kp": 1.5}, "d")["attitude_rate_input"] == flown
+        spec = trial_spec(cfg, base, {"x.kp": 1.5})
+        airframe = flight_setup(spec, {**spec.sample(0), "_flight": 0})[0]
+        assert airframe.fuzzy.attitude_rate_input == flown
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

@@ -359,6 +359,18 @@ def read_text(p: Path, what: str) -> str:
         raise ConfigError(f"{p}: {what} is not UTF-8 text") from None
 
 
+def read_yaml(p: Path, what: str) -> Any:
+    """The YAML document in file `p` (None when empty); ConfigError naming the file and, for
+    invalid YAML, the line (the SPEC and TUNE.yaml loaders share it)."""
+    text = read_text(p, what)
+    try:
+        return yaml_io.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError(f"{p}: not valid YAML{at}") from None
+
+
 def load_spec(path: str | Path | None) -> CampaignSpec:
     """The SPEC at `path` (its scenario file read, relative to the SPEC's folder), or
     DEFAULT_SPEC; ConfigError naming the file and key. An empty SPEC file is refused (it
@@ -366,13 +378,7 @@ def load_spec(path: str | Path | None) -> CampaignSpec:
     if path is None:
         return CampaignSpec.from_doc(DEFAULT_SPEC, "default SPEC")
     p = Path(path)
-    text = read_text(p, "the SPEC")
-    try:
-        doc = yaml_io.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        at = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{p}: not valid YAML{at}") from None
+    doc = read_yaml(p, "the SPEC")
     if doc is None or doc == {}:
         raise ConfigError(f"{p}: the SPEC is empty (give seed, scenario, duration_s, inputs; "
                           "without a SPEC the built-in default flies)")

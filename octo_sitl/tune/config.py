@@ -7,6 +7,8 @@
     control_rate_hz: 250          # the loop rate flown (default: the base set's, paper 10000)
     motor_lag_s: 0.02             # first-order motor lag (default: the base set's, paper 0)
     extra_delay_steps: 2          # link delay in control steps (FlightConfig, default 0)
+    attitude_rate_input: filtered_setpoint_rate   # what the attitude schedulers read
+                                  # (fuzzy.ATTITUDE_RATE_INPUTS; default: the base set's)
     seed: 0                       # the sampler's seed
     tune:
       scales:                     # multipliers on the base set's factors, [lo, hi] > 0
@@ -36,11 +38,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from octo_sitl import yaml_io
-from octo_sitl.campaign.spec import CampaignSpec, load_spec, read_text
-from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
+from octo_sitl.campaign.spec import CampaignSpec, load_spec, read_yaml
+from octo_sitl.control.fuzzy import ATTITUDE_RATE_INPUTS, OUTPUTS, SYSTEMS
 from octo_sitl.errors import ConfigError
 
 # Per-flight metric -> (campaign row -> value, unit). Lower is better for every one.
@@ -54,7 +54,8 @@ METRICS = {
 AGGREGATES = ("worst", "cvar")
 SAMPLERS = ("tpe", "cmaes", "nsga2")
 TOP_KEYS = ("study", "airframe", "base_gain_set", "name", "control_rate_hz", "motor_lag_s",
-            "extra_delay_steps", "seed", "tune", "flights", "objective")
+            "extra_delay_steps", "attitude_rate_input", "seed", "tune", "flights",
+            "objective")
 FIXED_INPUTS = ("control_rate_hz", "motor_lag_s", "gain_set", "controller")
 DEFAULT_SPEC = {"seed": 0, "duration_s": 12.0,
                 "inputs": {"mass_scale": {"uniform": [0.9, 1.1]},
@@ -98,6 +99,7 @@ class TuneConfig:
     alpha: float
     sampler: str
     document: dict = field(default_factory=dict)
+    attitude_rate_input: str | None = None  # None: the base set's (fuzzy.ATTITUDE_RATE_INPUTS)
 
 
 def _mapping(where: str, key: str, v: Any) -> Mapping:
@@ -247,6 +249,10 @@ def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
     rate = None if rate is None else _number(where, "control_rate_hz", rate, 1.0)
     lag = m.get("motor_lag_s")
     lag = None if lag is None else _number(where, "motor_lag_s", lag, 0.0)
+    rate_input = m.get("attitude_rate_input")
+    if rate_input is not None and rate_input not in ATTITUDE_RATE_INPUTS:
+        raise ConfigError(f"{where}: attitude_rate_input must be one of "
+                          f"{', '.join(ATTITUDE_RATE_INPUTS)}, got {rate_input!r}")
     spec, per_trial = _flights(where, base, m.get("flights"))
     metrics, agg, alpha, sampler = _objective(where, m.get("objective"))
     return TuneConfig(
@@ -260,7 +266,7 @@ def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
         seed=_int(where, "seed", m.get("seed", 0), 0),
         bounds=_bounds(where, m.get("tune")),
         spec=spec, per_trial=per_trial, metrics=metrics, aggregate=agg, alpha=alpha,
-        sampler=sampler, document=dict(m))
+        sampler=sampler, document=dict(m), attitude_rate_input=rate_input)
 
 
 def load_tune(path: str | Path | None) -> TuneConfig:
@@ -270,14 +276,7 @@ def load_tune(path: str | Path | None) -> TuneConfig:
         doc = {"tune": {"scales": {s: {"kp": [0.5, 2.0], "kv": [0.5, 2.0]} for s in SYSTEMS}}}
         return parse_tune(doc, "default TUNE", Path("."))
     p = Path(path)
-    text = read_text(p, "TUNE.yaml")
-    try:
-        doc = yaml_io.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        at = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{p}: not valid YAML{at}") from None
-    return parse_tune(doc, str(p), p.parent)
+    return parse_tune(read_yaml(p, "TUNE.yaml"), str(p), p.parent)
 
 
 def aggregate(values: list[float], how: str, alpha: float) -> float:

@@ -63,6 +63,8 @@ def resolve_base(cfg: TuneConfig) -> Base:
     else:
         raise ConfigError(f"base_gain_set: unknown gain set {cfg.base_gain_set!r} (choices: "
                           f"{', '.join([PAPER, *sets])})")
+    if cfg.attitude_rate_input is not None:
+        rate_input = cfg.attitude_rate_input
     outputs = np.array(airframe.fuzzy.outputs)
     if cfg.base_gain_set in sets:
         for s, o, t, points in sets[cfg.base_gain_set].terms:
