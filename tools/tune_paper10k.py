@@ -1,0 +1,154 @@
+"""Benchmark (issue 16): the paper's scenario at 10 kHz, a tuned set against the paper's.
+
+    python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--flights 200] [--workers 2]
+                                  [--out DIR]
+
+1. Tunes the x/y/z kp, kv, ki factors of the paper's sets (10 kHz, TPE seed 0, multipliers
+   log-uniform in [0.4, 2.5], trial 0 = the paper's sets) on `--per-trial` flights of the
+   default campaign SPEC (README "Campaigns": mass, inertia, motor lag 0-5 ms, disturbance,
+   a rotor or none lost) drawn with seed 11, so none of the judging flights is among them.
+   A trial's value: its mean overshoot over the paper's mean overshoot on the same flights,
+   plus 10 x the relative excess of its mean 2 % settling time and of its mean RMSE over the
+   paper's, plus 10 per crash (so the paper's sets score 1).
+2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
+   (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
+   overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
+   RMSE of x, y, z, the mean saturated fraction and the crashes (crash, flip, error rows).
+
+The study lives in DIR/study.db (rerun the command to resume it); the judged rows in
+DIR/judge.json. The machine may be shared: the load average and times are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from octo_sitl.campaign.pool import LocalPool
+from octo_sitl.campaign.spec import DEFAULT_SPEC, CampaignSpec
+from octo_sitl.tune.config import parse_tune, with_inputs
+from octo_sitl.tune.storage import (
+    complete_trials,
+    default_url,
+    make_sampler,
+    open_storage,
+    open_study,
+)
+from octo_sitl.tune.study import flight_value, resolve_base, trial_spec
+
+METRICS = ("overshoot", "settling", "rmse", "crashes")
+LAG = DEFAULT_SPEC["inputs"]["motor_lag_s"]  # the default SPEC's motor lag (the tuner fixes one)
+
+
+def tune_doc(per_trial: int) -> dict:
+    inputs = {k: v for k, v in DEFAULT_SPEC["inputs"].items() if k != "motor_lag_s"}
+    return {"study": "paper10k", "base_gain_set": "paper", "name": "paper10k_tuned",
+            "control_rate_hz": 10_000, "motor_lag_s": 0.0, "seed": 0,
+            "tune": {"scales": {s: {o: [0.4, 2.5] for o in ("kp", "kv", "ki")}
+                                for s in "xyz"}},
+            "flights": {"spec": {"seed": 11, "inputs": inputs}, "per_trial": per_trial},
+            "objective": {"metrics": ["overshoot"], "sampler": "tpe"}}
+
+
+def spec_for(cfg, base, mult: dict, seed: int) -> CampaignSpec:
+    """The trial's SPEC with the default SPEC's motor-lag distribution and seed `seed`."""
+    spec = trial_spec(replace(cfg, spec=replace(cfg.spec, seed=seed)), base, mult)
+    out = with_inputs(spec, motor_lag_s=LAG)
+    return replace(out, seed=seed, overrides=spec.overrides)
+
+
+def fly(pool, spec: CampaignSpec, n: int) -> list[dict]:
+    rows: list[dict] = []
+    pool.run(spec.payload(), range(n), rows.append)
+    return sorted(rows, key=lambda r: r["flight"])
+
+
+def per_flight(rows: list[dict]) -> dict[str, np.ndarray]:
+    return {m: np.array([flight_value(r, m) for r in rows]) for m in METRICS}
+
+
+def score(v: dict[str, np.ndarray], ref: dict[str, float]) -> float:
+    s = float(v["overshoot"].mean() / ref["overshoot"])
+    for m in ("settling", "rmse"):
+        s += 10.0 * max(0.0, float(v[m].mean()) / ref[m] - 1.0)
+    return s + 10.0 * float(v["crashes"].sum())
+
+
+def table_row(name: str, rows: list[dict]) -> str:
+    v = per_flight(rows)
+    sat = np.array([flight_value(r, "saturation") for r in rows])
+    return (f"| {name} | {v['overshoot'].mean():.2f} | {v['overshoot'].max():.2f} | "
+            f"{v['settling'].mean():.2f} | {v['settling'].max():.2f} | "
+            f"{v['rmse'].mean() * 100:.2f} | {v['rmse'].max() * 100:.2f} | "
+            f"{sat.mean() * 100:.2f} | {int(v['crashes'].sum())}/{len(rows)} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=30)
+    ap.add_argument("--per-trial", type=int, default=8)
+    ap.add_argument("--flights", type=int, default=200)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default="paper10k")
+    a = ap.parse_args()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()
+    t0, c0 = time.perf_counter(), os.times()
+    cfg = parse_tune(tune_doc(a.per_trial), "paper10k", Path("."))
+    base = resolve_base(cfg)
+    study = open_study(open_storage(default_url(out)), cfg.study, ["minimize"],
+                       make_sampler("tpe", 0, 1))
+    pool = LocalPool(a.workers)
+    try:
+        if not study.trials:
+            study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
+        while complete_trials(study) < a.trials:
+            trial = study.ask()
+            mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
+                    for b in cfg.bounds}
+            v = per_flight(fly(pool, spec_for(cfg, base, mult, 11), a.per_trial))
+            means = {m: float(v[m].mean()) for m in METRICS}
+            trial.set_user_attr("means", means)
+            ref = study.trials[0].user_attrs.get("means", means)
+            value = score(v, ref)
+            study.tell(trial, value)
+            best = study.best_trial
+            print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
+                  f"settling {means['settling']:.2f} s, rmse {means['rmse'] * 100:.2f} cm, "
+                  f"crashes {means['crashes'] * a.per_trial:.0f}); best {best.value:.3f} "
+                  f"(trial {best.number}); {time.perf_counter() - t0:.0f} s", flush=True)
+        best = study.best_trial
+        tuned_s = time.perf_counter() - t0
+        print(f"tuned: {a.trials} trials x {a.per_trial} flights in {tuned_s:.0f} s; best trial "
+              f"{best.number}: " + ", ".join(f"{k} {v:.3g}" for k, v in
+                                             sorted(best.params.items())), flush=True)
+        judged: dict[str, list[dict]] = {}
+        for name, mult in (("paper", {}), ("tuned", dict(best.params))):
+            judged[name] = fly(pool, spec_for(cfg, base, mult, 0), a.flights)
+            print(f"judged {name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    finally:
+        pool.close()
+    (out / "judge.json").write_text(json.dumps(
+        {"params": best.params, "trial": best.number, "rows": judged}, default=str))
+    c1 = os.times()
+    print(f"\nflights 0..{a.flights - 1} of the default SPEC (seed 0), 10 kHz:\n")
+    print("| set | overshoot mean % | overshoot worst % | settling mean s | settling worst s "
+          "| RMSE mean cm | RMSE worst cm | saturated % | crashes |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, rows in judged.items():
+        print(table_row(name, rows))
+    cpu = (c1.children_user + c1.children_system + c1.user + c1.system
+           - c0.children_user - c0.children_system - c0.user - c0.system)
+    print(f"\nwall {time.perf_counter() - t0:.0f} s, CPU {cpu:.0f} s (driver and reaped "
+          f"workers); load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
