@@ -164,6 +164,22 @@ BAD = {
 }
 
 
+def test_a_crashed_flight_scores_the_penalty_not_its_short_log():
+    """A crash or flip row's RMSE covers only the log before the crash (a trial that crashed
+    both flights at landing scored 6.8 cm, better than every flight that landed): every
+    metric but crashes counts PENALTY for it, as for an error row."""
+    from octo_sitl.tune.study import PENALTY, flight_value
+
+    row = {"outcome": "ok", "rmse_x": 0.01, "rmse_y": 0.02, "rmse_z": 0.005,
+           "saturated_fraction": 0.0, "overshoot_pct": 2.0, "settling_time_s": 1.5}
+    assert flight_value(row, "rmse") == 0.02 and flight_value(row, "crashes") == 0.0
+    for outcome in ("crash", "flip", "error"):
+        bad = {**row, "outcome": outcome}
+        assert flight_value(bad, "crashes") == 1.0
+        for m in ("rmse", "overshoot", "settling", "saturation"):
+            assert flight_value(bad, m) == PENALTY
+
+
 def test_attitude_rate_input_is_what_the_trial_flights_fly():
     """TUNE.yaml `attitude_rate_input` replaces the base set's (the paper's `rate_error`) in
     the tuned set and in the airframe every trial's flight flies (campaign flight_setup)."""

@@ -1,11 +1,13 @@
 """Benchmark (issue 16): the attitude-level companion's navigation/altitude set tuned over the
 PX4 model in process, then flown through real PX4 against px4_attitude.
 
-    python tools/tune_attitude.py [--trials 30] [--workers 2] [--out DIR]
-                                  [--px4-build DIR] [--latency 0.02]
+    python tools/tune_attitude.py [--trials 30] [--workers 2] [--out DIR] [--systems xy]
+                                  [--px4-build DIR] [--latency 0.02] [--repeat 1]
 
 1. An Optuna study (TPE multivariate, seed 0, DIR/study.db: rerun to resume) tunes
-   multipliers in [0.5, 2] (log-uniform) on px4_attitude's x, y, z kp, kv, ki factors; trial 0
+   multipliers in [0.5, 2] (log-uniform) on px4_attitude's kp, kv, ki factors of `--systems`
+   (default x, y, z; the model has no PX4 take-off or land detector, so z tuned on it may
+   land worse through real PX4: `--systems xy` keeps px4_attitude's z); trial 0
    is px4_attitude itself. Each trial flies the paper's scenario in process over the PX4 model
    (`sim/over_px4.py`: the companion's navigation and altitude layers with the acceleration
    feedforward, PX4 v1.15's attitude and rate control with the airframe file's MC_* values,
@@ -16,7 +18,9 @@ PX4 model in process, then flown through real PX4 against px4_attitude.
    attitude).
 3. With `--px4-build`: `octo-sitl stack --autopilot px4 --no-noise --extra-latency LATENCY`
    through real PX4 (an instance locked by mavlink_tests/real_px4.px4_instance) with each set,
-   and prints the plant-truth RMSE per axis from each run's metrics.json.
+   and prints the plant-truth RMSE per axis from each run's metrics.json; `--repeat N` flies
+   each set N times, alternating (the landing through PX4 varies from run to run). A rerun
+   with the same DIR resumes the finished study and only flies the stacks again.
 """
 
 from __future__ import annotations
@@ -42,7 +46,6 @@ from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME, load_airframe
 
 REPO = Path(__file__).resolve().parents[1]
 BASE, TUNED = "px4_attitude", "px4_attitude_tuned"
-PARAMS = [f"{s}.{o}" for s in "xyz" for o in OUTPUTS]
 
 
 def scale_of(mult: dict[str, float]) -> np.ndarray:
@@ -90,11 +93,10 @@ def write_airframe(out: Path, mult: dict[str, float], text: str) -> Path:
     return path
 
 
-def through_px4(build: str, airframe: Path, name: str, out: Path, latency: float) -> str:
+def through_px4(build: str, airframe: Path, name: str, run: Path, latency: float) -> str:
     sys.path.insert(0, str(REPO / "mavlink_tests"))
     from real_px4 import px4_instance
 
-    run = out / f"stack-{name}"
     t0 = time.perf_counter()
     with px4_instance() as n:
         res = subprocess.run(
@@ -107,10 +109,10 @@ def through_px4(build: str, airframe: Path, name: str, out: Path, latency: float
         return f"exit {res.returncode}: {(res.stderr or res.stdout).strip().splitlines()[-1:]}"
     m = json.loads((run / "metrics.json").read_text())
     rmse = m["rmse_m"]
-    sat = m.get("saturated_fraction", m.get("saturation", {}))
+    sat = 100.0 * m["rotor_saturated_fraction"]
     return (f"truth RMSE x {rmse['x'] * 100:.2f}, y {rmse['y'] * 100:.2f}, "
-            f"z {rmse['z'] * 100:.2f} cm (saturation {sat}); instance {n}, {wall:.0f} s wall, "
-            f"{run}")
+            f"z {rmse['z'] * 100:.2f} cm (rotors saturated {sat:.2f} %); instance {n}, "
+            f"{wall:.0f} s wall, {run}")
 
 
 def main() -> None:
@@ -122,7 +124,10 @@ def main() -> None:
     ap.add_argument("--out", default="tune_attitude")
     ap.add_argument("--px4-build", metavar="DIR")
     ap.add_argument("--latency", type=float, default=0.02)
+    ap.add_argument("--systems", default="xyz", help="which of x, y, z are tuned")
+    ap.add_argument("--repeat", type=int, default=1, help="real-PX4 flights per set")
     a = ap.parse_args()
+    params = [f"{s}.{o}" for s in "xyz" if s in a.systems for o in OUTPUTS]
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -131,13 +136,13 @@ def main() -> None:
         load_if_exists=True, direction="minimize",
         sampler=optuna.samplers.TPESampler(seed=0, n_startup_trials=5, multivariate=True))
     if not study.trials:
-        study.enqueue_trial({p: 1.0 for p in PARAMS})
+        study.enqueue_trial({p: 1.0 for p in params})
     t0 = time.perf_counter()
     cases = (0.0, a.latency)
     with ProcessPoolExecutor(a.workers) as pool:
         while len([t for t in study.trials if t.state.name == "COMPLETE"]) < a.trials:
             trial = study.ask()
-            mult = {p: trial.suggest_float(p, 0.5, 2.0, log=True) for p in PARAMS}
+            mult = {p: trial.suggest_float(p, 0.5, 2.0, log=True) for p in params}
             results = list(pool.map(flight, [(mult, lat) for lat in cases]))
             v = value(results)
             trial.set_user_attr("rmse", [r[0] for r in results])
@@ -159,15 +164,19 @@ def main() -> None:
                   f"{rmse[0] * 100:.2f}, y {rmse[1] * 100:.2f}, z {rmse[2] * 100:.2f} cm")
     text = (f"Navigation and altitude layers tuned over the PX4 model in process "
             f"(tools/tune_attitude.py, study {out / 'study.db'}, trial {best.number}): "
-            f"multipliers on px4_attitude's x/y/z factors; worst in-process truth RMSE at 0 "
-            f"and {a.latency * 1e3:g} ms extra latency {best.value * 100:.2f} cm "
+            f"multipliers on px4_attitude's {'/'.join(a.systems)} factors; worst in-process "
+            f"truth RMSE at 0 and {a.latency * 1e3:g} ms extra latency {best.value * 100:.2f} cm "
             f"(px4_attitude: {base.value * 100:.2f} cm).")
     path = write_airframe(out, dict(best.params), text)
     print(f"  wrote {path} (gain set {TUNED})")
     if a.px4_build:
-        for name in (BASE, TUNED):
-            print(f"  real PX4, {name}: {through_px4(a.px4_build, path, name, out, a.latency)}",
-                  flush=True)
+        for i in range(a.repeat):
+            for name in (BASE, TUNED):
+                run = out / (f"stack-{name}" if i == 0 else f"stack-{name}-{i}")
+                if (run / "metrics.json").exists():
+                    continue
+                print(f"  real PX4, {name}: "
+                      f"{through_px4(a.px4_build, path, name, run, a.latency)}", flush=True)
 
 
 if __name__ == "__main__":

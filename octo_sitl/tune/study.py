@@ -147,10 +147,13 @@ def trial_spec(cfg: TuneConfig, base: Base, multipliers: dict[str, float]) -> Ca
 
 
 def flight_value(row: dict[str, Any], metric: str) -> float:
-    """One flight's value of `metric` (lower is better) from its campaign row."""
+    """One flight's value of `metric` (lower is better) from its campaign row. A crash, flip
+    or error row counts PENALTY for every metric but crashes: its log ends early, so its RMSE
+    and saturation would flatter it."""
+    failed = row["outcome"] in ("crash", "flip", "error")
     if metric == "crashes":
-        return 1.0 if row["outcome"] in ("crash", "flip", "error") else 0.0
-    if row["outcome"] == "error":
+        return 1.0 if failed else 0.0
+    if failed:
         return PENALTY
     v = {"rmse": max(row["rmse_x"], row["rmse_y"], row["rmse_z"]),
          "overshoot": row.get("overshoot_pct", math.nan),
