@@ -13,7 +13,8 @@
 2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
    (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
    overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
-   RMSE of x, y, z, the mean saturated fraction and the crashes (crash, flip, error rows).
+   RMSE of x, y, z and the mean saturated fraction, over the flights that did not crash, and
+   the crashes (crash, flip, error rows). `--table` reprints it from DIR/judge.json.
 
 The study lives in DIR/study.db (rerun the command to resume it); the judged rows in
 DIR/judge.json. The machine may be shared: the load average and times are printed.
@@ -81,12 +82,24 @@ def score(v: dict[str, np.ndarray], ref: dict[str, float]) -> float:
 
 
 def table_row(name: str, rows: list[dict]) -> str:
-    v = per_flight(rows)
-    sat = np.array([flight_value(r, "saturation") for r in rows])
+    """Means and worsts over the flights that neither crashed, flipped nor errored (their
+    logs end early); those are counted in the last column."""
+    flown = [r for r in rows if flight_value(r, "crashes") == 0.0]
+    v = {m: np.array([flight_value(r, m) for r in flown]) for m in METRICS}
+    sat = np.array([flight_value(r, "saturation") for r in flown])
     return (f"| {name} | {v['overshoot'].mean():.2f} | {v['overshoot'].max():.2f} | "
             f"{v['settling'].mean():.2f} | {v['settling'].max():.2f} | "
             f"{v['rmse'].mean() * 100:.2f} | {v['rmse'].max() * 100:.2f} | "
-            f"{sat.mean() * 100:.2f} | {int(v['crashes'].sum())}/{len(rows)} |")
+            f"{sat.mean() * 100:.2f} | {len(rows) - len(flown)}/{len(rows)} |")
+
+
+def print_table(judged: dict[str, list[dict]], flights: int) -> None:
+    print(f"\nflights 0..{flights - 1} of the default SPEC (seed 0), 10 kHz:\n")
+    print("| set | overshoot mean % | overshoot worst % | settling mean s | settling worst s "
+          "| RMSE mean cm | RMSE worst cm | saturated % | crashes |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, rows in judged.items():
+        print(table_row(name, rows))
 
 
 def main() -> None:
@@ -96,8 +109,14 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=200)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="paper10k")
+    ap.add_argument("--table", action="store_true",
+                    help="only print the table of DIR/judge.json (a finished run)")
     a = ap.parse_args()
     out = Path(a.out)
+    if a.table:
+        judged = json.loads((out / "judge.json").read_text())["rows"]
+        print_table(judged, len(judged["paper"]))
+        return
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
     t0, c0 = time.perf_counter(), os.times()
@@ -138,12 +157,7 @@ def main() -> None:
     (out / "judge.json").write_text(json.dumps(
         {"params": best.params, "trial": best.number, "rows": judged}, default=str))
     c1 = os.times()
-    print(f"\nflights 0..{a.flights - 1} of the default SPEC (seed 0), 10 kHz:\n")
-    print("| set | overshoot mean % | overshoot worst % | settling mean s | settling worst s "
-          "| RMSE mean cm | RMSE worst cm | saturated % | crashes |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for name, rows in judged.items():
-        print(table_row(name, rows))
+    print_table(judged, a.flights)
     cpu = (c1.children_user + c1.children_system + c1.user + c1.system
            - c0.children_user - c0.children_system - c0.user - c0.system)
     print(f"\nwall {time.perf_counter() - t0:.0f} s, CPU {cpu:.0f} s (driver and reaped "
