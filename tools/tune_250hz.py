@@ -89,8 +89,9 @@ def main() -> None:
                   f"{time.perf_counter() - t0:.0f} s", flush=True)
         wall = time.perf_counter() - t0
         best = study.best_trial
+        first = next(t for t in study.trials if t.value is not None)  # the paper's (enqueued)
         print(f"study: {complete_trials(study)} trials x {a.per_trial} flights in {wall:.0f} s; "
-              f"worst RMSE paper {study.trials[0].value:.4g} m -> {best.value:.4g} m "
+              f"worst RMSE paper {first.value:.4g} m -> {best.value:.4g} m "
               f"(trial {best.number})")
         print("  factors x the paper's: " + ", ".join(
             f"{k} {v:.3g}" for k, v in sorted(best.params.items())))
