@@ -110,6 +110,23 @@ def test_motor_lag_is_first_order(airframe):
     np.testing.assert_allclose(w, w1 + (w0 - w1) * math.exp(-1.0), rtol=1e-6)
 
 
+@pytest.mark.parametrize("tau", [17.5e-6, 20.7e-6, 49e-6])
+def test_a_motor_lag_shorter_than_the_step_is_exact_not_unstable(airframe, tau):
+    """Lags the default SPEC draws (uniform 0-5 ms) below RK4's stability limit at 10 kHz
+    (dt / tau > 2.785) blew the rotor speeds up and crashed the flight at 0.6 ms (2 of 200
+    flights); they take the exact exponential step (physics/dynamics.py, STIFF_LAG_STEPS)."""
+    plant = make_plant(airframe, z=-1.0, motor_time_constant=tau)
+    w0, w1 = airframe.rotor_speed_min, airframe.hover_rotor_speed
+    plant.s[dyn.ROTOR:dyn.ROTOR + 8] = w0
+    plant.step(np.full(8, w1), 1e-4)  # one physics step
+    np.testing.assert_allclose(plant.snapshot().rotor_speed,
+                               w1 + (w0 - w1) * math.exp(-1e-4 / tau), rtol=1e-12)
+    plant.step(np.full(8, w1), 0.5)
+    st = plant.snapshot()
+    np.testing.assert_allclose(st.rotor_speed, w1, rtol=1e-9)
+    assert np.all(np.isfinite(st.position)) and abs(st.position[2] + 1.0) < 0.01
+
+
 def test_nan_commands_never_reach_the_state(airframe):
     plant = make_plant(airframe, z=-1.0)
     cmd = np.full(8, airframe.hover_rotor_speed)

@@ -12,6 +12,12 @@ State vector `s` (float64, N_STATE), world NED, body FRD:
   J Omega_dot = -Omega x (J Omega) + tau_a - D,   D = (D_phi(t), 0, 0) when placed in the body
   omega_k_dot = (omega_cmd_k - omega_k) / tau_m   (first-order motor lag; tau_m = 0: ideal)
 
+A motor lag shorter than STIFF_LAG_STEPS physics steps is stiff for RK4 (its stability limit
+on a decay is dt / tau_m < 2.785: campaigns that draw lags from 0 crashed at 17-21 us with a
+100 us step): its rotor speeds take the exact exponential step to the held command,
+omega_k += (omega_cmd_k - omega_k) (1 - exp(-dt / tau_m)), before the rigid body's RK4 step,
+which then holds them (as tau_m = 0 holds the command).
+
 Rotor faults (physics/faults.py): rotor k's thrust and drag torque are c_T h_k omega_k^2 and
 c_Q h_k omega_k^2 with the health factor h_k (1 healthy, 0 lost, E efficiency); a stuck rotor
 holds the speed it had at the fault time whatever it is commanded.
@@ -231,6 +237,9 @@ def derivative(t, s, w_cmd, p, inertia, inertia_inv, torque_map, ds, acc):
         ds[ROTOR + k] = (w_cmd[k] - s[ROTOR + k]) / tau_m if tau_m > 0.0 else 0.0
 
 
+STIFF_LAG_STEPS = 0.5  # tau_m below this many physics steps takes the exact exponential
+
+
 @nb.njit(**_JIT)
 def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_mean, world):
     """Advance s by dt (classical RK4) holding the rotor commands w_cmd (rad/s).
@@ -240,13 +249,21 @@ def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_m
     geometry array of physics/collision.py (0 rows: none). Returns STEP_OK, STEP_TOUCHDOWN
     (landed gently) or STEP_CRASH (ground or world).
     """
-    if p[P_MOTOR_TAU] <= 0.0:
+    tau_m = p[P_MOTOR_TAU]
+    stiff = 0.0 < tau_m < STIFF_LAG_STEPS * dt
+    if tau_m <= 0.0:
         for k in range(N_ROTORS):
             s[ROTOR + k] = w_cmd[k]
+    elif stiff:
+        reach = 1.0 - math.exp(-dt / tau_m)
+        for k in range(N_ROTORS):
+            s[ROTOR + k] += (w_cmd[k] - s[ROTOR + k]) * reach
     k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
     acc = work[5]
     z_before = s[POS + 2]
     derivative(t, s, w_cmd, p, inertia, inertia_inv, torque_map, k1, acc)
+    if stiff:
+        _hold_rotors(k1)
     for i in range(N_STATE):
         tmp[i] = s[i] + 0.5 * dt * k1[i]
     for k in range(N_ROTORS):
@@ -254,18 +271,24 @@ def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_m
         w = tmp[ROTOR + k]
         u_mean[k] += w * w / 3.0
     derivative(t + 0.5 * dt, tmp, w_cmd, p, inertia, inertia_inv, torque_map, k2, acc)
+    if stiff:
+        _hold_rotors(k2)
     for i in range(N_STATE):
         tmp[i] = s[i] + 0.5 * dt * k2[i]
     for k in range(N_ROTORS):
         w = tmp[ROTOR + k]
         u_mean[k] += w * w / 3.0
     derivative(t + 0.5 * dt, tmp, w_cmd, p, inertia, inertia_inv, torque_map, k3, acc)
+    if stiff:
+        _hold_rotors(k3)
     for i in range(N_STATE):
         tmp[i] = s[i] + dt * k3[i]
     for k in range(N_ROTORS):
         w = tmp[ROTOR + k]
         u_mean[k] += w * w / 6.0
     derivative(t + dt, tmp, w_cmd, p, inertia, inertia_inv, torque_map, k4, acc)
+    if stiff:
+        _hold_rotors(k4)
     for i in range(N_STATE):
         s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     # Keep the attitude on the unit sphere.
@@ -276,6 +299,13 @@ def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_m
     if world.shape[0] > 0 and col.world_contact(t + dt, s, world, p) == col.HIT_CRASH:
         return STEP_CRASH
     return code
+
+
+@nb.njit(**_JIT)
+def _hold_rotors(ds):
+    """No rotor-speed change within the step (the stiff lag took its exact step first)."""
+    for k in range(N_ROTORS):
+        ds[ROTOR + k] = 0.0
 
 
 @nb.njit(**_JIT)
