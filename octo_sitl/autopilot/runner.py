@@ -34,162 +34,40 @@ SIGINT/SIGTERM (when run in the main thread) stop the loop; sockets are closed a
 flushed. Exit codes: 0 stopped or the simulator left while disarmed (on_drop="exit"), 2 never
 connected, 3 the simulator link was lost while armed (the vehicle is lost: `exit_reason`
 says when and in which mode; a supervisor can tell it from a normal end).
+
+This module is the runner (set-up, the lockstep step, the loop, shutdown); its parts:
+runner_config (options, exit codes), runner_logs (events.log, estimate.csv), companion_sync
+(the deterministic mode's waits).
 """
 
 from __future__ import annotations
 
 import math
-import select
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from datetime import datetime
-from pathlib import Path
-from typing import Any, Protocol, TextIO
+from typing import Any, TextIO
 
+from octo_sitl.autopilot.companion_sync import CompanionSyncMixin
 from octo_sitl.autopilot.core import AutopilotCore
-from octo_sitl.autopilot.flight_control import quaternion_to_euler
 from octo_sitl.autopilot.flow_fusion import flow_settings
-from octo_sitl.autopilot.interface import FlightMode, MissionReached, StatusText
+from octo_sitl.autopilot.interface import MissionReached, StatusText
 from octo_sitl.autopilot.logger import AutopilotLogger, define_params
-from octo_sitl.mavlink.autopilot_link import PX4_SIM_PORT, AutopilotLink, LinkClosed, SimStep
+from octo_sitl.autopilot.runner_config import (  # noqa: F401 (STEP_US: re-exported)
+    EXIT_LOST_ARMED,
+    EXIT_NO_SIMULATOR,
+    EXIT_OK,
+    STEP_US,
+    AutopilotConfig,
+    Endpoints,
+)
+from octo_sitl.autopilot.runner_logs import EstimateLog, EventLog
+from octo_sitl.mavlink.autopilot_link import AutopilotLink, LinkClosed, SimStep
 from octo_sitl.vehicle.airframe import load_airframe
 
-EXIT_OK = 0
-EXIT_NO_SIMULATOR = 2
-EXIT_LOST_ARMED = 3
-STEP_US = 4000
 
-
-class Endpoints(Protocol):
-    """What the runner needs of the GCS/API endpoints."""
-
-    def sockets(self) -> list: ...
-
-    def service(self, time_usec: int) -> None: ...
-
-    def heartbeat_now(self) -> None: ...
-
-    def close(self) -> None: ...
-
-
-@dataclass
-class AutopilotConfig:
-    """Options of `octo-sitl autopilot` (wall-clock durations in s)."""
-
-    host: str = "127.0.0.1"
-    port: int = PX4_SIM_PORT  # simulator TCP port (4560 + instance)
-    airframe: Path | None = None  # None: the repository's octo_mini
-    param_file: Path | None = None  # parameters persisted here (None: not persisted)
-    gcs_port: int = 14550
-    api_port: int = 14540
-    gcs_local_port: int = 18570  # our end of the GCS link (PX4 SITL's)
-    api_local_port: int = 14580  # our end of the API link (PX4 SITL's)
-    gcs_host: str = "127.0.0.1"
-    system_id: int = 1  # MAV_SYS_ID (PX4 SITL instance N: N + 1)
-    signing_key: bytes | None = None
-    endpoints: bool = True  # create the GCS/API endpoints (False: none)
-    deterministic: bool = False
-    sync_timeout: float = 5.0  # wall s to wait for the companion's setpoint per step
-    sync_lag_steps: int = 0  # deterministic mode waits for a setpoint stamped >= t - lag
-    first_sync_timeout: float = 120.0  # wall s to wait for the companion's first setpoint
-    connect_timeout: float | None = None  # None: retry forever (as PX4)
-    on_drop: str = "exit"  # exit | reconnect
-    stall_timeout: float = 10.0  # wall s without HIL_SENSOR before a warning
-    log_dir: Path | None = None  # events.log, estimate.csv, log/*/*.ulg (None: no files)
-    estimate_log_rate: float = 50.0  # Hz of estimate.csv rows
-    quiet: bool = False  # no events on stderr
-
-    def validate(self) -> None:
-        from octo_sitl.errors import ConfigError
-        if self.on_drop not in ("exit", "reconnect"):
-            raise ConfigError(f"--on-drop must be exit or reconnect, got {self.on_drop!r}")
-        if not 0 <= self.port <= 65535:
-            raise ConfigError(f"port must be in [0, 65535], got {self.port}")
-        if not 1 <= self.system_id <= 255:
-            raise ConfigError(f"system id must be in [1, 255], got {self.system_id}")
-        if not self.sync_timeout > 0:
-            raise ConfigError(f"--sync-timeout must be > 0 s, got {self.sync_timeout}")
-        if not 0 <= self.sync_lag_steps <= 250:
-            raise ConfigError(f"--sync-lag-steps must be in [0, 250], got {self.sync_lag_steps}")
-
-
-class EventLog:
-    """Operator events to stderr and events.log (flushed per line)."""
-
-    def __init__(self, path: Path | None, echo: TextIO | None) -> None:
-        self._f = open(path, "a", buffering=1) if path else None  # noqa: SIM115
-        self._echo = echo
-        self.lines: list[str] = []
-
-    def __call__(self, text: str, sim_time: float | None = None) -> None:
-        sim = f" sim={sim_time:.3f}s" if sim_time is not None else ""
-        line = f"{datetime.now().isoformat(timespec='milliseconds')}{sim} {text}"
-        self.lines.append(line)
-        if len(self.lines) > 10000:
-            del self.lines[:5000]
-        if self._f:
-            self._f.write(line + "\n")
-        if self._echo:
-            print(line, file=self._echo, flush=True)
-
-    def close(self) -> None:
-        if self._f:
-            self._f.close()
-            self._f = None
-
-
-class EstimateLog:
-    """estimate.csv: the estimate against HIL_STATE_QUATERNION truth, for accuracy checks;
-    one row per `every` steps with truth. Truth north/east are projected around the
-    estimator's home (so they include the GPS error at home), truth down is from the
-    barometer's reference altitude (the take-off point)."""
-
-    COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
-               "x_true", "y_true", "z_true", "vx_true", "vy_true", "vz_true", "phi_true",
-               "theta_true", "psi_true", "armed", "mode")
-
-    def __init__(self, path: Path, every: int) -> None:
-        self._f = open(path, "w")  # noqa: SIM115
-        self._f.write(",".join(self.COLUMNS) + "\n")
-        self._fmt = ",".join(["%.9g"] * len(self.COLUMNS))  # = f"{v:.9g}" for each value
-        self.every = max(1, every)
-        self._n = 0
-        self._rows: list[str] = []
-
-    def add(self, core: AutopilotCore, truth: Any) -> None:
-        self._n += 1
-        if truth is None or self._n < self.every:
-            return
-        self._n = 0
-        est = core.estimator
-        proj = est.projection
-        if proj is None:
-            return
-        tn, te, _ = proj.to_ned(truth.latitude_deg, truth.longitude_deg, truth.altitude_m)
-        td = est.baro_reference - truth.altitude_m
-        te_ = quaternion_to_euler(truth.quaternion)
-        row = (truth.time_usec * 1e-6, *est.position, *est.velocity, *est.euler, tn, te, td,
-               *truth.velocity, *te_, int(core.armed), int(core.commander.mode))
-        self._rows.append(self._fmt % row)
-        if len(self._rows) >= 500:
-            self.flush()
-
-    def flush(self) -> None:
-        if self._rows:
-            self._f.write("\n".join(self._rows) + "\n")
-            self._rows.clear()
-            self._f.flush()
-
-    def close(self) -> None:
-        self.flush()
-        self._f.close()
-
-
-class AutopilotRunner:
+class AutopilotRunner(CompanionSyncMixin):
     """The lockstep loop around an AutopilotCore; `serve()` runs it, tests may `step()`."""
 
     def __init__(self, config: AutopilotConfig | None = None, *, core: AutopilotCore | None = None,
@@ -351,95 +229,6 @@ class AutopilotRunner:
         else:
             self.log(f"mission item {e.seq} reached", sim)
 
-    def _sync(self, t: int) -> None:
-        """Deterministic mode: wait (bounded) for the companion's setpoint for step t."""
-        core = self.core
-        if core.last_setpoint_stamp_usec < 0:
-            # Not on the very first step: until the plant has our first answer it runs its
-            # boot phase (sensors paced by the wall clock), after it strict lockstep.
-            if self._sync_suspended is None and self.steps > 0:
-                self._wait_for_companion(t)
-            return
-        if core.commander.mode == FlightMode.OFFBOARD and not self._landed_after_flight():
-            self._was_offboard = True
-            self._flew_offboard = self._flew_offboard or core.armed
-        elif self._was_offboard:
-            # handed over (AUTO.LAND, a failsafe), or disarmed after the flight, where PX4's
-            # mode after a disarm may be OFFBOARD again: the companion is not flying it
-            return
-        # The answer to the latest state sample sent to the companion (every step, or at the
-        # companion's own setpoint rate: a step without a sample has nothing to wait for).
-        ep = self.endpoints
-        sample_of = getattr(ep, "companion_sample_usec", None)
-        sample = sample_of() if sample_of is not None else None
-        want = (t if sample is None else min(t, sample)) - self.config.sync_lag_steps * STEP_US
-        stamp = core.last_setpoint_stamp_usec
-        if stamp >= want:
-            return
-        if self._sync_suspended is not None:
-            if stamp <= self._sync_suspended:
-                return  # the companion went quiet: no waiting until it sends again
-            self._sync_suspended = None
-        assert ep is not None
-        wait0 = time.monotonic()
-        deadline = wait0 + self.config.sync_timeout
-        self.sync_waits += 1
-        try:
-            self._wait_setpoint(t, want, deadline)
-        finally:
-            self.sync_wait_s += time.monotonic() - wait0
-
-    def _wait_setpoint(self, t: int, want: int, deadline: float) -> None:
-        """Service the endpoints until a setpoint stamped >= `want` (bounded by `deadline`,
-        wall; then stop waiting until the companion sends again)."""
-        core, ep = self.core, self.endpoints
-        assert ep is not None
-        while core.last_setpoint_stamp_usec < want:
-            if self._was_offboard and (core.commander.mode != FlightMode.OFFBOARD
-                                       or self._landed_after_flight()):
-                return  # the command that arrived meanwhile took the vehicle out of OFFBOARD
-            left = deadline - time.monotonic()
-            if left <= 0 or self._stop.is_set():
-                self.sync_timeouts += 1
-                self._sync_suspended = core.last_setpoint_stamp_usec
-                self.log(f"deterministic mode: no setpoint stamped >= {want} us within "
-                         f"{self.config.sync_timeout:g} s wall; not waiting again until the "
-                         f"companion sends (sim-time loss handling applies)", t * 1e-6)
-                return
-            socks = ep.sockets()
-            if socks:
-                select.select(socks, [], [], min(left, 0.05))
-            else:
-                time.sleep(min(left, 0.001))
-            ep.service(t)
-
-    def _landed_after_flight(self) -> bool:
-        """Disarmed after a flight armed in OFFBOARD: nothing to wait for any more."""
-        return self._flew_offboard and not self.core.armed
-
-    def _wait_for_companion(self, t: int) -> None:
-        """Deterministic mode before the first setpoint: hold sim time at t until the
-        companion's first setpoint (bounded by `first_sync_timeout` wall s), answering its
-        commands and repeating the heartbeat so that it finds us whenever it starts."""
-        ep = self.endpoints
-        assert ep is not None
-        core = self.core
-        deadline = time.monotonic() + self.config.first_sync_timeout
-        next_beat = 0.0
-        while core.last_setpoint_stamp_usec < 0:
-            now = time.monotonic()
-            if now > deadline or self._stop.is_set():
-                self.log(f"deterministic mode: no companion setpoint within "
-                         f"{self.config.first_sync_timeout:g} s wall; running on", t * 1e-6)
-                self._sync_suspended = -1
-                return
-            if now >= next_beat:
-                ep.heartbeat_now()
-                next_beat = now + 0.5
-            socks = ep.sockets()
-            if socks:
-                select.select(socks, [], [], min(0.05, deadline - now))
-            ep.service(t)
 
     # -- the loop
 
