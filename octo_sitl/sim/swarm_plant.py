@@ -1,6 +1,7 @@
 """`octo-sitl plant --vehicles N`: N vehicles in one world, served by one plant process.
 
-Vehicle i is one PlantRunner (sim/plant_runner.py: its sensors, logs and lockstep session code)
+Vehicle i is one PlantRunner (sim/plant_runner.py, with plant_link, plant_events,
+plant_readout and plant_session: its sensors, logs and lockstep session code)
 listening on the base port + i (PX4's multi-instance simulator ports 4560+i with --instance 0),
 with the sensor-noise seed `seed + i` and its own run subfolder `vehicle-<i>/` (log.csv,
 log.ulg, events.log as a single plant writes them). The world starts when all N autopilots are
