@@ -64,6 +64,7 @@ from octo_sitl.autopilot.navigation.base import (  # noqa: F401 (SEV_WARNING: re
     fly_reference,
     reference_from_estimate,
 )
+from octo_sitl.autopilot.navigation.follow_target import FollowTarget, TargetFix
 from octo_sitl.autopilot.navigation.land import Land
 from octo_sitl.autopilot.navigation.loiter import Loiter
 from octo_sitl.autopilot.navigation.manual_flight import ManualFlight
@@ -87,7 +88,8 @@ from octo_sitl.autopilot.prearm import MANUAL_MODES, NOT_ARMABLE
 MODES_AS_HOLD = (FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED,
                  FlightMode.AUTO_READY)
 POSITION_MODES = (FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
-                  FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, FlightMode.ORBIT, *MODES_AS_HOLD)
+                  FlightMode.AUTO_RTL, FlightMode.AUTO_LAND, FlightMode.ORBIT,
+                  FlightMode.AUTO_FOLLOW_TARGET, *MODES_AS_HOLD)
 
 
 class Commander:
@@ -134,6 +136,7 @@ class Commander:
         self._offboard = Offboard()
         self._manual = ManualFlight()
         self._orbit = Orbit()
+        self.follow = FollowTarget()
         self._last_arrival_us = -(10**12)
         self.offboard_sp: OffboardSetpoint | None = None
         self.offboard_att: tuple | None = None  # (euler | None, rates | None, thrust N)
@@ -354,6 +357,11 @@ class Commander:
         """The orbit being flown (None: not in ORBIT)."""
         return self._orbit.status() if self.mode == FlightMode.ORBIT else None
 
+    def follow_target_fix(self, position: tuple[float, float, float],
+                          velocity: tuple[float, float, float] | None) -> None:
+        """A FOLLOW_TARGET fix: position NED m from home, velocity NED m/s (None: none)."""
+        self.follow.fix(self, TargetFix(position, velocity, self.now_us))
+
     def start_landing(self) -> tuple[CommandResult, str]:
         """MAV_CMD_DO_LAND_START (`air_commands.py`)."""
         return air_commands.start_landing(self)
@@ -391,6 +399,8 @@ class Commander:
             self._rtl.on_activation(self)
         elif mode == FlightMode.ORBIT:
             self._orbit.on_activation(self)
+        elif mode == FlightMode.AUTO_FOLLOW_TARGET:
+            self.follow.on_activation(self)
         elif mode == FlightMode.OFFBOARD:
             self._kind_prev = -1
 
@@ -477,6 +487,8 @@ class Commander:
             self._rtl.step(self, dt)
         elif m == FlightMode.ORBIT:
             self._orbit.step(self, dt)
+        elif m == FlightMode.AUTO_FOLLOW_TARGET:
+            self.follow.step(self, dt)
         elif m == FlightMode.OFFBOARD:
             self._offboard.step(self, dt)
         fly_reference(self, dt, m == FlightMode.OFFBOARD)

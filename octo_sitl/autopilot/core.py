@@ -442,6 +442,14 @@ class AutopilotCore:
         lat, lon, alt = proj.to_geodetic(*o.center)
         return o.radius, lat, lon, alt, o.yaw_behaviour
 
+    def follow_target(self, lat: float, lon: float, alt_amsl: float,
+                      velocity: tuple[float, float, float] | None) -> None:
+        """FOLLOW_TARGET: the target at lat/lon deg, alt m AMSL, velocity NED m/s (None:
+        unknown); dropped before home is set."""
+        ned = self.to_local(lat, lon, alt_amsl)
+        if ned is not None:
+            self.commander.follow_target_fix(ned, velocity)
+
     def manual_control(self, x: float, y: float, z: float, r: float) -> None:
         """MANUAL_CONTROL / RC override sticks: x, y, r in [-1, 1], z throttle in [0, 1]."""
         self.commander.manual_control(x, y, z, r)

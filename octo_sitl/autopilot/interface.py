@@ -34,6 +34,7 @@ class FlightMode(enum.IntEnum):
     AUTO_MISSION = 67371008
     AUTO_RTL = 84148224
     AUTO_LAND = 100925440
+    AUTO_FOLLOW_TARGET = 134479872  # AUTO main 4, sub-mode FOLLOW_TARGET 8
 
 
 class LandedState(enum.IntEnum):

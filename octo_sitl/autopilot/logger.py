@@ -42,7 +42,7 @@ NAV_STATE = {
     FlightMode.MANUAL: 0, FlightMode.ALTCTL: 1, FlightMode.POSCTL: 2,
     FlightMode.AUTO_MISSION: 3, FlightMode.AUTO_LOITER: 4, FlightMode.AUTO_RTL: 5,
     FlightMode.OFFBOARD: 14, FlightMode.STABILIZED: 15, FlightMode.AUTO_TAKEOFF: 17,
-    FlightMode.AUTO_LAND: 18, FlightMode.AUTO_READY: 4,
+    FlightMode.AUTO_LAND: 18, FlightMode.AUTO_READY: 4, FlightMode.AUTO_FOLLOW_TARGET: 19,
 }
 ARMING_STATE_DISARMED, ARMING_STATE_ARMED = 1, 2  # VehicleStatus.msg
 VEHICLE_TYPE_ROTARY_WING = 1
@@ -331,7 +331,7 @@ class AutopilotLogger:
                 VEHICLE_TYPE_ROTARY_WING, MAV_TYPE_OCTOROTOR, 1, 1, False, why == ""))
             auto = mode in (FlightMode.AUTO_MISSION, FlightMode.AUTO_LOITER,
                             FlightMode.AUTO_RTL, FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LAND,
-                            FlightMode.AUTO_READY)
+                            FlightMode.AUTO_READY, FlightMode.AUTO_FOLLOW_TARGET)
             posctl = auto or mode in (FlightMode.POSCTL, FlightMode.OFFBOARD)
             alt = posctl or mode == FlightMode.ALTCTL
             T["vehicle_control_mode"].add((

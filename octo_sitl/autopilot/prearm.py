@@ -1,7 +1,8 @@
 """The commander's pre-arm checks (PX4 v1.15 src/modules/commander/HealthAndArmingChecks/):
 sensors healthy, a good 3D GPS fix (unless SYS_HAS_GPS 0), home set, a valid position
 estimate (GPS or external vision), no attitude failure, landed, and a mode that can
-arm (not Land, Return or Orbit; Offboard only with a setpoint stream, offboardCheck.cpp;
+arm (not Land, Return, Orbit or Follow Target; Offboard only with a setpoint stream,
+offboardCheck.cpp;
 Mission only with a feasible mission, `feasibility.py`)."""
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ if TYPE_CHECKING:
     from octo_sitl.autopilot.commander import Commander
 
 # PX4 modePreventsArming (and not remembered as the mode after a disarm)
-NOT_ARMABLE = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.ORBIT)
+NOT_ARMABLE = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.ORBIT,
+               FlightMode.AUTO_FOLLOW_TARGET)
 MANUAL_MODES = (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 
 

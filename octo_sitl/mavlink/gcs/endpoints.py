@@ -8,6 +8,7 @@ from octo_sitl.mavlink.gcs.calibration import SensorCalibration
 from octo_sitl.mavlink.gcs.commands import Commands
 from octo_sitl.mavlink.gcs.core import Dispatch
 from octo_sitl.mavlink.gcs.failure_injection import FailureInjection
+from octo_sitl.mavlink.gcs.follow_target import FollowTargetInput
 from octo_sitl.mavlink.gcs.ftp import Ftp
 from octo_sitl.mavlink.gcs.heartbeat import Heartbeat
 from octo_sitl.mavlink.gcs.highres_imu import HighresImu
@@ -67,6 +68,7 @@ class GcsEndpoints(Dispatch):
         self.metadata = ComponentMetadata(self, self.telemetry, self.ftp)
         self.failures = FailureInjection(self, self.commands)
         self.orbit = Orbit(self, self.commands)
+        self.follow_target = FollowTargetInput(self)
         self.origin = GlobalOrigin(self, self.telemetry)
         self.shell = Shell(self)
         self.calibration = SensorCalibration(self, self.commands)
