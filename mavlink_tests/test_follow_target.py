@@ -23,7 +23,7 @@ from test_gcs_live import ACCEPTED, Live
 
 from octo_sitl.autopilot.interface import FlightMode
 from octo_sitl.autopilot.navigation.follow_target import STALE_US, TargetEstimator, TargetFix
-from octo_sitl.physics.environment import Home, LocalProjection
+from octo_sitl.physics.environment import LocalProjection
 from octo_sitl.sim.plant_runner import PlantConfig
 
 SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
@@ -71,7 +71,7 @@ def test_follow_me_moving_target_loss_and_bad_fixes(plant):
     with Live(plant, FLW_TGT_DST=DST, FLW_TGT_HT=HT) as v:
         assert v.run(10.0, lambda: v.core.status().armable)
         st = v.core.status()
-        proj = LocalProjection(Home(*st.home))
+        proj = v.core.estimator.projection  # of the local frame the estimate is in
         home_amsl = st.home[2]
         # the parameters as PX4 lists them
         v.gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"FLW_TGT_FA", -1))
@@ -102,7 +102,7 @@ def test_follow_me_moving_target_loss_and_bad_fixes(plant):
                 if steps % (4 * FIX_EVERY) == 0:  # bad fixes between the good ones
                     _fix(v, proj, tn + 50, te, math.nan, (0.0, SPEED, 0.0))
                     _fix(v, proj, tn + 50, te, home_amsl, (0.0, SPEED, 0.0), lat=95.0)
-                    _fix(v, proj, tn, te + 3, home_amsl, (math.nan, 50.0, 0.0))
+                    _fix(v, proj, tn, te, home_amsl, (math.nan, 50.0, 0.0))  # velocity dropped
                     bad += 2
             if v.t - t0 > 20.0:
                 s = v.core.status()
@@ -114,8 +114,8 @@ def test_follow_me_moving_target_loss_and_bad_fixes(plant):
         errs = np.array(errs)
         horiz = np.hypot(errs[:, 0], errs[:, 1])
         print(f"follow error: horizontal max {horiz.max():.2f} m, mean {horiz.mean():.2f} m;"
-              f" height max {np.abs(errs[:, 2]).max():.2f} m")
-        assert horiz.max() < 1.5 and np.abs(errs[:, 2]).max() < 0.6
+              f" height max {np.abs(errs[:, 2]).max():.2f} m; mean NED {errs.mean(axis=0)}")
+        assert horiz.max() < 0.5 and np.abs(errs[:, 2]).max() < 0.6
         assert v.runner.endpoints.stats.invalid - invalid0 >= bad
         # the target lost: within 3 s the estimate still moves on, then the vehicle holds
         v.run(3.5)

@@ -109,11 +109,14 @@ class ReferenceContext(NavContext, Protocol):
     climb_limit: float  # m/s, the take-off ramp's climb-rate limit (inf: none)
 
 
-def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
+def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool,
+                  direct: bool = False) -> None:
     """Advance the reference by dt s toward the mode's target (`traj_step`) with the limits of
     the phase (take-off speed and ramp, landing speed below MPC_LAND_ALT2, offboard yaw rate and
     velocity-loop acceleration); writes fc.ref and fc.acc. `offboard`: OFFBOARD was the mode
-    at the start of the step."""
+    at the start of the step; `direct`: the mode's setpoints go to PX4's position controller
+    without its auto trajectory (FlightTaskAutoFollowTarget derives from FlightTask), so
+    its velocity references brake at the tilt limit as offboard's do."""
     # vertical speed limits of the phase
     lim = ctx.lim
     vup, vdn, yawrate, axy = lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY]
@@ -124,6 +127,8 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
             # PX4 flies offboard velocity setpoints with its velocity loop, bounded by the
             # tilt limit, not by MPC_ACC_HOR (which shapes its auto trajectories)
             lim[L_AXY] = max(axy, ctx.acc_tilt)
+    elif direct and ctx.tmode in (T_VELOCITY, T_TRACK):
+        lim[L_AXY] = max(axy, ctx.acc_tilt)
     if ctx.phase == "takeoff":
         lim[L_VUP] = min(vup, ctx.takeoff_speed)
     lim[L_VUP] = min(lim[L_VUP], ctx.climb_limit)

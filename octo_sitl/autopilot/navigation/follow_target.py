@@ -16,8 +16,10 @@ handle_message_follow_target -> uORB follow_target).
   target (2: 3D tracking); horizontal following only within ALT_ACCEPTANCE_THRESHOLD 3 m of
   that height (else climb/descend in place first); position setpoint plus the target's
   velocity as feedforward (velocity-limited by MPC_XY_VEL_MAX); yaw toward the target when it
-  is more than 1 m away. No estimate (never one, or lost): PX4 holds the position where the
-  vehicle is and stays in the mode (no failsafe).
+  is more than 1 m away; never below 1 m above the ground (PX4's emergency ascent; a
+  3D-tracked target lower than FLW_TGT_HT, as MAVSDK's follow_me example asks). No estimate
+  (never one, or lost): PX4 holds the position where the vehicle is and stays in the mode (no
+  failsafe).
 Local NED from home (m), yaw rad."""
 
 from __future__ import annotations
@@ -28,11 +30,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from octo_sitl.autopilot.navigation.base import NavContext, NavigationMode
-from octo_sitl.autopilot.navigation.trajectory import R_PSI, T_GOTO, T_TRACK
+from octo_sitl.autopilot.navigation.trajectory import (
+    L_VXY,
+    PX4_XY_P,
+    PX4_Z_P,
+    R_P,
+    R_PSI,
+    T_GOTO,
+    T_VELOCITY,
+    _constrain_xy,
+)
 
 STALE_US = 3_000_000  # TargetEstimator GNSS_MESSAGE_STALE_TIMEOUT_MS
 ALT_ACCEPTANCE = 3.0  # m, ALT_ACCEPTANCE_THRESHOLD
 YAW_MIN_DISTANCE = 1.0  # m, MINIMUM_DISTANCE_TO_TARGET_FOR_YAW_CONTROL
+SAFETY_HEIGHT = 1.0  # m above the ground, MINIMUM_SAFETY_ALTITUDE
 COURSE_MIN_SPEED = 1.0  # m/s, TARGET_VELOCITY_DEADZONE_FOR_ORIENTATION_TRACKING
 ALT_2D, ALT_2D_TERRAIN, ALT_3D = 0, 1, 2  # FLW_TGT_ALT_M
 
@@ -137,14 +149,23 @@ class FollowTarget(NavigationMode):
         z = tpos[2] - height if track_3d else -height
         if abs(z - p[2]) < ALT_ACCEPTANCE:
             self.hold = None
-            ctx.tmode = T_TRACK
             ctx.tp[0] = tpos[0] + dist * math.cos(self.orbit_angle)
             ctx.tp[1] = tpos[1] + dist * math.sin(self.orbit_angle)
-            ctx.tv[0], ctx.tv[1] = tvel[0], tvel[1]
-            ctx.tv[2] = tvel[2] if track_3d else 0.0
         else:
             self._hold_here(ctx)  # reach the height first
-        ctx.tp[2] = z
+        # the emergency ascent below SAFETY_HEIGHT, as PX4 v1.15.4 flies it (measured, MAVSDK's
+        # follow_me example: 0.7-1.0 m above the ground, still following horizontally)
+        ctx.tp[2] = min(z, ctx.ground_z - SAFETY_HEIGHT)
+        if self.hold is None:
+            # PX4's position controller on the setpoint and the target's velocity as
+            # feedforward (PositionControl::_positionControl: P error + feedforward, the
+            # position part first within MPC_XY_VEL_MAX), flown as a velocity reference
+            r = ctx.r
+            ctx.tmode = T_VELOCITY
+            ctx.tv[0], ctx.tv[1] = _constrain_xy(
+                PX4_XY_P * (ctx.tp[0] - r[R_P]), PX4_XY_P * (ctx.tp[1] - r[R_P + 1]),
+                tvel[0], tvel[1], ctx.lim[L_VXY])
+            ctx.tv[2] = (tvel[2] if track_3d else 0.0) + PX4_Z_P * (ctx.tp[2] - r[R_P + 2])
         dn, de = tpos[0] - p[0], tpos[1] - p[1]
         if math.hypot(dn, de) > YAW_MIN_DISTANCE:
             ctx.tpsi = math.atan2(de, dn)
