@@ -23,10 +23,10 @@ from octo_sitl.control.fuzzy import (
     SYSTEMS,
     TERMS,
     FuzzyTables,
-    parse_fuzzy,
     schedule,
     schedule_all,
 )
+from octo_sitl.control.fuzzy_config import parse_fuzzy
 from octo_sitl.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -44,8 +44,8 @@ from octo_sitl.control.fuzzy import (
     RATE_INPUT_KEY,
     SYSTEMS,
     FuzzyTables,
-    parse_attitude_rate_input,
 )
+from octo_sitl.control.fuzzy_config import parse_attitude_rate_input
 from octo_sitl.control.stability import LoopMargin, velocity_loop_margins
 from octo_sitl.errors import ConfigError
 from octo_sitl.vehicle.airframe import Airframe
@@ -171,7 +171,8 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
 
 def _parse_terms(where: str, key: str, doc: Any) -> tuple:
     """The optional `terms` of a set: system -> output -> term -> [a, b, c, d]."""
-    from octo_sitl.control.fuzzy import TERMS, _parse_term
+    from octo_sitl.control.fuzzy import TERMS
+    from octo_sitl.control.fuzzy_config import _parse_term
 
     if doc is None:
         return ()

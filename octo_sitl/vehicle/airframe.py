@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from octo_sitl import yaml_io
-from octo_sitl.control.fuzzy import SYSTEMS, FuzzyTables, parse_fuzzy
+from octo_sitl.control.fuzzy import SYSTEMS, FuzzyTables
+from octo_sitl.control.fuzzy_config import parse_fuzzy
 from octo_sitl.errors import ConfigError
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per RPM
