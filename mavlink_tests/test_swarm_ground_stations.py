@@ -13,22 +13,20 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from real_px4 import REPO, px4_instance
+from test_swarm_plant import MAVPROXY, mavproxy_sees_vehicles
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 
 EXE = str(Path(sys.executable).parent / "octo-sitl")
-MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
 N = 3
 WALL = 120.0  # s, bound on every wait (real time; the autopilots may load their kernels)
 
@@ -94,33 +92,8 @@ def test_mavproxy_lists_three_vehicles_and_mavsdk_connects_to_each(tmp_path):
                      "--params", str(tmp_path / f"params{i}.json"), "--log-dir",
                      str(tmp_path / f"ap{i}"), "--quiet"],
                     cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
-            mp = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{gcs_port}",
-                                   f"--state-basedir={tmp_path}"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.PIPE, text=True, cwd=tmp_path,
-                                  start_new_session=True)
-            procs.append(mp)
-            assert mp.stdout is not None and mp.stdin is not None
-            want = {f"Detected vehicle {a + 1 + i}:1" for i in range(N)}
-            deadline = time.monotonic() + WALL
-            while time.monotonic() < deadline and not all(
-                    any(w in ln for ln in lines) for w in want):
-                line = mp.stdout.readline()
-                if not line:
-                    break
-                lines.append(line.rstrip())
-            assert all(any(w in ln for ln in lines) for w in want), "\n".join(lines[-40:])
-            mp.stdin.write(f"vehicle {a + 2}\n")
-            mp.stdin.flush()
-            while time.monotonic() < deadline:
-                line = mp.stdout.readline()
-                if not line:
-                    break
-                lines.append(line.rstrip())
-                if f"Set vehicle {a + 2} " in line:
-                    break
-            assert any(f"Set vehicle {a + 2} " in ln for ln in lines), "\n".join(lines[-40:])
-            mp.kill()  # nothing of MAVProxy's to keep
+            mavproxy_sees_vehicles(gcs_port, tmp_path, [a + 1 + i for i in range(N)], a + 2,
+                                   procs, lines)
 
             for i in range(N):
                 cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

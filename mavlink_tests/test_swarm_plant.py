@@ -330,6 +330,40 @@ def test_a_dropped_vehicle_leaves_the_world_and_the_other_flies_on(tmp_path):
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
 
 
+def mavproxy_sees_vehicles(port: int, workdir: Path, systems: list[int], switch_to: int,
+                           procs: list[subprocess.Popen], lines: list[str]) -> None:
+    """MAVProxy as a user starts it on GCS port `port` says 'Detected vehicle <sysid>:1' for
+    every one of `systems`, and `vehicle <switch_to>` switches to it ('Set vehicle ...'),
+    within WALL s; its output goes to `lines`, its process to `procs` (killed here)."""
+    mp = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}",
+                           f"--state-basedir={workdir}"],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                          stdin=subprocess.PIPE, text=True, cwd=workdir,
+                          start_new_session=True)
+    procs.append(mp)
+    want = {f"Detected vehicle {s}:1" for s in systems}
+    deadline = time.monotonic() + WALL
+    assert mp.stdout is not None and mp.stdin is not None
+    while time.monotonic() < deadline and not all(
+            any(w in ln for ln in lines) for w in want):
+        line = mp.stdout.readline()
+        if not line:
+            break
+        lines.append(line.rstrip())
+    assert all(any(w in ln for ln in lines) for w in want), "\n".join(lines[-40:])
+    mp.stdin.write(f"vehicle {switch_to}\n")
+    mp.stdin.flush()
+    while time.monotonic() < deadline:
+        line = mp.stdout.readline()
+        if not line:
+            break
+        lines.append(line.rstrip())
+        if f"Set vehicle {switch_to} " in line:
+            break
+    assert any(f"Set vehicle {switch_to} " in ln for ln in lines), "\n".join(lines[-40:])
+    mp.kill()  # nothing of MAVProxy's to keep
+
+
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (the test extra) is not installed")
 def test_mavproxy_on_the_gcs_port_detects_both_vehicles(tmp_path):
     """MAVProxy as a user starts it on the GCS port of `plant --vehicles 2` and two `autopilot
@@ -353,33 +387,7 @@ def test_mavproxy_on_the_gcs_port_detects_both_vehicles(tmp_path):
                      "--params", str(tmp_path / f"params{n}.json"), "--log-dir",
                      str(tmp_path / f"ap{n}"), "--quiet"],
                     cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
-            mp = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}",
-                                   f"--state-basedir={tmp_path}"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.PIPE, text=True, cwd=tmp_path,
-                                  start_new_session=True)
-            procs.append(mp)
-            want = {f"Detected vehicle {a + 1}:1", f"Detected vehicle {a + 2}:1"}
-            deadline = time.monotonic() + WALL
-            assert mp.stdout is not None and mp.stdin is not None
-            while time.monotonic() < deadline and not all(
-                    any(w in ln for ln in lines) for w in want):
-                line = mp.stdout.readline()
-                if not line:
-                    break
-                lines.append(line.rstrip())
-            assert all(any(w in ln for ln in lines) for w in want), "\n".join(lines[-40:])
-            mp.stdin.write(f"vehicle {a + 2}\n")
-            mp.stdin.flush()
-            while time.monotonic() < deadline:
-                line = mp.stdout.readline()
-                if not line:
-                    break
-                lines.append(line.rstrip())
-                if f"Set vehicle {a + 2} " in line:
-                    break
-            assert any(f"Set vehicle {a + 2} " in ln for ln in lines), "\n".join(lines[-40:])
-            mp.kill()  # nothing of MAVProxy's to keep
+            mavproxy_sees_vehicles(port, tmp_path, [a + 1, a + 2], a + 2, procs, lines)
     finally:
         _stop(procs)
         out.close()

@@ -131,22 +131,10 @@ def fly_swarm_run(args: argparse.Namespace, airframe, scenario, config, formatio
 
 
 def _print_summary(metrics: dict, result, out: Path, n_figures: int) -> None:
-    for v in metrics["per_vehicle"]:
-        r = v["slot_rmse_m"]
-        rm = ("n/a" if r["3d"] is None else
-              f"{r['x'] * 100:.2f}/{r['y'] * 100:.2f}/{r['z'] * 100:.2f} cm (3-D "
-              f"{r['3d'] * 100:.2f} cm)")
-        crash = f"; CRASHED at t = {v['crash_time_s']:.3f} s: {v['crash_reason']}" \
-            if v["crashed"] else ""
-        print(f"vehicle {v['vehicle']}: slot RMSE x/y/z {rm}{crash}")
-    low = metrics["min_separation"]
-    if low is not None:
-        print(f"minimum separation {low['distance_m']:.3f} m (vehicles {low['pair'][0]} and "
-              f"{low['pair'][1]} at t = {low['t_s']:.2f} s; limit "
-              f"{metrics['min_separation_limit_m']:.2f} m)")
-    for c in metrics["collisions"]:
-        print(f"COLLISION: vehicles {c['pair'][0]} and {c['pair'][1]} at t = {c['t_s']:.3f} s, "
-              f"{c['speed_m_s']:.2f} m/s: a crash of both")
+    from octo_sitl.report.swarm_report import summary_lines
+
+    for line in summary_lines(metrics, "slot RMSE"):
+        print(line)
     steps = metrics["run"]["vehicle_steps"]
     print(f"{steps} vehicle-steps in {result.wall_time:.2f} s "
           f"({steps / max(result.wall_time, 1e-9):,.0f}/s); {metrics['contacts']} contact(s); "

@@ -168,6 +168,31 @@ def _check_autopilot_options(args: argparse.Namespace) -> None:
         setpoint_interval_us(args.setpoint_rate, args.output)  # its one-line error, up front
 
 
+def companion_flight_argv(args: argparse.Namespace, ekf_origin: bool) -> list[str]:
+    """The companion options `stack` passes through (scenario, duration, gains, disturbance,
+    latency, setpoint rate, reference steps), the scenario path made absolute; with
+    `ekf_origin` the origin a GPS-less PX4 v1.15 needs before it has a home or passes its
+    pre-arm checks in Hold (docs/positioning.md), at altitude 0, the floor (the home's
+    altitude would shift EKF2's local z by it under a vision height reference)."""
+    from octo_sitl.run_dir import absolute
+
+    argv = ["--no-feedforward"] if args.no_feedforward else []
+    for opt in ("scenario", "duration", "gain_set", "disturbance", "extra_latency",
+                "setpoint_rate"):
+        v = getattr(args, opt, None)
+        if v is not None:
+            argv += [f"--{opt.replace('_', '-')}", str(absolute(v) if opt == "scenario" else v)]
+    if args.steps:
+        argv.append("--steps")
+    if args.fixed_gains:
+        argv.append("--fixed-gains")
+    if ekf_origin:
+        from octo_sitl.physics.environment import PX4_HOME
+
+        argv += ["--ekf-origin", f"{PX4_HOME.latitude_deg},{PX4_HOME.longitude_deg},0"]
+    return argv
+
+
 def _write_mocap_params(path: Path, airframe, mocap) -> None:
     """Our autopilot's parameter file for motion capture: the EKF2 settings of PX4's
     (`airframe px4 --positioning mocap`) that our estimator honours (docs/positioning.md)."""
@@ -256,31 +281,11 @@ def cmd_stack(args: argparse.Namespace) -> int:
     # the motors on stale commands (issue 20: 66-76 % rotor saturation, crashes).
     autopilot += ["--deterministic"] + (
         ["--sync-lag-steps", str(REALTIME_LAG_STEPS)] if args.realtime else [])
-    companion = ["companion", "--connect", f"udpin:127.0.0.1:{api_port}", "--output",
-                 args.output, "--out", str(out / "companion"), *common, *key]
-    if args.no_feedforward:
-        companion.append("--no-feedforward")
-    for opt in ("scenario", "duration", "gain_set", "disturbance", "extra_latency",
-                "setpoint_rate"):
-        v = getattr(args, opt)
-        if v is not None:
-            companion += [f"--{opt.replace('_', '-')}",
-                          str(absolute(v) if opt == "scenario" else v)]
     # figures once, in the top-level folder from the plant's truth (_merge_truth); the
     # companion's own folder keeps its log and metrics (the autopilot's estimate)
-    companion.append("--no-figures")
-    if args.steps:
-        companion.append("--steps")
-    if args.fixed_gains:
-        companion.append("--fixed-gains")
-
-    if no_gps and (px4 or "mocap" in world.positioning):
-        # PX4 v1.15 without GPS: no home and no pre-arm pass in Hold until EKF2 has an origin
-        # (docs/positioning.md); altitude 0: the floor (the home's altitude would shift
-        # EKF2's local z by it under a vision height reference)
-        from octo_sitl.physics.environment import PX4_HOME
-
-        companion += ["--ekf-origin", f"{PX4_HOME.latitude_deg},{PX4_HOME.longitude_deg},0"]
+    companion = ["companion", "--connect", f"udpin:127.0.0.1:{api_port}", "--output",
+                 args.output, "--out", str(out / "companion"), "--no-figures", *common, *key,
+                 *companion_flight_argv(args, no_gps and (px4 or "mocap" in world.positioning))]
     if px4:
         if args.gcs_port:
             raise ConfigError("--gcs-port is not for --autopilot px4 (PX4 sends to UDP 14550)")

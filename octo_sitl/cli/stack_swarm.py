@@ -242,26 +242,14 @@ def cmd_stack_swarm(args: argparse.Namespace) -> int:
 
                 ap += ["--sync-lag-steps", str(REALTIME_LAG_STEPS)]
             roles.append((f"autopilot-{i}", ap))
+    from octo_sitl.cli.stack import companion_flight_argv
+
     for i in range(n):
         comp = ["companion", "--connect", f"udpin:127.0.0.1:{api_ports[i]}", "--output",
                 args.output, "--out", str(out / f"vehicle-{i}" / "companion"),
                 "--vehicles", str(n), "--slot", str(i), "--formation", str(form_file),
-                "--start-at", f"{start_s:g}", "--no-figures", *common, *key]
-        if args.no_feedforward:
-            comp.append("--no-feedforward")
-        for opt in ("scenario", "duration", "gain_set", "disturbance", "setpoint_rate"):
-            v = getattr(args, opt)
-            if v is not None:
-                comp += [f"--{opt.replace('_', '-')}",
-                         str(absolute(v) if opt == "scenario" else v)]
-        if args.steps:
-            comp.append("--steps")
-        if args.fixed_gains:
-            comp.append("--fixed-gains")
-        if no_gps and (px4 or "mocap" in world.positioning):
-            from octo_sitl.physics.environment import PX4_HOME
-
-            comp += ["--ekf-origin", f"{PX4_HOME.latitude_deg},{PX4_HOME.longitude_deg},0"]
+                "--start-at", f"{start_s:g}", "--no-figures", *common, *key,
+                *companion_flight_argv(args, no_gps and (px4 or "mocap" in world.positioning))]
         roles.append((f"companion-{i}", comp))
 
     who = f"PX4 instances {base}..{base + n - 1}" if px4 else "our autopilots"
@@ -432,19 +420,7 @@ def _start_offset(formation, i: int) -> tuple[float, float, float]:
 
 
 def _print_summary(metrics: dict) -> None:
-    for v in metrics["per_vehicle"]:
-        r = v["slot_rmse_m"]
-        rm = ("n/a" if r["3d"] is None else
-              f"{r['x'] * 100:.2f}/{r['y'] * 100:.2f}/{r['z'] * 100:.2f} cm (3-D "
-              f"{r['3d'] * 100:.2f} cm)")
-        crash = f"; CRASHED at t = {v['crash_time_s']:.3f} s: {v['crash_reason']}" \
-            if v["crashed"] else ""
-        print(f"vehicle {v['vehicle']}: truth RMSE to its slot x/y/z {rm}{crash}")
-    low = metrics["min_separation"]
-    if low is not None:
-        print(f"minimum separation {low['distance_m']:.3f} m (vehicles {low['pair'][0]} and "
-              f"{low['pair'][1]} at t = {low['t_s']:.2f} s; limit "
-              f"{metrics['min_separation_limit_m']:.2f} m)")
-    for c in metrics["collisions"]:
-        print(f"COLLISION: vehicles {c['pair'][0]} and {c['pair'][1]} at t = {c['t_s']:.3f} s, "
-              f"{c['speed_m_s']:.2f} m/s: a crash of both")
+    from octo_sitl.report.swarm_report import summary_lines
+
+    for line in summary_lines(metrics, "truth RMSE to its slot"):
+        print(line)

@@ -96,6 +96,29 @@ def swarm_metrics(logs: Sequence[FlightLog], results: Sequence[Any], contacts: S
     }
 
 
+def summary_lines(metrics: dict, rmse_label: str) -> list[str]:
+    """The console summary of `swarm_metrics`: one line per vehicle (its RMSE to its slot,
+    labelled `rmse_label`, cm; a crash), the minimum separation, each collision."""
+    lines = []
+    for v in metrics["per_vehicle"]:
+        r = v["slot_rmse_m"]
+        rm = ("n/a" if r["3d"] is None else
+              f"{r['x'] * 100:.2f}/{r['y'] * 100:.2f}/{r['z'] * 100:.2f} cm (3-D "
+              f"{r['3d'] * 100:.2f} cm)")
+        crash = f"; CRASHED at t = {v['crash_time_s']:.3f} s: {v['crash_reason']}" \
+            if v["crashed"] else ""
+        lines.append(f"vehicle {v['vehicle']}: {rmse_label} x/y/z {rm}{crash}")
+    low = metrics["min_separation"]
+    if low is not None:
+        lines.append(f"minimum separation {low['distance_m']:.3f} m (vehicles {low['pair'][0]} "
+                     f"and {low['pair'][1]} at t = {low['t_s']:.2f} s; limit "
+                     f"{metrics['min_separation_limit_m']:.2f} m)")
+    for c in metrics["collisions"]:
+        lines.append(f"COLLISION: vehicles {c['pair'][0]} and {c['pair'][1]} at t = "
+                     f"{c['t_s']:.3f} s, {c['speed_m_s']:.2f} m/s: a crash of both")
+    return lines
+
+
 def write_swarm_json(metrics: dict, path: Path) -> Path:
     """swarm.json (NaN and inf as null)."""
 
