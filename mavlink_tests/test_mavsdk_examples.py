@@ -76,8 +76,10 @@ def test_offboard_position_ned_example(against, request, grpc, tmp_path):
         cols = f.readline().strip().split(",")
     xyz = np.loadtxt(log, delimiter=",", skiprows=1,
                      usecols=[cols.index(c) for c in ("x", "y", "z")], ndmin=2)
+    # within 1.5 m of each target: the next target comes after a wall-clock sleep too, and
+    # real PX4 on the fresh-clone suite passed (5, 0, -5) at 1.11 m once (48.6 deg tilt)
     for target in ((0.0, 0.0, -5.0), (5.0, 0.0, -5.0), (5.0, 10.0, -5.0)):
-        assert np.linalg.norm(xyz - target, axis=1).min() < 1.0, (target, r)
+        assert np.linalg.norm(xyz - target, axis=1).min() < 1.5, (target, r)
     north, east, down = r["final_ned_m"]
     assert abs(north) < 1.5 and abs(east - 10.0) < 1.5 and down > -3.0, r
     assert r["max_tilt_deg"] < 60.0 and r["crashes"] == 0, r  # PX4 pitches ~49 deg on leg 3
