@@ -32,10 +32,14 @@ MOTION_RETRY = "motion, retrying"  # PX4 gyro_calibration.cpp
 
 def without_motion_retries(lines: list[str]) -> tuple[list[str], int]:
     """`lines` without PX4's gyro motion retries (each retried attempt's progress run and its
-    "motion, retrying.." line), and how many there were."""
+    "motion, retrying.." line), and how many there were; a progress line repeated at once is
+    kept once (PX4's gyro loop says its progress on every pass that lands on a multiple of
+    10 %, so a pass with few new samples repeats it: "<40>" twice, seen once)."""
     out: list[str] = []
     retries = 0
     for text in lines:
+        if out and text == out[-1] and text.startswith("[cal] progress <"):
+            continue
         if text.startswith(MOTION_RETRY):
             retries += 1
             starts = [i for i, t in enumerate(out) if t == "[cal] progress <0>"]
@@ -118,7 +122,7 @@ def test_calibration_matches_px4(px4_build, tmp_path):
     if retries:
         print(f"PX4 retried its gyro calibration {retries} time(s) on motion")
     assert MOTION_RETRY not in " ".join(ours[1])
-    assert ours[1] == px4_lines
+    assert without_motion_retries(ours[1])[0] == px4_lines
 
 
 def test_a_px4_motion_retry_is_taken_out_whole():
@@ -127,3 +131,5 @@ def test_a_px4_motion_retry_is_taken_out_whole():
     lines = first + ["[cal] progress <100>", "motion, retrying.."] + done
     assert without_motion_retries(lines) == (first[:1] + done, 1)
     assert without_motion_retries(first[:1] + done) == (first[:1] + done, 0)
+    repeated = first[:1] + done[:1] + done[:1] + done[1:]
+    assert without_motion_retries(repeated) == (first[:1] + done, 0)
