@@ -24,7 +24,9 @@ TAKEOFF_ALT = 2.5  # m, MIS_TAKEOFF_ALT (PX4's default)
 HOVER_S = 10.0
 AUTO_LOITER = 50593792  # custom_mode of AUTO.LOITER (Hold), PX4's mode after take-off
 # PX4 ends the take-off (-> Hold) within NAV_MC_ALT_RAD (0.8 m) of the target and climbs on
-# in Hold: the hover window starts when PX4's own altitude estimate is within 5 cm of it.
+# in Hold: the hover window starts at the first LOCAL_POSITION_NED sample of PX4's own altitude
+# estimate within 5 cm of it, or crossing it (every sample is checked: under load one pump reads
+# a burst of them, and a climb passes the 5 cm band in a few samples).
 ALT_TOL = 0.05
 # Horizontal drift bound. The issue's target is 10 cm; it is not met with the default sensor
 # noise: the plant's GPS has a slow Gauss-Markov position error (0.2 m, 100 s), which EKF2 must
@@ -58,6 +60,8 @@ class Vehicle:
         self.mode = 0
         self.landed_state = 0
         self.altitude = 0.0  # m, PX4's estimate (LOCAL_POSITION_NED)
+        self.altitude_target = math.nan  # m, reached_at is set when the estimate reaches it
+        self.reached_at = math.nan  # s, PX4 sim time of the first sample at the target
         self.texts: list[str] = []
 
     def pump(self, timeout: float = 0.2) -> None:
@@ -73,10 +77,17 @@ class Vehicle:
                 elif k == "EXTENDED_SYS_STATE":
                     self.landed_state = m.landed_state
                 elif k == "LOCAL_POSITION_NED":
-                    self.altitude = -m.z
+                    self.track_altitude(-m.z, m.time_boot_ms * 1e-3)
                 elif k == "STATUSTEXT":
                     self.texts.append(m.text)
             m = self.conn.recv_match(blocking=False)
+
+    def track_altitude(self, altitude: float, t: float) -> None:
+        """Record one estimate (m up) at PX4 time t (s); mark the first one at the target."""
+        err, before = altitude - self.altitude_target, self.altitude - self.altitude_target
+        if math.isnan(self.reached_at) and (abs(err) < ALT_TOL or err * before < 0.0):
+            self.reached_at = t
+        self.altitude = altitude
 
     def command(self, cmd: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -86,7 +97,9 @@ class Vehicle:
         deadline = time.monotonic() + wall_timeout
         while not cond():
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}; PX4 said {self.texts[-6:]}")
+                raise AssertionError(f"timed out waiting for {what} (altitude estimate "
+                                     f"{self.altitude:.3f} m at t {self.t:.1f} s); "
+                                     f"PX4 said {self.texts[-6:]}")
             self.pump()
 
     def close(self) -> None:
@@ -114,12 +127,14 @@ def test_px4_takes_off_hovers_tight_and_lands(px4_build, tmp_path):
                 return v.armed
 
             v.wait(armed, "arming")
+            v.altitude_target = TAKEOFF_ALT
             v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
                       math.nan, math.nan)
             v.wait(lambda: v.mode == AUTO_LOITER and v.landed_state == 2,
                    "the take-off to end in Hold")
-            v.wait(lambda: abs(v.altitude - TAKEOFF_ALT) < ALT_TOL, "the take-off altitude")
-            t0, t1 = v.t, v.t + HOVER_S
+            v.wait(lambda: not math.isnan(v.reached_at), "the take-off altitude")
+            t0 = v.reached_at
+            t1 = t0 + HOVER_S
             v.wait(lambda: v.t >= t1, "the hover")
             v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
             v.wait(lambda: not v.armed, "PX4 to land and disarm")
