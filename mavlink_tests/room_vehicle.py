@@ -31,6 +31,7 @@ class RoomVehicle:
         self.landed_state = 0
         self.local = None  # last LOCAL_POSITION_NED (x, y, z)
         self.local_count = 0
+        self.altitudes: list[tuple[float, float]] = []  # (PX4 time s, m up), every sample
         self.gps_fix: list[int] = []  # GPS_RAW_INT fix types seen
         self.global_count = 0  # GLOBAL_POSITION_INT messages
         self.texts: list[tuple[float, str]] = []
@@ -53,6 +54,7 @@ class RoomVehicle:
                 elif k == "LOCAL_POSITION_NED":
                     self.local = (m.x, m.y, m.z)
                     self.local_count += 1
+                    self.altitudes.append((m.time_boot_ms * 1e-3, -m.z))
                 elif k == "GPS_RAW_INT":
                     self.gps_fix.append(m.fix_type)
                 elif k == "GLOBAL_POSITION_INT":
@@ -78,6 +80,29 @@ class RoomVehicle:
                                      f"{self.local}, mode {self.mode}, landed "
                                      f"{self.landed_state}")
             self.pump()
+
+    def wait_altitude(self, target: float, tol: float, what: str = "the take-off altitude",
+                      wall_timeout: float = 180.0) -> float:
+        """Wait for the first LOCAL_POSITION_NED sample from now on within `tol` m of `target`
+        m up, or two consecutive ones on either side of it; return its PX4 time, s. Every
+        sample is checked: under load one pump reads a burst, and a climb can pass a 5 cm band
+        between two looks at the latest one."""
+        i = max(len(self.altitudes) - 1, 0)
+        hit: list[float] = []
+
+        def reached() -> bool:
+            nonlocal i
+            a = self.altitudes
+            while not hit and i < len(a):
+                t, alt = a[i]
+                before = a[i - 1][1] - target if i > 0 else 0.0
+                if abs(alt - target) < tol or (alt - target) * before < 0.0:
+                    hit.append(t)
+                i += 1
+            return bool(hit)
+
+        self.wait(reached, what, wall_timeout)
+        return hit[0]
 
     def set_origin(self) -> None:
         """SET_GPS_GLOBAL_ORIGIN at the plant's home latitude and longitude, altitude 0 (the
@@ -163,8 +188,7 @@ def fly_pipe(v: RoomVehicle, run_m: float, hold_s: float = 2.0) -> dict[str, flo
     v.conn.mav.param_set_send(v.conn.target_system, 1, b"MIS_TAKEOFF_ALT", PIPE_ALT,
                               mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
     v.take_off_to_hold(PIPE_ALT)
-    v.wait(lambda: abs(v.altitude - PIPE_ALT) < 0.1, "the take-off altitude")
-    t0 = v.t
+    t0 = v.wait_altitude(PIPE_ALT, 0.1)
     v.wait(lambda: v.t > t0 + hold_s, "the Hold")
     marks = v.legs_along_x((run_m, 0.0), PIPE_ALT)
     v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)

@@ -51,8 +51,8 @@ def test_px4_flies_the_room_on_mocap_without_gps(px4_build, tmp_path):
             boot_t = v.t
             assert v.global_count == 0  # no global position before the origin is set
             v.take_off_to_hold()
-            v.wait(lambda: abs(v.altitude - TAKEOFF_ALT) < ALT_TOL, "the take-off altitude")
-            t0, t1 = v.t, v.t + HOVER_S
+            t0 = v.wait_altitude(TAKEOFF_ALT, ALT_TOL)
+            t1 = t0 + HOVER_S
             v.wait(lambda: v.t >= t1, "the hover")
             v.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
             v.wait(lambda: not v.armed, "PX4 to land and disarm")
