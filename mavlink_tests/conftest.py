@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 from real_px4 import require_px4_build
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.scenario import load_scenario
 from octo_sitl.sim.loop import FlightConfig, FlightResult, fly
-from octo_sitl.vehicle.airframe import Airframe, load_airframe
+from octo_sitl.vehicle.airframe import Airframe
 
 
 @pytest.fixture(scope="session", autouse=True)

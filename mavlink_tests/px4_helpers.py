@@ -20,8 +20,8 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from octo_sitl.control.airframe_tables import load_airframe  # noqa: E402
 from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner  # noqa: E402
-from octo_sitl.vehicle.airframe import load_airframe  # noqa: E402
 
 ARMED = 129  # mode: custom | armed
 DISARMED = 1

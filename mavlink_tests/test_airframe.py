@@ -7,8 +7,9 @@ import copy
 import pytest
 import yaml
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.errors import ConfigError
-from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME, load_airframe
+from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME
 
 BASE = yaml.safe_load(DEFAULT_AIRFRAME.read_text())
 

@@ -21,11 +21,11 @@ from test_real_px4_flight import read_log
 
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.flow_fusion import FlowSettings, flow_noise
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.physics.optical_flow import FlowSample
 from octo_sitl.physics.rangefinder import RangeConfig, RangeSample
 from octo_sitl.physics.sensors import SensorSample
 from octo_sitl.px4.airframe_files import ours_flow_params
-from octo_sitl.vehicle.airframe import load_airframe
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402

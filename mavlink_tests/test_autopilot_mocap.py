@@ -25,8 +25,8 @@ from real_px4 import OurSitl, px4_instance
 from room_vehicle import RoomVehicle, check_dropout_events, hover_excursion
 from test_real_px4_flight import TAKEOFF_ALT, read_log
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.px4.airframe_files import ours_mocap_params
-from octo_sitl.vehicle.airframe import load_airframe
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402

@@ -176,8 +176,8 @@ def test_acceleration_feedforward_tilts_toward_the_acceleration():
     """+x (north) acceleration with psi = 0 pitches nose down (theta_d -= a/g); up (-z)
     acceleration adds m a thrust; the tilt limit still holds."""
     from octo_sitl.control import cascade as ctl
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.control.feedforward import add_acceleration_feedforward
-    from octo_sitl.vehicle.airframe import load_airframe
 
     af = load_airframe()
     cm = ctl.ControllerModel.build(af)

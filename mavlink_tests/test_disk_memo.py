@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 
 from octo_sitl import _disk_memo
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.px4_multicopter import PX4_DEFAULTS
 from octo_sitl.px4 import tuning
 from octo_sitl.px4.airframe_files import geometry_params
-from octo_sitl.vehicle.airframe import load_airframe
 
 
 def _params(airframe):

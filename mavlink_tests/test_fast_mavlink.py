@@ -534,8 +534,8 @@ def test_plant_log_row_per_step_equals_the_accumulated_row():
     import numpy as np
 
     from octo_sitl.actuators import RotorCommand
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.sim.plant_runner import ROW_FORMAT, PlantConfig, PlantRunner, _Row
-    from octo_sitl.vehicle.airframe import load_airframe
 
     class Log(list):
         append = list.append
@@ -611,7 +611,7 @@ def test_actuator_map_controls_equal_control():
     import numpy as np
 
     from octo_sitl.actuators import MAPS, ActuatorMap
-    from octo_sitl.vehicle.airframe import load_airframe
+    from octo_sitl.control.airframe_tables import load_airframe
 
     for kind in MAPS:
         _controls_equal(dataclasses.replace(ActuatorMap.from_airframe(load_airframe()),

@@ -22,11 +22,11 @@ import pytest
 import yaml
 
 from octo_sitl.cli import main
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.payload import Payload, parse_payload, payload_inertia
-from octo_sitl.vehicle.airframe import load_airframe
 
 M = load_airframe().mass  # 1.772 kg (Table 6)
 G = load_airframe().gravity

@@ -24,11 +24,11 @@ import numpy as np
 import pytest
 from px4_helpers import running_plant
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.physics.mocap import MocapConfig
 from octo_sitl.physics.world import load_world
 from octo_sitl.px4.airframe_files import airframe_files, parse_params, positioning_for_world
 from octo_sitl.sim.plant_runner import PlantConfig
-from octo_sitl.vehicle.airframe import load_airframe
 
 REPO = Path(__file__).resolve().parents[1]
 AF = load_airframe()

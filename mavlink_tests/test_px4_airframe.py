@@ -39,7 +39,7 @@ def test_stale_detection_follows_the_yaml():
     af = airframe()
     doc = copy.deepcopy(af.document)
     doc["vehicle"]["mass_kg"] = 2.0  # a heavier vehicle hovers higher: MPC_THR_HOVER changes
-    from octo_sitl.vehicle.airframe import parse_airframe
+    from octo_sitl.control.airframe_tables import parse_airframe
 
     heavier = parse_airframe(doc, af.source)
     stale = gen.stale_files(gen.airframe_files(heavier), COMMITTED)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.gain_sets import select_gain_set
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
@@ -29,7 +30,6 @@ from octo_sitl.sim.formation import (
 )
 from octo_sitl.sim.loop import FlightConfig, fly
 from octo_sitl.sim.swarm_loop import fly_swarm
-from octo_sitl.vehicle.airframe import load_airframe
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = ["--control-rate", "250", "--motor-lag", "0.02"]

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.physics import swarm
-from octo_sitl.vehicle.airframe import load_airframe
 
 AF = load_airframe()
 R = AF.hull_radius

@@ -31,10 +31,10 @@ from real_px4 import REPO, px4_instance  # noqa: E402
 
 from octo_sitl.actuators import ActuatorMap  # noqa: E402
 from octo_sitl.cli import main  # noqa: E402
+from octo_sitl.control.airframe_tables import load_airframe  # noqa: E402
 from octo_sitl.physics.sensors import SensorConfig  # noqa: E402
 from octo_sitl.sim.plant_runner import EventLog, PlantConfig  # noqa: E402
 from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant  # noqa: E402
-from octo_sitl.vehicle.airframe import load_airframe  # noqa: E402
 
 EXE = str(Path(sys.executable).parent / "octo-sitl")
 WALL = 120.0  # s, bound on every wait of the flight test

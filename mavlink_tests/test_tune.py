@@ -67,8 +67,8 @@ def test_tuned_set_no_worse_than_base_and_flies(tmp_path, capsys):
     assert best["base_values"][0] < 0.5  # the base set flies these flights
 
     # The copy loads, holds the set and its provenance; the input is untouched.
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.control.gain_sets import load_gain_sets
-    from octo_sitl.vehicle.airframe import load_airframe
 
     assert hashlib.sha256(DEFAULT_AIRFRAME.read_bytes()).hexdigest() == before
     text = (out / "airframe.yaml").read_text()

@@ -19,12 +19,12 @@ import yaml
 from px4_helpers import ARMED, TIMEOUT, FakePX4
 
 from octo_sitl.actuators import ActuatorMap
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
 from octo_sitl.physics.world import builtin_worlds, load_world, parse_world
 from octo_sitl.scenario import Disturbance, ReferenceChange, Scenario
 from octo_sitl.sim.loop import FlightConfig, fly
-from octo_sitl.vehicle.airframe import load_airframe
 
 REPO = Path(__file__).resolve().parents[1]
 AF = load_airframe()

@@ -18,9 +18,9 @@ import time
 
 
 def warm(repeat: int) -> None:
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.scenario import load_scenario
     from octo_sitl.sim.loop import FlightConfig, fly
-    from octo_sitl.vehicle.airframe import load_airframe
 
     airframe, scenario, config = load_airframe(), load_scenario(), FlightConfig()
     t0 = time.perf_counter()
@@ -41,7 +41,7 @@ def cold() -> None:
         code = ("import time; t0 = time.perf_counter();"
                 "from octo_sitl.scenario import load_scenario;"
                 "from octo_sitl.sim.loop import fly;"
-                "from octo_sitl.vehicle.airframe import load_airframe;"
+                "from octo_sitl.control.airframe_tables import load_airframe;"
                 "r = fly(load_airframe(), load_scenario());"
                 "print(f'cold process (imports + JIT compile + 30 s flight): "
                 "{time.perf_counter() - t0:.2f} s wall, flight kernel {r.wall_time:.2f} s')")

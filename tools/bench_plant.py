@@ -104,8 +104,8 @@ def run_once(args, world) -> tuple[float, int, float, float]:
     import time
 
     from octo_sitl.actuators import ActuatorMap
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
-    from octo_sitl.vehicle.airframe import load_airframe
 
     af = load_airframe()
     hover = ActuatorMap.from_airframe(af).control(af.hover_rotor_speed)
@@ -140,9 +140,9 @@ def physics_step_cost(world, rounds: int = 60, steps: int = 2000) -> tuple[float
 
     import numpy as np
 
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.physics import dynamics as dyn
     from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
-    from octo_sitl.vehicle.airframe import load_airframe
 
     af = load_airframe()
     w = np.full(dyn.N_ROTORS, af.hover_rotor_speed)
@@ -213,8 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         return compare_worlds(args)
 
     from octo_sitl.actuators import ActuatorMap
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
-    from octo_sitl.vehicle.airframe import load_airframe
 
     af = load_airframe()
     hover = ActuatorMap.from_airframe(af).control(af.hover_rotor_speed)

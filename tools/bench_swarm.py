@@ -30,12 +30,12 @@ def main() -> None:
     ap.add_argument("-n", type=int, nargs="+", default=[1, 8, 64], help="swarm sizes")
     args = ap.parse_args()
 
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.scenario import load_scenario
     from octo_sitl.sim.formation import circle, default_circle_radius, default_min_separation
     from octo_sitl.sim.loop import FlightConfig, fly
     from octo_sitl.sim.swarm_loop import fly_swarm
-    from octo_sitl.vehicle.airframe import load_airframe
 
     airframe = load_airframe()
     _, airframe, _ = select_gain_set(airframe, args.control_rate, airframe.motor_time_constant,

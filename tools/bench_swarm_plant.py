@@ -28,9 +28,9 @@ def run_once(n: int, steps: int, downwash: bool) -> tuple[float, float, float]:
     from bench_plant import null_autopilot
 
     from octo_sitl.actuators import ActuatorMap
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
     from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant
-    from octo_sitl.vehicle.airframe import load_airframe
 
     af = load_airframe()
     hover = ActuatorMap.from_airframe(af).control(af.hover_rotor_speed)

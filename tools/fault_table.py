@@ -9,11 +9,11 @@ scenario) and, for the pairs, the touchdown.
 
 from __future__ import annotations
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.physics.faults import RotorFault
 from octo_sitl.report.fault_report import rmse, touchdown
 from octo_sitl.scenario import load_scenario
 from octo_sitl.sim.loop import FlightConfig, fly
-from octo_sitl.vehicle.airframe import load_airframe
 
 T_FAIL = 12.0
 CASES = [(k,) for k in range(1, 9)] + [(1, 2), (2, 3), (1, 5), (3, 7)]

@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
 from octo_sitl.control.gain_sets import GainSet, apply_gain_set, load_gain_sets
 from octo_sitl.control.px4_multicopter import PX4_DEFAULTS
@@ -37,7 +38,7 @@ from octo_sitl.physics.sensors import SensorConfig
 from octo_sitl.scenario import Scenario, load_scenario
 from octo_sitl.sim.loop import FlightConfig, fly
 from octo_sitl.sim.over_px4 import OverPx4Config, fly_over_px4
-from octo_sitl.vehicle.airframe import Airframe, load_airframe
+from octo_sitl.vehicle.airframe import Airframe
 
 LAGS = (0.01, 0.02, 0.03)  # s
 DELAYS = (0, 1, 2)  # extra control steps

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from octo_sitl.actuators import ActuatorMap
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.log import FlightLog
-from octo_sitl.vehicle.airframe import load_airframe
 
 
 def lags(run: Path) -> tuple[np.ndarray, np.ndarray, FlightLog]:

@@ -37,12 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
 from octo_sitl.control.gain_sets import apply_gain_set, load_gain_sets
 from octo_sitl.scenario import load_scenario
 from octo_sitl.sim.over_px4 import OverPx4Config, fly_over_px4
 from octo_sitl.tune.result import _set_text
-from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME, load_airframe
+from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME
 
 REPO = Path(__file__).resolve().parents[1]
 BASE, TUNED = "px4_attitude", "px4_attitude_tuned"

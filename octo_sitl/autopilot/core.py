@@ -36,12 +36,13 @@ from octo_sitl.autopilot.interface import (
     VehicleStatus,
 )
 from octo_sitl.autopilot.params import SCALE_GROUPS, LiveParams
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.fuzzy import SYSTEMS
 from octo_sitl.control.gain_sets import PAPER, load_gain_sets, select_gain_set
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics.mocap import MocapSample
 from octo_sitl.physics.sensors import GpsSample, SensorSample
-from octo_sitl.vehicle.airframe import Airframe, load_airframe
+from octo_sitl.vehicle.airframe import Airframe
 
 # MAV_CMD_INJECT_FAILURE (PX4 vehicle_command FAILURE_UNIT_* / FAILURE_TYPE_*)
 FAILURE_UNIT_GPS = 4

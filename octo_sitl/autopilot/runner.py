@@ -63,8 +63,8 @@ from octo_sitl.autopilot.runner_config import (  # noqa: F401 (STEP_US: re-expor
     Endpoints,
 )
 from octo_sitl.autopilot.runner_logs import EstimateLog, EventLog
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.mavlink.autopilot_link import AutopilotLink, LinkClosed, SimStep
-from octo_sitl.vehicle.airframe import load_airframe
 
 
 class AutopilotRunner(CompanionSyncMixin):

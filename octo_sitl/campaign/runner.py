@@ -86,8 +86,8 @@ def _scenario_path(spec: CampaignSpec) -> str | None:
 
 @functools.lru_cache(maxsize=4)
 def _nominal_at(path: str | None):
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.scenario import load_scenario
-    from octo_sitl.vehicle.airframe import load_airframe
 
     return load_airframe(), load_scenario(path)
 
@@ -95,7 +95,7 @@ def _nominal_at(path: str | None):
 @functools.lru_cache(maxsize=4)
 def _airframe_text(text: str):
     from octo_sitl import yaml_io
-    from octo_sitl.vehicle.airframe import parse_airframe
+    from octo_sitl.control.airframe_tables import parse_airframe
 
     return parse_airframe(yaml_io.safe_load(text), "tuned airframe")
 

@@ -254,7 +254,7 @@ def load_airframe_option(args: argparse.Namespace, cfg=None):
     """The airframe of --airframe (default: the repository's); with the PlantConfig `cfg`,
     its world's start pose is checked against the airframe's hull and its payload against the
     airframe's mass (ConfigError)."""
-    from octo_sitl.vehicle.airframe import load_airframe
+    from octo_sitl.control.airframe_tables import load_airframe
 
     af = load_airframe(args.airframe)
     if cfg is not None and cfg.world is not None:
@@ -332,9 +332,9 @@ def load_flight(args: argparse.Namespace, level: str = "actuators"):
     attitude loop), if it has one."""
     from dataclasses import replace
 
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.control.gain_sets import load_gain_sets, select_gain_set
     from octo_sitl.scenario import load_scenario
-    from octo_sitl.vehicle.airframe import load_airframe
 
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)

@@ -88,6 +88,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         wind_record,
     )
     from octo_sitl.cli.fly_swarm import fly_swarm_run, is_swarm, plan
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.control.gain_sets import select_gain_set
     from octo_sitl.control.stability import stability_warnings
     from octo_sitl.physics.world import load_world
@@ -97,7 +98,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from octo_sitl.run_dir import make_run_dir
     from octo_sitl.scenario import load_scenario
     from octo_sitl.sim.loop import FlightConfig, fly
-    from octo_sitl.vehicle.airframe import load_airframe
 
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from octo_sitl.control.airframe_tables import ControlledAirframe
 from octo_sitl.control.fuzzy import (
     OUTPUTS,
     RATE_INPUT_KEY,
@@ -217,8 +218,8 @@ def load_gain_sets(airframe: Airframe) -> dict[str, GainSet]:
     return sets
 
 
-def apply_gain_set(airframe: Airframe, gain_set: GainSet) -> Airframe:
-    """A new Airframe flying `gain_set`: every term point of each system's kp, kv and ki output
+def apply_gain_set(airframe: ControlledAirframe, gain_set: GainSet) -> ControlledAirframe:
+    """A new airframe flying `gain_set`: every term point of each system's kp, kv and ki output
     universe, and the fixed gains, multiplied by the set's factors; inputs and rules unchanged.
     The set's tilt limit and attitude schedulers' rate input, if it has them, replace the
     airframe's."""
@@ -252,13 +253,13 @@ def _describe(margins: list[LoopMargin], rate: float) -> str:
 
 
 def select_gain_set(
-    airframe: Airframe,
+    airframe: ControlledAirframe,
     control_rate: float,
     motor_time_constant: float | None,
     requested: str | None = None,
     *,
     fuzzy: bool = True,
-) -> tuple[str, Airframe, list[str]]:
+) -> tuple[str, ControlledAirframe, list[str]]:
     """Choose the gains to fly at `control_rate` (Hz) with motors of `motor_time_constant` (s).
 
     `motor_time_constant` None means the airframe's own (`motors.time_constant_s`).
@@ -285,7 +286,7 @@ def select_gain_set(
     sets = load_gain_sets(airframe)
     notes: list[str] = []
 
-    def fly_set(gs: GainSet, why: str) -> tuple[str, Airframe, list[str]]:
+    def fly_set(gs: GainSet, why: str) -> tuple[str, ControlledAirframe, list[str]]:
         af = apply_gain_set(airframe, gs)
         notes.append(f"gain set {gs.name!r} ({why}): designed for {gs.control_rate:g} Hz and "
                      f"a motor lag of {gs.motor_time_constant * 1e3:g} ms")

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from octo_sitl.control.airframe_tables import ControlledAirframe
 from octo_sitl.control.fuzzy import SYSTEMS
-from octo_sitl.vehicle.airframe import Airframe
 
 KV = 1  # index of kv among (kp, kv, ki)
 
@@ -30,7 +30,8 @@ class LoopMargin:
         return self.ratio < 2.0
 
 
-def velocity_loop_margins(airframe: Airframe, control_rate: float, fuzzy: bool) -> list[LoopMargin]:
+def velocity_loop_margins(airframe: ControlledAirframe, control_rate: float,
+                          fuzzy: bool) -> list[LoopMargin]:
     """Margins of the six axes (attitude against J's diagonal, translation against m)."""
     inertia = {"roll": airframe.inertia[0, 0], "pitch": airframe.inertia[1, 1],
                "yaw": airframe.inertia[2, 2]}
@@ -44,7 +45,8 @@ def velocity_loop_margins(airframe: Airframe, control_rate: float, fuzzy: bool) 
     return out
 
 
-def stability_warnings(airframe: Airframe, control_rate: float, fuzzy: bool) -> list[str]:
+def stability_warnings(airframe: ControlledAirframe, control_rate: float,
+                       fuzzy: bool) -> list[str]:
     """One line per axis whose velocity loop is unstable at `control_rate` Hz."""
     return [
         f"{m.axis}: kv T / J = {m.ratio:.2f} >= 2 at {control_rate:g} Hz (kv up to {m.kv_max:g}, "

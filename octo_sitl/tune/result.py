@@ -11,10 +11,11 @@ from typing import Any
 
 import yaml
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.gain_sets import SECTION, load_gain_sets
 from octo_sitl.tune.config import TuneConfig
 from octo_sitl.tune.study import Base, gain_set_doc
-from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME, load_airframe
+from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME
 
 AIRFRAME_OUT = "airframe.yaml"
 

@@ -20,11 +20,12 @@ import numpy as np
 
 from octo_sitl.campaign.runner import check_flights
 from octo_sitl.campaign.spec import CampaignSpec
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.control.fuzzy import OUTPUTS, RATE_INPUT_KEY, SYSTEMS, TERMS
 from octo_sitl.control.gain_sets import PAPER, SECTION, load_gain_sets
 from octo_sitl.errors import ConfigError
 from octo_sitl.tune.config import TuneConfig, aggregate, with_inputs
-from octo_sitl.vehicle.airframe import Airframe, load_airframe
+from octo_sitl.vehicle.airframe import Airframe
 
 PENALTY = 1e3  # a metric a flight could not give (an error row)
 TRIAL_SET = "_tune_trial"  # the gain set name a trial's flights fly

@@ -1,7 +1,10 @@
-"""The vehicle as data: load and validate an airframe YAML (`airframe/octo_mini.yaml`).
+"""The vehicle as data: read and validate the vehicle part of an airframe YAML
+(`airframe/octo_mini.yaml`): mass properties, rotors, motors, limits, ground, hull, aero.
 
 Everything is converted once to SI (rad, rad/s) here; the rest of the code never sees RPM or
-degrees. Errors name the file and the key.
+degrees. Errors name the file and the key. The controller's sections of the same file
+(`fuzzy`, `fixed_gains`, `gain_sets`) stay raw in `Airframe.document`: control/airframe_tables.py
+builds the controller's tables from them (`load_airframe` there loads the whole file).
 """
 
 from __future__ import annotations
@@ -14,8 +17,6 @@ from typing import Any
 import numpy as np
 
 from octo_sitl import yaml_io
-from octo_sitl.control.fuzzy import SYSTEMS, FuzzyTables
-from octo_sitl.control.fuzzy_config import parse_fuzzy
 from octo_sitl.errors import ConfigError
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per RPM
@@ -27,7 +28,8 @@ DEFAULT_AIRFRAME = Path(__file__).resolve().parents[2] / "airframe" / "octo_mini
 
 @dataclass(frozen=True)
 class Airframe:
-    """An octorotor: mass properties, rotor geometry, limits and controller tables (SI)."""
+    """An octorotor: mass properties, rotor geometry and limits (SI); the YAML as loaded in
+    `document` (its controller sections raw)."""
 
     name: str
     source: str  # file it was loaded from
@@ -46,8 +48,6 @@ class Airframe:
     torque_limit: tuple[float, float]  # tau_d saturation, N m
     tilt_max: float  # rad, bound on phi_d and theta_d
     min_cos_tilt: float  # lower bound of cos(phi) cos(theta) in Eq. (18)
-    fuzzy: FuzzyTables
-    fixed_gains: np.ndarray  # (6, 3) kp, kv, ki per system in SYSTEMS order
     crash_speed: float  # m/s
     crash_tilt: float  # rad
     drag_area: float = 0.05  # C_D A, m^2 (not in the paper; used by the dryden wind model)
@@ -67,7 +67,7 @@ class Airframe:
         return math.sqrt(self.hover_thrust / (len(self.rotor_spin) * self.thrust_coefficient))
 
 
-class _Reader:
+class Reader:
     """Typed access to nested YAML keys with errors that name file and key."""
 
     def __init__(self, doc: dict, where: str) -> None:
@@ -107,8 +107,9 @@ class _Reader:
         return lo, hi
 
 
-def load_airframe(path: str | Path | None = None) -> Airframe:
-    """Load and validate an airframe YAML (the repository's octo_mini when `path` is None)."""
+def read_document(path: str | Path | None = None) -> tuple[dict, str]:
+    """The airframe YAML at `path` (the repository's octo_mini when None) as a mapping, and the
+    name to use in errors."""
     if path is None and not DEFAULT_AIRFRAME.is_file():
         raise ConfigError(f"the default airframe {DEFAULT_AIRFRAME} is missing (install from a "
                           "checkout with `pip install -e .`, or pass --airframe FILE)")
@@ -118,13 +119,17 @@ def load_airframe(path: str | Path | None = None) -> Airframe:
         text = path.read_text()
     except OSError as e:
         raise ConfigError(f"{where}: cannot read airframe: {e.strerror}") from None
-    doc = yaml_io.load_mapping(text, where)
-    return parse_airframe(doc, where)
+    return yaml_io.load_mapping(text, where), where
 
 
-def parse_airframe(doc: dict, where: str) -> Airframe:
+def load_vehicle(path: str | Path | None = None) -> Airframe:
+    """Load and validate the vehicle part of an airframe YAML (octo_mini when `path` is None)."""
+    return parse_vehicle(*read_document(path))
+
+
+def parse_vehicle(doc: dict, where: str) -> Airframe:
     """Build an Airframe from a loaded YAML document; `where` names it in errors."""
-    r = _Reader(doc, where)
+    r = Reader(doc, where)
     mass = r.number("vehicle.mass_kg", positive=True)
     gravity = r.number("vehicle.gravity_m_s2", positive=True)
     arm = r.number("vehicle.arm_length_m", positive=True)
@@ -153,7 +158,7 @@ def parse_airframe(doc: dict, where: str) -> Airframe:
         key = f"rotors[{k}]"
         if not isinstance(rotor, dict):
             raise ConfigError(f"{where}: {key} must be a mapping with angle_deg and spin")
-        angle = _Reader(rotor, where).number("angle_deg") if "angle_deg" in rotor else None
+        angle = Reader(rotor, where).number("angle_deg") if "angle_deg" in rotor else None
         if angle is None:
             raise ConfigError(f"{where}: missing key {key}.angle_deg")
         spin = rotor.get("spin")
@@ -177,16 +182,6 @@ def parse_airframe(doc: dict, where: str) -> Airframe:
     min_cos = r.number("limits.min_cos_tilt", 0.2, positive=True)
     if min_cos > 1.0:
         raise ConfigError(f"{where}: limits.min_cos_tilt must be in (0, 1], got {min_cos}")
-
-    fuzzy_doc = r.get("fuzzy")
-    if not isinstance(fuzzy_doc, dict):
-        raise ConfigError(f"{where}: fuzzy must be a mapping")
-    fuzzy = parse_fuzzy(fuzzy_doc, where)
-
-    fixed = np.zeros((len(SYSTEMS), 3))
-    for i, name in enumerate(SYSTEMS):
-        for j_, k in enumerate(("kp", "kv", "ki")):
-            fixed[i, j_] = r.number(f"fixed_gains.{name}.{k}", nonneg=True)
 
     crash_speed = r.number("ground.crash_speed_m_s", 2.0, positive=True)
     prop = r.number("vehicle.propeller_radius_m", 0.0, nonneg=True)
@@ -223,8 +218,6 @@ def parse_airframe(doc: dict, where: str) -> Airframe:
         torque_limit=torque,
         tilt_max=math.radians(tilt),
         min_cos_tilt=min_cos,
-        fuzzy=fuzzy,
-        fixed_gains=fixed,
         crash_speed=crash_speed,
         crash_tilt=math.radians(r.number("ground.crash_tilt_deg", 60.0, positive=True)),
         drag_area=r.number("aero.drag_area_m2", 0.05, positive=True),
