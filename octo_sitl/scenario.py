@@ -3,7 +3,7 @@
 A scenario is data (YAML); the paper's ships as `octo_sitl/data/paper_scenario.yaml`.
 References are the sum of transitions: each change moves one axis by `delta` from time
 `t0`, either as a step or as a quintic of duration `transition_s` (zero velocity and
-acceleration at both ends).
+acceleration at both ends). The disturbance itself is physics/disturbance.py.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import yaml
 
 from octo_sitl import yaml_io
 from octo_sitl.errors import ConfigError
+from octo_sitl.physics.disturbance import PLACEMENTS, Disturbance
 from octo_sitl.sim.references import N_REF, reference_at
 
 REFERENCE_AXES = ("x", "y", "z", "psi")
-PLACEMENTS = ("command", "body", "off")
 PROFILES = ("smooth", "step")
 
 
@@ -32,22 +32,6 @@ class ReferenceChange:
     t: float
     axis: str
     value: float
-
-
-@dataclass(frozen=True)
-class Disturbance:
-    """Gaussian roll torque D_phi(t) = a exp(-(t - b)^2 / (2 c^2)), N m (Sec. 5.3)."""
-
-    amplitude: float = 4.0  # a, N m
-    peak_time: float = 9.0  # b, s
-    width: float = 1.0  # c, s
-    placement: str = "command"  # command | body | off
-
-    def torque(self, t: float) -> float:
-        """D_phi at time t (N m); 0 when the placement is `off`."""
-        if self.placement == "off":
-            return 0.0
-        return self.amplitude * math.exp(-((t - self.peak_time) ** 2) / (2.0 * self.width**2))
 
 
 @dataclass(frozen=True)

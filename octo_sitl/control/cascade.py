@@ -27,7 +27,7 @@ from octo_sitl.control.allocation import allocate_reduced
 from octo_sitl.control.fuzzy import ATTITUDE_RATE_INPUTS, schedule
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
-from octo_sitl.scenario import Disturbance
+from octo_sitl.physics.disturbance import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import allocation, effectiveness
 

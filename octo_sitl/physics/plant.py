@@ -15,11 +15,11 @@ import numpy as np
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import collision as col
 from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics.disturbance import Disturbance
 from octo_sitl.physics.environment import isa_density
 from octo_sitl.physics.faults import RotorFault, write_faults
 from octo_sitl.physics.payload import Payload, write_payload
 from octo_sitl.physics.world import World
-from octo_sitl.scenario import Disturbance
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
