@@ -30,7 +30,7 @@ from pathlib import Path
 
 import pytest
 
-from octo_sitl.px4.launcher import instance_free
+from octo_sitl.sim.px4_launcher import instance_free
 
 REPO = Path(__file__).resolve().parents[1]
 ARCHIVE_GLOB = "px4-sitl-*.tar.gz"

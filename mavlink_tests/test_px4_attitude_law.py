@@ -24,7 +24,7 @@ from real_px4 import REPO, Px4Sitl, px4_instance
 from test_real_px4_flight import read_log
 
 from octo_sitl.control.airframe_tables import load_airframe
-from octo_sitl.control.px4_multicopter import px4_params
+from octo_sitl.px4.airframe_files import px4_params
 
 CLI = [sys.executable, "-m", "octo_sitl.cli"]
 GRID = np.arange(0.0, seq.DURATION - 1.2, 0.004)  # s after the brake (1 s into the sequence)

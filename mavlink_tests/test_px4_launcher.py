@@ -21,8 +21,8 @@ from px4_helpers import TIMEOUT, airframe
 
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
-from octo_sitl.px4 import launcher as L
 from octo_sitl.px4.airframe_files import airframe_files
+from octo_sitl.sim import px4_launcher as L
 from octo_sitl.sim.plant_runner import EventLog, PlantConfig
 
 REPO = Path(__file__).resolve().parents[1]

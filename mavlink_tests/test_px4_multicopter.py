@@ -15,11 +15,12 @@ from octo_sitl.control import px4_multicopter as px
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
+from octo_sitl.px4.airframe_files import px4_params
 
 
 @pytest.fixture(scope="module")
 def params(airframe):
-    return px.px4_params(airframe)
+    return px4_params(airframe)
 
 
 @pytest.fixture(scope="module")

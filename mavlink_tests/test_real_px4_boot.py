@@ -17,7 +17,7 @@ from pathlib import Path
 
 from real_px4 import Px4Sitl, px4_instance
 
-from octo_sitl.px4.launcher import instance_free
+from octo_sitl.sim.px4_launcher import instance_free
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402

@@ -33,7 +33,7 @@ sys.path.insert(0, str(REPO / "mavlink_tests"))
 from mavsdk_examples import APPLICABLE, INSTANCE, fly_one, grpc_python  # noqa: E402
 from real_px4 import find_px4_build  # noqa: E402
 
-from octo_sitl.px4.launcher import instance_free  # noqa: E402
+from octo_sitl.sim.px4_launcher import instance_free  # noqa: E402
 
 
 def _cell(r: dict) -> str:

@@ -39,6 +39,7 @@ from octo_sitl.control import cascade as ctl
 from octo_sitl.control import px4_multicopter as px4
 from octo_sitl.control.feedforward import add_acceleration_feedforward
 from octo_sitl.errors import ConfigError
+from octo_sitl.px4.airframe_files import px4_params
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import collective_thrust_max
 
@@ -145,7 +146,7 @@ class FlightControl:
         self._q_sp = np.zeros(4)
         self._px4_params: dict[str, float] | None = None
         self.px4 = px4.Px4MulticopterControl(px4.Px4McModel.from_params(
-            px4.px4_params(airframe)))
+            px4_params(airframe)))
         self.configure(airframe, tilt_max=tilt_max, fuzzy=fuzzy, scales=scales)
         self.reset()
 

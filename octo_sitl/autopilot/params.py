@@ -10,6 +10,7 @@ from octo_sitl.autopilot.interface import PARAM_INT32, ParamStore
 from octo_sitl.autopilot.logger import define_params as define_logger_params
 from octo_sitl.control import px4_multicopter as px4
 from octo_sitl.physics.sensors import SensorConfig
+from octo_sitl.px4.airframe_files import px4_params
 from octo_sitl.vehicle.airframe import Airframe
 
 # per-axis gain scale parameters: name prefix -> systems (SYSTEMS indices)
@@ -121,7 +122,7 @@ def _define_px4(params: ParamStore, airframe: Airframe) -> list[str]:
     PX4 SITL airframe file (PX4 v1.15.4 defaults where the file sets none): the
     attitude level runs PX4's law on them (octo_sitl/control/px4_multicopter.py)."""
     d = params.define
-    values = px4.px4_params(airframe)
+    values = px4_params(airframe)
     names = []
     for name, (lo, hi, text) in px4.PARAM_INFO.items():
         d(name, values[name], minimum=lo, maximum=hi, description=text + " (PX4)")

@@ -55,9 +55,9 @@ def register(subparsers) -> None:
 
 def _cmd_swarm(args: argparse.Namespace, cfg, af, vehicles: int) -> int:
     """`octo-sitl plant --vehicles N` (N > 1): sim/swarm_plant.py."""
-    from octo_sitl.px4.launcher import ignore_stop_requests, install_sigterm_as_interrupt
     from octo_sitl.run_dir import absolute
     from octo_sitl.sim.plant_runner import EventLog, default_log_dir
+    from octo_sitl.sim.px4_launcher import ignore_stop_requests, install_sigterm_as_interrupt
     from octo_sitl.sim.swarm_plant import SwarmConfig, SwarmPlant
 
     positions = formation_starts(args, cfg, af, vehicles)
@@ -93,9 +93,9 @@ def _cmd_swarm(args: argparse.Namespace, cfg, af, vehicles: int) -> int:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     """`octo-sitl plant`."""
-    from octo_sitl.px4.launcher import ignore_stop_requests, install_sigterm_as_interrupt
     from octo_sitl.run_dir import absolute
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
+    from octo_sitl.sim.px4_launcher import ignore_stop_requests, install_sigterm_as_interrupt
     from octo_sitl.sim.swarm_plant import parse_vehicle_count
 
     vehicles = parse_vehicle_count(args.vehicles)

@@ -217,7 +217,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{opt.replace('_', '-')} needs --vehicles N")
     px4 = args.autopilot == "px4"
     if px4:
-        from octo_sitl.px4.launcher import Px4Build, free_instance
+        from octo_sitl.sim.px4_launcher import Px4Build, free_instance
 
         build = Px4Build.find(args.px4_build)
         instance = free_instance() if args.instance is None else args.instance

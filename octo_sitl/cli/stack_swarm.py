@@ -156,7 +156,7 @@ def cmd_stack_swarm(args: argparse.Namespace) -> int:
     formation, planned = plan(args, airframe, scenario)
     base = args.instance
     if px4:
-        from octo_sitl.px4.launcher import Px4Build, instance_free
+        from octo_sitl.sim.px4_launcher import Px4Build, instance_free
 
         build = Px4Build.find(args.px4_build)
         if base is None:

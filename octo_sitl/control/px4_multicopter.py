@@ -33,8 +33,9 @@ Use (all SI; body FRD, world NED; quaternions (w, x, y, z) body -> NED):
     ctl.reset()                                          # disarmed: integrals, filters
     ctl.torque_sp, ctl.rates_sp, ctl.thrust_sp, ctl.unallocated   # last step's internals
 
-`params` missing a name take PX4 v1.15.4's default (`PX4_DEFAULTS`); `px4_params(airframe)`
-gives the defaults overlaid with our generated SITL airframe file, the values real PX4 flies.
+`params` missing a name take PX4 v1.15.4's default (`PX4_DEFAULTS`); `px4_params(airframe)` of
+px4/airframe_files.py gives the defaults overlaid with our generated SITL airframe file, the
+values real PX4 flies.
 The compiled kernels (`attitude_rate_step`, `rate_step`) can be called directly on the
 model's arrays from other numba code.
 """
@@ -44,7 +45,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numba as nb
 import numpy as np
@@ -146,13 +146,6 @@ def rotor_param_names(count: int) -> list[str]:
 def px4_defaults() -> dict[str, float]:
     """A copy of PX4_DEFAULTS."""
     return dict(PX4_DEFAULTS)
-
-
-def px4_params(airframe: Any) -> dict[str, float]:
-    """PX4 defaults overlaid with the parameters of our generated SITL airframe file (what
-    real PX4 flies with `octo-sitl px4`)."""
-    from octo_sitl.px4.airframe_files import parse_params, sitl_airframe
-    return {**PX4_DEFAULTS, **parse_params(sitl_airframe(airframe))}
 
 
 def _num(params: Mapping[str, float], name: str) -> float:

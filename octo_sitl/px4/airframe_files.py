@@ -441,6 +441,13 @@ def parse_params(text: str) -> dict[str, float]:
     return out
 
 
+def px4_params(airframe: Any) -> dict[str, float]:
+    """PX4 defaults overlaid with the parameters of our generated SITL airframe file (what
+    real PX4 flies with `octo-sitl px4`)."""
+    from octo_sitl.control.px4_multicopter import PX4_DEFAULTS
+    return {**PX4_DEFAULTS, **parse_params(sitl_airframe(airframe))}
+
+
 def px4_effectiveness(params: dict[str, float]) -> np.ndarray:
     """PX4's multicopter effectiveness (6 x n: moments x, y, z; forces x, y, z) from CA_
     parameters (SPEC §10): thrust CT axis, moment CT (r x axis) - CT KM axis, axis (0, 0, -1)."""

@@ -24,10 +24,11 @@ import numpy as np
 from octo_sitl.actuators import ActuatorMap
 from octo_sitl.control import cascade as ctl
 from octo_sitl.control.feedforward import add_acceleration_feedforward
-from octo_sitl.control.px4_multicopter import Px4McModel, Px4MulticopterControl, px4_params
+from octo_sitl.control.px4_multicopter import Px4McModel, Px4MulticopterControl
 from octo_sitl.errors import ConfigError
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.plant import PhysicsModel, Plant
+from octo_sitl.px4.airframe_files import px4_params
 from octo_sitl.scenario import Disturbance, Scenario
 from octo_sitl.sim.references import N_REF, acceleration_at, reference_at
 from octo_sitl.vehicle.airframe import Airframe
