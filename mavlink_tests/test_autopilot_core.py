@@ -31,9 +31,9 @@ from octo_sitl.autopilot.interface import (
     StatusText,
 )
 from octo_sitl.autopilot.navigation.mission import NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT
-from octo_sitl.autopilot.runner import AutopilotConfig, AutopilotRunner
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics.environment import PX4_HOME, LocalProjection
+from octo_sitl.sim.autopilot_runner import AutopilotConfig, AutopilotRunner
 from octo_sitl.sim.plant_runner import PlantConfig
 
 SETPOINT_EVERY = 10  # steps: a 25 Hz offboard stream

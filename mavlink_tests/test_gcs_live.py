@@ -14,8 +14,8 @@ from px4_helpers import TIMEOUT, PlantThread
 from pymavlink.dialects.v20 import common as mavlink
 
 from octo_sitl.autopilot.interface import FlightMode
-from octo_sitl.autopilot.runner import AutopilotConfig, AutopilotRunner
 from octo_sitl.mavlink.gcs_endpoint import GcsEndpoints
+from octo_sitl.sim.autopilot_runner import AutopilotConfig, AutopilotRunner
 from octo_sitl.sim.plant_runner import PlantConfig
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED

@@ -221,7 +221,7 @@ def test_mavsdk_flight_full_stack(tmp_path):
     """The full stack: the plant (lockstep over TCP) + the autopilot runner + the real core,
     at 4x real time (MAVSDK's 20 Hz wall-clock setpoints are then 5 Hz of sim time, above
     PX4's 2 Hz offboard requirement)."""
-    runner_mod = pytest.importorskip("octo_sitl.autopilot.runner")
+    runner_mod = pytest.importorskip("octo_sitl.sim.autopilot_runner")
     from px4_helpers import PlantThread
 
     from octo_sitl.sim.plant_runner import PlantConfig

@@ -24,7 +24,7 @@ import pytest
 from px4_helpers import TIMEOUT, PlantThread
 from test_autopilot_core import _UdpEndpoints
 
-from octo_sitl.autopilot.runner import AutopilotConfig, AutopilotRunner
+from octo_sitl.sim.autopilot_runner import AutopilotConfig, AutopilotRunner
 from octo_sitl.sim.pacing import Pacer
 from octo_sitl.sim.plant_runner import PlantConfig
 

@@ -66,8 +66,8 @@ def register(subparsers) -> None:
 
 def cmd_autopilot(args: argparse.Namespace) -> int:
     """`octo-sitl autopilot`."""
-    from octo_sitl.autopilot.runner import AutopilotConfig, run_autopilot
     from octo_sitl.run_dir import absolute
+    from octo_sitl.sim.autopilot_runner import AutopilotConfig, run_autopilot
 
     reason: list[str] = []  # run_autopilot appends why it returned non-zero
     ports = instance_ports(args.instance)

@@ -67,7 +67,7 @@ def preload(roles: set[str]) -> None:
     if "plant" in roles:
         import octo_sitl.sim.plant_runner  # noqa: F401
     if "autopilot" in roles:
-        import octo_sitl.autopilot.runner  # noqa: F401
+        import octo_sitl.sim.autopilot_runner  # noqa: F401
     if "companion" in roles:
         import octo_sitl.mavlink.offboard_client  # noqa: F401
         import octo_sitl.sim.companion  # noqa: F401

@@ -35,9 +35,10 @@ flushed. Exit codes: 0 stopped or the simulator left while disarmed (on_drop="ex
 connected, 3 the simulator link was lost while armed (the vehicle is lost: `exit_reason`
 says when and in which mode; a supervisor can tell it from a normal end).
 
-This module is the runner (set-up, the lockstep step, the loop, shutdown); its parts:
-runner_config (options, exit codes), runner_logs (events.log, estimate.csv), companion_sync
-(the deterministic mode's waits).
+This module is the runner (set-up, the lockstep step, the loop, shutdown): the process wiring
+of the autopilot core (autopilot/) with its MAVLink links (mavlink/), hence in sim/. Its parts:
+autopilot_config (options, exit codes), autopilot_logs (events.log, estimate.csv),
+autopilot_sync (the deterministic mode's waits).
 """
 
 from __future__ import annotations
@@ -47,14 +48,16 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
-from typing import Any, TextIO
+from types import FrameType
+from typing import Any, Literal, TextIO
 
-from octo_sitl.autopilot.companion_sync import CompanionSyncMixin
 from octo_sitl.autopilot.core import AutopilotCore
 from octo_sitl.autopilot.flow_fusion import flow_settings
 from octo_sitl.autopilot.interface import MissionReached, StatusText
 from octo_sitl.autopilot.logger import AutopilotLogger, define_params
-from octo_sitl.autopilot.runner_config import (  # noqa: F401 (STEP_US: re-exported)
+from octo_sitl.control.airframe_tables import load_airframe
+from octo_sitl.mavlink.autopilot_link import AutopilotLink, LinkClosed, SimStep
+from octo_sitl.sim.autopilot_config import (  # noqa: F401 (STEP_US: re-exported)
     EXIT_LOST_ARMED,
     EXIT_NO_SIMULATOR,
     EXIT_OK,
@@ -62,16 +65,17 @@ from octo_sitl.autopilot.runner_config import (  # noqa: F401 (STEP_US: re-expor
     AutopilotConfig,
     Endpoints,
 )
-from octo_sitl.autopilot.runner_logs import EstimateLog, EventLog
-from octo_sitl.control.airframe_tables import load_airframe
-from octo_sitl.mavlink.autopilot_link import AutopilotLink, LinkClosed, SimStep
+from octo_sitl.sim.autopilot_logs import EstimateLog, EventLog
+from octo_sitl.sim.autopilot_sync import CompanionSync
+
+EndpointsFactory = Callable[[AutopilotCore], Endpoints]
 
 
-class AutopilotRunner(CompanionSyncMixin):
+class AutopilotRunner:
     """The lockstep loop around an AutopilotCore; `serve()` runs it, tests may `step()`."""
 
     def __init__(self, config: AutopilotConfig | None = None, *, core: AutopilotCore | None = None,
-                 endpoints: Endpoints | None | Callable[[AutopilotCore], Endpoints] = None,
+                 endpoints: Endpoints | EndpointsFactory | None = None,
                  echo: TextIO | None = sys.stderr) -> None:
         self.config = c = config or AutopilotConfig()
         c.validate()
@@ -90,6 +94,7 @@ class AutopilotRunner(CompanionSyncMixin):
         self.on_event: Callable[[StatusText | MissionReached], None] | None = None
         self.time_usec = 0
         core.event_hook = self._event
+        self.endpoints: Endpoints | None
         try:
             self.endpoints = endpoints(core) if callable(endpoints) else endpoints
         except OSError as e:
@@ -103,20 +108,16 @@ class AutopilotRunner(CompanionSyncMixin):
             logs.root = self.ulog.log_dir
             logs.current = self.ulog.current
         self.link = AutopilotLink(c.host, c.port)
-        self.est_log = (EstimateLog(c.log_dir / "estimate.csv",
-                                    round(250.0 / max(c.estimate_log_rate, 1e-3)))
-                        if c.log_dir else None)
+        self.est_log: EstimateLog | None = None
+        if c.log_dir:
+            self.est_log = EstimateLog(c.log_dir / "estimate.csv",
+                                       round(250.0 / max(c.estimate_log_rate, 1e-3)))
         self._stop = threading.Event()
-        self.truth = None  # the latest HIL_STATE_QUATERNION (ground truth)
+        self.truth: Any = None  # the latest HIL_STATE_QUATERNION (ground truth)
         self.time_usec = 0
         self.steps = 0
-        self.sync_timeouts = 0
-        self.sync_waits = 0  # steps that waited for the companion's setpoint
-        self.sync_wait_s = 0.0  # wall s spent in those waits
         self.connections = 0
-        self._sync_suspended: int | None = None  # stamp at the last sync timeout
-        self._was_offboard = False  # deterministic mode: been in OFFBOARD on this connection
-        self._flew_offboard = False  # ... and armed there (a flight the companion flew)
+        self.sync = CompanionSync(c, core, self.log, self._stop)  # deterministic mode's waits
         self.exit_reason = ""  # one line: why serve() returned non-zero
 
     # -- lifecycle
@@ -128,6 +129,21 @@ class AutopilotRunner(CompanionSyncMixin):
     @property
     def stopping(self) -> bool:
         return self._stop.is_set()
+
+    @property
+    def sync_waits(self) -> int:
+        """Deterministic mode: steps that waited for the companion's setpoint."""
+        return self.sync.waits
+
+    @property
+    def sync_wait_s(self) -> float:
+        """Deterministic mode: wall s spent in those waits."""
+        return self.sync.wait_s
+
+    @property
+    def sync_timeouts(self) -> int:
+        """Deterministic mode: waits that ended at `sync_timeout`."""
+        return self.sync.timeouts
 
     def connect(self, timeout: float | None = None) -> bool:
         """Connect to the plant (retrying) and send PX4's opening messages."""
@@ -198,7 +214,7 @@ class AutopilotRunner(CompanionSyncMixin):
             # setpoint computed from the state at t acts on [t, t + 4 ms], as in `fly`.
             fresh = core.estimate(s.sensor, s.gps, s.vision)
             ep.service(t)
-            self._sync(t)
+            self.sync.sync(t, self.steps, ep)
             controls = core.control() if fresh else core.step(s.sensor, s.gps, s.vision)
             self.link.send_controls(t, controls, core.armed)
         else:
@@ -228,7 +244,6 @@ class AutopilotRunner(CompanionSyncMixin):
                 self.ulog.message(self.time_usec, e.severity, e.text)
         else:
             self.log(f"mission item {e.seq} reached", sim)
-
 
     # -- the loop
 
@@ -277,14 +292,15 @@ class AutopilotRunner(CompanionSyncMixin):
                     return EXIT_OK
                 self.exit_reason = ""
                 self.core.reset_vehicle()
-                self._was_offboard = self._flew_offboard = False
+                self.sync.new_connection()
                 self.log("vehicle state reset; reconnecting")
             return EXIT_OK
         finally:
             self.close()
 
 
-def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "default",
+def run_autopilot(config: AutopilotConfig | None = None, *,
+                  endpoints: Endpoints | EndpointsFactory | Literal["default"] | None = "default",
                   core: AutopilotCore | None = None, reason: list[str] | None = None,
                   on_ready: Callable[[], None] | None = None) -> int:
     """Run the fake autopilot until SIGINT/SIGTERM (or the plant leaves). `endpoints`:
@@ -299,7 +315,7 @@ def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "de
     if on_ready is not None:
         on_ready()
     if threading.current_thread() is threading.main_thread():
-        def _on_signal(signum, frame):  # noqa: ARG001
+        def _on_signal(signum: int, frame: FrameType | None) -> None:  # noqa: ARG001
             runner.log(f"signal {signal.Signals(signum).name}: stopping")
             runner.stop()
         old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -315,11 +331,11 @@ def run_autopilot(config: AutopilotConfig | None = None, *, endpoints: Any = "de
     return code
 
 
-def _default_endpoints(c: AutopilotConfig):
+def _default_endpoints(c: AutopilotConfig) -> EndpointsFactory:
     """A factory for the GCS/API endpoints."""
     from octo_sitl.mavlink.gcs_endpoint import GcsEndpoints
 
-    def make(core: AutopilotCore):
+    def make(core: AutopilotCore) -> Endpoints:
         return GcsEndpoints(core, gcs_port=c.gcs_port, api_port=c.api_port, host=c.gcs_host,
                             gcs_local_port=c.gcs_local_port, api_local_port=c.api_local_port,
                             signing_key=c.signing_key, system_id=c.system_id)

@@ -16,7 +16,8 @@ STEP_US = 4000
 
 
 class Endpoints(Protocol):
-    """What the runner needs of the GCS/API endpoints."""
+    """What the runner needs of the GCS/API endpoints (optional too, looked up with getattr:
+    `companion_sample_usec()`, `on_report`, `logs`)."""
 
     def sockets(self) -> list: ...
 
