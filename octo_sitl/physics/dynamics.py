@@ -295,7 +295,7 @@ def physics_step(t, s, w_cmd, dt, p, inertia, inertia_inv, torque_map, work, u_m
     n = math.sqrt(s[QUAT] ** 2 + s[QUAT + 1] ** 2 + s[QUAT + 2] ** 2 + s[QUAT + 3] ** 2)
     for i in range(4):
         s[QUAT + i] /= n
-    code = _ground(t + dt, s, p, inertia, inertia_inv, torque_map, acc, z_before)
+    code = ground_step(t + dt, s, p, inertia, inertia_inv, torque_map, acc, z_before)
     if world.shape[0] > 0 and col.world_contact(t + dt, s, world, p) == col.HIT_CRASH:
         return STEP_CRASH
     return code
@@ -309,7 +309,7 @@ def _hold_rotors(ds):
 
 
 @nb.njit(**_JIT)
-def _ground(t, s, p, inertia, inertia_inv, torque_map, acc, z_before):
+def ground_step(t, s, p, inertia, inertia_inv, torque_map, acc, z_before):
     """Project the state onto the ground constraint; classify a touchdown."""
     if s[POS + 2] < 0.0:
         return STEP_OK

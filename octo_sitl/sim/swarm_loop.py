@@ -25,6 +25,7 @@ from octo_sitl.control import failure_detector as fd
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
 from octo_sitl.physics import dynamics as dyn
+from octo_sitl.physics import dynamics_batch as db
 from octo_sitl.physics import swarm as sw
 from octo_sitl.physics.payload import applied_time
 from octo_sitl.physics.plant import PhysicsModel, initial_state
@@ -205,8 +206,9 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     w_cmd = np.zeros((nv, 8))
     w_apply = np.zeros((nv, 8))
     aux = np.zeros(4)
-    work = np.zeros((6, dyn.N_STATE))
-    u_mean = np.zeros(8)
+    idx = np.zeros(nv, dtype=np.int64)
+    codes = np.zeros(nv, dtype=np.int64)
+    blocks = np.zeros(((nv + db.LANES - 1) // db.LANES, db.BLOCK))
     u_sum = np.zeros((nv, 8))
     g_sum = np.zeros((nv, 4))
     n_sat_max = np.zeros(nv)
@@ -255,13 +257,16 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 _downwash(s, pp, w_apply, flying, hull, wind_down, thrust, force)
             for q in range(phys_per_ctrl):
                 tq = t + q * dt_p
+                m = 0
                 for v in range(nv):
-                    if not flying[v]:
-                        continue
-                    code = dyn.physics_steps(tq, s[v], w_apply[v], dt_p, 1, pp[v], inertia[v],
-                                             inertia_inv[v], torque_map[v], work, u_mean,
-                                             u_sum[v], world)
-                    if code == dyn.STEP_CRASH:
+                    if flying[v]:
+                        idx[m] = v
+                        m += 1
+                db.physics_batch(tq, idx, m, s, w_apply, dt_p, pp, inertia, inertia_inv,
+                                 torque_map, u_sum, world, codes, blocks)
+                for c in range(m):
+                    v = idx[c]
+                    if codes[c] == dyn.STEP_CRASH:
                         events[v, E_CRASH] = t + dt_c
                         flying[v] = False
                         done[v] = j + 1
