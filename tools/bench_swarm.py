@@ -12,7 +12,8 @@ figure is the steadier one). Kernels are loaded (or compiled) by a short flight 
 Then, to show where a step's time goes, the CPU time of the physics part alone (one RK4
 step of `dyn.physics_steps` at the control rate, 100,000 steps hovering 1 m up, best of 5):
 the rest of a single-loop step is the control step (detector, PIV laws, fuzzy scheduling,
-reference, log row).
+reference, log row), and of the swarm's batched physics (physics/dynamics_batch.py, the RK4
+vectorised across the vehicles, N = the largest -n) per vehicle-step.
 """
 
 from __future__ import annotations
@@ -80,6 +81,11 @@ def main() -> None:
     physics = physics_step_cpu(airframe, scenario, 1.0 / config.physics_rate)
     print(f"physics alone (one RK4 step): {physics * 1e9:,.0f} ns CPU per step = "
           f"{physics * single_cpu:.0%} of a single-loop step ({1e9 / single_cpu:,.0f} ns)")
+    n_batch = max(args.n)
+    batched = physics_batch_cpu(airframe, scenario, 1.0 / config.physics_rate, n_batch)
+    print(f"batched physics (physics/dynamics_batch.py, {n_batch} vehicles): "
+          f"{batched * 1e9:,.0f} ns CPU per vehicle-step = {physics / batched:.1f}x faster "
+          f"than the scalar step")
 
 
 def physics_step_cpu(airframe, scenario, dt: float, steps: int = 100_000) -> float:
@@ -109,6 +115,39 @@ def physics_step_cpu(airframe, scenario, dt: float, steps: int = 100_000) -> flo
         run(steps, *args)
         best = min(best, time.process_time() - c0)
     return best / steps
+
+
+def physics_batch_cpu(airframe, scenario, dt: float, n: int, steps: int = 5_000) -> float:
+    """CPU seconds per vehicle-step of dynamics_batch.physics_batch for n vehicles hovering
+    1 m up (one batched step of dt s), best of 5."""
+    import numba as nb
+    import numpy as np
+
+    from octo_sitl.physics import dynamics as dyn
+    from octo_sitl.physics import dynamics_batch as db
+    from octo_sitl.physics.plant import PhysicsModel, initial_state
+
+    @nb.njit
+    def run(k, s, w, pp, inertia, inertia_inv, torque_map, u_sum, world, codes, idx, blocks,
+            dt):
+        for i in range(k):
+            db.physics_batch(i * dt, idx, idx.shape[0], s, w, dt, pp, inertia, inertia_inv,
+                             torque_map, u_sum, world, codes, blocks)
+
+    pm = PhysicsModel.build(airframe, disturbance=scenario.disturbance)
+    s = np.stack([initial_state((0.0, 0.0, -1.0), yaw=0.0) for _ in range(n)])
+    w = np.full((n, 8), math.sqrt(airframe.mass * 9.81 / (8 * pm.params[dyn.P_CT])))
+    args = (s, w, np.stack([pm.params] * n), np.stack([pm.inertia] * n),
+            np.stack([pm.inertia_inv] * n), np.stack([pm.torque_map] * n), np.zeros((n, 8)),
+            pm.world, np.zeros(n, dtype=np.int64), np.arange(n), db.scratch(n), dt)
+    run(2, *args)
+    best = math.inf
+    for _ in range(5):
+        s[:] = initial_state((0.0, 0.0, -1.0), yaw=0.0)
+        c0 = time.process_time()
+        run(steps, *args)
+        best = min(best, time.process_time() - c0)
+    return best / steps / n
 
 
 if __name__ == "__main__":
