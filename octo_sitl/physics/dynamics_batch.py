@@ -5,9 +5,10 @@ vehicles (issue 15's batched kernel, docs/swarm.md 'Speed'), compiled.
 `dynamics.physics_steps(t, s[v], w[v], dt, 1, ...)` would: the same IEEE operations in the
 same order (no fastmath, so no reassociation and no fused multiply-add), per vehicle. What
 differs is the layout: the states, rotor commands and the parameters the derivative reads
-are copied into structure-of-arrays scratch (`BatchScratch`, one column per vehicle) and
-the four derivative evaluations and the RK4 combinations loop over vehicles innermost, so
-that the compiler runs several vehicles per SIMD instruction (AVX2: 4 float64). The
+are copied into structure-of-arrays blocks of LANES vehicles (`scratch`, one lane per
+vehicle) and the four derivative evaluations and the RK4 combinations loop over the lanes
+innermost, so that the compiler runs several vehicles per SIMD instruction (AVX-512 on this
+machine: 8 float64). The
 derivative's branches become selects (computed both ways, one kept; exact, since the kept
 value is the same float): resting on the ground, drag on or off, the rotor-lag law.
 
