@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.physics import collision as col
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import dynamics_batch as db
@@ -18,7 +19,6 @@ from octo_sitl.physics.faults import RotorFault
 from octo_sitl.physics.payload import Payload
 from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.scenario import load_scenario
-from octo_sitl.vehicle.airframe import load_airframe
 
 N = 13  # two blocks of db.LANES = 8, the second with 3 unused lanes
 DT = 1e-4  # s

@@ -1,13 +1,11 @@
-"""The in-process swarm: N vehicles with the paper's controller, stepped together in one
-compiled kernel (issue 15, docs/swarm.md).
+"""The in-process swarm: N vehicles with the paper's controller in one compiled kernel.
 
 `swarm_rows` runs `sim/loop.py`'s per-vehicle control step (`vehicle_step`, the body of
 `fly_rows`) for each vehicle inside each control step, on per-vehicle rows of stacked arrays,
-and the physics of all flying vehicles in one batched step (physics/dynamics_batch.py: the RK4
-vectorised across vehicles, bitwise `physics_steps` per vehicle), so one vehicle logs bitwise
-what `fly` logs. The physics runs one step at a time for all vehicles, and after each step
-the vehicle-vehicle hull contacts (physics/swarm.py) act on every pair of vehicles still
-flying. A crashed vehicle stops: its log ends at the crash row, the others fly on.
+and one batched physics step of all flying vehicles (physics/dynamics_batch.py: RK4 across
+vehicles, bitwise `physics_steps` per vehicle), so one vehicle logs bitwise what `fly` logs;
+after each step the hull contacts (physics/swarm.py) act on every pair still flying. A
+crashed vehicle stops: its log ends at the crash row, the others fly on.
 """
 
 from __future__ import annotations
