@@ -21,6 +21,7 @@ from test_real_px4_flight import read_log
 
 from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.flow_fusion import FlowSettings, flow_noise
+from octo_sitl.autopilot.ins import X_CA
 from octo_sitl.physics.optical_flow import FlowSample
 from octo_sitl.physics.rangefinder import RangeConfig, RangeSample
 from octo_sitl.physics.sensors import SensorSample
@@ -34,16 +35,18 @@ STEP_US = 4000
 FLOW_US = 20000
 
 
-def _imu(t: int, gx: float = 0.0) -> SensorSample:
-    return SensorSample(t, (0.0, 0.0, -9.80665), (gx, 0.0, 0.0), (2.1e-5, 0.0, 4.3e-5),
+def _imu(t: int, gx: float = 0.0, ay: float = 0.0) -> SensorSample:
+    return SensorSample(t, (0.0, ay, -9.80665), (gx, 0.0, 0.0), (2.1e-5, 0.0, 4.3e-5),
                         95460.0, 488.0, 288.15, True, t % 20000 == 0)
 
 
 def _hover(est: Estimator, t0: int, seconds: float, quality: int = 255, *, vy: float = 0.0,
-           p: float = 0.0, sensor_gyro: bool = True, d: float = 0.5) -> int:
+           p: float = 0.0, sensor_gyro: bool = True, d: float = 0.5, gx: float = 0.0,
+           ay: float = 0.0) -> int:
     """Feed `seconds` of IMU at rest (250 Hz), flow at 50 Hz and the downward range at 20 Hz:
     the camera sees a body velocity vy (m/s) at d m and a roll rate p (rad/s) the IMU does
-    not show (the sensor's own gyro does, unless `sensor_gyro` is False: NaN)."""
+    not show (the sensor's own gyro does, unless `sensor_gyro` is False: NaN); the IMU's
+    gyro reads gx (rad/s, a bias) and its accelerometer ay (m/s^2, a bias)."""
     t = t0
     for _ in range(round(seconds * 1e6 / STEP_US)):
         t += STEP_US
@@ -56,7 +59,7 @@ def _hover(est: Estimator, t0: int, seconds: float, quality: int = 255, *, vy: f
             rng = RangeSample(t, 0, 25, d, RangeConfig())
         if flow or rng:
             est.queue_flow(flow, rng)
-        est.update(_imu(t), None)
+        est.update(_imu(t, gx, ay), None)
     return t
 
 
@@ -131,6 +134,45 @@ def test_flow_gyro_compensation_and_velocity_sign():
     assert east.velocity[1] * math.cos(psi) == pytest.approx(0.2, abs=0.03), east.velocity
 
 
+def test_flow_learns_an_acceleration_correction_and_the_gyro_bias_at_rest():
+    """EKF2 estimates the accelerometer's delta-velocity bias from every velocity aiding
+    source, flow included (src/modules/ekf2/EKF/covariance.cpp predicts the bias states,
+    optical_flow_fusion.cpp's gain reaches them through the covariances): a constant 0.08
+    m/s^2 along y that the tilt does not explain (the attitude filter's gyro bias error
+    tilts the estimate away from the specific force) ends in the acceleration correction,
+    and the velocity follows the flow with no steady error (without the correction: 14 mm/s
+    that the position integrates). The zero-gyro update
+    (zero_gyro_update.cpp: at rest, the gyro averaged over 0.2 s observes its bias) learns a
+    2 mrad/s gyro bias in 2 s on the ground, and only where the land detector says landed
+    (`flow.in_air` False; None, never told, or True: the slow attitude-filter learning only)."""
+    est = _estimator()
+    _hover(est, 0, 8.0, gx=2e-3)  # in the air: the attitude filter tilts the estimate
+    tilt = est.euler[0]
+    assert abs(tilt) > 1e-3  # 2 mrad/s / EST_ACC_GAIN 0.4: ~0.3 deg of roll
+    assert abs(est.velocity[1]) < 0.005, est.velocity
+    assert est.x[X_CA + 1] == pytest.approx(-9.80665 * math.sin(tilt), abs=0.01)
+    plain = _estimator()
+    plain.flow.accel_gain = 0.0  # without it the tilt aiding alone leaves 14 mm/s
+    _hover(plain, 0, 8.0, gx=2e-3)
+    assert abs(plain.velocity[1]) > 0.01, plain.velocity
+    # a true accelerometer bias at rest is the tilt's (the attitude filter aligns with the
+    # specific force), not the correction's
+    biased = _estimator()
+    _hover(biased, 0, 8.0, ay=0.08)
+    assert biased.euler[0] == pytest.approx(-0.08 / 9.80665, abs=2e-4)
+    assert abs(biased.x[X_CA + 1]) < 0.005 and abs(biased.velocity[1]) < 0.005
+    ground = _estimator()
+    ground.flow.in_air = False
+    _hover(ground, 0, 2.0, gx=2e-3)
+    assert ground.gyro_bias[0] == pytest.approx(2e-3, abs=1e-4)
+    assert ground.zero_gyro.windows >= 9 and abs(ground.euler[0]) < 2e-4
+    for told in (None, True):
+        other = _estimator()
+        other.flow.in_air = told
+        _hover(other, 0, 2.0, gx=2e-3)
+        assert other.zero_gyro.windows == 0 and other.gyro_bias[0] < 1e-3
+
+
 def test_range_is_the_height_where_hgt_ref_is_range():
     """EKF2_HGT_REF 2: the range finder is the height reference (the barometer only keeps its
     reference): 1.2 m of range gives z -1.2 m although the barometer reads the ground."""
@@ -153,8 +195,11 @@ def test_our_autopilot_flies_the_pipe_on_flow(tmp_path):
     speed: ours does not honour DO_REPOSITION's ground speed), flown as tools/px4_pipe_flow.py
     flies PX4, shorter: LOCAL_POSITION_NED before the origin (a flow position), no GPS fix,
     origin, arm, take off to 0.5 m, Hold, DO_REPOSITION 3 m along the axis and back, land,
-    disarm; no crash. The truth's lateral error over the two legs is printed; the issue's
-    15 cm RMS is not met yet (XFAIL with the figure: docs/positioning.md)."""
+    disarm; no crash. Issue 14: the truth's lateral error over the two legs <= 15 cm RMS and
+    no contact with the pipe (measured 2.6-3.2 cm: docs/positioning.md; PX4 on the same
+    flight, test_real_px4_pipe.py, 3.9-17.6 cm). It was 30 cm before the zero-gyro update
+    on the ground (src/modules/ekf2/EKF/zero_gyro_update.cpp) and the acceleration
+    correction from the flow's velocity innovations (EKF2's delta-velocity bias)."""
     run = tmp_path / "run"
     run.mkdir()
     params = {**ours_flow_params(load_airframe()), "MPC_XY_VEL_MAX": 1.0}
@@ -196,9 +241,8 @@ def test_our_autopilot_flies_the_pipe_on_flow(tmp_path):
     assert " crash: " not in events
     assert x.max() > RUN_M - 0.6
     assert abs(-z.mean() - ALT) < 0.1
-    if rms > 0.15 or contacts:
-        pytest.xfail(f"truth lateral RMS {rms * 100:.1f} cm (issue 14: <= 15 cm), "
-                     f"{len(contacts)} contacts: the take-off drift and the heading error")
+    assert rms <= 0.15, f"truth lateral RMS {rms * 100:.1f} cm (issue 14: <= 15 cm)"
+    assert contacts == []
 
 
 def test_link_takes_flow_and_the_downward_range_and_counts_bad_ones():

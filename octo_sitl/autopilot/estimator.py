@@ -14,7 +14,10 @@ Attitude (Mahony-type complementary filter on the body -> NED quaternion):
   - e_mag = R^T (0, 0, -(heading(R m) - declination)): only heading; the field's declination is
     the World Magnetic Model's at home (`physics.environment.earth_field`, as PX4 looks up
     its WMM tables). The yaw is re-aligned from the magnetometer once, when home is set.
-  - b_g: gyro bias, clamped to +-0.05 rad/s.
+  - b_g: gyro bias, clamped to +-0.05 rad/s. At rest on the ground (the autopilot's land
+    detector says landed) the zero-gyro update of EKF2 (zero_gyro_update.cpp) learns it
+    directly from the gyro averaged over 0.2 s (`zero_gyro.py`): the tilt loop alone
+    takes ~30 s, and meanwhile carries the bias error as a tilt (error / acc_gain).
 
 Position / velocity (strapdown INS with complementary corrections, per NED axis):
     a = R f_meas + g e3 + c_a;  p <- p + v dt + a dt^2 / 2;  v <- v + a dt
@@ -37,8 +40,8 @@ EKF2_MAG_TYPE 5, EKF2_GPS_CTRL 0, EKF2_EV_DELAY, EKF2_NOAID_TOUT: `AidingSetting
 ODOMETRY pose corrects position, velocity and c_a per axis (third-order filter, triple pole
 at ev_omega) and the heading, against the estimate at its measurement time; the first pose
 resets position and heading. Optical flow + range (`flow_fusion.py`; EKF2_OF_*, EKF2_RNG_*,
-EKF2_HGT_REF 2): the flow's body velocity corrects the horizontal velocity and the tilt, the
-range the height or the terrain. Without GPS the geodetic origin and home come from
+EKF2_HGT_REF 2): the flow's body velocity corrects the horizontal velocity, c_a and the
+tilt, the range the height or the terrain. Without GPS the geodetic origin and home come from
 SET_GPS_GLOBAL_ORIGIN (`set_origin`). Measured in the room: docs/positioning.md.
 
 Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take-off, then a
@@ -99,6 +102,7 @@ from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for
     imu_step,
 )
 from octo_sitl.autopilot.vision_fusion import EV_HPOS, EV_VPOS, EV_YAW, ev_step, quaternion_yaw
+from octo_sitl.autopilot.zero_gyro import ZeroGyroUpdate
 from octo_sitl.physics.environment import Home, LocalProjection, earth_field
 from octo_sitl.physics.mocap import MocapSample
 from octo_sitl.physics.sensors import GpsSample, SensorSample
@@ -187,6 +191,7 @@ class Estimator:
         self._gps_gains = np.array([c.gps_pos_gain, c.gps_vel_gain, c.gps_pv_gain,
                                     c.tilt_gain])
         self.flow = FlowAiding()  # optical flow + range (flow_fusion.py; its settings there)
+        self.zero_gyro = ZeroGyroUpdate()  # the gyro bias at rest (zero_gyro.py)
         self.reset()
 
     def reset(self) -> None:
@@ -218,6 +223,7 @@ class Estimator:
         self.flow.reset()
         self._mag: tuple[float, float, float] | None = None  # the last good magnetometer, T
         self._aux: tuple = (None, None)  # the next step's flow sample and range reading
+        self.zero_gyro.reset()
 
     def configure(self, aiding: AidingSettings) -> None:
         """Apply the EKF2_* settings (at the next step; a change of source starts anew)."""
@@ -286,6 +292,9 @@ class Estimator:
         imu_step(self.x, self.hist, self._slot, float(t), ax, ay, az, gx, gy, gz, mx, my, mz,
                  mag_fuse, baro, baro_dt, dt, self.k, self.meas)
         self._slot = (self._slot + 1) % HIST
+        if gyr_ok and acc_ok and dt > 0.0:  # the land detector's word: flow.in_air False
+            self.zero_gyro.step(self.x, self.flow.in_air is False, (gx, gy, gz),
+                                math.sqrt(ax * ax + ay * ay + az * az), dt)
         if gps is not None:
             self._gps(gps, mx, my, mz, mag_fuse)
         if vision is not None and self.aiding.ev_ctrl & (EV_HPOS | EV_VPOS | EV_YAW):

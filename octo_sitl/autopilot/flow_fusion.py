@@ -22,11 +22,16 @@ optical_flow_fusion.cpp calcOptFlowMeasVar, predictFlowRange), per HIL_OPTICAL_F
     restarts (flow required and good) or stops; no sample for 7 s stops it.
   - fusion: v_b (with the estimate's body-z velocity) to NED with the attitude, innovation e
     against the stored horizontal velocity at the measurement time corrects the velocity
-    now, v += w e T (T the sample interval), and the tilt as the GPS velocity does
-    (gps_fusion.py: the accelerometer bias otherwise tilts the estimate, and the tilt error
-    turns the magnetometer's heading through the field's inclination); w = 2 1/s x
-    EKF2_OF_N_MIN / sigma, sigma interpolated from EKF2_OF_N_MIN at
-    quality 255 to EKF2_OF_N_MAX at EKF2_OF_QMIN (calcOptFlowMeasVar's weighting).
+    now, v += w e T (T the sample interval), the acceleration correction c_a += k_a e T
+    (EKF2's delta-velocity bias, which its flow fusion corrects through the covariances:
+    src/modules/ekf2/EKF/covariance.cpp, optical_flow_fusion.cpp; without it a steady
+    acceleration error, e.g. the tilt the attitude filter carries from a gyro bias error,
+    left a steady velocity error that the position integrated: 2-4 cm/s, 30 cm over the
+    suite's pipe flight), and the tilt as the GPS velocity does (gps_fusion.py);
+    w = 2 1/s x EKF2_OF_N_MIN / sigma, k_a = 1 1/s^2 x (EKF2_OF_N_MIN / sigma)^2 (the pair
+    critically damped), sigma interpolated from EKF2_OF_N_MIN at quality 255 to
+    EKF2_OF_N_MAX at EKF2_OF_QMIN (calcOptFlowMeasVar's weighting). |c_a| <= 0.5 m/s^2 per
+    axis.
 
 Range (src/modules/ekf2/EKF/aid_sources/range_finder/range_height_control.cpp): the downward
 reading d (quality above 0 %, within its limits, tilt good) gives the height above the terrain
@@ -52,6 +57,7 @@ from octo_sitl.autopilot.ins import (
     _JIT,
     H_V,
     X_AM,
+    X_CA,
     X_P,
     X_Q,
     X_V,
@@ -67,6 +73,7 @@ HGT_REF_RANGE = 2  # EKF2_HGT_REF
 COS_MAX_TILT = math.cos(math.radians(45.0))  # EKF2's range_cos_max_tilt (0.7071)
 RESET_TIMEOUT_US = 7_000_000  # EKF2's reset_timeout_max: no flow sample that long stops it
 START_HOLDOFF_US = 2_000_000  # EKF2: 2 s since the last fusion before a new start
+CA_MAX = 0.5  # m/s^2, the horizontal acceleration correction's bound (10 x the plant's bias)
 TERRAIN_TAU_S = 1.0  # s, the terrain following z + h where the range is not the height
 
 
@@ -114,7 +121,7 @@ def flow_settings(get) -> FlowSettings:
 
 
 @nb.njit(**_JIT)
-def flow_step(x, hist, t_meas_us, vbx, vby, w, kt, T):
+def flow_step(x, hist, t_meas_us, vbx, vby, w, kt, ka, T):
     """Fuse one flow body velocity (vbx, vby m/s, FRD) measured at `t_meas_us` (see the
     module docstring); `w` < 0 puts the horizontal velocity on it (a reset). Returns the horizontal
     velocity innovation norm (m/s)."""
@@ -130,6 +137,8 @@ def flow_step(x, hist, t_meas_us, vbx, vby, w, kt, T):
         inn[a] = meas - hist[best, H_V + a]
         dv = inn[a] if w < 0.0 else w * inn[a] * T  # w < 0: a reset
         x[X_V + a] += dv
+        if w >= 0.0:  # the acceleration correction integrates the velocity innovations
+            x[X_CA + a] = min(CA_MAX, max(-CA_MAX, x[X_CA + a] + ka * inn[a] * T))
         for i in range(hist.shape[0]):
             hist[i, H_V + a] += dv
     # tilt aiding from the horizontal velocity innovations, as the GPS's (gps_fusion.py):
@@ -159,9 +168,10 @@ def flow_noise(s: FlowSettings, quality: int) -> float:
 class FlowAiding:
     """The flow and range fusion's state (one per estimator)."""
 
-    def __init__(self, pole: float = 2.0, range_pole: float = 3.0, tilt_gain: float = 0.5
-                 ) -> None:
+    def __init__(self, pole: float = 2.0, range_pole: float = 3.0, tilt_gain: float = 0.5,
+                 accel_gain: float = 1.0) -> None:
         self.pole = pole  # 1/s, the flow velocity gain at EKF2_OF_N_MIN
+        self.accel_gain = accel_gain  # 1/s^2, acceleration correction at EKF2_OF_N_MIN
         self.tilt_gain = tilt_gain  # 1/s^2, tilt from the flow velocity (as the GPS's)
         self.range_pole = range_pole  # rad/s, the range height filter
         self.settings = FlowSettings()
@@ -170,7 +180,9 @@ class FlowAiding:
     def reset(self) -> None:
         self.active = False  # flow fused (EKF2's control_status opt_flow)
         self.rng_height = False  # the range is the height source now (rng_hgt)
-        self.in_air = False  # set by the autopilot from its land detector
+        # set by the autopilot from its land detector each step (None: never told, the
+        # ground's rules apply here, and the estimator makes no zero-gyro update)
+        self.in_air: bool | None = None
         self.counter = 0
         self.gyro_bias = np.zeros(3)
         self.vel_body_lpf = np.zeros(2)
@@ -295,6 +307,7 @@ class FlowAiding:
         w = self.pole * self.settings.n_min / flow_noise(self.settings, quality)
         self.innovation = flow_step(est.x, est.hist, t_meas, float(vel_body[0]),
                                     float(vel_body[1]), w, self.tilt_gain,
+                                    self.accel_gain * (w / self.pole) ** 2,
                                     min(max(T, 0.002), 0.1))
         self.last_fuse_usec = t_us
         self.fused += 1
@@ -302,7 +315,7 @@ class FlowAiding:
     def _reset(self, est, t_meas: float, t_us: int) -> None:
         """The horizontal velocity on the low-passed flow velocity (EKF2 resetFlowFusion)."""
         flow_step(est.x, est.hist, t_meas, float(self.vel_body_lpf[0]),
-                  float(self.vel_body_lpf[1]), -1.0, 0.0, 0.0)
+                  float(self.vel_body_lpf[1]), -1.0, 0.0, 0.0, 0.0)
         self.last_fuse_usec = t_us
 
     def stop(self) -> None:

@@ -1,0 +1,61 @@
+"""The zero-gyro update of the estimator (PX4 v1.15 EKF2, src/modules/ekf2/EKF/
+zero_gyro_update.cpp, EKF2_IMU_CTRL bit 0): at rest on the ground the gyro reads its bias.
+
+EKF2 fuses the gyro, averaged over 0.2 s, as a direct observation of the bias while the
+vehicle is at rest (not in the air, not rotating: estimator_interface.cpp's moving test on the
+gyro rate). Here: the land detector says landed, the window's mean rate is below 0.05 rad/s
+and its mean specific force within 0.5 m/s^2 of g; the bias then moves towards the window's
+mean by the gain of a running mean (1 / windows, at least MIN_GAIN: the Kalman gain of a bias
+with little process noise). Without it the attitude filter's tilt loop learns the bias in ~30
+s and meanwhile carries the bias error as a tilt, error / acc_gain (1.2 mrad/s -> 0.17 deg),
+which an optical-flow estimate turns into a drift (flow_fusion.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from octo_sitl.autopilot.ins import X_BG, G
+
+WINDOW_S = 0.2  # s, the averaging window (zero_gyro_update.cpp's zgup_dt)
+MAX_RATE = 0.05  # rad/s, a mean rate above it is a moving vehicle
+MAX_FORCE_ERROR = 0.5  # m/s^2, |mean specific force - g| above it: not at rest
+MIN_GAIN = 0.02  # the least gain per window
+
+
+class ZeroGyroUpdate:
+    """Accumulates the gyro at rest and corrects the state's gyro bias once per window."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self._acc = [0.0] * 5  # gyro x, y, z dt (rad), |f| dt (m/s), dt (s)
+        self.windows = 0  # updates made
+
+    def step(self, x: np.ndarray, landed: bool, gyro: tuple[float, float, float],
+             force: float, dt: float) -> None:
+        """One IMU sample (gyro rad/s FRD, |specific force| m/s^2, dt s); `landed` from the
+        land detector. Writes x[X_BG:X_BG + 3] at the end of a window at rest."""
+        a = self._acc
+        if not landed:
+            a[:] = [0.0] * 5
+            return
+        for i in range(3):
+            a[i] += gyro[i] * dt
+        a[3] += force * dt
+        a[4] += dt
+        if a[4] < WINDOW_S:
+            return
+        T = a[4]
+        mean = [a[0] / T, a[1] / T, a[2] / T]
+        mf = a[3] / T
+        a[:] = [0.0] * 5
+        if math.sqrt(sum(m * m for m in mean)) > MAX_RATE or abs(mf - G) > MAX_FORCE_ERROR:
+            return  # moving
+        self.windows += 1
+        k = max(1.0 / self.windows, MIN_GAIN)
+        for i in range(3):
+            x[X_BG + i] += k * (mean[i] - x[X_BG + i])
