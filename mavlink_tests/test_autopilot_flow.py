@@ -140,7 +140,7 @@ def test_flow_learns_an_acceleration_correction_and_the_gyro_bias_at_rest():
     optical_flow_fusion.cpp's gain reaches them through the covariances): a constant 0.08
     m/s^2 along y that the tilt does not explain (the attitude filter's gyro bias error
     tilts the estimate away from the specific force) ends in the acceleration correction,
-    and the velocity follows the flow with no steady error (without the correction: 14 mm/s
+    and the velocity follows the flow with no steady error (without the correction: 22 mm/s
     that the position integrates). The zero-gyro update
     (zero_gyro_update.cpp: at rest, the gyro averaged over 0.2 s observes its bias) learns a
     2 mrad/s gyro bias in 2 s on the ground, and only where the land detector says landed
@@ -152,7 +152,7 @@ def test_flow_learns_an_acceleration_correction_and_the_gyro_bias_at_rest():
     assert abs(est.velocity[1]) < 0.005, est.velocity
     assert est.x[X_CA + 1] == pytest.approx(-9.80665 * math.sin(tilt), abs=0.01)
     plain = _estimator()
-    plain.flow.accel_gain = 0.0  # without it the tilt aiding alone leaves 14 mm/s
+    plain.flow.accel_gain = 0.0  # without it: 22 mm/s
     _hover(plain, 0, 8.0, gx=2e-3)
     assert abs(plain.velocity[1]) > 0.01, plain.velocity
     # a true accelerometer bias at rest is the tilt's (the attitude filter aligns with the

@@ -14,7 +14,7 @@ MPC_XY_VEL_MAX 1 m/s since ours does not honour DO_REPOSITION's ground speed) th
 `--speed 0` there is lockstep as fast as the machine goes. `--length` changes the run.
 
     .venv/bin/python tools/px4_pipe_flow.py [--autopilot px4|ours] [--speed 2] [--length 20]
-        [--out DIR]
+        [--seed N] [--out DIR]
 """
 
 from __future__ import annotations
@@ -40,12 +40,13 @@ from octo_sitl.vehicle.airframe import load_airframe  # noqa: E402
 RUN_M = 20.0
 
 
-def fly_px4(run: Path, speed: float, run_m: float) -> tuple[dict, int, Path]:
+def fly_px4(run: Path, speed: float, run_m: float, seed: int | None) -> tuple[dict, int, Path]:
     """Real PX4 (`octo-sitl px4 --world pipe`): the legs' marks, PX4's exit code, the log dir."""
     build = require_px4_build()
+    seeded = [] if seed is None else ["--seed", str(seed)]
     with px4_instance() as n, Px4Sitl(build, run, n,
-                                      args=["--speed", f"{speed:g}", "--world",
-                                            "pipe"]) as sitl:
+                                      args=["--speed", f"{speed:g}", "--world", "pipe",
+                                            *seeded]) as sitl:
         v = RoomVehicle(sitl.api_port)
         try:
             assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
@@ -57,14 +58,16 @@ def fly_px4(run: Path, speed: float, run_m: float) -> tuple[dict, int, Path]:
     return marks, code, run
 
 
-def fly_ours(run: Path, speed: float, run_m: float) -> tuple[dict, int, Path]:
+def fly_ours(run: Path, speed: float, run_m: float, seed: int | None
+             ) -> tuple[dict, int, Path]:
     """Our autopilot on the plant (`octo-sitl plant --world pipe`): marks, exit code (0 when
     both processes exit 0), the plant's log dir."""
     run.mkdir(parents=True, exist_ok=True)
     params = {**ours_flow_params(load_airframe()), "MPC_XY_VEL_MAX": 1.0}
     (run / "params.json").write_text(json.dumps(params))
+    seeded = [] if seed is None else ["--seed", str(seed)]
     with px4_instance() as n, OurSitl(run, n, plant_args=["--world", "pipe", "--speed",
-                                                          f"{speed:g}"]) as sitl:
+                                                          f"{speed:g}", *seeded]) as sitl:
         v = RoomVehicle(sitl.api_port)
         try:
             assert v.conn.wait_heartbeat(timeout=300) is not None, sitl.tail()
@@ -81,12 +84,13 @@ def main() -> int:
     ap.add_argument("--autopilot", choices=("px4", "ours"), default="px4")
     ap.add_argument("--speed", type=float, default=2.0)
     ap.add_argument("--length", type=float, default=RUN_M, help="m along the axis (20)")
+    ap.add_argument("--seed", type=int, help="the plant's sensor noise seed (its default: 1)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     run = args.out or Path(tempfile.mkdtemp(prefix="px4-pipe-"))
     shutil.rmtree(run, ignore_errors=True)
     fly = fly_px4 if args.autopilot == "px4" else fly_ours
-    marks, code, logs = fly(run, args.speed, args.length)
+    marks, code, logs = fly(run, args.speed, args.length, args.seed)
     f = pipe_figures(read_log(logs / "log.csv"), (logs / "events.log").read_text(), marks,
                      args.length)
     hits = f["hits"]

@@ -27,11 +27,14 @@ optical_flow_fusion.cpp calcOptFlowMeasVar, predictFlowRange), per HIL_OPTICAL_F
     src/modules/ekf2/EKF/covariance.cpp, optical_flow_fusion.cpp; without it a steady
     acceleration error, e.g. the tilt the attitude filter carries from a gyro bias error,
     left a steady velocity error that the position integrated: 2-4 cm/s, 30 cm over the
-    suite's pipe flight), and the tilt as the GPS velocity does (gps_fusion.py);
-    w = 2 1/s x EKF2_OF_N_MIN / sigma, k_a = 1 1/s^2 x (EKF2_OF_N_MIN / sigma)^2 (the pair
-    critically damped), sigma interpolated from EKF2_OF_N_MIN at quality 255 to
-    EKF2_OF_N_MAX at EKF2_OF_QMIN (calcOptFlowMeasVar's weighting). |c_a| <= 0.5 m/s^2 per
-    axis.
+    suite's pipe flight). The tilt is left to the attitude filter (the specific force): a
+    tilt aiding from these innovations, as the GPS's (gps_fusion.py), competed with c_a for
+    the same error and wandered the tilt by up to 0.6 deg, which the magnetometer's heading
+    turns into 1.2 deg through the field's 63 deg inclination (the 20 m flight at seed 2:
+    23.5 cm lateral RMS with it, 8.3 cm without). w = 2 1/s x EKF2_OF_N_MIN / sigma,
+    k_a = 1 1/s^2 x (EKF2_OF_N_MIN / sigma)^2 (the pair critically damped), sigma
+    interpolated from EKF2_OF_N_MIN at quality 255 to EKF2_OF_N_MAX at EKF2_OF_QMIN
+    (calcOptFlowMeasVar's weighting); |c_a| <= 0.5 m/s^2 per axis.
 
 Range (src/modules/ekf2/EKF/aid_sources/range_finder/range_height_control.cpp): the downward
 reading d (quality above 0 %, within its limits, tilt good) gives the height above the terrain
@@ -56,14 +59,11 @@ import numpy as np
 from octo_sitl.autopilot.ins import (
     _JIT,
     H_V,
-    X_AM,
     X_CA,
     X_P,
     X_Q,
     X_V,
     X_W,
-    _euler,
-    _rotate_ned,
     history_index,
 )
 from octo_sitl.autopilot.vision_fusion import ev_step
@@ -121,7 +121,7 @@ def flow_settings(get) -> FlowSettings:
 
 
 @nb.njit(**_JIT)
-def flow_step(x, hist, t_meas_us, vbx, vby, w, kt, ka, T):
+def flow_step(x, hist, t_meas_us, vbx, vby, w, ka, T):
     """Fuse one flow body velocity (vbx, vby m/s, FRD) measured at `t_meas_us` (see the
     module docstring); `w` < 0 puts the horizontal velocity on it (a reset). Returns the horizontal
     velocity innovation norm (m/s)."""
@@ -141,17 +141,6 @@ def flow_step(x, hist, t_meas_us, vbx, vby, w, kt, ka, T):
             x[X_CA + a] = min(CA_MAX, max(-CA_MAX, x[X_CA + a] + ka * inn[a] * T))
         for i in range(hist.shape[0]):
             hist[i, H_V + a] += dv
-    # tilt aiding from the horizontal velocity innovations, as the GPS's (gps_fusion.py):
-    # eps = kt T (f x dv) / |f|^2 with f the low-passed specific force (NED)
-    fd = x[X_AM + 2]
-    f2 = x[X_AM] * x[X_AM] + x[X_AM + 1] * x[X_AM + 1] + fd * fd
-    if w >= 0.0 and f2 > 1.0:
-        c = kt * T / f2
-        lim = 0.02
-        en = min(lim, max(-lim, -c * fd * inn[1]))
-        ee = min(lim, max(-lim, c * fd * inn[0]))
-        _rotate_ned(x, en, ee)
-        _euler(x)
     return math.sqrt(inn[0] * inn[0] + inn[1] * inn[1])
 
 
@@ -168,11 +157,10 @@ def flow_noise(s: FlowSettings, quality: int) -> float:
 class FlowAiding:
     """The flow and range fusion's state (one per estimator)."""
 
-    def __init__(self, pole: float = 2.0, range_pole: float = 3.0, tilt_gain: float = 0.5,
-                 accel_gain: float = 1.0) -> None:
+    def __init__(self, pole: float = 2.0, range_pole: float = 3.0, accel_gain: float = 1.0
+                 ) -> None:
         self.pole = pole  # 1/s, the flow velocity gain at EKF2_OF_N_MIN
         self.accel_gain = accel_gain  # 1/s^2, acceleration correction at EKF2_OF_N_MIN
-        self.tilt_gain = tilt_gain  # 1/s^2, tilt from the flow velocity (as the GPS's)
         self.range_pole = range_pole  # rad/s, the range height filter
         self.settings = FlowSettings()
         self.reset()
@@ -306,8 +294,7 @@ class FlowAiding:
     def _fuse(self, est, t_meas: float, vel_body, quality: int, T: float, t_us: int) -> None:
         w = self.pole * self.settings.n_min / flow_noise(self.settings, quality)
         self.innovation = flow_step(est.x, est.hist, t_meas, float(vel_body[0]),
-                                    float(vel_body[1]), w, self.tilt_gain,
-                                    self.accel_gain * (w / self.pole) ** 2,
+                                    float(vel_body[1]), w, self.accel_gain * (w / self.pole) ** 2,
                                     min(max(T, 0.002), 0.1))
         self.last_fuse_usec = t_us
         self.fused += 1
@@ -315,7 +302,7 @@ class FlowAiding:
     def _reset(self, est, t_meas: float, t_us: int) -> None:
         """The horizontal velocity on the low-passed flow velocity (EKF2 resetFlowFusion)."""
         flow_step(est.x, est.hist, t_meas, float(self.vel_body_lpf[0]),
-                  float(self.vel_body_lpf[1]), -1.0, 0.0, 0.0, 0.0)
+                  float(self.vel_body_lpf[1]), -1.0, 0.0, 0.0)
         self.last_fuse_usec = t_us
 
     def stop(self) -> None:
