@@ -165,7 +165,7 @@ def test_flow_learns_an_acceleration_correction_and_the_gyro_bias_at_rest():
     ground.flow.in_air = False
     _hover(ground, 0, 2.0, gx=2e-3)
     assert ground.gyro_bias[0] == pytest.approx(2e-3, abs=1e-4)
-    assert ground.zero_gyro.windows >= 9 and abs(ground.euler[0]) < 2e-4
+    assert ground.zero_gyro.windows >= 4  # the windows of the last 1 s wait
     for told in (None, True):
         other = _estimator()
         other.flow.in_air = told

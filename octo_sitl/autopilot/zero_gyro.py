@@ -6,14 +6,19 @@ vehicle is at rest (not in the air, not rotating: estimator_interface.cpp's movi
 gyro rate). Here: the land detector says landed, the window's mean rate is below 0.05 rad/s
 and its mean specific force within 0.5 m/s^2 of g; the bias then moves towards the window's
 mean by the gain of a running mean (1 / windows, at least MIN_GAIN: the Kalman gain of a bias
-with little process noise). Without it the attitude filter's tilt loop learns the bias in ~30
-s and meanwhile carries the bias error as a tilt, error / acc_gain (1.2 mrad/s -> 0.17 deg),
-which an optical-flow estimate turns into a drift (flow_fusion.py).
+with little process noise). A window counts only once the vehicle is still landed DELAY_S
+later: the land detector says "in the air" a moment after the lift-off, and the windows of
+the spin-up and lift-off carry real rotation (the room's take-off: 7.5 mrad/s of roll rate on
+average over the 0.4 s after arming, below the 0.05 rad/s moving test). Without the
+update the attitude filter's tilt loop learns the bias in ~30 s and meanwhile carries the
+bias error as a tilt, error / acc_gain (1.2 mrad/s -> 0.17 deg), which an optical-flow
+estimate turns into a drift (flow_fusion.py).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -23,6 +28,7 @@ WINDOW_S = 0.2  # s, the averaging window (zero_gyro_update.cpp's zgup_dt)
 MAX_RATE = 0.05  # rad/s, a mean rate above it is a moving vehicle
 MAX_FORCE_ERROR = 0.5  # m/s^2, |mean specific force - g| above it: not at rest
 MIN_GAIN = 0.02  # the least gain per window
+DELAY_S = 1.0  # s, a window is used once the vehicle is still landed this long after it
 
 
 class ZeroGyroUpdate:
@@ -33,6 +39,7 @@ class ZeroGyroUpdate:
 
     def reset(self) -> None:
         self._acc = [0.0] * 5  # gyro x, y, z dt (rad), |f| dt (m/s), dt (s)
+        self._pending: deque[list[float]] = deque()  # windows at rest, not yet used
         self.windows = 0  # updates made
 
     def step(self, x: np.ndarray, landed: bool, gyro: tuple[float, float, float],
@@ -42,6 +49,7 @@ class ZeroGyroUpdate:
         a = self._acc
         if not landed:
             a[:] = [0.0] * 5
+            self._pending.clear()  # the last windows may hold the lift-off
             return
         for i in range(3):
             a[i] += gyro[i] * dt
@@ -54,7 +62,12 @@ class ZeroGyroUpdate:
         mf = a[3] / T
         a[:] = [0.0] * 5
         if math.sqrt(sum(m * m for m in mean)) > MAX_RATE or abs(mf - G) > MAX_FORCE_ERROR:
-            return  # moving
+            self._pending.clear()  # moving
+            return
+        self._pending.append(mean)
+        if len(self._pending) * WINDOW_S <= DELAY_S + 1e-9:
+            return
+        mean = self._pending.popleft()
         self.windows += 1
         k = max(1.0 / self.windows, MIN_GAIN)
         for i in range(3):
