@@ -196,7 +196,7 @@ def test_our_autopilot_flies_the_pipe_on_flow(tmp_path):
     flies PX4, shorter: LOCAL_POSITION_NED before the origin (a flow position), no GPS fix,
     origin, arm, take off to 0.5 m, Hold, DO_REPOSITION 3 m along the axis and back, land,
     disarm; no crash. Issue 14: the truth's lateral error over the two legs <= 15 cm RMS and
-    no contact with the pipe (measured 5.7-5.8 cm: docs/positioning.md; PX4 on the 10 m
+    no contact with the pipe (measured 5.2-5.8 cm: docs/positioning.md; PX4 on the 10 m
     flight, test_real_px4_pipe.py, 3.9-17.6 cm). It was 30 cm before the zero-gyro update
     on the ground (src/modules/ekf2/EKF/zero_gyro_update.cpp) and the acceleration
     correction from the flow's velocity innovations (EKF2's delta-velocity bias)."""
