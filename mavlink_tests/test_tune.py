@@ -167,7 +167,8 @@ BAD = {
 def test_a_crashed_flight_scores_the_penalty_not_its_short_log():
     """A crash or flip row's RMSE covers only the log before the crash (a trial that crashed
     both flights at landing scored 6.8 cm, better than every flight that landed): every
-    metric but crashes counts PENALTY for it, as for an error row."""
+    metric but crashes counts at least PENALTY for it (graded by flight time,
+    test_tune_space.py), an error row 2 PENALTY."""
     from octo_sitl.tune.study import PENALTY, flight_value
 
     row = {"outcome": "ok", "rmse_x": 0.01, "rmse_y": 0.02, "rmse_z": 0.005,
@@ -177,7 +178,7 @@ def test_a_crashed_flight_scores_the_penalty_not_its_short_log():
         bad = {**row, "outcome": outcome}
         assert flight_value(bad, "crashes") == 1.0
         for m in ("rmse", "overshoot", "settling", "saturation"):
-            assert flight_value(bad, m) == PENALTY
+            assert PENALTY < flight_value(bad, m) <= 2 * PENALTY
 
 
 def test_attitude_rate_input_is_what_the_trial_flights_fly():

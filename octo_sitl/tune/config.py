@@ -16,6 +16,9 @@
         z: {kp: [0.7, 1.5]}
       terms:                      # multipliers on an output term's points [a, b, c, d]
         x: {kv: {SP: [0.8, 1.2], BP: [0.9, 1.5]}}   # bounds must keep Z < SP < BP
+      physical:                   # per group of systems: Z-level bandwidth (rad/s), damping,
+        roll+pitch+yaw: {bandwidth: [1, 200], damping: [0.05, 20], integral: [0.001, 30]}
+                                  # integral rate (1/s) -> kp, kv, ki (tune/space.py)
     flights:
       spec: {seed: 1, duration_s: 12, inputs: {...}}   # a campaign SPEC, or its path
       per_trial: 4                # flights 0..N-1 of the SPEC judge every trial
@@ -24,6 +27,8 @@
       aggregate: cvar             # worst (default) or cvar: mean of the worst alpha part
       alpha: 0.25
       sampler: tpe                # tpe | cmaes (one metric) or nsga2 (default for several)
+      penalty: {saturation: 0.1}  # per flight, weight x metric added to every objective
+                                  # (here 0.1 m per unit of saturated fraction)
 
 The SPEC's control_rate_hz, motor_lag_s, gain_set and controller inputs are set by the tuner
 (they are what a trial changes or fixes). Every error is a ConfigError naming the key.
@@ -42,6 +47,7 @@ import numpy as np
 from octo_sitl.campaign.spec import CampaignSpec, load_spec, read_yaml
 from octo_sitl.control.fuzzy import ATTITUDE_RATE_INPUTS, OUTPUTS, SYSTEMS
 from octo_sitl.errors import ConfigError
+from octo_sitl.tune.space import Group, parse_physical
 
 # Per-flight metric -> (campaign row -> value, unit). Lower is better for every one.
 METRICS = {
@@ -100,6 +106,16 @@ class TuneConfig:
     sampler: str
     document: dict = field(default_factory=dict)
     attitude_rate_input: str | None = None  # None: the base set's (fuzzy.ATTITUDE_RATE_INPUTS)
+    physical: tuple[Group, ...] = ()  # tune.physical (tune/space.py)
+    penalty: tuple[tuple[str, float], ...] = ()  # objective.penalty: (metric, weight)
+
+    @property
+    def params(self) -> dict[str, tuple[float, float]]:
+        """Every Optuna parameter the study samples -> its [lo, hi] (log-uniform)."""
+        out = {b.param: (b.lo, b.hi) for b in self.bounds}
+        for g in self.physical:
+            out.update(g.params())
+        return out
 
 
 def _mapping(where: str, key: str, v: Any) -> Mapping:
@@ -165,9 +181,9 @@ def _term_bounds(where: str, doc: Any) -> list[Bound]:
     return out
 
 
-def _bounds(where: str, doc: Any) -> tuple[Bound, ...]:
+def _bounds(where: str, doc: Any) -> tuple[tuple[Bound, ...], tuple[Group, ...]]:
     tune = _mapping(where, "tune", doc)
-    _known(where, "tune", tune, ("scales", "terms"))
+    _known(where, "tune", tune, ("scales", "terms", "physical"))
     out = _term_bounds(where, tune["terms"]) if tune.get("terms") is not None else []
     scales = _mapping(where, "tune.scales", tune.get("scales") or {})
     for system, outs in scales.items():
@@ -180,9 +196,17 @@ def _bounds(where: str, doc: Any) -> tuple[Bound, ...]:
             if output not in OUTPUTS:
                 raise ConfigError(f"{where}: unknown key {key} (outputs: {', '.join(OUTPUTS)})")
             out.append(Bound(system, output, *_pair(where, key, b)))
-    if not out:
-        raise ConfigError(f"{where}: tune names nothing to tune (tune.scales, tune.terms)")
-    return tuple(out)
+    physical = parse_physical(where, tune["physical"], _pair) \
+        if tune.get("physical") is not None else ()
+    for g in physical:
+        for b in out:
+            if b.term is None and b.system in g.systems:
+                raise ConfigError(f"{where}: tune.scales.{b.system} and tune.physical.{g.key} "
+                                  f"both set {b.system}'s factors (choose one)")
+    if not out and not physical:
+        raise ConfigError(f"{where}: tune names nothing to tune (tune.scales, tune.terms, "
+                          "tune.physical)")
+    return tuple(out), physical
 
 
 def _flights(where: str, base: Path, doc: Any) -> tuple[CampaignSpec, int]:
@@ -204,7 +228,7 @@ def _flights(where: str, base: Path, doc: Any) -> tuple[CampaignSpec, int]:
 
 def _objective(where: str, doc: Any) -> tuple[tuple[str, ...], str, float, str]:
     m = _mapping(where, "objective", doc if doc is not None else {})
-    _known(where, "objective", m, ("metrics", "aggregate", "alpha", "sampler"))
+    _known(where, "objective", m, ("metrics", "aggregate", "alpha", "sampler", "penalty"))
     metrics = m.get("metrics", ["rmse"])
     if isinstance(metrics, str):
         metrics = [metrics]
@@ -228,6 +252,19 @@ def _objective(where: str, doc: Any) -> tuple[tuple[str, ...], str, float, str]:
         raise ConfigError(f"{where}: objective.sampler cmaes takes one metric; nsga2 or tpe "
                           "for several")
     return tuple(metrics), agg, alpha, sampler
+
+
+def _penalty(where: str, doc: Any) -> tuple[tuple[str, float], ...]:
+    """objective.penalty: {metric: weight >= 0}."""
+    if doc is None:
+        return ()
+    out = []
+    for k, w in _mapping(where, "objective.penalty", doc).items():
+        if k not in METRICS:
+            raise ConfigError(f"{where}: unknown objective.penalty metric {k!r} (metrics: "
+                              f"{', '.join(METRICS)})")
+        out.append((k, _number(where, f"objective.penalty.{k}", w, 0.0)))
+    return tuple(out)
 
 
 def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
@@ -255,6 +292,8 @@ def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
                           f"{', '.join(ATTITUDE_RATE_INPUTS)}, got {rate_input!r}")
     spec, per_trial = _flights(where, base, m.get("flights"))
     metrics, agg, alpha, sampler = _objective(where, m.get("objective"))
+    bounds, physical = _bounds(where, m.get("tune"))
+    penalty = _penalty(where, (m.get("objective") or {}).get("penalty"))
     return TuneConfig(
         study=_name(where, "study", m.get("study", "tune")),
         airframe=airframe,
@@ -264,7 +303,7 @@ def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
         motor_lag_s=lag,
         extra_delay_steps=_int(where, "extra_delay_steps", m.get("extra_delay_steps", 0), 0),
         seed=_int(where, "seed", m.get("seed", 0), 0),
-        bounds=_bounds(where, m.get("tune")),
+        bounds=bounds, physical=physical, penalty=penalty,
         spec=spec, per_trial=per_trial, metrics=metrics, aggregate=agg, alpha=alpha,
         sampler=sampler, document=dict(m), attitude_rate_input=rate_input)
 

@@ -13,7 +13,7 @@ import yaml
 
 from octo_sitl.control.gain_sets import SECTION, load_gain_sets
 from octo_sitl.tune.config import TuneConfig
-from octo_sitl.tune.study import Base, gain_set_doc
+from octo_sitl.tune.study import Base, gain_set_doc, multipliers
 from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME, load_airframe
 
 AIRFRAME_OUT = "airframe.yaml"
@@ -35,7 +35,7 @@ def write_airframe(cfg: TuneConfig, base: Base, out: Path, trial, text: str) -> 
     when a previous run wrote it); checked by loading it back."""
     src = Path(cfg.airframe) if cfg.airframe else DEFAULT_AIRFRAME
     source = src.read_text(encoding="utf-8")
-    doc = gain_set_doc(base, trial.params, text)
+    doc = gain_set_doc(base, multipliers(cfg, base, trial.params), text)
     body = _set_text(cfg.name, doc)
     comment = "".join(f"  # {line}\n" for line in _wrap(text))
     block = comment + "".join(f"  {line}\n" for line in body.splitlines())

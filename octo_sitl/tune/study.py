@@ -1,8 +1,9 @@
 """One tuning study: Optuna trials, each judged on the same campaign flights flown on the
 campaign engine's local pool (one pool for the whole study, so a trial costs its flights).
 
-Trial 0 of a new study is the base gain set itself (every multiplier 1), so the best trial is
-never worse than the base set on the trial's flights. `trials` is the study's total: a rerun
+Trial 0 of a new study is the base gain set itself (every multiplier 1; with tune.physical
+its values read in those terms, tune/space.py), so the best trial is never worse than the base
+set on the trial's flights. `trials` is the study's total: a rerun
 with the same study name in the same storage continues the count (trials a killed run left
 running are marked failed and flown again as new trials).
 """
@@ -23,10 +24,11 @@ from octo_sitl.campaign.spec import CampaignSpec
 from octo_sitl.control.fuzzy import OUTPUTS, RATE_INPUT_KEY, SYSTEMS, TERMS
 from octo_sitl.control.gain_sets import PAPER, SECTION, load_gain_sets
 from octo_sitl.errors import ConfigError
-from octo_sitl.tune.config import TuneConfig, aggregate, with_inputs
+from octo_sitl.tune import space
+from octo_sitl.tune.config import METRICS, TuneConfig, aggregate, with_inputs
 from octo_sitl.vehicle.airframe import Airframe, load_airframe
 
-PENALTY = 1e3  # a metric a flight could not give (an error row)
+PENALTY = 1e3  # a metric a flight could not give (crash, flip: graded by survival; error: 2x)
 TRIAL_SET = "_tune_trial"  # the gain set name a trial's flights fly
 
 
@@ -43,6 +45,10 @@ class Base:
     # what the base set's attitude schedulers read (fuzzy.ATTITUDE_RATE_INPUTS): the tuned set
     # keeps it, so trial 0 is the base set exactly
     attitude_rate_input: str = "rate_error"
+    # tune.physical's inputs (tune/space.py): plant gains b (6,) and the unscaled tables'
+    # Z-level gains (6, 3)
+    plant_gain: np.ndarray | None = None
+    z_level: np.ndarray | None = None
 
 
 def resolve_base(cfg: TuneConfig) -> Base:
@@ -71,7 +77,8 @@ def resolve_base(cfg: TuneConfig) -> Base:
             outputs[s, o, t] = points
     base = Base(airframe, scale, outputs,
                 cfg.control_rate_hz if cfg.control_rate_hz is not None else rate,
-                cfg.motor_lag_s if cfg.motor_lag_s is not None else lag, tilt, rate_input)
+                cfg.motor_lag_s if cfg.motor_lag_s is not None else lag, tilt, rate_input,
+                space.plant_gains(airframe), space.z_level(airframe, outputs))
     check_order(cfg, base)
     return base
 
@@ -128,6 +135,29 @@ def gain_set_doc(base: Base, multipliers: dict[str, float], description: str) ->
     return doc
 
 
+def multipliers(cfg: TuneConfig, base: Base, params: dict[str, float]) -> dict[str, float]:
+    """A trial's Optuna params as gain_set_doc multipliers: scales and terms as they are,
+    tune.physical's groups turned into their systems' kp/kv/ki multipliers."""
+    out = {b.param: params[b.param] for b in cfg.bounds}
+    if cfg.physical:
+        out.update(space.multipliers(cfg.physical, base.plant_gain, base.z_level, base.scale,
+                                     params))
+    return out
+
+
+def start_params(cfg: TuneConfig, base: Base) -> dict[str, float]:
+    """Trial 0's params: the base set (multipliers 1; tune.physical: space.start_point)."""
+    out = {b.param: 1.0 for b in cfg.bounds}
+    if cfg.physical:
+        out.update(space.start_point(cfg.physical, base.plant_gain, base.z_level, base.scale))
+    return out
+
+
+def suggest(trial, cfg: TuneConfig) -> dict[str, float]:
+    """Every parameter of the study, log-uniform in its bounds."""
+    return {k: trial.suggest_float(k, lo, hi, log=True) for k, (lo, hi) in cfg.params.items()}
+
+
 def trial_spec(cfg: TuneConfig, base: Base, multipliers: dict[str, float]) -> CampaignSpec:
     """The campaign SPEC a trial's flights fly: the configured flights at the tuned rate and
     lag, every flight on the trial's gain set (through CampaignSpec.overrides)."""
@@ -146,15 +176,31 @@ def trial_spec(cfg: TuneConfig, base: Base, multipliers: dict[str, float]) -> Ca
                                     "step_metrics": True})
 
 
+def failed_value(row: dict[str, Any]) -> float:
+    """What a crash, flip or error row counts for every metric but crashes: its log ends
+    early, so its RMSE and saturation would flatter it. A crash or flip at sim time t counts
+    PENALTY (1 + 1 / (1 + t)), in (PENALTY, 2 PENALTY]: worse than any flight that lands,
+    and a trial that stays up longer ranks better (a slope for the sampler across the cliff);
+    an error row 2 PENALTY."""
+    if row["outcome"] == "error":
+        return 2.0 * PENALTY
+    t = math.nan
+    for k in ("crash_time_s", "flip_time_s", "sim_time_s"):
+        v = row.get(k)
+        if isinstance(v, int | float) and math.isfinite(v):
+            t = float(v)
+            break
+    return PENALTY * (1.0 + 1.0 / (1.0 + max(0.0, t))) if math.isfinite(t) else 2.0 * PENALTY
+
+
 def flight_value(row: dict[str, Any], metric: str) -> float:
-    """One flight's value of `metric` (lower is better) from its campaign row. A crash, flip
-    or error row counts PENALTY for every metric but crashes: its log ends early, so its RMSE
-    and saturation would flatter it."""
+    """One flight's value of `metric` (lower is better) from its campaign row; a crash, flip
+    or error row counts failed_value for every metric but crashes."""
     failed = row["outcome"] in ("crash", "flip", "error")
     if metric == "crashes":
         return 1.0 if failed else 0.0
     if failed:
-        return PENALTY
+        return failed_value(row)
     v = {"rmse": max(row["rmse_x"], row["rmse_y"], row["rmse_z"]),
          "overshoot": row.get("overshoot_pct", math.nan),
          "settling": row.get("settling_time_s", math.nan),
@@ -162,9 +208,19 @@ def flight_value(row: dict[str, Any], metric: str) -> float:
     return float(v) if math.isfinite(v) else PENALTY
 
 
+def penalised(cfg: TuneConfig, row: dict[str, Any], metric: str) -> float:
+    """A flight's value of `metric` plus objective.penalty's weighted metrics (a failed
+    flight: its failed_value alone)."""
+    v = flight_value(row, metric)
+    if row["outcome"] in ("crash", "flip", "error"):
+        return v
+    return v + sum(w * flight_value(row, k) for k, w in cfg.penalty)
+
+
 def judge(cfg: TuneConfig, rows: list[dict[str, Any]]) -> list[float]:
-    """The objective values of a trial's rows: each metric aggregated over the flights."""
-    return [aggregate([flight_value(r, m) for r in rows], cfg.aggregate, cfg.alpha)
+    """The objective values of a trial's rows: each metric (plus objective.penalty)
+    aggregated over the flights."""
+    return [aggregate([penalised(cfg, r, m) for r in rows], cfg.aggregate, cfg.alpha)
             for m in cfg.metrics]
 
 
@@ -220,14 +276,17 @@ def run_study(study, cfg: TuneConfig, base: Base, pool, trials: int,
 
     fail_stale(study)
     if not study.trials:
-        study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
+        study.enqueue_trial(start_params(cfg, base))
     flown = 0
     while complete_trials(study) < trials:
         trial = study.ask()
-        mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True) for b in cfg.bounds}
+        mult = multipliers(cfg, base, suggest(trial, cfg))
         rows = fly_trial(pool, cfg, trial_spec(cfg, base, mult))
         values = judge(cfg, rows)
         trial.set_user_attr("outcomes", [r["outcome"] for r in rows])
+        # Each metric's worst over the flights (unpenalised), to read a trial on its own terms.
+        trial.set_user_attr("worst", {m: max(flight_value(r, m) for r in rows)
+                                      for m in METRICS})
         study.tell(trial, values if len(values) > 1 else values[0],
                    state=optuna.trial.TrialState.COMPLETE)
         flown += 1
