@@ -8,8 +8,11 @@
    default campaign SPEC (README "Campaigns": mass, inertia, motor lag 0-5 ms, disturbance,
    a rotor or none lost) drawn with seed 11, so none of the judging flights is among them.
    A trial's value: its mean overshoot over the paper's mean overshoot on the same flights,
-   plus 10 x the relative excess of its mean 2 % settling time and of its mean RMSE over the
-   paper's, plus 10 per crash (so the paper's sets score 1).
+   plus 10 x the relative excess of its mean 2 % settling time, of its mean RMSE and of its
+   worst RMSE over the paper's, plus 10 per crash (so the paper's sets score 1). The worst-RMSE
+   term is there because the issue asks for a worst RMSE no larger than the paper's: a study
+   without it (mean RMSE only) found a set that flew one rotor-loss flight of the judging
+   campaign at 2.04 cm against the paper's 0.98.
 2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
    (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
    overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
@@ -74,10 +77,16 @@ def per_flight(rows: list[dict]) -> dict[str, np.ndarray]:
     return {m: np.array([flight_value(r, m) for r in rows]) for m in METRICS}
 
 
+def summary(v: dict[str, np.ndarray]) -> dict[str, float]:
+    """Per-metric means over a trial's flights, and the worst RMSE."""
+    return {**{m: float(v[m].mean()) for m in METRICS}, "rmse_worst": float(v["rmse"].max())}
+
+
 def score(v: dict[str, np.ndarray], ref: dict[str, float]) -> float:
     s = float(v["overshoot"].mean() / ref["overshoot"])
-    for m in ("settling", "rmse"):
-        s += 10.0 * max(0.0, float(v[m].mean()) / ref[m] - 1.0)
+    mine = summary(v)
+    for m in ("settling", "rmse", "rmse_worst"):
+        s += 10.0 * max(0.0, mine[m] / ref.get(m, mine[m]) - 1.0)
     return s + 10.0 * float(v["crashes"].sum())
 
 
@@ -133,14 +142,15 @@ def main() -> None:
             mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
                     for b in cfg.bounds}
             v = per_flight(fly(pool, spec_for(cfg, base, mult, 11), a.per_trial))
-            means = {m: float(v[m].mean()) for m in METRICS}
+            means = summary(v)
             trial.set_user_attr("means", means)
             ref = study.trials[0].user_attrs.get("means", means)
             value = score(v, ref)
             study.tell(trial, value)
             best = study.best_trial
             print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
-                  f"settling {means['settling']:.2f} s, rmse {means['rmse'] * 100:.2f} cm, "
+                  f"settling {means['settling']:.2f} s, rmse {means['rmse'] * 100:.2f} cm "
+                  f"(worst {means['rmse_worst'] * 100:.2f}), "
                   f"crashes {means['crashes'] * a.per_trial:.0f}); best {best.value:.3f} "
                   f"(trial {best.number}); {time.perf_counter() - t0:.0f} s", flush=True)
         best = study.best_trial
