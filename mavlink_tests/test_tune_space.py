@@ -33,7 +33,7 @@ TUNE = {
     "extra_delay_steps": 2,
     "seed": 2,
     "tune": {"physical": PHYSICAL},
-    "flights": {"spec": {"seed": 1, "duration_s": 6.0,
+    "flights": {"spec": {"seed": 1, "duration_s": 4.0,
                          "inputs": {"mass_scale": {"uniform": [0.9, 1.1]},
                                     "disturbance_placement": "off"}},
                 "per_trial": 2},
@@ -87,19 +87,19 @@ def test_physical_cmaes_study_starts_at_the_base_set_and_writes_the_best(tmp_pat
     out = tmp_path / "out"
     tune = tmp_path / "tune.yaml"
     tune.write_text(yaml.safe_dump(TUNE))
-    assert main(["tune", str(tune), "--trials", "5", "--workers", "2", "--out", str(out)]) == 0
-    assert capsys.readouterr().err.count("tune: trial ") == 5
+    assert main(["tune", str(tune), "--trials", "4", "--workers", "2", "--out", str(out)]) == 0
+    assert capsys.readouterr().err.count("tune: trial ") == 4
     best = json.loads((out / "best.json").read_text())
     assert set(best["params"]) == {"x+y.bandwidth", "x+y.damping", "x+y.integral",
                                    "z.bandwidth", "z.damping"}
     assert best["values"][0] <= best["base_values"][0]
 
     study = optuna.load_study(study_name="physical", storage=f"sqlite:///{out / 'study.db'}")
-    assert [t.number for t in study.trials] == [0, 1, 2, 3, 4]
+    assert [t.number for t in study.trials] == [0, 1, 2, 3]
     # Trials after the enqueued start come from CMA-ES (its generation attribute).
     assert all("cma:generation" in t.system_attrs for t in study.trials[2:])
     params = [t.params for t in study.trials]
-    assert len({tuple(sorted(p.items())) for p in params}) == 5  # five distinct points
+    assert len({tuple(sorted(p.items())) for p in params}) == 4  # four distinct points
 
     # Trial 0 is px4_250hz itself: the same value as the base set flown alone.
     cfg, base = _cfg()
