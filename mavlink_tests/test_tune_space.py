@@ -80,9 +80,9 @@ def test_physical_cmaes_study_starts_at_the_base_set_and_writes_the_best(tmp_pat
     import optuna
 
     from octo_sitl.campaign.pool import LocalPool
+    from octo_sitl.control.airframe_tables import load_airframe
     from octo_sitl.control.gain_sets import load_gain_sets
     from octo_sitl.tune.study import fly_trial, judge, trial_spec
-    from octo_sitl.vehicle.airframe import load_airframe
 
     out = tmp_path / "out"
     tune = tmp_path / "tune.yaml"

@@ -34,8 +34,8 @@ from real_px4 import OurSitl, Px4Sitl, px4_instance, require_px4_build  # noqa: 
 from room_vehicle import RoomVehicle, fly_pipe, pipe_figures  # noqa: E402
 from test_real_px4_flight import read_log  # noqa: E402
 
+from octo_sitl.control.airframe_tables import load_airframe  # noqa: E402
 from octo_sitl.px4.airframe_files import ours_flow_params  # noqa: E402
-from octo_sitl.vehicle.airframe import load_airframe  # noqa: E402
 
 RUN_M = 20.0
 
