@@ -1,7 +1,7 @@
 """Run MAVSDK-Python's published examples, unchanged, against real PX4 and against our autopilot.
 
     python tools/mavsdk_examples.py [--px4-build DIR] [--only NAME,...] [--against px4,ours]
-                                    [--out DIR] [--instance N] [--grpc-python PATH]
+                                    [--out DIR] [--instance N|auto] [--grpc-python PATH]
 
 Each example gets one fresh vehicle on PX4 instance 0's ports (the examples connect to
 `udpin://0.0.0.0:14540`, as a user runs them): `octo-sitl px4` (our plant + real PX4 v1.15.4)
@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "mavlink_tests"))
 
 from mavsdk_examples import APPLICABLE, INSTANCE, fly_one, grpc_python  # noqa: E402
-from real_px4 import find_px4_build  # noqa: E402
+from real_px4 import find_px4_build, px4_instance  # noqa: E402
 
 from octo_sitl.px4.launcher import instance_free  # noqa: E402
 
@@ -62,9 +62,10 @@ def main() -> int:
     ap.add_argument("--only", help="comma-separated example names")
     ap.add_argument("--against", default="px4,ours", help="px4, ours or both (px4,ours)")
     ap.add_argument("--out", default=str(REPO / "runs" / "mavsdk-examples"))
-    ap.add_argument("--instance", type=int, default=INSTANCE,
+    ap.add_argument("--instance", default=str(INSTANCE),
                     help="PX4 instance whose ports the vehicles use (default 0, the examples' "
-                         "own; another moves only their connection string to 14540+N)")
+                         "own; another moves only their connection string to 14540+N; "
+                         "auto: a free one held machine-wide, as the tests hold theirs)")
     ap.add_argument("--grpc-python", help="a Python with MAVSDK-Python's gRPC API (mavsdk<4)")
     a = ap.parse_args()
     names = a.only.split(",") if a.only else list(APPLICABLE)
@@ -78,9 +79,20 @@ def main() -> int:
         print("error: no PX4 build (--px4-build, or ../shared/px4 for the tests' .px4/)",
               file=sys.stderr)
         return 2
-    if not instance_free(a.instance):
-        print(f"error: PX4 instance {a.instance}'s ports are in use", file=sys.stderr)
+    if a.instance == "auto":
+        with px4_instance() as n:
+            return run(a, names, against, build, n)
+    if not a.instance.isdigit() or not instance_free(int(a.instance)):
+        print(f"error: PX4 instance {a.instance}: not a number, or its ports are in use",
+              file=sys.stderr)
         return 2
+    return run(a, names, against, build, int(a.instance))
+
+
+def run(a: argparse.Namespace, names: list[str], against: list[str], build: Path | None,
+        instance: int) -> int:
+    """Fly `names` against each of `against` on PX4 instance `instance`; print the table."""
+    print(f"PX4 instance {instance}", file=sys.stderr, flush=True)
     py = grpc_python(a.grpc_python)
     out = Path(a.out).resolve()
     results: dict[str, dict[str, dict]] = {}
@@ -89,7 +101,7 @@ def main() -> int:
         for who in against:
             print(f"{name} on {who} ...", file=sys.stderr, flush=True)
             results[name][who] = fly_one(name, who, build, py, out / name.replace("/", "_") / who,
-                                       instance=a.instance)
+                                       instance=instance)
         (out / "examples.json").write_text(json.dumps(results, indent=1, default=str))
     print(f"{'example':32s} | {'PX4 v1.15.4':50s} | ours")
     for name, r in results.items():
