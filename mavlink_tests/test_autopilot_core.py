@@ -305,12 +305,14 @@ def test_three_waypoint_mission(plant):
     them (measured with the same items on real PX4): the vehicle heads toward each waypoint
     (FlightTaskAuto.cpp _set_heading_from_mode, MPC_YAW_MODE 0); the RTL item hands over to
     the Return mode (mission_block.cpp issue_command): AUTO.RTL, never reported reached, still
-    the current item; after the landing's disarm the mode is the user's Mission again."""
+    the current item; after the landing's disarm the mode is the user's Mission again. The
+    items give a 1 m acceptance radius (param2; NAV_ACC_RAD, 2 m, when 0), so each 5 m leg
+    is flown long enough to see its heading."""
     with Flight(plant, RTL_RETURN_ALT=0.0) as f:
         f.ready()
-        items = [local_item(0, f, 5.0, 0.0, 3.0, param1=1.0, param4=math.nan),
-                 local_item(1, f, 5.0, 5.0, 4.0, param4=math.nan),
-                 local_item(2, f, 0.0, 5.0, 3.0, param4=math.nan),
+        items = [local_item(0, f, 5.0, 0.0, 3.0, param1=1.0, param2=1.0, param4=math.nan),
+                 local_item(1, f, 5.0, 5.0, 4.0, param2=1.0, param4=math.nan),
+                 local_item(2, f, 0.0, 5.0, 3.0, param2=1.0, param4=math.nan),
                  MissionItem(3, 2, NAV_RETURN_TO_LAUNCH)]
         assert f.core.set_mission(items) == (CommandResult.ACCEPTED, "")
         assert f.core.mission() == items and f.core.status().mission_count == 4
@@ -346,7 +348,7 @@ def test_three_waypoint_mission(plant):
         at = {seq: p for seq, p in seen if seq >= 0}
         for seq, (n, e, alt) in enumerate([(5, 0, 3), (5, 5, 4), (0, 5, 3)]):
             p = at[seq]
-            assert math.hypot(p[0] - n, p[1] - e) < 1.0 + 0.5  # NAV_ACC_RAD + GPS error
+            assert math.hypot(p[0] - n, p[1] - e) < 1.0 + 0.5  # param2 + GPS error
             assert abs(-p[2] - alt) < 0.8 + 0.2  # NAV_MC_ALT_RAD
         p = f.truth()[0]
         assert math.hypot(p[0], p[1]) < 1.0 and not f.crashed()
@@ -370,8 +372,8 @@ def test_offboard_entry_follows_px4_v1_15(plant):
         f.core.offboard_setpoint(PositionSetpoint(f.runner.time_usec, hold, None, None))
         f.run(0.5)  # one setpoint, 0.5 s old: accepted, as on PX4
         assert f.core.set_mode(FlightMode.OFFBOARD) == (CommandResult.ACCEPTED, "")
-        f.run(0.6)  # then no more setpoints: lost after COM_OF_LOSS_T, COM_OBL_RC_ACT = Land
-        assert f.core.status().mode == FlightMode.AUTO_LAND
+        f.run(0.6)  # then no more setpoints: lost after COM_OF_LOSS_T; COM_OBL_RC_ACT 0
+        assert f.core.status().mode == FlightMode.AUTO_LOITER  # (Position) without RC: Hold
         assert any("Offboard setpoints lost" in t for t in f.texts())
 
 
@@ -402,8 +404,7 @@ def test_offboard_position_setpoint(plant):
 
 
 def test_offboard_loss_lands(plant):
-    with Flight(plant) as f:  # COM_OBL_RC_ACT 4: Land (default)
-        assert f.core.params.get("COM_OBL_RC_ACT") == 4
+    with Flight(plant, COM_OBL_RC_ACT=4) as f:  # Land (PX4's default 0: Hold, below)
         f.take_off()
         hold = f.core.status().position
         f.setpoint = lambda t: PositionSetpoint(f.runner.time_usec, hold, None, None)
@@ -423,7 +424,8 @@ def test_offboard_loss_lands(plant):
 
 
 def test_offboard_loss_hold_for_rc_actions(plant):
-    with Flight(plant, COM_OBL_RC_ACT=0, COM_OF_LOSS_T=0.5) as f:  # Position: no RC -> Hold
+    with Flight(plant, COM_OF_LOSS_T=0.5) as f:  # COM_OBL_RC_ACT 0 (PX4's default): Position,
+        assert f.core.params.get("COM_OBL_RC_ACT") == 0  # which without RC is Hold
         f.take_off()
         hold = f.core.status().position
         f.setpoint = lambda t: PositionSetpoint(f.runner.time_usec, hold, None, None)
@@ -682,7 +684,8 @@ def test_deterministic_mode_gives_identical_runs(plant):
                 t0 = time.monotonic()
                 while core.status().mode == FlightMode.OFFBOARD and runner.time_usec < 13e6:
                     runner.step(TIMEOUT)
-                assert core.status().mode == FlightMode.AUTO_LAND
+                # COM_OBL_RC_ACT 0 (PX4's default, Position) without RC: Hold
+                assert core.status().mode == FlightMode.AUTO_LOITER
                 # one wait of sync_timeout (2 s), not one per step; generous for a loaded machine
                 assert runner.sync_timeouts == 1 and time.monotonic() - t0 < 2.0 + 10.0
         finally:

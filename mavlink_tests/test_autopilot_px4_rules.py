@@ -15,8 +15,9 @@ from octo_sitl.autopilot.rtl import destination, return_altitude
 
 
 def test_return_altitude_rules_as_px4_rtl_cpp():
-    """calculate_return_alt_from_cone_half_angle with this vehicle's defaults (RTL_RETURN_ALT
-    15, NAV_ACC_RAD 1, RTL_MIN_DIST 10, RTL_CONE_ANG 45) and PX4's (60, 10, 10, 45)."""
+    """calculate_return_alt_from_cone_half_angle with small values (RTL_RETURN_ALT 15,
+    NAV_ACC_RAD 1, RTL_MIN_DIST 10, RTL_CONE_ANG 45) and PX4's parameter defaults (60, 10, 10,
+    45; a multicopter's rc.mc_defaults sets RTL_RETURN_ALT 30, NAV_ACC_RAD 2)."""
     assert return_altitude(0.5, 3.0, 15.0, 1.0, 10.0, 45.0) == 3.0  # near: never descends
     assert return_altitude(0.5, 0.2, 15.0, 1.0, 10.0, 45.0) == 1.0  # 2 x distance
     assert math.isclose(return_altitude(6.0, 2.0, 15.0, 1.0, 10.0, 45.0), 6.0)  # the cone
@@ -32,10 +33,11 @@ def test_return_altitude_rules_as_px4_rtl_cpp():
 
 def test_rtl_climbs_to_the_cone_then_descends_and_lands(plant):  # noqa: F811
     """~6 m from home at 2 m: the cone gives ~6 m (not RTL_RETURN_ALT 15), then down to
-    RTL_DESCEND_ALT (3 m here) over home and land."""
+    RTL_DESCEND_ALT (3 m here) over home and land. The waypoint's acceptance radius is 0.5 m
+    (param2; NAV_ACC_RAD's 2 m would stop the vehicle ~4 m out)."""
     with Flight(plant, RTL_DESCEND_ALT=3.0) as f:
         f.take_off(2.0)
-        f.core.set_mission([local_item(0, f, 6.0, 0.0, 2.0)])
+        f.core.set_mission([local_item(0, f, 6.0, 0.0, 2.0, param2=0.5)])
         assert f.core.start_mission()[0] == CommandResult.ACCEPTED
         assert f.run(20.0, lambda: f.reached() == [0])
         assert f.run(3.0, lambda: f.core.status().mode == FlightMode.AUTO_LOITER)

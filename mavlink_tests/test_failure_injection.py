@@ -66,6 +66,8 @@ def test_motor_off_in_flight_stops_that_rotor_in_the_plant(clean_plant):
     with Flight(clean_plant) as f:
         f.take_off(2.0)
         core = f.core
+        assert core.params.get("SYS_FAILURE_EN") == 1  # PX4 SITL's (init.d-posix/rcS)
+        core.params.set("SYS_FAILURE_EN", 0)
         assert core.inject_failure(MOTOR, OFF, 3)[0] == CommandResult.DENIED  # SYS_FAILURE_EN 0
         core.params.set("SYS_FAILURE_EN", 1)
         assert core.inject_failure(MOTOR, 2, 3)[0] == CommandResult.UNSUPPORTED  # stuck
@@ -89,6 +91,8 @@ def test_gps_off_in_flight_lands_blind(clean_plant):
     with Flight(clean_plant) as f:
         f.take_off(4.0)
         core = f.core
+        assert core.params.get("SYS_FAILURE_EN") == 1  # PX4 SITL's (init.d-posix/rcS)
+        core.params.set("SYS_FAILURE_EN", 0)
         assert core.inject_failure(4, OFF, 0)[0] == CommandResult.DENIED  # SYS_FAILURE_EN 0
         core.params.set("SYS_FAILURE_EN", 1)
         assert core.inject_failure(4, 2, 0)[0] == CommandResult.UNSUPPORTED  # stuck

@@ -261,8 +261,9 @@ def test_geofence_breach_runs_gf_action_hold(plant):
     """PX4 geofence.cpp / navigator: leaving the uploaded inclusion polygon triggers GF_ACTION
     (2: Hold) once, with a message. Flown out with the sticks in POSCTL (a reposition out of
     the fence is not flown at all: the next test). COM_RCL_EXCEPT 2: Hold stays Hold when the
-    sticks stop (PX4's default would then run the manual-control-loss Return)."""
-    with Live(plant, COM_RCL_EXCEPT=2) as v:
+    sticks stop (PX4's default would then run the manual-control-loss Return). Full stick is
+    MPC_VEL_MANUAL, 5 m/s here (PX4's 10 m/s stops ~20 m out, past this 6 m fence)."""
+    with Live(plant, COM_RCL_EXCEPT=2, MPC_VEL_MANUAL=5.0) as v:
         v.take_off(2.0)
         _upload_fence(v, [(6.0, 6.0), (6.0, -6.0), (-6.0, -6.0), (-6.0, 6.0)])
         v.gcs.send(mavlink.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))

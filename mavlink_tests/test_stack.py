@@ -285,7 +285,11 @@ def test_forked_children_fly_as_new_interpreters_do(tmp_path):
 
 
 def test_killed_companion_triggers_the_loss_action_and_lands(tmp_path):
+    """COM_OBL_RC_ACT 4 (Land) in the autopilot's parameter file, as a user sets it on PX4
+    (whose default 0, Position, holds without RC: test_autopilot_core)."""
     plant_port = free_port(socket.SOCK_STREAM)
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"COM_OBL_RC_ACT": 4}))
     gcs, api = free_port(), free_port()
     gcs_station = Gcs(gcs)
     with processes() as start:
@@ -295,8 +299,8 @@ def test_killed_companion_triggers_the_loss_action_and_lands(tmp_path):
         start("autopilot", "--plant-port", str(plant_port), "--gcs-port", str(gcs),
               "--api-port", str(api), "--gcs-local-port", str(free_port()),
               "--api-local-port", str(free_port()), "--log-dir", str(tmp_path / "ap"),
-              "--deterministic", "--quiet", stdout=subprocess.DEVNULL,
-              stderr=subprocess.DEVNULL)
+              "--params", str(params), "--deterministic", "--quiet",
+              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         comp = start("companion", "--connect", f"udpin:127.0.0.1:{api}", "--out",
                      str(tmp_path / "comp"), "--no-figures", stdout=subprocess.DEVNULL,
                      stderr=subprocess.DEVNULL)
