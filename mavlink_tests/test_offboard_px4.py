@@ -205,3 +205,53 @@ def test_hold_after_an_attitude_climb_brakes_at_minimum_thrust(plant):  # noqa: 
         assert max(thrust) < 0.2 * tmax
         assert max(peak_after) < vup + 0.5
     assert plant.events.count("crash") == crashes
+
+
+def test_hold_entered_faster_than_mpc_xy_vel_max_brakes_to_it_at_once(plant):  # noqa: F811
+    """Hold entered at a horizontal speed over MPC_XY_VEL_MAX (after MAVSDK-style offboard
+    attitude, pitched 15 deg forward): PX4 v1.15 PositionControl.cpp `_positionControl`
+    constrains the velocity setpoint to MPC_XY_VEL_MAX (ControlMath::constrainXY) whatever
+    the trajectory (FlightTaskAuto, started at the vehicle's velocity) holds, so the velocity
+    loop brakes to the limit at once; ours kept the entry speed in its reference and braked
+    along MPC_ACC_HOR. Then Hold holds."""
+    crashes = plant.events.count("crash")
+    with Live(plant, MPC_XY_VEL_MAX=3.0) as v:
+        vmax = v.core.params.get("MPC_XY_VEL_MAX")
+        v.take_off(3.0)
+
+        def attitude(pitch_deg: float, thrust: float) -> Callable[[], None]:
+            half = math.radians(pitch_deg) / 2.0
+
+            def send() -> None:
+                v.api.send(mavlink.MAVLink_set_attitude_target_message(
+                    int(v.t * 1000) & 0xFFFFFFFF, 1, 1, 0b111,
+                    [math.cos(half), 0.0, math.sin(half), 0.0], 0.0, 0.0, 0.0, thrust))
+            return send
+
+        def speed() -> float:
+            vel = _truth(v)[1]
+            return math.hypot(vel[0], vel[1])
+        _fly(v, 0.5, attitude(0.0, 0.34))
+        _set_mode(v, 6)
+        assert _fly(v, 2.0, attitude(0.0, 0.34),
+                    lambda: v.core.status().mode == FlightMode.OFFBOARD)
+        assert _fly(v, 6.0, attitude(-15.0, 0.355), lambda: speed() > vmax + 3.0)
+        speed0 = speed()
+        _set_mode(v, 4, 3)  # Hold, as MAVSDK's offboard.stop()
+        assert v.run(1.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
+        t0, ref, under = v.t, [], []
+
+        def watch() -> bool:
+            ref.append(math.hypot(v.core.fc.ref[4], v.core.fc.ref[5]))
+            if not under and speed() < vmax + 0.5:
+                under.append(v.t - t0)
+            return False
+        v.run(3.0, watch)
+        v.run(6.0)
+        print(f"\nHold entered at {speed0:.1f} m/s (MPC_XY_VEL_MAX {vmax:g}): reference at most "
+              f"{max(ref):.2f} m/s, the vehicle within {vmax + 0.5:g} m/s after "
+              f"{under[0] if under else float('nan'):.2f} s; 6 s later {speed():.2f} m/s")
+        assert max(ref) <= vmax + 1e-3  # ours: the entry speed, braked at MPC_ACC_HOR
+        assert under and under[0] < 1.5
+        assert speed() < 0.3
+    assert plant.events.count("crash") == crashes

@@ -491,7 +491,7 @@ class Commander:
             self.follow.step(self, dt)
         elif m == FlightMode.OFFBOARD:
             self._offboard.step(self, dt)
-        fly_reference(self, dt, m == FlightMode.OFFBOARD, m == FlightMode.AUTO_FOLLOW_TARGET)
+        fly_reference(self, dt, m == FlightMode.OFFBOARD)
         return FlightControl.POSITION
 
     def landed_state(self) -> LandedState:

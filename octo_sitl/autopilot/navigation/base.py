@@ -22,6 +22,7 @@ from octo_sitl.autopilot.navigation.trajectory import (
     L_AXY,
     L_VDN,
     L_VUP,
+    L_VXY,
     L_YAWRATE,
     R_A,
     R_P,
@@ -77,8 +78,8 @@ class NavigationMode:
         return False
 
 
-OVER_LIMIT = 0.5  # m/s over the vertical speed limit from which the reference altitude
-# follows the vehicle (`fly_reference`)
+OVER_LIMIT = 0.5  # m/s over a speed limit from which the reference position follows the
+# vehicle on that axis (`fly_reference`)
 
 
 def reference_from_estimate(ctx: NavContext) -> None:
@@ -109,25 +110,21 @@ class ReferenceContext(NavContext, Protocol):
     climb_limit: float  # m/s, the take-off ramp's climb-rate limit (inf: none)
 
 
-def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool,
-                  direct: bool = False) -> None:
+def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
     """Advance the reference by dt s toward the mode's target (`traj_step`) with the limits of
     the phase (take-off speed and ramp, landing speed below MPC_LAND_ALT2, offboard yaw rate and
     velocity-loop acceleration); writes fc.ref and fc.acc. `offboard`: OFFBOARD was the mode
-    at the start of the step; `direct`: the mode's setpoints go to PX4's position controller
-    without its auto trajectory (FlightTaskAutoFollowTarget derives from FlightTask), so
-    its velocity references brake at the tilt limit as offboard's do."""
+    at the start of the step."""
     # vertical speed limits of the phase
     lim = ctx.lim
     vup, vdn, yawrate, axy = lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY]
-    if offboard:
-        if ctx._yaw_rate_sp is not None:
-            lim[L_YAWRATE] = abs(ctx._yaw_rate_sp)  # the companion's rate, not the slew's
-        if ctx.tmode in (T_VELOCITY, T_TRACK):
-            # PX4 flies offboard velocity setpoints with its velocity loop, bounded by the
-            # tilt limit, not by MPC_ACC_HOR (which shapes its auto trajectories)
-            lim[L_AXY] = max(axy, ctx.acc_tilt)
-    elif direct and ctx.tmode in (T_VELOCITY, T_TRACK):
+    if offboard and ctx._yaw_rate_sp is not None:
+        lim[L_YAWRATE] = abs(ctx._yaw_rate_sp)  # the companion's rate, not the slew's
+    if ctx.tmode == T_TRACK or (offboard and ctx.tmode == T_VELOCITY):
+        # setpoints PX4 gives its position controller without an auto trajectory (offboard;
+        # follow-target, FlightTaskAutoFollowTarget deriving from FlightTask) are flown by its
+        # velocity loop, bounded by the tilt limit, not by MPC_ACC_HOR (which shapes its auto
+        # trajectories)
         lim[L_AXY] = max(axy, ctx.acc_tilt)
     if ctx.phase == "takeoff":
         lim[L_VUP] = min(vup, ctx.takeoff_speed)
@@ -141,10 +138,16 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool,
         ctx.z_floor = math.nan
     traj_step(ctx.r, ctx.tmode, ctx.tp, ctx.tv, ctx.tpsi, lim, dt, ctx.z_floor,
               ctx.fc.ref, ctx.fc.acc)
-    vz = ctx.est.velocity[2]
-    if vz < -lim[L_VUP] - OVER_LIMIT or vz > lim[L_VDN] + OVER_LIMIT:
+    v = ctx.est.velocity
+    if v[2] < -lim[L_VUP] - OVER_LIMIT or v[2] > lim[L_VDN] + OVER_LIMIT:
         # faster than the climb / descent limit (traj_step holds the reference velocity at
         # it): PX4 brakes with its velocity loop alone, its position setpoint travelling
         # with the vehicle, so the reference altitude does too until the limit is reached
         ctx.r[R_P + 2] = ctx.fc.ref[2] = ctx.est.position[2]
+    if v[0] * v[0] + v[1] * v[1] > (lim[L_VXY] + OVER_LIMIT) ** 2:
+        # horizontally alike (MPC_XY_VEL_MAX; PX4's PositionSmoothing stops integrating its
+        # trajectory while the vehicle is more than MPC_XY_ERR_MAX away from it)
+        p = ctx.est.position
+        ctx.r[R_P], ctx.r[R_P + 1] = p[0], p[1]
+        ctx.fc.ref[0], ctx.fc.ref[1] = p[0], p[1]
     lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY] = vup, vdn, yawrate, axy

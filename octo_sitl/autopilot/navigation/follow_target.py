@@ -30,16 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from octo_sitl.autopilot.navigation.base import NavContext, NavigationMode
-from octo_sitl.autopilot.navigation.trajectory import (
-    L_VXY,
-    PX4_XY_P,
-    PX4_Z_P,
-    R_P,
-    R_PSI,
-    T_GOTO,
-    T_VELOCITY,
-    _constrain_xy,
-)
+from octo_sitl.autopilot.navigation.trajectory import R_PSI, T_GOTO, T_TRACK
 
 STALE_US = 3_000_000  # TargetEstimator GNSS_MESSAGE_STALE_TIMEOUT_MS
 ALT_ACCEPTANCE = 3.0  # m, ALT_ACCEPTANCE_THRESHOLD
@@ -159,13 +150,10 @@ class FollowTarget(NavigationMode):
         if self.hold is None:
             # PX4's position controller on the setpoint and the target's velocity as
             # feedforward (PositionControl::_positionControl: P error + feedforward, the
-            # position part first within MPC_XY_VEL_MAX), flown as a velocity reference
-            r = ctx.r
-            ctx.tmode = T_VELOCITY
-            ctx.tv[0], ctx.tv[1] = _constrain_xy(
-                PX4_XY_P * (ctx.tp[0] - r[R_P]), PX4_XY_P * (ctx.tp[1] - r[R_P + 1]),
-                tvel[0], tvel[1], ctx.lim[L_VXY])
-            ctx.tv[2] = (tvel[2] if track_3d else 0.0) + PX4_Z_P * (ctx.tp[2] - r[R_P + 2])
+            # position part first within MPC_XY_VEL_MAX), as offboard position + velocity
+            ctx.tmode = T_TRACK
+            ctx.tv[0], ctx.tv[1] = tvel[0], tvel[1]
+            ctx.tv[2] = tvel[2] if track_3d else 0.0
         dn, de = tpos[0] - p[0], tpos[1] - p[1]
         if math.hypot(dn, de) > YAW_MIN_DISTANCE:
             ctx.tpsi = math.atan2(de, dn)

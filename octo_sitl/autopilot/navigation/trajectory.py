@@ -35,19 +35,25 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 
 
 @nb.njit(**_JIT)
-def _brake_speed(d: float, v: float, a_now: float, a: float, jerk: float) -> float:
-    """The speed toward a target d m away from which the reference still stops there: the
-    braking curve sqrt(2 A d'), A = BRAKE a, where d' = d less the extra distance that turning
-    the acceleration from a_now (toward the target) to -A at the jerk limit costs at speed v,
-    and the velocity loop's lag v / K_VEL; linear (K_POS d) near the target."""
+def _brake_extra(v: float, a_now: float, a: float, jerk: float) -> float:
+    """The distance a stop from speed v costs beyond v^2 / (2 A), A = BRAKE a: turning the
+    acceleration from a_now (along the motion) to -A at the jerk limit, and the velocity
+    loop's lag v / K_VEL, m."""
     A = BRAKE * a
     a0 = max(a_now, 0.0)
     t1 = (a0 + A) / jerk  # time to reach full braking
     d1 = v * t1 + 0.5 * a0 * t1 * t1 - jerk * t1 * t1 * t1 / 6.0
     v1 = max(v + a0 * t1 - 0.5 * jerk * t1 * t1, 0.0)
-    extra = d1 + v1 * v1 / (2.0 * A) - v * v / (2.0 * A) + v / K_VEL
-    de = max(d - max(extra, 0.0), 0.0)
-    return min(math.sqrt(2.0 * A * de), K_POS * d)
+    return max(d1 + v1 * v1 / (2.0 * A) - v * v / (2.0 * A) + v / K_VEL, 0.0)
+
+
+@nb.njit(**_JIT)
+def _brake_speed(d: float, v: float, a_now: float, a: float, jerk: float) -> float:
+    """The speed toward a target d m away from which the reference still stops there: the
+    braking curve sqrt(2 A d'), A = BRAKE a, where d' = d less `_brake_extra`; linear
+    (K_POS d) near the target."""
+    de = max(d - _brake_extra(v, a_now, a, jerk), 0.0)
+    return min(math.sqrt(2.0 * BRAKE * a * de), K_POS * d)
 
 
 @nb.njit(**_JIT)
@@ -76,7 +82,8 @@ def _constrain_xy(an: float, ae: float, bn: float, be: float, vmax: float
 def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
     """Advance the reference `r` by dt toward target position `tp` (T_GOTO), velocity `tv`
     (T_VELOCITY; T_DESCEND: horizontal go-to, vertical velocity tv[2]) or position with
-    velocity feedforward (T_TRACK: PX4's offboard position + velocity, velocity-limited).
+    velocity feedforward (T_TRACK: PX4's position controller on a position + velocity
+    setpoint without an auto trajectory, velocity-limited: offboard, follow-target).
     `z_floor`: the reference z is kept <= it (NaN: no bound). Writes the cascade reference
     `ref` (x, y, z, psi, vx, vy, vz) and the acceleration feedforward `acc`."""
     # PX4 PositionControl.cpp constrains every velocity setpoint to the climb / descent
@@ -87,6 +94,15 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
     if vz != r[R_V + 2]:
         r[R_V + 2] = vz
         r[R_A + 2] = 0.0  # at the limit: no acceleration beyond it
+    # and horizontally to MPC_XY_VEL_MAX (PositionControl::_positionControl constrainXY): a
+    # mode entered faster than that (after offboard attitude, a manual mode, a lowered
+    # limit) brakes to it with the velocity loop, not along the trajectory's MPC_ACC_HOR
+    h = math.sqrt(r[R_V] * r[R_V] + r[R_V + 1] * r[R_V + 1])
+    if h > lim[L_VXY]:
+        k = lim[L_VXY] / h
+        r[R_V] *= k
+        r[R_V + 1] *= k
+        r[R_A] = r[R_A + 1] = 0.0
     # desired velocity
     vd = np.zeros(3)
     if mode == T_TRACK:
@@ -95,20 +111,24 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
         # position part first (ControlMath::constrainXY), vertically to the climb/descent
         # limits. The reference reaches it within the acceleration limits below, so the
         # position part also keeps to the braking curve (PX4's velocity loop brakes harder
-        # than MPC_ACC_HOR and does not overshoot)
+        # than MPC_ACC_HOR and does not overshoot). The curve is that of the setpoint's
+        # frame: the closing speed is the reference's velocity less the feedforward (a
+        # setpoint moving at tv, a followed target, is caught up with, not braked for)
         dn, de = tp[0] - r[R_P], tp[1] - r[R_P + 1]
         d = math.sqrt(dn * dn + de * de)
         pn = pe = 0.0
         if d > 1e-9:
             a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
-            s = min(PX4_XY_P * d, _brake_speed(d, math.hypot(r[R_V], r[R_V + 1]), a_now,
-                                               lim[L_AXY], lim[L_JERK]))
+            closing = ((r[R_V] - tv[0]) * dn + (r[R_V + 1] - tv[1]) * de) / d
+            s = min(PX4_XY_P * d, _brake_speed(d, max(closing, 0.0), a_now, lim[L_AXY],
+                                               lim[L_JERK]))
             pn, pe = dn / d * s, de / d * s
         vd[0], vd[1] = _constrain_xy(pn, pe, tv[0], tv[1], lim[L_VXY])
         dz = tp[2] - r[R_P + 2]
         a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]
         a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
-        s = min(PX4_Z_P * abs(dz), _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake,
+        closing = (r[R_V + 2] - tv[2]) if dz > 0.0 else (tv[2] - r[R_V + 2])
+        s = min(PX4_Z_P * abs(dz), _brake_speed(abs(dz), max(closing, 0.0), a_now, a_brake,
                                                 lim[L_JERK]))
         vd[2] = _clamp(tv[2] + (s if dz > 0.0 else -s), -lim[L_VUP], lim[L_VDN])
     elif mode == T_VELOCITY:
