@@ -2,7 +2,9 @@
 client on the API link of `OurSitl` (plant + autopilot as separate processes, PX4 instance
 ports): arm, take off, DO_ORBIT as COMMAND_INT (MAVSDK's Action::do_orbit: frame GLOBAL, the
 example's radius 10 m, 2 m/s, yaw HOLD_FRONT_TO_CIRCLE_CENTER, centre lat/lon, altitude home +
-10 m AMSL), then Return. The vehicle must circle the centre at the radius and speed (truth:
+10 m AMSL in frame GLOBAL_RELATIVE_ALT_INT: PX4 v1.15's mavlink_receiver.cpp passes COMMAND_INT's
+z on as param7 whatever the frame, and real PX4 flew the example 9.6 m above home), then
+Return. The vehicle must circle the centre at the radius and speed (truth:
 the plant's log.csv), clockwise for a positive radius, facing the centre.
 
 PX4 v1.15: src/modules/commander/Commander.cpp (VEHICLE_CMD_DO_ORBIT: the user's mode becomes
@@ -71,10 +73,10 @@ class Client:
         raise AssertionError(f"timed out: {why}")
 
     def command(self, cmd: int, *params: float, use_int: bool = False,
-                xyz: tuple[int, int, float] = (0, 0, 0.0)) -> int:
+                xyz: tuple[int, int, float] = (0, 0, 0.0), frame: int = 0) -> int:
         ts = self.conn.target_system
         if use_int:
-            self.conn.mav.command_int_send(ts, 1, 0, cmd, 0, 0, *params[:4], *xyz)
+            self.conn.mav.command_int_send(ts, 1, frame, cmd, 0, 0, *params[:4], *xyz)
         else:
             self.conn.mav.command_long_send(ts, 1, cmd, 0, *params)
         deadline = time.monotonic() + 10.0
@@ -106,9 +108,11 @@ def test_do_orbit_example_circles_the_centre(tmp_path):
             home = c.last["HOME_POSITION"]
             home_lat, home_lon, home_amsl = home.latitude * 1e-7, home.longitude * 1e-7, \
                 home.altitude * 1e-3
+            # z AMSL in a relative-altitude frame, as MAVSDK's do_orbit example reaches PX4,
+            # which ignores the frame (ours flew the AMSL value as a height: 155 m, climbing)
             res = c.command(34, RADIUS, SPEED, 0, nan, use_int=True,
                             xyz=(int(round(CENTER[0] * 1e7)), int(round(CENTER[1] * 1e7)),
-                                 home_amsl + 10.0))
+                                 home_amsl + 10.0), frame=6)
             assert res == CommandResult.ACCEPTED
             c.until(lambda: c.last["HEARTBEAT"].custom_mode == FlightMode.ORBIT, 30,
                     "HEARTBEAT in ORBIT (POSCTL / ORBIT)")

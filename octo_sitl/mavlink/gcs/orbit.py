@@ -2,7 +2,10 @@
 multicopter: src/modules/commander/Commander.cpp switches to NAVIGATION_STATE_ORBIT and the
 flight task (src/modules/flight_mode_manager/tasks/Orbit/FlightTaskOrbit.cpp) reads param1
 radius m (sign: direction), param2 tangential speed m/s, param3 yaw behaviour, param5/6 centre
-latitude/longitude (deg; degE7 in COMMAND_INT), param7 altitude AMSL m (NaN: keep each); its
+latitude/longitude (deg; degE7 in COMMAND_INT), param7 altitude AMSL m (NaN: keep each), in
+COMMAND_INT too whatever its frame (mavlink_receiver.cpp handle_message_command_int passes z
+on as param7 unconverted; MAVSDK's do_orbit sends frame GLOBAL_RELATIVE_ALT with an AMSL z,
+which real PX4 flies at that AMSL altitude: measured, its example at 9.6 m above home); its
 orbit_status is streamed as ORBIT_EXECUTION_STATUS (mavlink_main.cpp: 2 Hz on a normal link,
 while orbiting). The protocol only: the vehicle core flies it (its `orbit`)."""
 
@@ -46,9 +49,7 @@ class Orbit:
             return CommandResult.DENIED, "orbit: latitude and longitude both or neither"
         if math.isfinite(lat) and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             return CommandResult.DENIED, "orbit: coordinates out of range"
-        rel = None
-        if math.isfinite(alt):
-            rel = alt if frame in (3, 6, 10, 11) else alt - self.commands.home_altitude()
+        rel = None if not math.isfinite(alt) else alt - self.commands.home_altitude()
         return orbit(radius, velocity, yaw, lat, lon, rel)
 
     def tick(self) -> None:
