@@ -131,3 +131,23 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
         assert f.run(40.0, lambda: not f.core.armed) and not f.crashed()
         p = f.truth()[0]
         assert math.hypot(p[0], p[1]) < 1.0
+
+
+def test_reposition_during_the_take_off_spool_up_holds_on_the_ground(plant):  # noqa: F811
+    """MAVSDK's goto example as PX4 v1.15.4 answers it (measured with the example on our
+    plant): arm, take off, and at once DO_REPOSITION, while the motors still spool up
+    (COM_SPOOLUP_TIME): ACCEPTED, Hold, and the vehicle never lifts off (then the pre-flight
+    auto-disarm). Ours denied it ("not in the air"), so the example failed another way."""
+    with Flight(plant) as f:
+        f.ready()
+        assert f.core.arm()[0] == CommandResult.ACCEPTED
+        assert f.core.takeoff(5.0)[0] == CommandResult.ACCEPTED
+        f.run(0.3)
+        assert f.core.status().mode == FlightMode.AUTO_TAKEOFF
+        lat, lon, _ = f.core.estimator.projection.to_geodetic(-15.0, -190.0, 0.0)
+        assert f.core.reposition(lat, lon, 10.0, None) == (CommandResult.ACCEPTED, "")
+        assert f.core.status().mode == FlightMode.AUTO_LOITER
+        f.run(5.0)
+        assert -f.truth()[0][2] < 0.05 and f.core.status().mode == FlightMode.AUTO_LOITER
+        assert f.run(10.0, lambda: not f.core.armed)  # COM_DISARM_PRFLT
+        assert not f.crashed()

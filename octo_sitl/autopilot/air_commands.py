@@ -20,9 +20,15 @@ def reposition(c: Commander, lat: float | None, lon: float | None, alt: float | 
                yaw: float | None) -> tuple[CommandResult, str]:
     """DO_REPOSITION: Hold at (lat, lon) deg, `alt` m above home, heading `yaw` rad (None:
     keep each). A point outside the geofence (GF_ACTION above warning) is not flown to:
-    Hold here, "Reposition is outside geofence" (PX4)."""
-    if not c.armed or c.landed:
+    Hold here, "Reposition is outside geofence" (PX4). Armed on the ground (a take-off still
+    spooling up, as MAVSDK's goto example sends it) PX4 v1.15.4 accepts it, switches to Hold
+    and stays on the ground (measured: the example's vehicle never lifts off)."""
+    if not c.armed:
         return CommandResult.DENIED, "Reposition denied: not in the air"
+    if c.landed:
+        c._enter(FlightMode.AUTO_LOITER)
+        c._intend(FlightMode.AUTO_LOITER)
+        return CommandResult.ACCEPTED, ""
     if not c._position_ok() or c.est.projection is None or c.est.home is None:
         return CommandResult.DENIED, "Reposition denied: no valid position estimate"
     c._enter(FlightMode.AUTO_LOITER)
