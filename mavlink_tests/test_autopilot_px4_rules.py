@@ -15,8 +15,9 @@ from octo_sitl.autopilot.rtl import destination, return_altitude
 
 
 def test_return_altitude_rules_as_px4_rtl_cpp():
-    """calculate_return_alt_from_cone_half_angle with this vehicle's defaults (RTL_RETURN_ALT
-    15, NAV_ACC_RAD 1, RTL_MIN_DIST 10, RTL_CONE_ANG 45) and PX4's (60, 10, 10, 45)."""
+    """calculate_return_alt_from_cone_half_angle with small values (RTL_RETURN_ALT 15,
+    NAV_ACC_RAD 1, RTL_MIN_DIST 10, RTL_CONE_ANG 45) and PX4's parameter defaults (60, 10, 10,
+    45; a multicopter's rc.mc_defaults sets RTL_RETURN_ALT 30, NAV_ACC_RAD 2)."""
     assert return_altitude(0.5, 3.0, 15.0, 1.0, 10.0, 45.0) == 3.0  # near: never descends
     assert return_altitude(0.5, 0.2, 15.0, 1.0, 10.0, 45.0) == 1.0  # 2 x distance
     assert math.isclose(return_altitude(6.0, 2.0, 15.0, 1.0, 10.0, 45.0), 6.0)  # the cone
@@ -32,10 +33,11 @@ def test_return_altitude_rules_as_px4_rtl_cpp():
 
 def test_rtl_climbs_to_the_cone_then_descends_and_lands(plant):  # noqa: F811
     """~6 m from home at 2 m: the cone gives ~6 m (not RTL_RETURN_ALT 15), then down to
-    RTL_DESCEND_ALT (3 m here) over home and land."""
+    RTL_DESCEND_ALT (3 m here) over home and land. The waypoint's acceptance radius is 0.5 m
+    (param2; NAV_ACC_RAD's 2 m would stop the vehicle ~4 m out)."""
     with Flight(plant, RTL_DESCEND_ALT=3.0) as f:
         f.take_off(2.0)
-        f.core.set_mission([local_item(0, f, 6.0, 0.0, 2.0)])
+        f.core.set_mission([local_item(0, f, 6.0, 0.0, 2.0, param2=0.5)])
         assert f.core.start_mission()[0] == CommandResult.ACCEPTED
         assert f.run(20.0, lambda: f.reached() == [0])
         assert f.run(3.0, lambda: f.core.status().mode == FlightMode.AUTO_LOITER)
@@ -129,3 +131,23 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
         assert f.run(40.0, lambda: not f.core.armed) and not f.crashed()
         p = f.truth()[0]
         assert math.hypot(p[0], p[1]) < 1.0
+
+
+def test_reposition_during_the_take_off_spool_up_holds_on_the_ground(plant):  # noqa: F811
+    """MAVSDK's goto example as PX4 v1.15.4 answers it (measured with the example on our
+    plant): arm, take off, and at once DO_REPOSITION, while the motors still spool up
+    (COM_SPOOLUP_TIME): ACCEPTED, Hold, and the vehicle never lifts off (then the pre-flight
+    auto-disarm). Ours denied it ("not in the air"), so the example failed another way."""
+    with Flight(plant) as f:
+        f.ready()
+        assert f.core.arm()[0] == CommandResult.ACCEPTED
+        assert f.core.takeoff(5.0)[0] == CommandResult.ACCEPTED
+        f.run(0.3)
+        assert f.core.status().mode == FlightMode.AUTO_TAKEOFF
+        lat, lon, _ = f.core.estimator.projection.to_geodetic(-15.0, -190.0, 0.0)
+        assert f.core.reposition(lat, lon, 10.0, None) == (CommandResult.ACCEPTED, "")
+        assert f.core.status().mode == FlightMode.AUTO_LOITER
+        f.run(5.0)
+        assert -f.truth()[0][2] < 0.05 and f.core.status().mode == FlightMode.AUTO_LOITER
+        assert f.run(10.0, lambda: not f.core.armed)  # COM_DISARM_PRFLT
+        assert not f.crashed()
