@@ -17,8 +17,8 @@ import pytest
 
 from octo_sitl.autopilot.commander_params import TABLE
 from octo_sitl.autopilot.interface import ParamStore
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.px4.airframe_files import sitl_airframe
-from octo_sitl.vehicle.airframe import load_airframe
 
 CMD = "src/modules/commander/commander_params.c"
 NAV = "src/modules/navigator/navigator_params.c"

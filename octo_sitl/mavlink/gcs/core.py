@@ -132,7 +132,7 @@ class Dispatch:
         self.ticks: list[Callable[[], None]] = []  # per service(), before the streams
         self.event_handlers: dict[type, Callable] = {StatusText: self._on_text_event}
         self.streams: Streams | None = None
-        # Deterministic lockstep (autopilot/companion_sync.py): the link the latest offboard
+        # Deterministic lockstep (sim/autopilot_sync.py): the link the latest offboard
         # setpoint came from (set by the offboard service) and, per link, the sim time (us) of the
         # latest state sample sent on it (ATTITUDE + LOCAL_POSITION_NED of one step, by the
         # telemetry streams).
