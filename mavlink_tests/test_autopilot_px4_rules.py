@@ -111,7 +111,8 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
     """PX4 v1.15 commander: armed, a switch to POSCTL without manual input is refused
     (UserModeIntention::change, HealthAndArmingChecks/checks/rcAndDataLinkCheck.cpp "No
     manual control input"; disarmed it is taken and arming is denied: test_px4_compare.py on
-    real PX4 v1.15.4); with input it flies, and the input lost for COM_RC_LOSS_T in POSCTL
+    real PX4 v1.15.4); new input counts from the next of Commander.cpp's 10 Hz health checks
+    (commands are handled after them); with input it flies, and the input lost for COM_RC_LOSS_T in POSCTL
     runs NAV_RCL_ACT (2: Return; commander/failsafe/failsafe.cpp manual_control_signal_lost)
     COM_FAIL_ACT_T (5 s) later, once."""
     with Flight(plant) as f:
@@ -121,7 +122,7 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
         assert f.core.status().mode == FlightMode.AUTO_LOITER
         f.core.manual_control(0.0, 0.0, 0.5, 0.0)  # one input with the switch: refused
         assert f.core.set_mode(int(FlightMode.POSCTL))[0] == CommandResult.TEMPORARILY_REJECTED
-        f.run(0.02)  # seen by a commander cycle (MAVSDK's manual_control example: PX4 denies)
+        f.run(0.1)  # seen by a 10 Hz health check (MAVSDK's manual_control example: PX4 denies)
         assert f.core.set_mode(int(FlightMode.POSCTL))[0] == CommandResult.ACCEPTED
         f.run(0.4)
         assert f.core.status().mode == FlightMode.POSCTL  # within COM_RC_LOSS_T (0.5 s)

@@ -328,11 +328,10 @@ class Commander:
         return self.sticks.fresh(self.now_us, self.rc_loss_t)
 
     def _sticks_valid(self) -> bool:
-        """Fresh, and since one of PX4's commander cycles at least (MANUAL_VALID_AFTER_US: its
-        checks see new input on their next run, so an input sent together with the mode
-        switch, as MAVSDK's manual_control example does, is refused by PX4 v1.15.4)."""
-        return self._sticks_fresh() and \
-            self.now_us - self.sticks.since_us >= manual.MANUAL_VALID_AFTER_US
+        """Fresh, and seen by one of PX4's 10 Hz health checks (`manual.seen_by_checks`): an
+        input sent together with the mode switch, as MAVSDK's manual_control example does, is
+        refused by PX4 v1.15.4 unless a check falls between them (Commander.cpp)."""
+        return self._sticks_fresh() and manual.seen_by_checks(self.sticks.since_us, self.now_us)
 
     def _manual_active(self) -> bool:
         return self.mode in MANUAL_MODES and self._sticks_fresh()

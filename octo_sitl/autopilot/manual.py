@@ -21,7 +21,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-MANUAL_VALID_AFTER_US = 10_000  # PX4 v1.15 commander's cycle (COMMANDER_MONITORING_INTERVAL)
+# PX4 v1.15 Commander::run() updates its health and arming checks (failsafe_flags, among them
+# manual_control_signal_lost) at 10 Hz, "Run arming checks @ 10Hz" (or on a status change), and
+# handles commands after them: new manual input counts from the first check after it came.
+HEALTH_CHECK_PERIOD_US = 100_000
+
+
+def seen_by_checks(since_us: int, now_us: int) -> bool:
+    """Whether a 10 Hz health check (at multiples of HEALTH_CHECK_PERIOD_US, sim us) ran after
+    since_us and by now_us: the input that came at since_us is valid for a mode switch now."""
+    first = (since_us // HEALTH_CHECK_PERIOD_US + 1) * HEALTH_CHECK_PERIOD_US
+    return now_us >= first
 
 
 @dataclass
