@@ -112,9 +112,9 @@ def test_manual_modes_need_manual_input_and_fail_safe_without_it(plant):  # noqa
     (UserModeIntention::change, HealthAndArmingChecks/checks/rcAndDataLinkCheck.cpp "No
     manual control input"; disarmed it is taken and arming is denied: test_px4_compare.py on
     real PX4 v1.15.4); new input counts from the next of Commander.cpp's 10 Hz health checks
-    (commands are handled after them); with input it flies, and the input lost for COM_RC_LOSS_T in POSCTL
-    runs NAV_RCL_ACT (2: Return; commander/failsafe/failsafe.cpp manual_control_signal_lost)
-    COM_FAIL_ACT_T (5 s) later, once."""
+    (commands are handled after them); with input it flies, and the input lost for
+    COM_RC_LOSS_T in POSCTL runs NAV_RCL_ACT (2: Return; commander/failsafe/failsafe.cpp
+    manual_control_signal_lost) COM_FAIL_ACT_T (5 s) later, once."""
     with Flight(plant) as f:
         f.take_off(2.5)
         result, why = f.core.set_mode(int(FlightMode.POSCTL))
