@@ -36,6 +36,19 @@ def fly_pattern(core: AutopilotCore, logger: AutopilotLogger, t0: int) -> int:
     return t
 
 
+def test_latest_link_never_moves_back(core, tmp_path):
+    """log.ulg stays on the latest session's file when an earlier session's writer thread
+    finishes after it (CI: SDLOG_MODE 1's from-boot file, twice as long, ended its write last
+    and log.ulg pointed to it)."""
+    core.params.set("SDLOG_MODE", 0)
+    logger = AutopilotLogger(tmp_path, core.params)
+    fly_pattern(core, logger, 9_000_000)
+    logger.close()
+    first, last = logger.files
+    logger._link_latest(first)  # the first file's writer finishing late
+    assert (tmp_path / "log.ulg").read_bytes() == last.read_bytes() != first.read_bytes()
+
+
 @pytest.mark.parametrize("mode, files", [(-1, 0), (0, 2), (1, 2), (2, 1)])
 def test_sdlog_mode(core, tmp_path, mode, files):
     core.params.set("SDLOG_MODE", mode)

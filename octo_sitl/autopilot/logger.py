@@ -173,6 +173,8 @@ class AutopilotLogger:
         self._writers: list[threading.Thread] = []
         self.files: list[Path] = []  # the files written (or being written)
         self.write_seconds: list[float] = []  # wall time of each file's write
+        self._link_lock = threading.Lock()
+        self._linked = -1  # index in `files` of the file log.ulg links to
 
     @property
     def mode(self) -> int:
@@ -213,13 +215,24 @@ class AutopilotLogger:
         t0 = time.perf_counter()
         s.w.close()
         self.write_seconds.append(time.perf_counter() - t0)
+        self._link_latest(s.path)
+
+    def _link_latest(self, path: Path) -> None:
+        """Link log.ulg to the written file `path` unless a later session's file is linked
+        already (the writer threads finish in any order: an early long session can end its
+        write after a later short one)."""
         latest = self.root / "log.ulg"
-        try:
-            if latest.exists() or latest.is_symlink():
-                latest.unlink()
-            os.link(s.path, latest)
-        except OSError:
-            pass
+        with self._link_lock:
+            index = self.files.index(path)
+            if index < self._linked:
+                return
+            self._linked = index
+            try:
+                if latest.exists() or latest.is_symlink():
+                    latest.unlink()
+                os.link(path, latest)
+            except OSError:
+                pass
 
     def current(self) -> tuple[Path, bytes] | None:
         """The session being logged: its file's path and the ULog of what it holds so far
