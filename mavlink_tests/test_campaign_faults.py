@@ -158,6 +158,11 @@ def test_local_worker_killed_mid_flight_costs_only_that_flight(tmp_path, spec):
 
 
 def test_flight_whose_worker_always_dies_is_an_error_row_and_a_rerun_flies_it(tmp_path, spec):
+    # 6 s flights (about 1 s of wall each, not 0.2 s): the 5 ms poll below must see flight 1
+    # running three times, and a loaded machine can delay it past a 0.2 s flight (CI: the
+    # campaign flew all 3 before the test saw one)
+    (tmp_path / "scenarios" / "short.yaml").write_text(yaml.safe_dump({
+        "name": "short", "duration_s": 6.0, "changes": [{"t_s": 0.0, "z": -0.5}]}))
     out = tmp_path / "out"
     args = (str(spec), "--flights", "3", "--workers", "1", "--out", str(out), "--no-plots")
     run = Run(tmp_path, *args)
