@@ -338,10 +338,20 @@ class Px4Launcher:
                     p.wait(max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        return [p.wait() for p in procs]
+        codes = [p.wait() for p in procs]
+        for p in procs:
+            _kill_leftovers(p)
+        return codes
 
     def _stop_px4(self, proc: subprocess.Popen) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL to PX4's own process group."""
+        """SIGINT, then SIGTERM, then SIGKILL to PX4's own process group; what is left of the
+        group after PX4 exits is killed too."""
+        try:
+            return self._signal_px4(proc)
+        finally:
+            _kill_leftovers(proc)
+
+    def _signal_px4(self, proc: subprocess.Popen) -> int:
         if proc.poll() is not None:
             return proc.returncode
         for sig, wait in ((signal.SIGINT, self.stop_timeout), (signal.SIGTERM, 5.0),
@@ -367,6 +377,15 @@ class Px4Launcher:
                     self.console.write(line.decode(errors="replace"))
                     self.console.flush()
         proc.stdout.close()
+
+
+def _kill_leftovers(proc: subprocess.Popen) -> None:
+    """SIGKILL what is left of an exited PX4's process group (its session: a `px4-param`
+    client of its start-up script outlived a PX4 that exited by itself, blocked for good)."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def _die_with_parent():
