@@ -131,9 +131,10 @@ def test_our_attitude_level_flies_like_real_px4(px4_build, tmp_path):
         err, shift = aligned_angle_rms(ours, px4, k)
         print(f"{k}: {math.degrees(err):.2f} deg RMS with ours shifted {shift * 1e3:+.0f} ms")
         assert math.degrees(err) <= 0.5, f"{k}: {math.degrees(err):.2f} deg RMS"
-    # vx, vy, x, y integrate the tilt: the companion times the doublets' edges on the wall
-    # clock, and each edge a few ms off leaves a velocity offset (6 deg of roll is 1.03 m/s^2:
-    # 20 ms is 2 cm/s, four edges per doublet). Bounds from that: 10 cm/s, 40 cm. Measured:
+    # vx, vy, x, y integrate the tilt: the companion times the doublets' edges by the ATTITUDE
+    # stamps (late under load), and each edge a few ms off leaves a velocity offset (6 deg of
+    # roll is 1.03 m/s^2: 20 ms is 2 cm/s, four edges per doublet). Bounds from that: 10 cm/s,
+    # 40 cm. Measured:
     # vy 6.0 cm/s and y 19.6 cm on a CI run under load (phi 0.29 deg RMS, aligned); the law's
     # own check is the angles' above
     assert rms["vz"] <= 0.05, f"vz: {rms['vz'] * 100:.1f} cm/s RMS"
