@@ -31,7 +31,6 @@ are bounded. A closed or reset connection raises
 
 from __future__ import annotations
 
-import errno
 import math
 import os
 import select
@@ -53,6 +52,7 @@ from octo_sitl.mavlink.simulator_link import (  # noqa: E402
     LinkClosed,
     StateSample,
 )
+from octo_sitl.mavlink.stream_socket import describe_error, send_all  # noqa: E402
 from octo_sitl.physics.mocap import MocapSample  # noqa: E402
 from octo_sitl.physics.optical_flow import FlowSample  # noqa: E402
 from octo_sitl.physics.rangefinder import RangeConfig, RangeSample  # noqa: E402
@@ -64,6 +64,7 @@ MODE_ARMED = 129  # MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABL
 MODE_DISARMED = 1
 FLAG_LOCKSTEP = 1
 _RECV_SIZE = 65536
+_PEER = "the simulator"
 _G_MG = 9.80665e-3  # m/s^2 per mG
 # the lockstep messages through simulator_link's fast codec (equal to pymavlink's; tested)
 _SIM_DECODER = FastDecoder([mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,
@@ -284,23 +285,8 @@ class AutopilotLink:
     def _send(self, data: bytes, timeout: float = 5.0) -> None:
         if self._sock is None:
             raise LinkClosed("not connected")
-        view = memoryview(data)
-        deadline = None
-        while view:
-            try:
-                n = self._sock.send(view)
-                view = view[n:]
-                self.stats.bytes_sent += n
-            except (BlockingIOError, InterruptedError):
-                now = time.monotonic()
-                deadline = deadline or now + timeout
-                if now >= deadline:
-                    self.close()
-                    raise LinkClosed(f"simulator stopped reading for {timeout:.1f} s") from None
-                select.select([], [self._sock], [], min(0.05, deadline - now))
-            except OSError as e:
-                self.close()
-                raise LinkClosed(_describe(e)) from None
+        self.stats.bytes_sent += send_all(self._sock, data, timeout=timeout, peer=_PEER,
+                                          close=self.close)
 
     # -- receiving
 
@@ -346,7 +332,7 @@ class AutopilotLink:
             return
         except OSError as e:
             self.close()
-            raise LinkClosed(_describe(e)) from None
+            raise LinkClosed(describe_error(e, _PEER)) from None
         if not data:
             self.close()
             raise LinkClosed("the simulator closed the connection")
@@ -472,8 +458,3 @@ class AutopilotLink:
             name = m.get_type()
             st.other[name] = st.other.get(name, 0) + 1
 
-
-def _describe(e: OSError) -> str:
-    if e.errno in (errno.ECONNRESET, errno.EPIPE):
-        return "connection reset by the simulator"
-    return f"socket error: {e.strerror or e}"

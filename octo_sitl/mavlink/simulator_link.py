@@ -19,7 +19,6 @@ cost time but never memory or a stall.
 
 from __future__ import annotations
 
-import errno
 import os
 import select
 import socket
@@ -76,6 +75,11 @@ from octo_sitl.mavlink.sim_messages import (  # noqa: E402, F401 (re-exported)
     odometry_message,
     odometry_values,
 )
+from octo_sitl.mavlink.stream_socket import (  # noqa: E402, F401 (LinkClosed re-exported)
+    LinkClosed,
+    describe_error,
+    send_all,
+)
 from octo_sitl.physics.mocap import MocapSample  # noqa: E402
 from octo_sitl.physics.optical_flow import FlowSample  # noqa: E402
 from octo_sitl.physics.rangefinder import RangeSample  # noqa: E402
@@ -86,11 +90,7 @@ _ACT_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _ACT_CRC_EXTRA = bytes([mavlink.MAVLink_hil_actuator_controls_message.crc_extra])
 _RECV_SIZE = 65536
 _COMPACT_AT = 65536
-
-
-class LinkClosed(ConnectionError):
-    """The autopilot closed the connection or it failed."""
-
+_PEER = "the autopilot"
 
 
 @dataclass(frozen=True, slots=True)
@@ -386,23 +386,8 @@ class SimulatorConnection:
         """Write all of `data`; LinkClosed when the peer is gone or stops reading."""
         if self.closed:
             raise LinkClosed("connection already closed")
-        view = memoryview(data)
-        deadline = None
-        while view:
-            try:
-                n = self._sock.send(view)
-                view = view[n:]
-                self.stats.bytes_sent += n
-            except (BlockingIOError, InterruptedError):
-                now = time.monotonic()
-                deadline = deadline or now + timeout
-                if now >= deadline:
-                    self.close()
-                    raise LinkClosed(f"autopilot stopped reading for {timeout:.1f} s") from None
-                select.select([], [self._sock], [], min(0.05, deadline - now))
-            except OSError as e:
-                self.close()
-                raise LinkClosed(_describe(e)) from None
+        self.stats.bytes_sent += send_all(self._sock, data, timeout=timeout, peer=_PEER,
+                                          close=self.close)
 
     # -- receiving
 
@@ -445,7 +430,7 @@ class SimulatorConnection:
             self.close()
             if self._events:
                 return
-            raise LinkClosed(_describe(e)) from None
+            raise LinkClosed(describe_error(e, _PEER)) from None
         if not data:
             self.close()
             if self._events:
@@ -479,8 +464,3 @@ def _event_name(ev: LinkEvent) -> str:
         return "HEARTBEAT"
     return ev.name
 
-
-def _describe(e: OSError) -> str:
-    if e.errno in (errno.ECONNRESET, errno.EPIPE):
-        return "connection reset by the autopilot"
-    return f"socket error: {e.strerror or e}"
