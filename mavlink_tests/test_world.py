@@ -237,6 +237,47 @@ def test_ceiling_and_yawed_wall():
     assert log["y"].min() < -0.3 and log["x"].max() > 1.0
 
 
+def test_accelerometer_feels_the_wall_it_is_pressed_against():
+    """Tilted 10 deg toward a wall it touches, on hover thrust: the wall stops it, so the
+    truth acceleration is zero and the accelerometer (specific force) reads -g straight up in
+    the world, as at rest on the ground; the thrust's pull into the wall, g tan 10 deg =
+    1.73 m/s^2, is cancelled by the wall's reaction (physics/collision.py P_CONTACT_NORMAL).
+    Before, the accelerometer read that phantom 1.73 m/s^2, and an estimator on optical flow
+    integrated it into metres of position error while the hull stood at a pipe's wall."""
+    from octo_sitl.physics import dynamics as dyn
+    from octo_sitl.physics.plant import PhysicsModel, Plant, initial_state
+
+    face = 0.5
+    world = parse_world(wall_world(face), "test")
+    tilt = math.radians(10.0)
+    s = initial_state((face - HULL, 0.0, -1.0))
+    dyn.quat_from_euler(0.0, -tilt, 0.0, s[dyn.QUAT:dyn.QUAT + 4])  # nose down: thrust north
+    w = math.sqrt(AF.mass * AF.gravity / math.cos(tilt) / (8 * AF.thrust_coefficient))
+    s[dyn.ROTOR:dyn.ROTOR + 8] = w
+    plant = Plant(AF, PhysicsModel.build(AF, world=world), physics_rate=1000.0, state=s)
+    plant.step(np.full(8, w), 0.5)
+    st = plant.snapshot()
+    assert plant.contacts == 1 and not plant.crashed
+    assert st.position[0] == pytest.approx(face - HULL, abs=1e-3)  # held at the wall
+    assert abs(st.velocity[0]) < 1e-9 and abs(st.velocity[2]) < 0.05
+    qw, qx, qy, qz = st.quaternion  # body FRD -> world NED
+    rot = np.array([
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]])
+    f_world = rot @ st.specific_force
+    assert abs(f_world[0]) < 0.01, f_world  # no pull into the wall (was 1.73 m/s^2)
+    assert f_world[2] == pytest.approx(-AF.gravity, abs=0.05)
+    # Away from the wall the same attitude accelerates north at g tan 10 deg, and the
+    # accelerometer says so.
+    s[dyn.POS] = face - HULL - 1.0
+    free = Plant(AF, PhysicsModel.build(AF, world=world), physics_rate=1000.0, state=s)
+    free.step(np.full(8, w), 0.05)
+    fs = free.snapshot()
+    assert free.contacts == 0
+    assert (rot @ fs.specific_force)[0] == pytest.approx(AF.gravity * math.tan(tilt), rel=0.02)
+
+
 # ---------------------------------------------------------------------------- the plant
 
 

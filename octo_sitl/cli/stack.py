@@ -193,15 +193,18 @@ def companion_flight_argv(args: argparse.Namespace, ekf_origin: bool) -> list[st
     return argv
 
 
-def _write_mocap_params(path: Path, airframe, mocap) -> None:
-    """Our autopilot's parameter file for motion capture: the EKF2 settings of PX4's
-    (`airframe px4 --positioning mocap`) that our estimator honours (docs/positioning.md)."""
+def _write_indoor_params(path: Path, airframe, world, mocap) -> None:
+    """Our autopilot's parameter file in a world without GPS: the EKF2 settings of PX4's
+    (`airframe px4 --positioning mocap|flow`, motion capture where the world has it, else
+    optical flow + range) that our estimator honours (docs/positioning.md)."""
     import json
 
-    from octo_sitl.px4.airframe_files import ours_mocap_params
+    from octo_sitl.px4.airframe_files import ours_flow_params, ours_mocap_params
 
+    params = (ours_mocap_params(airframe, mocap) if "mocap" in world.positioning
+              else ours_flow_params(airframe))
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(ours_mocap_params(airframe, mocap), indent=1))
+    path.write_text(json.dumps(params, indent=1))
 
 
 def cmd_stack(args: argparse.Namespace) -> int:
@@ -258,15 +261,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
         (["--no-noise"] if args.no_noise else []) + \
         ([] if world is None else ["--world", args.world]) + mocap_argv(args)
     no_gps = world is not None and not world.has_gps
-    if not px4 and no_gps and "mocap" not in world.positioning:
-        # our autopilot fuses GPS and motion capture, not optical flow yet
-        print(f"octo-sitl stack: {world.label} has no GPS and no motion capture; our "
-              f"autopilot does not fuse optical flow yet, so the plant sends GPS fixes there "
-              f"anyway (--gps always)", flush=True)
-        sensors += ["--gps", "always"]
-    elif not px4 and no_gps:
-        # our autopilot on motion capture: the EKF2 settings PX4 gets for it (its params file)
-        _write_mocap_params(out / "autopilot" / "params.json", flight[0], mocap)
+    if not px4 and no_gps:
+        # our autopilot without GPS: the EKF2 settings PX4 gets there (its params file)
+        _write_indoor_params(out / "autopilot" / "params.json", flight[0], world, mocap)
     plant = ["plant", "--port", str(plant_port), "--log-dir", str(out / "plant"), "--once",
              "--speed", "1" if args.realtime else "0", "--quiet", *common, *sensors,
              *fault_wind_argv(args)]
@@ -285,7 +282,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     # companion's own folder keeps its log and metrics (the autopilot's estimate)
     companion = ["companion", "--connect", f"udpin:127.0.0.1:{api_port}", "--output",
                  args.output, "--out", str(out / "companion"), "--no-figures", *common, *key,
-                 *companion_flight_argv(args, no_gps and (px4 or "mocap" in world.positioning))]
+                 *companion_flight_argv(args, no_gps)]
     if px4:
         if args.gcs_port:
             raise ConfigError("--gcs-port is not for --autopilot px4 (PX4 sends to UDP 14550)")

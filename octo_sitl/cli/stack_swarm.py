@@ -182,8 +182,6 @@ def cmd_stack_swarm(args: argparse.Namespace) -> int:
         (["--no-noise"] if args.no_noise else []) + \
         ([] if world is None else ["--world", args.world]) + mocap_argv(args)
     no_gps = world is not None and not world.has_gps
-    if not px4 and no_gps and "mocap" not in world.positioning:
-        sensors += ["--gps", "always"]  # as the single stack: ours fuses no optical flow
     swarm = ["--vehicles", str(n), "--formation", str(form_file), "--no-separation-check"]
     if args.downwash:
         swarm.append("--downwash")
@@ -220,12 +218,12 @@ def cmd_stack_swarm(args: argparse.Namespace) -> int:
                                 str(out / "plant"), "--once", "--speed",
                                 "1" if args.realtime else "0", "--quiet", *swarm, *common,
                                 *sensors, *fault_wind_argv(args)]))
-        if no_gps and "mocap" in world.positioning:
-            from octo_sitl.cli.stack import _write_mocap_params
+        if no_gps:
+            from octo_sitl.cli.stack import _write_indoor_params
 
             for i in range(n):
-                _write_mocap_params(out / f"vehicle-{i}" / "autopilot" / "params.json",
-                                    airframe, mocap_config(args))
+                _write_indoor_params(out / f"vehicle-{i}" / "autopilot" / "params.json",
+                                     airframe, world, mocap_config(args))
         locals_ = free_ports(*[socket.SOCK_DGRAM] * (2 * n)) if base is None else None
         for i in range(n):
             ap = ["autopilot", "--instance", str(i if base is None else base + i),
@@ -249,7 +247,7 @@ def cmd_stack_swarm(args: argparse.Namespace) -> int:
                 args.output, "--out", str(out / f"vehicle-{i}" / "companion"),
                 "--vehicles", str(n), "--slot", str(i), "--formation", str(form_file),
                 "--start-at", f"{start_s:g}", "--no-figures", *common, *key,
-                *companion_flight_argv(args, no_gps and (px4 or "mocap" in world.positioning))]
+                *companion_flight_argv(args, no_gps)]
         roles.append((f"companion-{i}", comp))
 
     who = f"PX4 instances {base}..{base + n - 1}" if px4 else "our autopilots"

@@ -13,10 +13,13 @@ The hull is a sphere of radius P_HULL_RADIUS (m) around the centre of gravity. T
 than bound + radius from the centre cannot touch it (one distance test per primitive).
 
 A hull that reaches into a primitive is pushed back out along the surface normal and loses its
-velocity into the surface (it slides along it, no friction, no bounce). A contact starts at the
-first step the hull reaches into a surface and lasts while it stays within CONTACT_MARGIN of
-one; its first step is classified by the speed into the surface: above P_HULL_CRASH_SPEED a
-crash, else a contact; params record the count, time, speed and primitive (P_CONTACTS ...).
+velocity into the surface (it slides along it, no friction, no bounce). While it touches, the
+surface's normal is kept (P_CONTACT_NORMAL): the surface's reaction cancels the acceleration
+into it, which the accelerometer feels (dynamics.specific_force) as it feels the ground's.
+A contact starts at the first step the hull reaches into a surface and lasts while it stays
+within CONTACT_MARGIN of one; its first step is classified by the speed into the surface:
+above P_HULL_CRASH_SPEED a crash, else a contact; params record the count, time, speed and
+primitive (P_CONTACTS ...).
 """
 
 from __future__ import annotations
@@ -42,7 +45,8 @@ P_HIT_SPEED = 64  # m/s into the surface at the start of the last contact
 P_HIT_INDEX = 65  # primitive (world row) of the last contact
 P_MAX_HIT_SPEED = 66  # m/s, the fastest contact so far
 P_FIRST_CONTACT_T = 67  # s, time of the first contact (inf: none yet)
-N_CONTACT_PARAMS = 9
+P_CONTACT_NORMAL = 68  # 3 slots: outward unit normal NED of the surface touched (0: none)
+N_CONTACT_PARAMS = 12
 
 # Contact results.
 HIT_NONE = 0
@@ -150,6 +154,8 @@ def world_contact(t, s, world, p):
     r = p[P_HULL_RADIUS]
     touching = False
     result = HIT_NONE
+    nrm = p[P_CONTACT_NORMAL:P_CONTACT_NORMAL + 3]  # a view: written in place
+    nrm[0] = nrm[1] = nrm[2] = 0.0
     for i in range(world.shape[0]):
         d, nx, ny, nz = _depth(world, i, s[POS], s[POS + 1], s[POS + 2], r)
         if d <= -CONTACT_MARGIN:
@@ -157,8 +163,10 @@ def world_contact(t, s, world, p):
         if d <= 0.0:  # near the surface: a contact goes on, none starts
             if p[P_IN_CONTACT] != 0.0:
                 touching = True
+                nrm[0], nrm[1], nrm[2] = nx, ny, nz
             continue
         touching = True
+        nrm[0], nrm[1], nrm[2] = nx, ny, nz
         s[POS] += d * nx
         s[POS + 1] += d * ny
         s[POS + 2] += d * nz

@@ -86,6 +86,7 @@ P_HIT_SPEED = col.P_HIT_SPEED
 P_HIT_INDEX = col.P_HIT_INDEX
 P_MAX_HIT_SPEED = col.P_MAX_HIT_SPEED
 P_FIRST_CONTACT_T = col.P_FIRST_CONTACT_T
+P_CONTACT_NORMAL = col.P_CONTACT_NORMAL
 # Heavy cargo (physics/payload.py writes them): at the first physics step at or after
 # P_PAYLOAD_T the mass and the inertia arrays switch to the values after the change.
 P_PAYLOAD = P_HULL_RADIUS + col.N_CONTACT_PARAMS
@@ -332,8 +333,18 @@ def ground_step(t, s, p, inertia, inertia_inv, torque_map, acc, z_before):
 
 @nb.njit(**_JIT)
 def specific_force(t, s, p, inertia, inertia_inv, torque_map, acc, out):
-    """Accelerometer truth: (a - g e3) rotated into the body, m/s^2 (at rest level: z = -g)."""
+    """Accelerometer truth: (a - g e3) rotated into the body, m/s^2 (at rest level: z = -g).
+
+    Against a wall or ceiling (P_IN_CONTACT) the surface's reaction cancels the acceleration
+    into it (P_CONTACT_NORMAL, outward), as the ground's does at rest."""
     _accelerations(t, s, p, inertia, inertia_inv, torque_map, acc)
+    if p[P_IN_CONTACT] != 0.0:
+        nx, ny, nz = p[P_CONTACT_NORMAL], p[P_CONTACT_NORMAL + 1], p[P_CONTACT_NORMAL + 2]
+        an = acc[0] * nx + acc[1] * ny + acc[2] * nz
+        if an < 0.0:  # into the surface
+            acc[0] -= an * nx
+            acc[1] -= an * ny
+            acc[2] -= an * nz
     fx, fy, fz = acc[0], acc[1], acc[2] - p[P_G]
     qw, qx, qy, qz = s[QUAT], s[QUAT + 1], s[QUAT + 2], s[QUAT + 3]
     # R^T f

@@ -316,8 +316,8 @@ def ours_mocap_params(airframe: Any, mocap: Any = None, step_s: float = 0.004
 def ekf2_flow_params(airframe: Any) -> dict[str, float]:
     """EKF2 on optical flow + a downward range finder (no GPS, no vision): EKF2_OF_CTRL 1,
     EKF2_RNG_CTRL 1 (conditional), EKF2_HGT_REF 0 (barometer; the range finder helps near the
-    floor), EKF2_EV_CTRL 0, EKF2_GPS_CTRL 0, SYS_HAS_GPS 0. The plant sends DISTANCE_SENSOR
-    but no HIL_OPTICAL_FLOW yet (docs/positioning.md)."""
+    floor), EKF2_EV_CTRL 0, EKF2_GPS_CTRL 0, SYS_HAS_GPS 0; the plant sends HIL_OPTICAL_FLOW
+    and DISTANCE_SENSOR there (docs/positioning.md)."""
     return {"EKF2_GPS_CTRL": 0, "SYS_HAS_GPS": 0, "EKF2_EV_CTRL": 0, "EKF2_OF_CTRL": 1,
             "EKF2_RNG_CTRL": 1, "EKF2_HGT_REF": 0}
 
