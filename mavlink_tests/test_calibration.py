@@ -6,6 +6,15 @@ accelerometer_calibration.cpp, level_calibration.cpp; measured on PX4 v1.15.4 SI
 takes 1.06 s, an accelerometer request at once after it is TEMPORARILY_REJECTED, a later one
 runs and fails after 26 s with "timeout: no motion" since nobody turns the vehicle over).
 
+The busy window after a procedure's last line is PX4's mechanism, not a race: the worker
+sleeps 600 ms after it (gyro_calibration.cpp, accelerometer_calibration.cpp,
+level_calibration.cpp: px4_usleep(600000), "give this message enough time to propagate"),
+worker_thread.cpp marks it finished only when it returns, and Commander.cpp's next loop pass
+(checkWorkerThread, every 10 ms) makes it idle. Both autopilots must reject for about that
+long after "calibration done: gyro" and accept after it (sim time: the ATTITUDE stamps).
+PX4 v1.15.4 measured 580-592 ms from the client's receipt of the line to the first ACCEPTED
+(tools/calibration_busy.py, 6 runs at load 9.6).
+
 PX4's gyro calibration compares the mean of its 250 samples with the median of the last 9
 and retries the whole run when they differ by more than 0.6 deg/s ("motion, retrying..",
 without the "[cal]" prefix: gyro_calibration.cpp, do_gyro_calibration). On our noisy gyro it
@@ -27,6 +36,9 @@ from octo_sitl.autopilot.interface import CommandResult
 
 GYRO, ACCEL, LEVEL = (1, 0, 0, 0, 0, 0, 0), (0, 0, 0, 0, 1, 0, 0), (0, 0, 0, 0, 2, 0, 0)
 TIMEOUT = 90.0  # wall s for one step, generous for a loaded machine
+# s of sim time from "calibration done: gyro" to the first ACCEPTED: PX4's 600 ms sleep and
+# commander pass, less the line's way to the client, plus the client's last round trip
+BUSY_S = (0.5, 1.0)
 MOTION_RETRY = "motion, retrying"  # PX4 gyro_calibration.cpp
 
 
@@ -58,16 +70,22 @@ class Client:
         assert self.conn.wait_heartbeat(timeout=240) is not None  # a cold start on a loaded machine
         self.cal: list[str] = []
         self._beat = 0.0
+        self.sim_s = 0.0  # the autopilot's sim time, s: the last ATTITUDE stamp
+        self.gyro_done_s: float | None = None  # sim s when "calibration done: gyro" came
 
     def _pump(self, timeout: float = 0.2):
         if time.monotonic() - self._beat > 1.0:
             self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
             self._beat = time.monotonic()
-        m = self.conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True,
+        m = self.conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT", "ATTITUDE"], blocking=True,
                                  timeout=timeout)
+        if m is not None and m.get_type() == "ATTITUDE":
+            self.sim_s = m.time_boot_ms * 1e-3
         if m is not None and m.get_type() == "STATUSTEXT" and (
                 m.text.startswith("[cal]") or m.text.startswith(MOTION_RETRY)):
             self.cal.append(m.text)
+            if m.text.startswith("[cal] calibration done: gyro"):
+                self.gyro_done_s = self.sim_s
         return m
 
     def command(self, params: tuple) -> int:
@@ -91,17 +109,21 @@ class Client:
             assert time.monotonic() < deadline, "calibration never accepted again"
 
 
-def calibration_flow(port: int) -> tuple[list[int], list[str]]:
+def calibration_flow(port: int) -> tuple[list[int], list[str], float]:
+    """(the gyro's and the at-once accelerometer's answers, the "[cal]" lines, sim s from
+    "calibration done: gyro" to the accelerometer's ACCEPTED)."""
     c = Client(port)
     try:
         answers = [c.command(GYRO)]
         c.until_text("[cal] calibration done: gyro")
         answers.append(c.command(ACCEL))  # at once, as MAVSDK's example does
         c.until_accepted(ACCEL)
+        busy = c.sim_s - c.gyro_done_s
         c.until_text("[cal] calibration failed: accel")
         c.until_accepted(LEVEL)
         c.until_text("[cal] calibration done: level")
-        return answers, [re.sub(r"\[-?[\d.]+ -?[\d.]+ -?[\d.]+\]", "[...]", t) for t in c.cal]
+        lines = [re.sub(r"\[-?[\d.]+ -?[\d.]+ -?[\d.]+\]", "[...]", t) for t in c.cal]
+        return answers, lines, busy
     finally:
         c.conn.close()
 
@@ -116,8 +138,12 @@ def test_calibration_matches_px4(px4_build, tmp_path):
         px4 = calibration_flow(px4_sitl.api_port)
         ours = ours_run.result(timeout=4 * TIMEOUT)
     print("PX4:", px4, "\nours:", ours)
+    print(f"busy after 'calibration done: gyro': PX4 {px4[2] * 1e3:.0f} ms, ours "
+          f"{ours[2] * 1e3:.0f} ms of sim time")
     assert px4[0] == [CommandResult.ACCEPTED, CommandResult.TEMPORARILY_REJECTED], px4[0]
     assert ours[0] == px4[0]
+    for who, busy in (("PX4", px4[2]), ("ours", ours[2])):
+        assert BUSY_S[0] <= busy <= BUSY_S[1], f"{who}: busy {busy:.3f} s after the gyro"
     px4_lines, retries = without_motion_retries(px4[1])
     if retries:
         print(f"PX4 retried its gyro calibration {retries} time(s) on motion")

@@ -13,6 +13,14 @@ were measured on PX4 v1.15.4 SITL with our plant, the vehicle at rest on the gro
   (its mean specific force), then asks for the other sides five times, 3.8 s apart, and fails
   26 s after the start with "calibration failed: timeout: no motion";
 - level: progress in steps of 20, done after 0.65 s.
+After its last line ("calibration done" or "calibration failed") each procedure's worker
+sleeps 600 ms "to give this message enough time to propagate" before it returns
+(gyro_calibration.cpp, accelerometer_calibration.cpp, level_calibration.cpp:
+px4_usleep(600000), sim time in lockstep); worker_thread.cpp marks the task finished after
+that, and Commander::run's next pass (every COMMANDER_MONITORING_INTERVAL, 10 ms:
+checkWorkerThread) resets it to idle: only then is a new request ACCEPTED. Measured on
+PX4 v1.15.4 SITL (tools/calibration_busy.py): 580-592 ms of sim time from the client's
+receipt of "calibration done: gyro" to the first ACCEPTED.
 Magnetometer, baro, RC, airspeed and ESC calibrations are not modelled: UNSUPPORTED, with a
 reason (PX4 would run them).
 """
@@ -24,7 +32,8 @@ from dataclasses import dataclass
 from octo_sitl.autopilot.interface import CommandResult, StatusText
 
 SEV_CRITICAL, SEV_INFO = 2, 6
-AFTER_DONE_BUSY_S = 0.05  # the worker is still busy this long after its last line (measured)
+PROPAGATE_S = 0.6  # the worker sleeps this long after its last line, then ends
+COMMANDER_PASS_US = 10_000  # the commander's loop period: it sees the ended worker on a pass
 _SIDES = "back front left right up down"
 
 
@@ -73,8 +82,9 @@ def _accel() -> list[_Line]:
 
 class Calibration:
     """The calibration worker: one procedure at a time, its lines released as sim time
-    passes (`step`). While a line is pending, or AFTER_DONE_BUSY_S after the last one, it is
-    busy (PX4's `_worker_thread.isBusy()`)."""
+    passes (`step`). While a line is pending, and after the last one until the first
+    commander pass (a multiple of COMMANDER_PASS_US of sim time) PROPAGATE_S or more after
+    it, it is busy (PX4's `_worker_thread.isBusy()`: not idle)."""
 
     def __init__(self) -> None:
         self._lines: list[_Line] = []
@@ -128,5 +138,6 @@ class Calibration:
                 text = text.format(result=f"[{mean[0]:.3f} {mean[1]:.3f} {mean[2]:.3f}]")
             out.append(StatusText(line.severity, text))
         if not self._lines:
-            self._busy_until_us = now_us + int(AFTER_DONE_BUSY_S * 1e6)
+            end = now_us + int(PROPAGATE_S * 1e6)
+            self._busy_until_us = -(-end // COMMANDER_PASS_US) * COMMANDER_PASS_US
         return out
