@@ -2,9 +2,13 @@
 PX4 and against our autopilot, timed in the autopilot's sim time (ATTITUDE.time_boot_ms).
 
 `fly_sequence(conn)`: stream SET_ATTITUDE_TARGET (attitude quaternion + normalised thrust,
-body rates ignored) at `rate_hz` wall clock, switch to OFFBOARD, arm, run `SEQUENCE` from the
-first telemetry after arming, then AUTO.LAND and wait for the disarm. Returns the sim time
-(s since the autopilot's boot) at which the sequence started.
+body rates ignored) at `rate_hz` wall clock and at once after every new ATTITUDE (asked for
+at 250 Hz), switch to OFFBOARD, arm, run `SEQUENCE` from the first telemetry after arming,
+then AUTO.LAND and wait for the disarm. Returns the sim time (s since the autopilot's boot)
+at which the sequence started. The sequence's clock is the newest ATTITUDE stamp: it never
+runs ahead of the autopilot nor back (a wall-clock guess between stamps did both under
+load, where the sim runs slower than the wall clock: a doublet edge sent, taken back for a
+step, then sent again).
 
 The sequence (open loop in position, so both vehicles must share the law to share the path):
 climb at thrust 0.40 for 1 s, brake at the mirror thrust about hover for 1 s, hover, then a
@@ -78,7 +82,7 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
     sysid = conn.target_system
     period = 1.0 / rate_hz
     sim_t = [None]
-    recv_wall = [0.0]  # monotonic time of the last ATTITUDE
+    fresh = [False]  # an ATTITUDE newer than the last setpoint came
     armed = [False]
     landed_state = [0]
     texts: list[str] = []
@@ -92,8 +96,10 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
             if m.get_srcSystem() != sysid:
                 continue
             if k == "ATTITUDE":
-                sim_t[0] = m.time_boot_ms * 1e-3
-                recv_wall[0] = time.monotonic()
+                t = m.time_boot_ms * 1e-3
+                if sim_t[0] is None or t > sim_t[0]:
+                    sim_t[0] = t
+                    fresh[0] = True
             elif k == "HEARTBEAT" and m.get_srcComponent() == 1:
                 armed[0] = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif k == "EXTENDED_SYS_STATE":
@@ -103,9 +109,8 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
                 log(m.text)
 
     def now() -> float:
-        """Sim time now: the last ATTITUDE stamp advanced by the wall clock since (the
-        stamps come every 10 ms; the sim runs at real time here)."""
-        return sim_t[0] + min(time.monotonic() - recv_wall[0], 0.02)
+        """Sim time now: the newest ATTITUDE stamp (every 4 ms of sim time)."""
+        return sim_t[0]
 
     def send(roll: float, pitch: float, yaw: float, thrust: float) -> None:
         ms = int((sim_t[0] or 0.0) * 1e3) & 0xFFFFFFFF
@@ -121,12 +126,13 @@ def fly_sequence(conn, hover: float, *, rate_hz: float = 50.0, timeout: float = 
                                     f"{texts[-5:]}")
             pump()
             now = time.monotonic()
-            if now >= nxt:
+            if now >= nxt or fresh[0]:
+                fresh[0] = False
                 send(*setpoint())
                 nxt = now + period
-            time.sleep(0.002)
+            time.sleep(0.001)
 
-    for name, hz in (("ATTITUDE", 100.0), ("EXTENDED_SYS_STATE", 10.0)):
+    for name, hz in (("ATTITUDE", 250.0), ("EXTENDED_SYS_STATE", 10.0)):
         msg_id = getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}")
         mav.command_long_send(sysid, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                               msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
