@@ -61,8 +61,13 @@ from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import collective_thrust_max
 
 OUTPUTS = ("actuators", "attitude")
-# ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT, BATTERY_STATUS: not used.
-UNUSED_STREAMS = (31, 33, 74, 24, 147)
+# ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT, BATTERY_STATUS, and the
+# onboard link's other fast streams of PX4 v1.15 (mavlink_main.cpp, MAVLINK_MODE_ONBOARD):
+# HIGHRES_IMU (50 Hz), ODOMETRY (30 Hz), SERVO_OUTPUT_RAW, ALTITUDE, ATTITUDE_TARGET,
+# POSITION_TARGET_LOCAL_NED (10 Hz each): not used. Off, they cost neither side CPU
+# (a companion on PX4 decoded about 170 of them per sim second besides its 500 telemetry
+# messages: tools/bench_swarm_stack.py --cpu, cProfile).
+UNUSED_STREAMS = (31, 33, 74, 24, 147, 105, 331, 36, 141, 83, 85)
 MAV_RESULT_ACCEPTED = 0
 
 
