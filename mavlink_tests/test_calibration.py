@@ -13,7 +13,8 @@ worker_thread.cpp marks it finished only when it returns, and Commander.cpp's ne
 (checkWorkerThread, every 10 ms) makes it idle. Both autopilots must reject for about that
 long after "calibration done: gyro" and accept after it (sim time: the ATTITUDE stamps).
 PX4 v1.15.4 measured 580-592 ms from the client's receipt of the line to the first ACCEPTED
-(tools/calibration_busy.py, 6 runs at load 9.6).
+(tools/calibration_busy.py, 6 runs at load 9.6; 588-628 ms in 5 runs at load 17 with two busy
+loops beside).
 
 PX4's gyro calibration compares the mean of its 250 samples with the median of the last 9
 and retries the whole run when they differ by more than 0.6 deg/s ("motion, retrying..",

@@ -20,7 +20,8 @@ px4_usleep(600000), sim time in lockstep); worker_thread.cpp marks the task fini
 that, and Commander::run's next pass (every COMMANDER_MONITORING_INTERVAL, 10 ms:
 checkWorkerThread) resets it to idle: only then is a new request ACCEPTED. Measured on
 PX4 v1.15.4 SITL (tools/calibration_busy.py): 580-592 ms of sim time from the client's
-receipt of "calibration done: gyro" to the first ACCEPTED.
+receipt of "calibration done: gyro" to the first ACCEPTED (6 runs, load 9.6), 588-628 ms
+with two busy loops beside (5 runs, load 17: the client's round trips are slower).
 Magnetometer, baro, RC, airspeed and ESC calibrations are not modelled: UNSUPPORTED, with a
 reason (PX4 would run them).
 """
