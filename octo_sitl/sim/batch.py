@@ -50,9 +50,11 @@ def batch_key(flight: Flight) -> Hashable:
             config.gyro_noise_density > 0.0)
 
 
-def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5) -> list[FlightResult]:
+def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
+              lanes: bool = True) -> list[FlightResult]:
     """Fly `flights` (equal `batch_key`s, else ConfigError) together; their FlightResults in
-    order, each as `loop.fly(airframe, scenario, config, plant_airframe=plant)` gives it."""
+    order, each as `loop.fly(airframe, scenario, config, plant_airframe=plant)` gives it.
+    `lanes`: as swarm_loop.fly_swarm's (the control laws over lanes of flights)."""
     if not flights:
         return []
     keys = {batch_key(f) for f in flights}
@@ -114,6 +116,6 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5) -> list[Fli
          _stack([failsafe.failsafe_state() for _ in range(n)]), air,
          np.full((n, config0.extra_delay_steps, 8), airframe0.rotor_speed_min)),
         (pms[0].world, hull, np.zeros((n, n), dtype=np.uint8), sw.event_buffer(1),
-         np.zeros((1, sw.EV_FIELDS)), np.zeros(1, dtype=np.int64), False, 0.0, False))
+         np.zeros((1, sw.EV_FIELDS)), np.zeros(1, dtype=np.int64), False, 0.0, False), lanes)
     return [_vehicle_result(log[v, : rows_done[v]].copy(), events[v], pp[v], ds[v],
                             pms[v].world_names, wall, v, ()) for v in range(n)]

@@ -31,6 +31,7 @@ from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.physics.turbulence import air_velocity
 from octo_sitl.scenario import Scenario
 from octo_sitl.sim import loop
+from octo_sitl.sim import swarm_step as ss
 from octo_sitl.sim.formation import Formation, SlotReference, slot_reference
 from octo_sitl.sim.loop import (
     COLUMNS,
@@ -182,7 +183,7 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                cp, pinv, fz_in, fz_out, rules, in_max, integ, gains,
                r_axis, r_t0, r_delta, r_base, r_duration, log, events, rows_done,
                c_a, dp, ds, realloc, fs, air, w_delay, gyro_noise, world, hull, touching,
-               ev_buf, ev_log, n_ev, downwash, wind_down, contacts, bound):
+               ev_buf, ev_log, n_ev, downwash, wind_down, contacts, bound, lanes):
     """Fly log rows row0 .. row0 + n_rows - 1 of every vehicle (the first index of each
     stacked array) still flying; `rows_done[v]` counts vehicle v's rows (it stops growing at
     its crash). Arguments as loop.fly_rows, per vehicle: s (N, N_STATE), pp (N, N_PARAMS),
@@ -195,8 +196,9 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     mass kg, crash speed m/s; `touching` (N, N) uint8 their state; `ev_buf` a
     physics/swarm.py event buffer; `ev_log` (K, EV_FIELDS) and `n_ev` (1,) the contacts so far
     (a crash stops both vehicles at its time). `downwash`: the wake model on (physics/swarm.py)
-    adds to the constant down force `wind_down` (N). Returns the number of vehicles still
-    flying."""
+    adds to the constant down force `wind_down` (N). `lanes`: control steps without
+    scheduling run over lanes of vehicles (sim/swarm_step.py, bitwise the same; False: every
+    step per vehicle). Returns the number of vehicles still flying."""
     nv = s.shape[0]
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
@@ -220,6 +222,10 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     ev_work = np.zeros(sw.EV_FIELDS)
     thrust = np.zeros(nv)
     force = np.zeros((nv, 3))
+    use = np.zeros(nv, dtype=np.bool_)
+    n_sat_v = np.zeros(nv)
+    lane_blocks = np.zeros(((nv + ss.LANES - 1) // ss.LANES, ss.BLOCK))
+    packed = False  # the lanes hold the integ of the vehicles in `use`
     for v in range(nv):
         flying[v] = math.isnan(events[v, E_CRASH])
         for m in range(8):
@@ -239,8 +245,25 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             k = step0 + i * per_row + j
             t = k * dt_c
             sched = k % sched_every == 0
+            if lanes and not sched:
+                if not packed:
+                    ss.uses_lanes(flying, cp, use)
+                    ss.pack_state(use, integ, gains, cp, pinv, lane_blocks)
+                    packed = True
+                for v in range(nv):
+                    use[v] = use[v] and flying[v]
+                ss.vector_step(k, dt_c, i * per_row + j, use, s, cp, r_axis, r_t0, r_delta,
+                               r_base, r_duration, events, c_a, inertia, dp, ds, realloc, fs,
+                               gyro_noise, w_delay, w_cmd, w_apply, g_sum, n_sat_v, meas, ref,
+                               lane_blocks)
+                for v in range(nv):
+                    if use[v] and n_sat_v[v] > n_sat_max[v]:
+                        n_sat_max[v] = n_sat_v[v]
+            elif packed:
+                ss.unpack_integ(use, integ, lane_blocks)
+                packed = False
             for v in range(nv):
-                if not flying[v]:
+                if not flying[v] or (lanes and not sched and use[v]):
                     continue
                 detected[v], n_sat = loop.vehicle_step(
                     k, row, j == 0, dt_c, sched, s[v], pp[v], cp[v], pinv[v], fuzzy,
@@ -301,7 +324,9 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                 rows_done[v] = row + 1
                 n_flying += 1
         if n_flying == 0:
-            return 0
+            break
+    if packed:
+        ss.unpack_integ(use, integ, lane_blocks)
     n_flying = 0
     for v in range(nv):
         if flying[v]:
@@ -366,12 +391,15 @@ def fly_swarm(
     progress: Callable[[float, float], None] | None = None,
     chunk_seconds: float = 0.5,
     downwash: bool = False,
+    lanes: bool = True,
 ) -> SwarmResult:
     """Fly `formation` (one vehicle per slot) along `scenario`'s reference in process, all
     vehicles in one compiled kernel. Vehicle i draws its gusts from seed `config.seed + i`
     and its gyro noise from `config.noise_seed + i`; it starts on the ground under its slot's
     first reference. `downwash`: the wake of vehicles above pushes down (physics/swarm.py, a
-    model no anchor validates). One vehicle gives bitwise `loop.fly`'s log."""
+    model no anchor validates). One vehicle gives bitwise `loop.fly`'s log. `lanes`: the
+    control steps without scheduling run over lanes of vehicles (sim/swarm_step.py; False:
+    per vehicle, the same bits)."""
     config = config or FlightConfig()
     phys_per_ctrl, per_row, sched_every = config.ratios()
     if config.wind_model not in loop.WIND_MODELS:
@@ -432,7 +460,7 @@ def fly_swarm(
          integ, gains, r_axis, r_t0, r_delta, r_base, scenario.transition_duration,
          log, events, rows_done, c_a, _stack([dm.params for _ in range(n)]), ds,
          config.reallocation, fs, air, w_delay),
-        (pm.world, hull, touching, ev_buf, ev_log, n_ev, downwash, wind_down, True))
+        (pm.world, hull, touching, ev_buf, ev_log, n_ev, downwash, wind_down, True), lanes)
     contacts = tuple(VehicleContact(float(e[sw.EV_T]), int(e[sw.EV_I]), int(e[sw.EV_J]),
                                     float(e[sw.EV_SPEED]), int(e[sw.EV_KIND]) == sw.HIT_CRASH,
                                     int(e[sw.EV_STRIKER]))
@@ -446,10 +474,11 @@ def fly_swarm(
 def run_chunks(n_rows: int, per_row: int, phys_per_ctrl: int, sched_every: int,
                config: FlightConfig, chunk_seconds: float,
                progress: Callable[[float, float], None] | None, duration: float,
-               rngs: list | None, sigma: float, vehicles: tuple, world: tuple) -> float:
+               rngs: list | None, sigma: float, vehicles: tuple, world: tuple,
+               lanes: bool = True) -> float:
     """Drive `swarm_rows` over the flight in chunks of `chunk_seconds` (gyro noise drawn per
     chunk from each vehicle's generator in `rngs`); `vehicles`: its arguments s .. w_delay,
-    `world`: world .. contacts. Returns the wall time of the loop, s."""
+    `world`: world .. contacts; `lanes` as swarm_rows'. Returns the wall time of the loop, s."""
     n = vehicles[0].shape[0]
     dt_c = 1.0 / config.control_rate
     bound = np.zeros((n + 1, 3))
@@ -462,7 +491,7 @@ def run_chunks(n_rows: int, per_row: int, phys_per_ctrl: int, sched_every: int,
         noise = (np.zeros((n, 0, 3)) if rngs is None
                  else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
         flying = swarm_rows(row * per_row, row, m, per_row, phys_per_ctrl, sched_every, dt_c,
-                            *vehicles, noise, *world, bound)
+                            *vehicles, noise, *world, bound, lanes)
         row += m
         if progress is not None:
             progress(row / config.log_rate, duration)

@@ -1,0 +1,150 @@
+"""The swarm's control step over lanes of vehicles (issue 15's batched kernel, docs/swarm.md
+'Speed'): on a control step without gain scheduling, `vector_step` does for every vehicle
+marked in `use` what `loop.vehicle_step` does, BITWISE, with the PIV laws and the allocation
+of all of them run together by control/cascade_batch.py (SIMD across vehicles).
+
+Per vehicle, scalar and with the functions vehicle_step calls: the measurement (the Euler
+angles: atan2, asin), the reference, the gyro noise, the failure detector's observer (no
+isolation on these steps) and the landing failsafe; then the libm calls of the laws (sin and
+cos of the Euler angles, the two yaw wraps, the command disturbance's exp). The controller
+state `integ`, the gains and the parameters stay in the lane blocks between such steps
+(`pack_state` / `unpack_integ` around the scalar steps), so a step copies in only the
+measurement, the reference and those libm results, and copies out the commands.
+
+Not covered here, flown by the caller with loop.vehicle_step: scheduling steps (the fuzzy
+systems, the detector's isolation and the log row all happen on them: a log row's first step
+is a scheduling step), and vehicles with a rotor switched off (reduced allocation).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+from octo_sitl.control import cascade as ctl
+from octo_sitl.control import cascade_batch as cb
+from octo_sitl.control import failsafe
+from octo_sitl.control import failure_detector as fd
+from octo_sitl.sim.loop import E_SAT_STEPS, E_STEPS
+from octo_sitl.sim.references import reference_at
+
+LANES = cb.LANES
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+BLOCK = cb.BLOCK  # lane blocks for n vehicles: (ceil(n / LANES), BLOCK), vehicle v in lane
+# v % LANES of block v // LANES
+
+
+@nb.njit(**_JIT)
+def uses_lanes(flying, cp, use):
+    """use[v] := vehicle v is flown by `vector_step` on a step without scheduling (flying,
+    full allocation). Returns how many are."""
+    n = 0
+    for v in range(flying.shape[0]):
+        use[v] = flying[v] and cp[v, ctl.C_REALLOC] == 0.0
+        if use[v]:
+            n += 1
+    return n
+
+
+@nb.njit(**_JIT)
+def pack_state(use, integ, gains, cp, pinv, blocks):
+    """The lanes of the vehicles in `use` := their integ, gains, parameters and allocation."""
+    for v in range(use.shape[0]):
+        if not use[v]:
+            continue
+        b = blocks[v // LANES]
+        c = v % LANES
+        for i in range(ctl.N_INTEG):
+            b[(cb.K_INTEG + i) * LANES + c] = integ[v, i]
+        for a in range(6):
+            for g in range(3):
+                b[(cb.K_GAIN + 3 * a + g) * LANES + c] = gains[v, a, g]
+        cb.pack_params(b, c, cp[v], pinv[v])
+
+
+@nb.njit(**_JIT)
+def unpack_integ(use, integ, blocks):
+    """integ of the vehicles in `use` := their lanes' (after vector steps)."""
+    for v in range(use.shape[0]):
+        if not use[v]:
+            continue
+        b = blocks[v // LANES]
+        c = v % LANES
+        for i in range(ctl.N_INTEG):
+            integ[v, i] = b[(cb.K_INTEG + i) * LANES + c]
+
+
+@nb.njit(**_JIT)
+def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_duration, events,
+                c_a, inertia, dp, ds, realloc, fs, gyro_noise, w_delay, w_cmd, w_apply, g_sum,
+                n_sat, meas, ref, blocks):
+    """Control step k (t = k dt_c s, not a scheduling step) of the vehicles in `use`, each as
+    loop.vehicle_step(k, row, False, dt_c, False, ...) on its rows of the stacked arrays
+    (s (N, N_STATE), cp, r_* (N, m), events, c_a, inertia, dp, ds, fs, gyro_noise (N, m, 3)
+    at index jj, w_delay (N, n, 8), w_cmd, w_apply (N, 8), g_sum (N, 4)); their integ and
+    gains are in `blocks` (`pack_state`). n_sat[v] := vehicle v's rotors at a limit."""
+    t = k * dt_c
+    nv = s.shape[0]
+    for v in range(nv):
+        if not use[v]:
+            continue
+        ctl.measurement_from_state(s[v], meas)
+        reference_at(t, r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration, ref)
+        if gyro_noise.shape[1] > 0:
+            for a in range(3):
+                meas[9 + a] += gyro_noise[v, jj, a]
+        fd.detect(t, meas, w_cmd[v], dt_c, False, c_a[v], inertia[v], dp[v], ds[v])
+        if realloc:
+            failsafe.land_reference(t, ds[v, fd.S_COUNT], meas, ref, fs[v])
+        b = blocks[v // LANES]
+        c = v % LANES
+        for i in range(12):
+            b[(cb.K_MEAS + i) * LANES + c] = meas[i]
+        for i in range(7):
+            b[(cb.K_REF + i) * LANES + c] = ref[i]
+        q = cb.K_TRIG * LANES + c
+        b[q + cb.T_SIN_PSI * LANES] = math.sin(meas[8])
+        b[q + cb.T_COS_PSI * LANES] = math.cos(meas[8])
+        b[q + cb.T_COS_PHI * LANES] = math.cos(meas[6])
+        b[q + cb.T_COS_THETA * LANES] = math.cos(meas[7])
+        prev_psi = b[(cb.K_INTEG + ctl.I_PREV_SP + 2) * LANES + c]
+        b[q + cb.T_WRAP_DPSI * LANES] = ctl._wrap_pi(ref[3] - prev_psi)
+        b[q + cb.T_E_PSI * LANES] = ctl._wrap_pi(ref[3] - meas[8])
+        dist = 0.0
+        if cp[v, ctl.C_DIST_CMD] != 0.0:
+            dc = t - cp[v, ctl.C_DIST_B]
+            dist = cp[v, ctl.C_DIST_A] * math.exp(-dc * dc / (2.0 * cp[v, ctl.C_DIST_C]
+                                                              * cp[v, ctl.C_DIST_C]))
+        b[q + cb.T_DIST * LANES] = dist
+    for i in range(blocks.shape[0]):
+        for c in range(LANES):
+            v = i * LANES + c
+            if v < nv and use[v]:
+                cb.control_lanes(blocks[i], dt_c)
+                break
+    n_delay = w_delay.shape[1]
+    for v in range(nv):
+        if not use[v]:
+            continue
+        b = blocks[v // LANES]
+        c = v % LANES
+        for m in range(8):
+            w_cmd[v, m] = b[(cb.K_W + m) * LANES + c]
+        for a in range(4):
+            g_sum[v, a] += b[(cb.K_GAMMA + a) * LANES + c]
+        ns = b[cb.K_NSAT * LANES + c]
+        n_sat[v] = ns
+        if ns > 0:
+            events[v, E_SAT_STEPS] += 1.0
+        events[v, E_STEPS] += 1.0
+        if n_delay > 0:
+            slot = k % n_delay
+            for m in range(8):
+                w_apply[v, m] = w_delay[v, slot, m]
+                w_delay[v, slot, m] = w_cmd[v, m]
+        else:
+            for m in range(8):
+                w_apply[v, m] = w_cmd[v, m]
