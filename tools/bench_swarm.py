@@ -3,6 +3,7 @@ one compiled kernel with vehicle contacts) at N = 1, 8, 64, and today's single-v
 (sim/loop.py) in the same run, on the paper's scenario with the built-in circle formation.
 
     python tools/bench_swarm.py [--duration 3] [--control-rate 10000] [--repeat 3] [-n 1 8 64]
+                                [--per-vehicle]
 
 A vehicle-step is one control step of one vehicle (with its physics steps). Prints the best
 of --repeat runs for each and the ratio to the single-vehicle loop's steps/s (issue 15's goal:
@@ -29,6 +30,9 @@ def main() -> None:
     ap.add_argument("--control-rate", type=float, default=10_000.0, help="Hz")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("-n", type=int, nargs="+", default=[1, 8, 64], help="swarm sizes")
+    ap.add_argument("--per-vehicle", action="store_true",
+                    help="also fly each swarm with lanes=False (every control step per vehicle, "
+                    "the kernel before the lane-batched control step) in the same run")
     args = ap.parse_args()
 
     from octo_sitl.control.airframe_tables import load_airframe
@@ -70,14 +74,17 @@ def main() -> None:
     print(f"single-vehicle loop (sim/loop.py fly): {res.control_steps:,} steps in "
           f"{wall:.3f} s wall = {single:,.0f} steps/s; {cpu:.3f} s CPU = "
           f"{single_cpu:,.0f} steps/s")
+    variants = [(True, "")] + ([(False, " per vehicle")] if args.per_vehicle else [])
     for n in args.n:
-        res, wall, cpu = timed(lambda n=n: fly_swarm(airframe, scenario, formations[n], config))
-        steps = sum(v.control_steps for v in res.vehicles)
-        crashed = sum(v.crash_time is not None for v in res.vehicles)
-        print(f"swarm N = {n:3d}: {steps:,} vehicle-steps in {wall:.3f} s wall = "
-              f"{steps / wall:,.0f}/s = {steps / wall / single:.2f}x; {cpu:.3f} s CPU = "
-              f"{steps / cpu:,.0f}/s = {steps / cpu / single_cpu:.2f}x the single loop"
-              + (f" ({crashed} crashed)" if crashed else ""))
+        for lanes, label in variants:
+            res, wall, cpu = timed(lambda n=n, lanes=lanes: fly_swarm(
+                airframe, scenario, formations[n], config, lanes=lanes))
+            steps = sum(v.control_steps for v in res.vehicles)
+            crashed = sum(v.crash_time is not None for v in res.vehicles)
+            print(f"swarm N = {n:3d}{label}: {steps:,} vehicle-steps in {wall:.3f} s wall = "
+                  f"{steps / wall:,.0f}/s = {steps / wall / single:.2f}x; {cpu:.3f} s CPU = "
+                  f"{steps / cpu:,.0f}/s = {steps / cpu / single_cpu:.2f}x the single loop"
+                  + (f" ({crashed} crashed)" if crashed else ""))
     physics = physics_step_cpu(airframe, scenario, 1.0 / config.physics_rate)
     print(f"physics alone (one RK4 step): {physics * 1e9:,.0f} ns CPU per step = "
           f"{physics * single_cpu:.0%} of a single-loop step ({1e9 / single_cpu:,.0f} ns)")

@@ -45,11 +45,20 @@ T_SIN_PSI, T_COS_PSI, T_COS_PHI, T_COS_THETA = 0, 1, 2, 3
 T_WRAP_DPSI = 4  # _wrap_pi(ref psi - integ[I_PREV_SP + 2]): the yaw setpoint's step
 T_E_PSI = 5  # _wrap_pi(ref psi - psi): the yaw error
 T_DIST = 6  # the roll disturbance placed in the command at t (0 when not), N m
-N_TRIG = 7
-K_W = K_TRIG + N_TRIG  # 8 out: rotor speed commands, rad/s
+T_SIN_PHI, T_SIN_THETA = 7, 8
+N_TRIG = 9
+K_W = K_TRIG + N_TRIG  # 8: rotor speed commands, rad/s (in: the last, for the detector; out)
 K_GAMMA = K_W + 8  # 4 out: f_T, tau_phi, tau_theta, tau_psi
 K_NSAT = K_GAMMA + 4  # 1 out: rotors at a limit
-N_ROWS = K_NSAT + 1
+# The failure detector's observer (control/failure_detector_batch.py).
+K_DS = K_NSAT + 1  # its state, the ds entries in _DS_FROM order
+N_DS = 22
+K_CA = K_DS + N_DS  # 32: effectiveness C_A (4, 8) row-major
+K_DP = K_CA + 32  # its parameters in DP_* order
+DP_BLEND, DP_MASS, DP_MIN_ALT, DP_GAIN, DP_G = range(5)
+N_DP = 5
+K_J = K_DP + N_DP  # 9: the inertia (3, 3) row-major, kg m^2
+N_ROWS = K_J + 9
 BLOCK = N_ROWS * LANES
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}

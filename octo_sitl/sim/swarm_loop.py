@@ -248,10 +248,12 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             if lanes and not sched:
                 if not packed:
                     ss.uses_lanes(flying, cp, use)
-                    ss.pack_state(use, integ, gains, cp, pinv, lane_blocks)
+                    ss.pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, lane_blocks)
                     packed = True
                 for v in range(nv):
-                    use[v] = use[v] and flying[v]
+                    if use[v] and not flying[v]:  # crashed: its state as it was then
+                        ss.unpack_vehicle(v, integ, ds, lane_blocks)
+                        use[v] = False
                 ss.vector_step(k, dt_c, i * per_row + j, use, s, cp, r_axis, r_t0, r_delta,
                                r_base, r_duration, events, c_a, inertia, dp, ds, realloc, fs,
                                gyro_noise, w_delay, w_cmd, w_apply, g_sum, n_sat_v, meas, ref,
@@ -260,7 +262,7 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
                     if use[v] and n_sat_v[v] > n_sat_max[v]:
                         n_sat_max[v] = n_sat_v[v]
             elif packed:
-                ss.unpack_integ(use, integ, lane_blocks)
+                ss.unpack_state(use, integ, ds, lane_blocks)
                 packed = False
             for v in range(nv):
                 if not flying[v] or (lanes and not sched and use[v]):
@@ -326,7 +328,7 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
         if n_flying == 0:
             break
     if packed:
-        ss.unpack_integ(use, integ, lane_blocks)
+        ss.unpack_state(use, integ, ds, lane_blocks)
     n_flying = 0
     for v in range(nv):
         if flying[v]:

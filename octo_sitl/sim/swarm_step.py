@@ -26,6 +26,8 @@ from octo_sitl.control import cascade as ctl
 from octo_sitl.control import cascade_batch as cb
 from octo_sitl.control import failsafe
 from octo_sitl.control import failure_detector as fd
+from octo_sitl.control import failure_detector_batch as fdb
+from octo_sitl.physics import dynamics as dyn
 from octo_sitl.sim.loop import E_SAT_STEPS, E_STEPS
 from octo_sitl.sim.references import reference_at
 
@@ -35,6 +37,22 @@ _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 BLOCK = cb.BLOCK  # lane blocks for n vehicles: (ceil(n / LANES), BLOCK), vehicle v in lane
 # v % LANES of block v // LANES
+
+
+@nb.njit(inline="always", **_JIT)
+def _measurement(s, v, meas):
+    """cascade.measurement_from_state(s[v], meas), its expressions (dynamics.euler_from_quat's
+    for the angles), indexing the rows."""
+    for i in range(6):
+        meas[i] = s[v, dyn.POS + i]
+    w, x, y, z = s[v, dyn.QUAT], s[v, dyn.QUAT + 1], s[v, dyn.QUAT + 2], s[v, dyn.QUAT + 3]
+    meas[6] = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    st = 2.0 * (w * y - x * z)
+    st = min(1.0, max(-1.0, st))
+    meas[7] = math.asin(st)
+    meas[8] = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    for i in range(3):
+        meas[9 + i] = s[v, dyn.OMEGA + i]
 
 
 @nb.njit(**_JIT)
@@ -50,8 +68,9 @@ def uses_lanes(flying, cp, use):
 
 
 @nb.njit(**_JIT)
-def pack_state(use, integ, gains, cp, pinv, blocks):
-    """The lanes of the vehicles in `use` := their integ, gains, parameters and allocation."""
+def pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, blocks):
+    """The lanes of the vehicles in `use` := their integ, gains, parameters, allocation, last
+    commands and detector."""
     for v in range(use.shape[0]):
         if not use[v]:
             continue
@@ -63,18 +82,27 @@ def pack_state(use, integ, gains, cp, pinv, blocks):
             for g in range(3):
                 b[(cb.K_GAIN + 3 * a + g) * LANES + c] = gains[v, a, g]
         cb.pack_params(b, c, cp[v], pinv[v])
+        for m in range(8):
+            b[(cb.K_W + m) * LANES + c] = w_cmd[v, m]
+        fdb.pack(b, c, ds[v], c_a[v], dp[v])
 
 
 @nb.njit(**_JIT)
-def unpack_integ(use, integ, blocks):
-    """integ of the vehicles in `use` := their lanes' (after vector steps)."""
+def unpack_vehicle(v, integ, ds, blocks):
+    """integ and ds of vehicle v := its lane's (after vector steps)."""
+    b = blocks[v // LANES]
+    c = v % LANES
+    for i in range(ctl.N_INTEG):
+        integ[v, i] = b[(cb.K_INTEG + i) * LANES + c]
+    fdb.unpack(b, c, ds[v])
+
+
+@nb.njit(**_JIT)
+def unpack_state(use, integ, ds, blocks):
+    """integ and ds of the vehicles in `use` := their lanes' (after vector steps)."""
     for v in range(use.shape[0]):
-        if not use[v]:
-            continue
-        b = blocks[v // LANES]
-        c = v % LANES
-        for i in range(ctl.N_INTEG):
-            integ[v, i] = b[(cb.K_INTEG + i) * LANES + c]
+        if use[v]:
+            unpack_vehicle(v, integ, ds, blocks)
 
 
 @nb.njit(**_JIT)
@@ -91,12 +119,11 @@ def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_durati
     for v in range(nv):
         if not use[v]:
             continue
-        ctl.measurement_from_state(s[v], meas)
+        _measurement(s, v, meas)
         reference_at(t, r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration, ref)
         if gyro_noise.shape[1] > 0:
             for a in range(3):
                 meas[9 + a] += gyro_noise[v, jj, a]
-        fd.detect(t, meas, w_cmd[v], dt_c, False, c_a[v], inertia[v], dp[v], ds[v])
         if realloc:
             failsafe.land_reference(t, ds[v, fd.S_COUNT], meas, ref, fs[v])
         b = blocks[v // LANES]
@@ -106,10 +133,15 @@ def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_durati
         for i in range(7):
             b[(cb.K_REF + i) * LANES + c] = ref[i]
         q = cb.K_TRIG * LANES + c
+        b[q + cb.T_SIN_PHI * LANES] = math.sin(meas[6])
+        b[q + cb.T_COS_PHI * LANES] = math.cos(meas[6])
+        b[q + cb.T_SIN_THETA * LANES] = math.sin(meas[7])
+        b[q + cb.T_COS_THETA * LANES] = math.cos(meas[7])
         b[q + cb.T_SIN_PSI * LANES] = math.sin(meas[8])
         b[q + cb.T_COS_PSI * LANES] = math.cos(meas[8])
-        b[q + cb.T_COS_PHI * LANES] = math.cos(meas[6])
-        b[q + cb.T_COS_THETA * LANES] = math.cos(meas[7])
+        for i in range(3):
+            for j in range(3):
+                b[(cb.K_J + 3 * i + j) * LANES + c] = inertia[v, i, j]
         prev_psi = b[(cb.K_INTEG + ctl.I_PREV_SP + 2) * LANES + c]
         b[q + cb.T_WRAP_DPSI * LANES] = ctl._wrap_pi(ref[3] - prev_psi)
         b[q + cb.T_E_PSI * LANES] = ctl._wrap_pi(ref[3] - meas[8])
@@ -123,6 +155,7 @@ def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_durati
         for c in range(LANES):
             v = i * LANES + c
             if v < nv and use[v]:
+                fdb.observe_lanes(blocks[i], dt_c)
                 cb.control_lanes(blocks[i], dt_c)
                 break
     n_delay = w_delay.shape[1]
