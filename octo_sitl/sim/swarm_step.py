@@ -29,7 +29,6 @@ from octo_sitl.control import failure_detector as fd
 from octo_sitl.control import failure_detector_batch as fdb
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.sim.loop import E_SAT_STEPS, E_STEPS
-from octo_sitl.sim.references import reference_at
 
 LANES = cb.LANES
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -53,6 +52,30 @@ def _measurement(s, v, meas):
     meas[8] = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
     for i in range(3):
         meas[9 + i] = s[v, dyn.OMEGA + i]
+
+
+@nb.njit(inline="always", **_JIT)
+def _reference(t, r_axis, r_t0, r_delta, r_base, v, duration, ref):
+    """references.reference_at(t, r_axis[v], r_t0[v], r_delta[v], r_base[v], duration, ref),
+    its expressions (and references.transition's), indexing the rows."""
+    for a in range(4):
+        ref[a] = r_base[v, a]
+    for a in range(4, 7):
+        ref[a] = 0.0
+    for i in range(r_axis.shape[1]):
+        tau = t - r_t0[v, i]
+        if tau < 0.0:
+            tr, dtr = 0.0, 0.0
+        elif duration <= 0.0 or tau >= duration:
+            tr, dtr = 1.0, 0.0
+        else:
+            u = tau / duration
+            tr = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+            dtr = 30.0 * u * u * (1.0 - u) ** 2 / duration
+        a = r_axis[v, i]
+        ref[a] += r_delta[v, i] * tr
+        if a < 3:
+            ref[4 + a] += r_delta[v, i] * dtr
 
 
 @nb.njit(**_JIT)
@@ -120,7 +143,7 @@ def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_durati
         if not use[v]:
             continue
         _measurement(s, v, meas)
-        reference_at(t, r_axis[v], r_t0[v], r_delta[v], r_base[v], r_duration, ref)
+        _reference(t, r_axis, r_t0, r_delta, r_base, v, r_duration, ref)
         if gyro_noise.shape[1] > 0:
             for a in range(3):
                 meas[9 + a] += gyro_noise[v, jj, a]
