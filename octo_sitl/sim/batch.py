@@ -117,5 +117,5 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
          np.full((n, config0.extra_delay_steps, 8), airframe0.rotor_speed_min)),
         (pms[0].world, hull, np.zeros((n, n), dtype=np.uint8), sw.event_buffer(1),
          np.zeros((1, sw.EV_FIELDS)), np.zeros(1, dtype=np.int64), False, 0.0, False), lanes)
-    return [_vehicle_result(log[v, : rows_done[v]].copy(), events[v], pp[v], ds[v],
+    return [_vehicle_result(log[v, : rows_done[v]], events[v], pp[v], ds[v],
                             pms[v].world_names, wall, v, ()) for v in range(n)]

@@ -467,7 +467,7 @@ def fly_swarm(
                                     float(e[sw.EV_SPEED]), int(e[sw.EV_KIND]) == sw.HIT_CRASH,
                                     int(e[sw.EV_STRIKER]))
                      for e in ev_log[: min(int(n_ev[0]), MAX_EVENTS)])
-    results = tuple(_vehicle_result(log[v, : rows_done[v]].copy(), events[v], pp[v], ds[v],
+    results = tuple(_vehicle_result(log[v, : rows_done[v]], events[v], pp[v], ds[v],
                                     pm.world_names, wall, v, contacts) for v in range(n))
     return SwarmResult(results, tuple(refs), contacts, int(n_ev[0]), wall,
                        max(r.control_steps for r in results))
