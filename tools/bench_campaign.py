@@ -44,6 +44,15 @@ def bench(flights: int, workers: int, batch: int = 1) -> tuple[float, float, flo
     return overall, steady, flights / (_cpu() - c0) * 3600
 
 
+def _warm_kernels() -> None:
+    """Load (or compile) the one-by-one and the batched flight kernels in this process."""
+    from octo_sitl.campaign.runner import fly_batch, fly_one
+
+    payload = CampaignSpec.from_doc({**PAPER, "duration_s": 0.05}).with_files(Path.cwd()).payload()
+    fly_one(payload, 0)
+    fly_batch(payload, [0, 1])
+
+
 def _cpu() -> float:
     """CPU seconds of this process and its ended children (the pool's workers)."""
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
@@ -56,11 +65,18 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=12)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--warm-parent", action="store_true",
+                    help="load the flight kernels in this process first, so that the pool's "
+                    "forked workers inherit them: the figures then leave out each worker's "
+                    "kernel loading (once per worker per campaign; it weighs on a run of a few "
+                    "flights, the batched path's more)")
     args = ap.parse_args()
     print(f"cores available: {len(os.sched_getaffinity(0))}; load average before: "
           f"{'/'.join(f'{x:.2f}' for x in os.getloadavg())}")
     bench(2, 1)  # compile / load the kernels once
     bench(2, 1, 2)
+    if args.warm_parent:
+        _warm_kernels()
     rates, cpus = {}, {}
     for w in args.workers:
         for b in args.batch:
