@@ -67,6 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octo_sitl.autopilot.accel_bias import AccelBiasLearning, Alignment
 from octo_sitl.autopilot.flow_fusion import HGT_REF_RANGE, FlowAiding
 from octo_sitl.autopilot.gps_fusion import gps_step
 from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for its users)
@@ -88,6 +89,7 @@ from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for
     N_H,
     N_K,
     N_X,
+    X_BA,
     X_BARO_N,
     X_BARO_REF,
     X_BG,
@@ -99,6 +101,7 @@ from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for
     X_W,
     G,
     align,
+    history_index,
     imu_step,
 )
 from octo_sitl.autopilot.vision_fusion import EV_HPOS, EV_VPOS, EV_YAW, ev_step, quaternion_yaw
@@ -111,6 +114,7 @@ __all__ = ["Estimator", "EstimatorConfig", "EstimateHealth", "align", "gps_step"
            "ev_step"]
 
 HGT_REF_VISION = 3  # EKF2_HGT_REF
+MAG_ALPHA = 0.02  # low-pass of the magnetometer per reading (0.5 s at 100 Hz) for re-alignment
 MAG_TYPE_NONE = 5  # EKF2_MAG_TYPE
 
 
@@ -192,6 +196,8 @@ class Estimator:
                                     c.tilt_gain])
         self.flow = FlowAiding()  # optical flow + range (flow_fusion.py; its settings there)
         self.zero_gyro = ZeroGyroUpdate()  # the gyro bias at rest (zero_gyro.py)
+        self.bias_learning = AccelBiasLearning()  # EKF2_ABL_* limits (accel_bias.py)
+        self.alignment = Alignment()  # the averaged initial tilt (accel_bias.py)
         self.reset()
 
     def reset(self) -> None:
@@ -210,6 +216,7 @@ class Estimator:
         self.last_baro_usec: int | None = None
         self.last_mag_usec: int | None = None
         self.gps_innovation = 0.0  # m, last horizontal position innovation
+        self.gps_vel_innovation = 0.0  # m/s, last velocity innovation (largest axis)
         self.imu_ok = False
         self.accel_ok = False
         self.gyro_ok = False
@@ -221,9 +228,12 @@ class Estimator:
         self.ev_innovation = 0.0  # m, last horizontal position innovation
         self.origin_set = False  # home from SET_GPS_GLOBAL_ORIGIN (not from a GPS fix)
         self.flow.reset()
-        self._mag: tuple[float, float, float] | None = None  # the last good magnetometer, T
+        self._mag: tuple[float, ...] | None = None  # the good magnetometer, low-passed, T
+        self._mag_n = 0  # readings in it
         self._aux: tuple = (None, None)  # the next step's flow sample and range reading
         self.zero_gyro.reset()
+        self.bias_learning.reset()
+        self.alignment.reset()
 
     def configure(self, aiding: AidingSettings) -> None:
         """Apply the EKF2_* settings (at the next step; a change of source starts anew)."""
@@ -265,7 +275,13 @@ class Estimator:
         mag_ok = 0.1 < mnorm < 1.5
         if s.mag_updated and mag_ok:
             self.last_mag_usec = t
-            self._mag = (mx, my, mz)
+            m0 = self._mag
+            # averaged for the heading re-alignments (a running mean, then a low-pass): one
+            # reading's noise is ~1 deg of heading (4e-3 G on the 0.22 G horizontal field)
+            self._mag_n += 1
+            a = max(MAG_ALPHA, 1.0 / self._mag_n)
+            self._mag = (mx, my, mz) if m0 is None else tuple(
+                m0[i] + a * (v - m0[i]) for i, v in enumerate((mx, my, mz)))
         if not acc_ok:
             ax, ay, az = 0.0, 0.0, -G
         if not gyr_ok:
@@ -275,6 +291,10 @@ class Estimator:
         if not self.aligned and acc_ok:
             align(self.x, ax, ay, az, mx, my, mz, self.declination, False)
             self.aligned = True
+        elif acc_ok and dt > 0.0 and not self.alignment.done:
+            mean = self.alignment.add((ax, ay, az), self._mag, dt)
+            if mean is not None:
+                self._realign(*mean)
         baro = s.pressure_altitude
         baro_dt = 0.0
         if s.baro_updated and baro == baro and -1000.0 < baro < 20000.0:
@@ -289,12 +309,13 @@ class Estimator:
             self.vision_recent
         range_height = self.flow.settings.hgt_ref == HGT_REF_RANGE and self.flow.rng_height
         self.k[K_BARO_FUSE] = 0.0 if vision_height or range_height else 1.0
+        self.bias_learning.step(self.k, (ax, ay, az), (gx, gy, gz), dt)
         imu_step(self.x, self.hist, self._slot, float(t), ax, ay, az, gx, gy, gz, mx, my, mz,
                  mag_fuse, baro, baro_dt, dt, self.k, self.meas)
         self._slot = (self._slot + 1) % HIST
         if gyr_ok and acc_ok and dt > 0.0:  # the land detector's word: flow.in_air False
             self.zero_gyro.step(self.x, self.flow.in_air is False, (gx, gy, gz),
-                                math.sqrt(ax * ax + ay * ay + az * az), dt)
+                                math.sqrt(ax * ax + ay * ay + az * az), dt, self.hist)
         if gps is not None:
             self._gps(gps, mx, my, mz, mag_fuse)
         if vision is not None and self.aiding.ev_ctrl & (EV_HPOS | EV_VPOS | EV_YAW):
@@ -309,6 +330,26 @@ class Estimator:
             x[X_P] = x[X_P + 1] = 0.0
             x[X_V] = x[X_V + 1] = 0.0
             self.meas[0] = self.meas[1] = self.meas[3] = self.meas[4] = 0.0
+
+    def _realign(self, accel: tuple[float, ...], mag: tuple[float, ...] | None) -> None:
+        """The tilt from the mean of the first samples (`Alignment`), the heading kept, or
+        from their mean magnetometer where it is fused (EKF2 aligns on the averaged
+        accelerometer and magnetometer)."""
+        x = self.x
+        ax, ay, az = (accel[i] - x[X_BA + i] for i in range(3))
+        phi = math.atan2(-ay, -az)
+        theta = math.atan2(ax, math.sqrt(ay * ay + az * az))
+        psi = float(x[X_EUL + 2])
+        cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+        cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+        cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+        x[X_Q] = cr * cp * cy + sr * sp * sy
+        x[X_Q + 1] = sr * cp * cy - cr * sp * sy
+        x[X_Q + 2] = cr * sp * cy + sr * cp * sy
+        x[X_Q + 3] = cr * cp * sy - sr * sp * cy
+        x[X_EUL], x[X_EUL + 1] = phi, theta
+        if mag is not None and self.aiding.mag_type != MAG_TYPE_NONE and not self.ev_started:
+            align(x, 0.0, 0.0, -G, *mag, self.declination, True)
 
     @staticmethod
     def gps_good(g: GpsSample) -> bool:
@@ -383,8 +424,8 @@ class Estimator:
             self.projection = LocalProjection(self.home)
             self.declination = earth_field(self.home).declination
             self.x[X_DECL] = self.declination
-            if mag_ok:  # yaw re-alignment with the declination (EKF2 aligns on its fix too)
-                align(self.x, 0.0, 0.0, -G, mx, my, mz, self.declination, True)
+            if mag_ok and self._mag is not None:  # yaw re-alignment with the declination
+                align(self.x, 0.0, 0.0, -G, *self._mag, self.declination, True)  # (as EKF2)
             self.x[X_V], self.x[X_V + 1] = g.velocity[0], g.velocity[1]
             for i in range(HIST):
                 self.hist[i, H_P:H_P + 2] = 0.0
@@ -396,6 +437,10 @@ class Estimator:
         if self.last_good_gps_usec is not None:
             dt_gps = min(0.5, max(0.02, (t - self.last_good_gps_usec) * 1e-6))
         self.last_good_gps_usec = t
+        best = history_index(self.hist, float(t - round(self.gps_delay * 1e6)))
+        if best >= 0:
+            self.gps_vel_innovation = max(abs(g.velocity[i] - self.hist[best, H_V + i])
+                                          for i in range(3))
         self.gps_innovation = gps_step(self.x, self.hist, float(t - round(self.gps_delay * 1e6)),
                                        n, e, vn, ve, vd, self._gps_gains, dt_gps)
 
@@ -473,6 +518,11 @@ class Estimator:
         x = self.x.tolist()
         return (tuple(x[X_P:X_P + 3]), tuple(x[X_V:X_V + 3]), tuple(x[X_EUL:X_EUL + 3]),
                 tuple(x[X_Q:X_Q + 4]), tuple(x[X_W:X_W + 3]))
+
+    @property
+    def accel_bias(self) -> tuple[float, float, float]:
+        """The accelerometer bias estimate, m/s^2, FRD body (accel_bias.py)."""
+        return (float(self.x[X_BA]), float(self.x[X_BA + 1]), float(self.x[X_BA + 2]))
 
     @property
     def gyro_bias(self) -> tuple[float, float, float]:

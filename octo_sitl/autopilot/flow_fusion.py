@@ -183,6 +183,8 @@ class FlowAiding:
         self.starts = 0  # fusion starts (EKF2 "starting optical flow")
         self.rejected = 0  # samples not fused while active (quality, magnitude, tilt)
         self.innovation = 0.0  # m/s
+        self.innovation_noise = math.nan  # m/s, the last fused sample's sigma (noise x range)
+        self.rng_innovation = math.nan  # m, the last range height innovation (range height)
 
     def terrain_valid(self, t_us: int) -> bool:
         return self.terrain == self.terrain and self.last_range_usec is not None and \
@@ -216,6 +218,7 @@ class FlowAiding:
                            or (s.rng_ctrl == 1 and self.in_air and h < s.rng_a_hmax
                                and vh < s.rng_a_vmax))
         if self.rng_height:
+            self.rng_innovation = (self.terrain - h) - z
             t_meas = float(time_usec - round(s.rng_delay_s * 1e6))
             ev_step(x, est.hist, t_meas, 0.0, 0.0, self.terrain - h, math.nan, False, True,
                     False, self.range_pole, 0.0, 0.0, dt, False)
@@ -272,6 +275,7 @@ class FlowAiding:
                 return
             if good:
                 self._fuse(est, float(t_meas), vel_body, f.quality, T, time_usec)
+                self.innovation_noise = flow_noise(s, f.quality) * rng
             else:
                 self.rejected += 1
             if time_usec - (self.last_fuse_usec or 0) > s.noaid_tout_s * 1e6:

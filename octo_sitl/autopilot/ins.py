@@ -32,12 +32,16 @@ X_BARO_N = 29  # baro readings averaged into the reference
 X_CR = 30  # pending GPS correction rates: dp_n, dp_e (m/s), dv_n, dv_e, dv_d (m/s^2), tilt
 #            eps_n, eps_e (rad/s), spread over the GPS interval
 X_CR_T = 37  # time left to apply them, s
-N_X = 38
+X_BA = 38  # accelerometer bias, m/s^2, FRD body (subtracted from every sample; accel_bias.py)
+X_BARO_INN = 41  # the last barometer height innovation, m (diagnostic: estimator_status.py)
+X_MAG_INN = 42  # the last magnetometer heading innovation, rad (diagnostic)
+N_X = 43
 BARO_INIT = 25  # readings averaged into the baro reference (0.5 s at 50 Hz)
 
 # Configuration array layout.
 K_ACC, K_MAG, K_BIAS, K_BARO_W, K_DT_MAX, K_G, K_AM_TAU, K_A_GATE, K_BARO_FUSE = range(9)
-N_K = 9  # K_BARO_FUSE: 1 the barometer corrects the height, 0 only its reference is kept
+K_BA_RATE, K_BA_LIM = 9, 10  # accel bias learning: 1/s (0: inhibited), bound m/s^2
+N_K = 11  # K_BARO_FUSE: 1 the barometer corrects the height, 0 only its reference is kept
 
 HIST = 64  # history entries (one per IMU step): 256 ms at 250 Hz
 H_T, H_P, H_V, H_PSI = 0, 1, 4, 7  # time us, position m, velocity m/s, heading rad
@@ -104,6 +108,23 @@ def _apply_corrections(x: np.ndarray, h: float) -> None:
 
 
 @nb.njit(**_JIT)
+def _learn_accel_bias(x: np.ndarray, r: np.ndarray, kdt: float, lim: float) -> None:
+    """Move kdt of the acceleration correction's body-z component into the accelerometer's z
+    bias (accel_bias.py): c_a = R (b_est - b) along the thrust axis, so b_z -= kdt (R^T c_a)_z,
+    and c_a gives back what the bias now carries (R e_z db), so that R (f - b) + c_a, the INS
+    acceleration, does not change."""
+    if not (kdt > 0.0):
+        return
+    d = r[0, 2] * x[X_CA] + r[1, 2] * x[X_CA + 1] + r[2, 2] * x[X_CA + 2]
+    old = x[X_BA + 2]
+    new = min(lim, max(-lim, old - min(kdt, 1.0) * d))
+    db = new - old
+    x[X_BA + 2] = new
+    for i in range(3):
+        x[X_CA + i] += r[i, 2] * db
+
+
+@nb.njit(**_JIT)
 def align(x: np.ndarray, ax: float, ay: float, az: float, mx: float, my: float, mz: float,
           decl: float, keep_tilt: bool) -> None:
     """Initial attitude: roll and pitch from the specific force (unless `keep_tilt`), yaw from
@@ -138,6 +159,9 @@ def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, ba
     if not (dt > 0.0):
         dt = 0.0
     dt = min(dt, k[K_DT_MAX])
+    ax -= x[X_BA]  # the accelerometer bias estimate (accel_bias.py)
+    ay -= x[X_BA + 1]
+    az -= x[X_BA + 2]
     r = np.empty((3, 3))
     rotation(x[X_Q:X_Q + 4], r)
     g = k[K_G]
@@ -175,6 +199,7 @@ def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, ba
         if men != 0.0 or mee != 0.0:
             err = math.atan2(mee, men) - x[X_DECL]
             err = math.pi - (math.pi - err) % (2.0 * math.pi)
+            x[X_MAG_INN] = err
             c = -err * k[K_MAG]
             # R^T (0, 0, c)
             cx += r[2, 0] * c
@@ -242,11 +267,16 @@ def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, ba
         elif k[K_BARO_FUSE] > 0.0:
             z_meas = -(baro_alt - x[X_BARO_REF])
             e = z_meas - x[X_P + 2]
+            x[X_BARO_INN] = e
             w = k[K_BARO_W]
             tb = min(baro_dt, 0.1)
             x[X_P + 2] += 3.0 * w * e * tb
             x[X_V + 2] += 3.0 * w * w * e * tb
             x[X_CA + 2] += w * w * w * e * tb
+
+    # -- the acceleration correction's part along the thrust axis is the accelerometer's
+    # z bias: moved into X_BA at K_BA_RATE (the INS acceleration is unchanged by the move)
+    _learn_accel_bias(x, r, k[K_BA_RATE] * dt, k[K_BA_LIM])
 
     # -- pending GPS corrections, then the history for the GPS delay
     _apply_corrections(x, dt)

@@ -13,6 +13,9 @@ average over the 0.4 s after arming, below the 0.05 rad/s moving test). Without 
 update the attitude filter's tilt loop learns the bias in ~30 s and meanwhile carries the
 bias error as a tilt, error / acc_gain (1.2 mrad/s -> 0.17 deg), which an optical-flow
 estimate turns into a drift (flow_fusion.py).
+
+The same windows at rest carry the zero-velocity update (accel_bias.py): each window's mean
+velocity estimate, fused as zero when the window counts.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ from collections import deque
 
 import numpy as np
 
-from octo_sitl.autopilot.ins import X_BG, G
+from octo_sitl.autopilot.accel_bias import zero_velocity_update
+from octo_sitl.autopilot.ins import X_BG, X_V, G
 
 WINDOW_S = 0.2  # s, the averaging window (zero_gyro_update.cpp's zgup_dt)
 MAX_RATE = 0.05  # rad/s, a mean rate above it is a moving vehicle
@@ -38,36 +42,42 @@ class ZeroGyroUpdate:
         self.reset()
 
     def reset(self) -> None:
-        self._acc = [0.0] * 5  # gyro x, y, z dt (rad), |f| dt (m/s), dt (s)
-        self._pending: deque[list[float]] = deque()  # windows at rest, not yet used
+        self._acc = [0.0] * 8  # gyro x, y, z dt (rad), |f| dt (m/s), dt (s), v NED dt (m)
+        # windows at rest, not yet used: mean gyro (rad/s), mean velocity estimate (m/s)
+        self._pending: deque[list[float]] = deque()
         self.windows = 0  # updates made
 
     def step(self, x: np.ndarray, landed: bool, gyro: tuple[float, float, float],
-             force: float, dt: float) -> None:
+             force: float, dt: float, hist: np.ndarray | None = None) -> None:
         """One IMU sample (gyro rad/s FRD, |specific force| m/s^2, dt s); `landed` from the
-        land detector. Writes x[X_BG:X_BG + 3] at the end of a window at rest."""
+        land detector. Writes x[X_BG:X_BG + 3] at the end of a window at rest, and with the
+        estimate's history `hist` makes the zero-velocity update (x's velocity)."""
         a = self._acc
         if not landed:
-            a[:] = [0.0] * 5
+            a[:] = [0.0] * 8
             self._pending.clear()  # the last windows may hold the lift-off
             return
         for i in range(3):
             a[i] += gyro[i] * dt
+            a[5 + i] += x[X_V + i] * dt
         a[3] += force * dt
         a[4] += dt
         if a[4] < WINDOW_S:
             return
         T = a[4]
-        mean = [a[0] / T, a[1] / T, a[2] / T]
+        mean = [a[0] / T, a[1] / T, a[2] / T, a[5] / T, a[6] / T, a[7] / T]
         mf = a[3] / T
-        a[:] = [0.0] * 5
-        if math.sqrt(sum(m * m for m in mean)) > MAX_RATE or abs(mf - G) > MAX_FORCE_ERROR:
+        a[:] = [0.0] * 8
+        if math.sqrt(sum(m * m for m in mean[0:3])) > MAX_RATE or \
+                abs(mf - G) > MAX_FORCE_ERROR:
             self._pending.clear()  # moving
             return
         self._pending.append(mean)
         if len(self._pending) * WINDOW_S <= DELAY_S + 1e-9:
             return
         mean = self._pending.popleft()
+        if hist is not None:
+            zero_velocity_update(x, hist, mean[3:6], self._pending)
         self.windows += 1
         k = max(1.0 / self.windows, MIN_GAIN)
         for i in range(3):
