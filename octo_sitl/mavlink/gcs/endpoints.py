@@ -7,6 +7,7 @@ from octo_sitl.autopilot.interface import MissionReached, VehicleCore
 from octo_sitl.mavlink.gcs.calibration import SensorCalibration
 from octo_sitl.mavlink.gcs.commands import Commands
 from octo_sitl.mavlink.gcs.core import Dispatch
+from octo_sitl.mavlink.gcs.estimator_status import EstimatorStatusStream
 from octo_sitl.mavlink.gcs.failure_injection import FailureInjection
 from octo_sitl.mavlink.gcs.follow_target import FollowTargetInput
 from octo_sitl.mavlink.gcs.ftp import Ftp
@@ -60,6 +61,7 @@ class GcsEndpoints(Dispatch):
                                    {"gcs": NORMAL_RATES, "api": ONBOARD_RATES})
         self.heartbeat = Heartbeat(self, self.commands, self.telemetry)
         self.highres_imu = HighresImu(self, self.telemetry)
+        self.estimator_status = EstimatorStatusStream(self, self.telemetry)
         self.params = Parameters(self)
         self.missions = Missions(self, self.commands, self.telemetry)
         self.offboard = Offboard(self)
