@@ -38,7 +38,19 @@ from __future__ import annotations
 
 import math
 
-from octo_sitl.autopilot.ins import H_V, HIST, K_BA_LIM, K_BA_RATE, X_CA, X_V
+from octo_sitl.autopilot.ins import (
+    H_V,
+    HIST,
+    K_BA_LIM,
+    K_BA_RATE,
+    X_BA,
+    X_CA,
+    X_EUL,
+    X_Q,
+    X_V,
+    G,
+    align,
+)
 
 # PX4 v1.15.4 defaults (ekf2_params: EKF2_ABL_*), not settable here
 ABL_LIM = 0.4  # m/s^2, EKF2_ABL_LIM: the bias's bound
@@ -120,3 +132,24 @@ class Alignment:
         self.done = True
         m = tuple(s / self.t_mag for s in self.sum[3:6]) if self.t_mag > 0.0 else None
         return tuple(s / self.t for s in self.sum[0:3]), m
+
+
+def realign(x, accel: tuple[float, ...], mag: tuple[float, ...] | None,
+            declination: float) -> None:
+    """The tilt from the mean accelerometer of the first samples (`Alignment`, less the bias
+    estimate), the heading kept, or from their mean magnetometer `mag` (T, FRD; None: kept)
+    and the declination (rad): EKF2 aligns on the averaged sensors."""
+    ax, ay, az = (accel[i] - x[X_BA + i] for i in range(3))
+    phi = math.atan2(-ay, -az)
+    theta = math.atan2(ax, math.sqrt(ay * ay + az * az))
+    psi = float(x[X_EUL + 2])
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    x[X_Q] = cr * cp * cy + sr * sp * sy
+    x[X_Q + 1] = sr * cp * cy - cr * sp * sy
+    x[X_Q + 2] = cr * sp * cy + sr * cp * sy
+    x[X_Q + 3] = cr * cp * sy - sr * sp * cy
+    x[X_EUL], x[X_EUL + 1] = phi, theta
+    if mag is not None:
+        align(x, 0.0, 0.0, -G, *mag, declination, True)

@@ -44,6 +44,13 @@ EKF2_HGT_REF 2): the flow's body velocity corrects the horizontal velocity, c_a 
 tilt, the range the height or the terrain. Without GPS the geodetic origin and home come from
 SET_GPS_GLOBAL_ORIGIN (`set_origin`). Measured in the room: docs/positioning.md.
 
+Accelerometer bias, zero-velocity update, alignment (`accel_bias.py`, EKF2's delta-velocity
+bias states and ZeroVelocityUpdate.cpp): a body-frame bias subtracted from every sample, its
+thrust axis learnt from the height aiding (the cross axes tilt the levelled attitude instead
+and are not observable at a steady heading); zero velocity fused at rest on the ground; the
+tilt and heading re-aligned on the first 0.5 s of samples. `estimator_status.py` reports the
+state as EKF2's estimator_status (ESTIMATOR_STATUS).
+
 Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take-off, then a
 6 m x 4 m box at up to 5 m/s with altitude and 90 deg yaw changes, 17 s recorded):
 - clean sensors: position rms 1.5 / 0.8 / 0.05 cm (N/E/D), max 4.4 cm; velocity rms <= 1.4
@@ -67,7 +74,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octo_sitl.autopilot.accel_bias import AccelBiasLearning, Alignment
+from octo_sitl.autopilot.accel_bias import AccelBiasLearning, Alignment, realign
 from octo_sitl.autopilot.flow_fusion import HGT_REF_RANGE, FlowAiding
 from octo_sitl.autopilot.gps_fusion import gps_step
 from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for its users)
@@ -294,7 +301,8 @@ class Estimator:
         elif acc_ok and dt > 0.0 and not self.alignment.done:
             mean = self.alignment.add((ax, ay, az), self._mag, dt)
             if mean is not None:
-                self._realign(*mean)
+                use_mag = self.aiding.mag_type != MAG_TYPE_NONE and not self.ev_started
+                realign(self.x, mean[0], mean[1] if use_mag else None, self.declination)
         baro = s.pressure_altitude
         baro_dt = 0.0
         if s.baro_updated and baro == baro and -1000.0 < baro < 20000.0:
@@ -330,26 +338,6 @@ class Estimator:
             x[X_P] = x[X_P + 1] = 0.0
             x[X_V] = x[X_V + 1] = 0.0
             self.meas[0] = self.meas[1] = self.meas[3] = self.meas[4] = 0.0
-
-    def _realign(self, accel: tuple[float, ...], mag: tuple[float, ...] | None) -> None:
-        """The tilt from the mean of the first samples (`Alignment`), the heading kept, or
-        from their mean magnetometer where it is fused (EKF2 aligns on the averaged
-        accelerometer and magnetometer)."""
-        x = self.x
-        ax, ay, az = (accel[i] - x[X_BA + i] for i in range(3))
-        phi = math.atan2(-ay, -az)
-        theta = math.atan2(ax, math.sqrt(ay * ay + az * az))
-        psi = float(x[X_EUL + 2])
-        cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-        cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-        cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-        x[X_Q] = cr * cp * cy + sr * sp * sy
-        x[X_Q + 1] = sr * cp * cy - cr * sp * sy
-        x[X_Q + 2] = cr * sp * cy + sr * cp * sy
-        x[X_Q + 3] = cr * cp * sy - sr * sp * cy
-        x[X_EUL], x[X_EUL + 1] = phi, theta
-        if mag is not None and self.aiding.mag_type != MAG_TYPE_NONE and not self.ev_started:
-            align(x, 0.0, 0.0, -G, *mag, self.declination, True)
 
     @staticmethod
     def gps_good(g: GpsSample) -> bool:
