@@ -51,20 +51,7 @@ and are not observable at a steady heading); zero velocity fused at rest on the 
 tilt and heading re-aligned on the first 0.5 s of samples. `estimator_status.py` reports the
 state as EKF2's estimator_status (ESTIMATOR_STATUS).
 
-Accuracy against the plant's truth (`mavlink_tests/test_autopilot_core.py`: take-off, then a
-6 m x 4 m box at up to 5 m/s with altitude and 90 deg yaw changes, 17 s recorded):
-- clean sensors: position rms 1.5 / 0.8 / 0.05 cm (N/E/D), max 4.4 cm; velocity rms <= 1.4
-  cm/s; attitude rms <= 0.1 deg, max 0.26 deg.
-- default noise (seed 1): position rms 7 / 16 / 2.4 cm, max 25 cm (the GPS's own 0.2 m
-  Gauss-Markov error, which no GPS-only filter removes); velocity rms <= 4.2 cm/s; roll/pitch
-  rms 0.3 deg (the accelerometer bias, 0.05 m/s^2, tilts the gravity reference by 0.3 deg),
-  yaw rms 0.84 deg (that tilt error reaches the heading through the field's 63 deg
-  inclination).
-- yaw manoeuvres and touchdowns at any heading (`mavlink_tests/test_estimator_yaw.py`,
-  default noise): 20 random turns across +-180 deg, max attitude error 1.5 deg, position
-  0.44 m; touchdowns every 30 deg: 1.24 deg, 0.45 m. (The GPS tilt correction is a rotation
-  about the NED axes, dq (x) q; composed on the body side it reversed at heading 180 deg and
-  ran the attitude away on the ground.)
+Accuracy against the plant's truth: docs/autopilot.md, "The estimator's accuracy".
 """
 
 from __future__ import annotations
@@ -77,24 +64,14 @@ import numpy as np
 from octo_sitl.autopilot.accel_bias import AccelBiasLearning, Alignment, realign
 from octo_sitl.autopilot.flow_fusion import HGT_REF_RANGE, FlowAiding
 from octo_sitl.autopilot.gps_fusion import gps_step
-from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for its users)
+from octo_sitl.autopilot.ins import (
     BARO_INIT,
     GAUSS_PER_TESLA,
     H_P,
-    H_T,
     H_V,
     HIST,
-    K_A_GATE,
-    K_ACC,
-    K_AM_TAU,
     K_BARO_FUSE,
-    K_BARO_W,
-    K_BIAS,
-    K_DT_MAX,
-    K_G,
-    K_MAG,
     N_H,
-    N_K,
     N_X,
     X_BA,
     X_BARO_N,
@@ -106,6 +83,7 @@ from octo_sitl.autopilot.ins import (  # noqa: F401 (the layout, re-exported for
     X_Q,
     X_V,
     X_W,
+    EstimatorConfig,
     G,
     align,
     history_index,
@@ -123,39 +101,6 @@ __all__ = ["Estimator", "EstimatorConfig", "EstimateHealth", "align", "gps_step"
 HGT_REF_VISION = 3  # EKF2_HGT_REF
 MAG_ALPHA = 0.02  # low-pass of the magnetometer per reading (0.5 s at 100 Hz) for re-alignment
 MAG_TYPE_NONE = 5  # EKF2_MAG_TYPE
-
-
-@dataclass(frozen=True)
-class EstimatorConfig:
-    """Gains of the filters (rad/s are inverse time constants)."""
-
-    acc_gain: float = 0.4  # rad/s, tilt correction from the accelerometer
-    mag_gain: float = 0.2  # rad/s, heading correction from the magnetometer
-    bias_gain: float = 0.05  # 1/s^2, gyro bias learning
-    baro_omega: float = 1.5  # rad/s, triple pole of the height filter
-    gps_pos_gain: float = 0.3  # 1/s, horizontal position from GPS position
-    gps_vel_gain: float = 1.0  # 1/s, velocity from GPS velocity
-    gps_pv_gain: float = 0.1  # 1/s^2, velocity from GPS position
-    motion_tau: float = 0.3  # s, low-pass of the INS acceleration that gates the accel term
-    accel_gate: float = 1.0  # m/s^2, horizontal acceleration at which the accel term is off
-    tilt_gain: float = 0.5  # 1/s^2, tilt correction from GPS velocity innovations
-    gps_timeout: float = 0.5  # s without a good fix -> GPS unhealthy
-    baro_timeout: float = 0.5  # s without a new baro reading -> baro unhealthy
-    mag_timeout: float = 0.5  # s
-    ev_omega: float = 5.0  # rad/s, triple pole of the vision position filter (per axis)
-    ev_yaw_gain: float = 1.0  # rad/s, heading correction from the vision yaw
-    ev_bias_gain: float = 0.1  # 1/s^2, gyro bias learning from the vision yaw
-
-    def array(self) -> np.ndarray:
-        k = np.zeros(N_K)
-        k[K_ACC], k[K_MAG], k[K_BIAS] = self.acc_gain, self.mag_gain, self.bias_gain
-        k[K_BARO_W] = self.baro_omega
-        k[K_DT_MAX] = 0.05
-        k[K_G] = G
-        k[K_AM_TAU] = self.motion_tau
-        k[K_A_GATE] = self.accel_gate
-        k[K_BARO_FUSE] = 1.0
-        return k
 
 
 @dataclass(frozen=True)

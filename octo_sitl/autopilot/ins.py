@@ -6,6 +6,7 @@ kernels: GPS (`gps_fusion.py`), external vision / motion capture (`vision_fusion
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -294,3 +295,34 @@ def imu_step(x, hist, slot, t_us, ax, ay, az, gx, gy, gz, mx, my, mz, mag_ok, ba
         meas[9 + i] = x[X_W + i]
 
 
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Gains of the filters (rad/s are inverse time constants)."""
+
+    acc_gain: float = 0.4  # rad/s, tilt correction from the accelerometer
+    mag_gain: float = 0.2  # rad/s, heading correction from the magnetometer
+    bias_gain: float = 0.05  # 1/s^2, gyro bias learning
+    baro_omega: float = 1.5  # rad/s, triple pole of the height filter
+    gps_pos_gain: float = 0.3  # 1/s, horizontal position from GPS position
+    gps_vel_gain: float = 1.0  # 1/s, velocity from GPS velocity
+    gps_pv_gain: float = 0.1  # 1/s^2, velocity from GPS position
+    motion_tau: float = 0.3  # s, low-pass of the INS acceleration that gates the accel term
+    accel_gate: float = 1.0  # m/s^2, horizontal acceleration at which the accel term is off
+    tilt_gain: float = 0.5  # 1/s^2, tilt correction from GPS velocity innovations
+    gps_timeout: float = 0.5  # s without a good fix -> GPS unhealthy
+    baro_timeout: float = 0.5  # s without a new baro reading -> baro unhealthy
+    mag_timeout: float = 0.5  # s
+    ev_omega: float = 5.0  # rad/s, triple pole of the vision position filter (per axis)
+    ev_yaw_gain: float = 1.0  # rad/s, heading correction from the vision yaw
+    ev_bias_gain: float = 0.1  # 1/s^2, gyro bias learning from the vision yaw
+
+    def array(self) -> np.ndarray:
+        k = np.zeros(N_K)
+        k[K_ACC], k[K_MAG], k[K_BIAS] = self.acc_gain, self.mag_gain, self.bias_gain
+        k[K_BARO_W] = self.baro_omega
+        k[K_DT_MAX] = 0.05
+        k[K_G] = G
+        k[K_AM_TAU] = self.motion_tau
+        k[K_A_GATE] = self.accel_gate
+        k[K_BARO_FUSE] = 1.0
+        return k
