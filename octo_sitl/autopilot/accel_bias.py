@@ -51,6 +51,7 @@ from octo_sitl.autopilot.ins import (
     G,
     align,
 )
+from octo_sitl.physics.dynamics import quat_from_euler
 
 # PX4 v1.15.4 defaults (ekf2_params: EKF2_ABL_*), not settable here
 ABL_LIM = 0.4  # m/s^2, EKF2_ABL_LIM: the bias's bound
@@ -143,13 +144,7 @@ def realign(x, accel: tuple[float, ...], mag: tuple[float, ...] | None,
     phi = math.atan2(-ay, -az)
     theta = math.atan2(ax, math.sqrt(ay * ay + az * az))
     psi = float(x[X_EUL + 2])
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    x[X_Q] = cr * cp * cy + sr * sp * sy
-    x[X_Q + 1] = sr * cp * cy - cr * sp * sy
-    x[X_Q + 2] = cr * sp * cy + sr * cp * sy
-    x[X_Q + 3] = cr * cp * sy - sr * sp * cy
+    quat_from_euler(phi, theta, psi, x[X_Q:X_Q + 4])
     x[X_EUL], x[X_EUL + 1] = phi, theta
     if mag is not None:
         align(x, 0.0, 0.0, -G, *mag, declination, True)

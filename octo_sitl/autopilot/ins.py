@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from octo_sitl.physics.dynamics import rotation
+from octo_sitl.physics.dynamics import quat_from_euler, rotation
 
 GAUSS_PER_TESLA = 1.0e4
 G = 9.80665  # m/s^2, the estimator's gravity (the plant's is the airframe's, 9.81)
@@ -141,13 +141,7 @@ def align(x: np.ndarray, ax: float, ay: float, az: float, mx: float, my: float, 
     hx = ct * mx + stt * sp * my + stt * cp * mz
     hy = cp * my - sp * mz
     psi = decl - math.atan2(hy, hx) if (hx != 0.0 or hy != 0.0) else 0.0
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cq, sq = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    x[X_Q] = cr * cq * cy + sr * sq * sy
-    x[X_Q + 1] = sr * cq * cy - cr * sq * sy
-    x[X_Q + 2] = cr * sq * cy + sr * cq * sy
-    x[X_Q + 3] = cr * cq * sy - sr * sq * cy
+    quat_from_euler(phi, theta, psi, x[X_Q:X_Q + 4])
     _euler(x)
 
 
