@@ -10,7 +10,12 @@ import math
 
 from test_autopilot_core import Flight, local_item, plant  # noqa: F401 - fixture
 
-from octo_sitl.autopilot.interface import AttitudeSetpoint, CommandResult, FlightMode
+from octo_sitl.autopilot.interface import (
+    AttitudeSetpoint,
+    CommandResult,
+    FlightMode,
+    PositionSetpoint,
+)
 from octo_sitl.autopilot.rtl import destination, return_altitude
 
 
@@ -152,3 +157,51 @@ def test_reposition_during_the_take_off_spool_up_holds_on_the_ground(plant):  # 
         assert -f.truth()[0][2] < 0.05 and f.core.status().mode == FlightMode.AUTO_LOITER
         assert f.run(10.0, lambda: not f.core.armed)  # COM_DISARM_PRFLT
         assert not f.crashed()
+
+
+def test_offboard_descent_into_the_ground_then_hold_stays_armed(plant):  # noqa: F811
+    """MAVSDK's offboard_velocity_ned example as PX4 v1.15.4 ends it (measured with the example
+    on our plant, tools/mavsdk_examples.py): climb at 2 m/s, descend at 1 m/s into the ground,
+    `offboard.stop()` (Hold): PX4 stays armed on the ground. Its land detector
+    (src/modules/land_detector/MulticopterLandDetector.cpp, _get_ground_contact_state) finds
+    ground contact in a climb-rate controlled mode only while the trajectory setpoint commands
+    a descent (`_in_descend`: vz >= 1.1 LNDMC_Z_VEL_MAX) until maybe-landed; Hold's setpoint
+    does not, so no landing and no COM_DISARM_LAND. Back in offboard with the descent
+    setpoint it lands and auto-disarms. The take-off ramp in offboard ends at MPC_Z_VEL_MAX_UP
+    (mc_pos_control/MulticopterPositionControl.cpp overrides speed_up with it), not at
+    MPC_TKO_SPEED, so the 2 m/s climb is flown within the ramp."""
+    with Flight(plant) as f:
+        f.ready()
+        vel = [(0.0, 0.0, 0.0)]
+        f.setpoint = lambda t: PositionSetpoint(f.runner.time_usec, None, vel[0], 0.0)
+        f.run(0.1)
+        assert f.core.arm()[0] == CommandResult.ACCEPTED
+        t_arm = f.t
+        assert f.core.set_mode(FlightMode.OFFBOARD) == (CommandResult.ACCEPTED, "")
+        vel[0] = (0.0, 0.0, -2.0)
+        ramp_end = t_arm + f.core.params.get("COM_SPOOLUP_TIME") + \
+            f.core.params.get("MPC_TKO_RAMP_T")
+        climb = [0.0]
+
+        def climbing() -> bool:
+            if f.t < ramp_end:
+                climb[0] = max(climb[0], -f.core.estimator.velocity[2])
+            return False
+
+        f.run(4.0, climbing)
+        assert climb[0] > 1.8, f"climb rate {climb[0]:.2f} m/s within the take-off ramp"
+        vel[0] = (0.0, 0.0, 1.0)
+        assert f.run(10.0, lambda: -f.truth()[0][2] < 0.03)
+        f.run(0.3)  # on the ground, still descending in offboard (PX4: ~0.5 s in the example)
+        f.setpoint = None
+        assert f.core.set_mode(FlightMode.AUTO_LOITER)[0] == CommandResult.ACCEPTED
+        # LNDMC_TRIG_TIME 1 s + COM_DISARM_LAND 2 s, twice over: still armed, not landed
+        assert f.run(6.0, lambda: not f.core.armed or f.core.commander.landed) is False
+        assert f.core.status().mode == FlightMode.AUTO_LOITER and -f.truth()[0][2] < 0.5
+        vel[0] = (0.0, 0.0, 1.0)
+        f.setpoint = lambda t: PositionSetpoint(f.runner.time_usec, None, vel[0], 0.0)
+        f.run(0.1)
+        assert f.core.set_mode(FlightMode.OFFBOARD) == (CommandResult.ACCEPTED, "")
+        assert f.run(4.0, lambda: f.core.commander.landed)
+        assert f.run(4.0, lambda: not f.core.armed)
+        assert "Disarmed (auto-disarm after landing)" in f.texts() and not f.crashed()

@@ -2,7 +2,14 @@
 MulticopterLandDetector.cpp, commander auto-disarm with COM_DISARM_LAND / COM_DISARM_PRFLT) on
 the commander's state: landed after LNDMC_TRIG_TIME s quiet (|vz| < LAND_VZ_MAX, horizontal
 speed < LAND_VXY_MAX, thrust below LAND_THRUST_FRACTION of hover); lifted off LIFTOFF_HEIGHT m
-above the landing point or climbing."""
+above the landing point or climbing.
+
+In the climb-rate controlled modes (every mode flown by the position layer) PX4 finds ground
+contact only while a descent is commanded: MulticopterLandDetector::_get_ground_contact_state
+requires the trajectory setpoint's vz >= 1.1 LNDMC_Z_VEL_MAX (`_in_descend`) until its
+maybe-landed stage (LNDMC_TRIG_TIME / 3 for ground contact, as much again for maybe-landed).
+So a vehicle on the ground in Hold, or under an offboard position setpoint (velocity NaN),
+stays armed, and a Land or an offboard descent into the ground lands."""
 
 from __future__ import annotations
 
@@ -10,9 +17,9 @@ import math
 from typing import TYPE_CHECKING
 
 from octo_sitl.autopilot.flight_control import FlightControl
-from octo_sitl.autopilot.interface import FlightMode, LandedState, StatusText
+from octo_sitl.autopilot.interface import FlightMode, LandedState, PositionSetpoint, StatusText
 from octo_sitl.autopilot.navigation.base import SEV_INFO
-from octo_sitl.autopilot.navigation.trajectory import T_DESCEND
+from octo_sitl.autopilot.navigation.trajectory import R_V, T_DESCEND
 
 if TYPE_CHECKING:
     from octo_sitl.autopilot.commander import Commander
@@ -23,6 +30,8 @@ LAND_VZ_MAX = 0.25  # m/s
 LAND_VXY_MAX = 0.5  # m/s
 LAND_THRUST_FRACTION = 0.8  # of hover thrust
 LIFTOFF_HEIGHT = 0.25  # m above the landing point
+IN_DESCEND_VZ = 1.1 * LAND_VZ_MAX  # m/s down: a commanded descent (PX4 `_in_descend`)
+MAYBE_LANDED_TIME = 2.0 * LAND_TRIGGER_TIME / 3.0  # s: ground contact + maybe-landed stages
 
 
 def update(c: Commander, dt: float, kind: int) -> None:
@@ -47,9 +56,22 @@ def update(c: Commander, dt: float, kind: int) -> None:
     if not c.est.position_valid:
         vh = 0.0  # dead-reckoned horizontal velocity says nothing about ground contact
     quiet = vz < LAND_VZ_MAX and vh < LAND_VXY_MAX and low
+    if kind == FlightControl.POSITION and c.land_timer < MAYBE_LANDED_TIME:
+        quiet = quiet and descent_commanded(c)
     c.land_timer = c.land_timer + dt if quiet else 0.0
     if c.land_timer >= LAND_TRIGGER_TIME:
         set_landed(c, True, z)
+
+
+def descent_commanded(c: Commander) -> bool:
+    """Does the setpoint flown command a descent (PX4's trajectory_setpoint vz, m/s down)?
+    OFFBOARD: the companion's velocity setpoint (a position-only one has none: PX4 gets NaN);
+    the other modes: the reference velocity (PX4's flight task trajectory)."""
+    if c.mode == FlightMode.OFFBOARD:
+        sp = c.offboard_sp
+        return isinstance(sp, PositionSetpoint) and sp.velocity is not None \
+            and sp.velocity[2] >= IN_DESCEND_VZ
+    return c.r[R_V + 2] >= IN_DESCEND_VZ
 
 
 def set_landed(c: Commander, landed: bool, z: float) -> None:

@@ -4,12 +4,16 @@ spool up for COM_SPOOLUP_TIME s, and only then may a take-off start; it starts w
 climb-rate limit at -g / MPC_Z_VEL_P_ACC (pressing the vehicle down) and ramps it linearly to
 MPC_TKO_SPEED over MPC_TKO_RAMP_T s, so the vehicle lifts off once the limit turns upward
 (measured on PX4 v1.15.4 with our plant and tools/liftoff_timing.py: lift-off 2.4 s after the
-arm). Until then the motors idle; in the air the limit keeps ramping until the ramp ends."""
+arm). Until then the motors idle; in the air the limit keeps ramping until the ramp ends.
+In OFFBOARD the ramp ends at MPC_Z_VEL_MAX_UP instead (MulticopterPositionControl.cpp
+overrides the vehicle constraints' speed_up with it when offboard control is enabled)."""
 
 from __future__ import annotations
 
 import math
 from typing import TYPE_CHECKING
+
+from octo_sitl.autopilot.interface import FlightMode
 
 if TYPE_CHECKING:
     from octo_sitl.autopilot.commander import Commander
@@ -37,10 +41,18 @@ def climb_limit(c: Commander) -> float | None:
         c.ramp_start_us = None
         return math.inf
     v0 = -G / c.z_vel_p_acc
-    limit = v0 + progress * (c.takeoff_speed - v0)
+    limit = v0 + progress * (ramp_end(c) - v0)
     if limit <= 0.0 and c.landed:
         return None
     return max(limit, 0.0)
+
+
+def ramp_end(c: Commander) -> float:
+    """The climb-rate limit the ramp ends at, m/s: MPC_Z_VEL_MAX_UP in OFFBOARD, else
+    MPC_TKO_SPEED."""
+    if c.mode == FlightMode.OFFBOARD:
+        return float(c.p.get("MPC_Z_VEL_MAX_UP"))
+    return c.takeoff_speed
 
 
 def reset(c: Commander) -> None:
