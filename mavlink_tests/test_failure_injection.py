@@ -87,9 +87,12 @@ def test_gps_off_in_flight_lands_blind(clean_plant):
     PX4 v1.15 SITL accepts it (simulation/simulator_mavlink/SimulatorMavlink.cpp blocks the
     GPS publication); without a position the commander's failsafe lands on the barometer's
     height and a dead-reckoned horizontal estimate (commander/failsafe/framework.cpp mode
-    fallback to Land/Descend) and the land detector disarms. GPS OK restores the fix."""
+    fallback to Land/Descend) and the land detector disarms. Descend
+    (flight_mode_manager/tasks/Descend/FlightTaskDescend.cpp) sinks at MPC_LAND_SPEED from any
+    height (not at MPC_Z_VEL_MAX_DN above MPC_LAND_ALT2 as Land) and stays level. GPS OK
+    restores the fix."""
     with Flight(clean_plant) as f:
-        f.take_off(4.0)
+        f.take_off(8.0)
         core = f.core
         assert core.params.get("SYS_FAILURE_EN") == 1  # PX4 SITL's (init.d-posix/rcS)
         core.params.set("SYS_FAILURE_EN", 0)
@@ -100,10 +103,15 @@ def test_gps_off_in_flight_lands_blind(clean_plant):
         assert core.inject_failure(4, OFF, 0) == (CommandResult.ACCEPTED, "")
         assert f.run(3.0, lambda: core.status().mode == FlightMode.AUTO_LAND)
         assert any("GPS lost" in t for t in f.texts())
+        sink = []
+        f.run(4.0, lambda: sink.append(f.truth()[1][2]) and False)
+        land_speed = core.params.get("MPC_LAND_SPEED")
+        assert -f.truth()[0][2] > 5.0  # still above MPC_LAND_ALT2 (5 m)
+        assert abs(sum(sink[-100:]) / len(sink[-100:]) - land_speed) < 0.15, sink[-1]
         assert f.run(30.0, lambda: not core.status().armed), "landed and disarmed"
         end = f.truth()[0]
         drift = math.dist(start[:2], end[:2])
-        print(f"\nGPS off at 4 m: blind land, {drift:.2f} m from where it started")
+        print(f"\nGPS off at 8 m: blind land, {drift:.2f} m from where it started")
         assert drift < 3.0 and not f.crashed()
         assert core.inject_failure(4, OK, 0)[0] == CommandResult.ACCEPTED
         assert f.run(3.0, lambda: core.estimator.position_valid)

@@ -130,15 +130,25 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
         lim[L_VUP] = min(vup, ctx.takeoff_speed)
     lim[L_VUP] = min(lim[L_VUP], ctx.climb_limit)
     descending = ctx.tmode == T_DESCEND
+    # no horizontal position: PX4's failsafe flies Descend (FlightTaskDescend.cpp) instead
+    blind = descending and not ctx.est.position_valid
     if descending:
         height = -ctx.est.position[2]
-        ctx.tv[2] = ctx.land_speed if height < ctx.land_alt2 else vdn
+        ctx.tv[2] = ctx.land_speed if blind or height < ctx.land_alt2 else vdn
         ctx.z_floor = ctx.est.position[2] + LAND_LEAD
     elif ctx.mode != FlightMode.OFFBOARD:
         ctx.z_floor = math.nan
     traj_step(ctx.r, ctx.tmode, ctx.tp, ctx.tv, ctx.tpsi, lim, dt, ctx.z_floor,
               ctx.fc.ref, ctx.fc.acc)
     v = ctx.est.velocity
+    if blind:
+        # Descend: MPC_LAND_SPEED down, zero horizontal acceleration ("stay level to minimize
+        # horizontal drift"), no horizontal position or velocity control: the horizontal
+        # reference travels with the (dead-reckoned) estimate, so the loops see no error
+        p, r, ref = ctx.est.position, ctx.r, ctx.fc.ref
+        r[R_P], r[R_P + 1], r[R_V], r[R_V + 1] = p[0], p[1], v[0], v[1]
+        r[R_A] = r[R_A + 1] = ctx.fc.acc[0] = ctx.fc.acc[1] = 0.0
+        ref[0], ref[1], ref[4], ref[5] = p[0], p[1], v[0], v[1]
     if v[2] < -lim[L_VUP] - OVER_LIMIT or v[2] > lim[L_VDN] + OVER_LIMIT:
         # faster than the climb / descent limit (traj_step holds the reference velocity at
         # it): PX4 brakes with its velocity loop alone, its position setpoint travelling

@@ -1,6 +1,7 @@
 """AUTO.LAND (PX4 v1.15 navigator land.cpp): hold horizontally and descend at MPC_Z_VEL_MAX_DN,
 at MPC_LAND_SPEED below MPC_LAND_ALT2 above home (T_DESCEND; the speed is set each step by the
-commander's reference step); the land detector then idles the motors and auto-disarms."""
+commander's reference step); the land detector then idles the motors and auto-disarms. Without
+a position estimate the reference step flies PX4's Descend instead (`base.fly_reference`)."""
 
 from __future__ import annotations
 
