@@ -62,6 +62,7 @@ PX4_V1_15_4: dict[str, tuple[float, str]] = {
     "NAV_ACC_RAD": (2.0, MC_DEFAULTS),  # navigator_params.c: 10
     "NAV_MC_ALT_RAD": (0.8, NAV),
     "MPC_XY_VEL_MAX": (12.0, LIMITS),
+    "MPC_XY_CRUISE": (5.0, AUTO),
     "MPC_Z_VEL_MAX_UP": (3.0, LIMITS),
     "MPC_Z_VEL_MAX_DN": (1.5, LIMITS),
     "MPC_ACC_HOR": (3.0, AUTO),

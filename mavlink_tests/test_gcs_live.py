@@ -147,6 +147,31 @@ def test_do_reposition_holds_at_the_new_point(plant):
         assert v.run(20.0, there)
 
 
+def test_do_reposition_flies_at_its_ground_speed_or_mpc_xy_cruise(plant):
+    """PX4 v1.15 navigator_main.cpp (VEHICLE_CMD_DO_REPOSITION): param1 > 0 is the triplet's
+    cruising_speed, else -1; FlightTaskAuto.cpp (_evaluateTriplets) flies that speed, or
+    MPC_XY_CRUISE (5 m/s) without one, either capped at MPC_XY_VEL_MAX (12 m/s)."""
+    with Live(plant) as v:
+        v.take_off(2.0)
+        for speed, n, top in ((2.0, 15.0, 2.0), (-1.0, 0.0, 5.0)):
+            x, y = _north_east(v, n, 0.0)
+            ack = v.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                (speed, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0,
+                                 math.nan), x, y, 2.0)
+            assert ack.result == ACCEPTED
+            fastest = [0.0]
+
+            def there(n=n, fastest=fastest) -> bool:
+                u = v.core.estimator.velocity
+                fastest[0] = max(fastest[0], math.hypot(u[0], u[1]))
+                p = _pos(v)
+                return math.hypot(p[0] - n, p[1]) < 0.5 and math.hypot(u[0], u[1]) < 0.3
+            assert v.run(30.0, there)
+            print(f"\nreposition at param1 {speed:g}: fastest {fastest[0]:.2f} m/s")
+            assert top - 0.6 < fastest[0] < top + 0.4
+
+
 def test_do_reposition_on_the_ground_is_denied(plant):
     with Live(plant) as v:
         assert v.run(10.0, lambda: v.core.status().armable)

@@ -17,12 +17,13 @@ if TYPE_CHECKING:
 
 
 def reposition(c: Commander, lat: float | None, lon: float | None, alt: float | None,
-               yaw: float | None) -> tuple[CommandResult, str]:
+               yaw: float | None, speed: float | None = None) -> tuple[CommandResult, str]:
     """DO_REPOSITION: Hold at (lat, lon) deg, `alt` m above home, heading `yaw` rad (None:
-    keep each). A point outside the geofence (GF_ACTION above warning) is not flown to:
-    Hold here, "Reposition is outside geofence" (PX4). Armed on the ground (a take-off still
-    spooling up, as MAVSDK's goto example sends it) PX4 v1.15.4 accepts it, switches to Hold
-    and stays on the ground (measured: the example's vehicle never lifts off)."""
+    keep each), at ground speed `speed` m/s (None or <= 0: MPC_XY_CRUISE). A point outside
+    the geofence (GF_ACTION above warning) is not flown to: Hold here, "Reposition is outside
+    geofence" (PX4). Armed on the ground (a take-off still spooling up, as MAVSDK's goto
+    example sends it) PX4 v1.15.4 accepts it, switches to Hold and stays on the ground
+    (measured: the example's vehicle never lifts off)."""
     if not c.armed:
         return CommandResult.DENIED, "Reposition denied: not in the air"
     if c.landed:
@@ -43,7 +44,7 @@ def reposition(c: Commander, lat: float | None, lon: float | None, alt: float | 
             c.emit(StatusText(SEV_CRITICAL, "Reposition is outside geofence"))
             return CommandResult.ACCEPTED, ""
         ne = (n, e)
-    c._loiter.reposition(c, ne, alt, yaw)
+    c._loiter.reposition(c, ne, alt, yaw, speed)
     return CommandResult.ACCEPTED, ""
 
 

@@ -342,9 +342,9 @@ class Commander:
         return self.manual_att if self.mode in MANUAL_MODES else self.offboard_att
 
     def reposition(self, lat: float | None, lon: float | None, alt: float | None,
-                   yaw: float | None) -> tuple[CommandResult, str]:
+                   yaw: float | None, speed: float | None = None) -> tuple[CommandResult, str]:
         """DO_REPOSITION (`air_commands.py`)."""
-        return air_commands.reposition(self, lat, lon, alt, yaw)
+        return air_commands.reposition(self, lat, lon, alt, yaw, speed)
 
     def orbit(self, radius: float, velocity: float, yaw_behaviour: float, lat: float,
               lon: float, alt: float | None) -> tuple[CommandResult, str]:

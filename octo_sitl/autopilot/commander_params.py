@@ -85,6 +85,8 @@ TABLE: tuple[tuple, ...] = (
      "mission altitude acceptance, m"),
     ("MPC_XY_VEL_MAX", 12.0, REAL, 0.1, 20.0, None,
      "horizontal speed limit of the references, m/s"),
+    ("MPC_XY_CRUISE", 5.0, REAL, 0.1, 20.0, None,
+     "horizontal speed of a reposition without a ground speed of its own, m/s"),
     ("MPC_Z_VEL_MAX_UP", 3.0, REAL, 0.1, 8.0, None,
      "climb rate limit, m/s"),
     ("MPC_Z_VEL_MAX_DN", 1.5, REAL, 0.1, 4.0, None,

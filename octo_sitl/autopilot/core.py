@@ -422,9 +422,10 @@ class AutopilotCore:
         return self._done(self.commander.start_landing())
 
     def reposition(self, lat: float | None, lon: float | None, alt: float | None,
-                   yaw: float | None) -> tuple[CommandResult, str]:
-        """MAV_CMD_DO_REPOSITION: lat/lon deg, altitude m above home, yaw rad (None: keep)."""
-        return self._done(self.commander.reposition(lat, lon, alt, yaw))
+                   yaw: float | None, speed: float | None = None) -> tuple[CommandResult, str]:
+        """MAV_CMD_DO_REPOSITION: lat/lon deg, altitude m above home, yaw rad (None: keep),
+        ground speed m/s (None or <= 0: MPC_XY_CRUISE)."""
+        return self._done(self.commander.reposition(lat, lon, alt, yaw, speed))
 
     def orbit(self, radius: float, velocity: float, yaw_behaviour: float, lat: float,
               lon: float, alt: float | None) -> tuple[CommandResult, str]:

@@ -117,7 +117,8 @@ class Commands:
 
     def _reposition(self, lk: Link, p: Params, frame: int | None,
                     follow: list) -> tuple[CommandResult, str]:
-        """MAV_CMD_DO_REPOSITION (QGC's "go to location"): param4 yaw (deg, NaN keep),
+        """MAV_CMD_DO_REPOSITION (QGC's "go to location"): param1 ground speed (m/s; -1 or
+        NaN: MPC_XY_CRUISE, navigator_main.cpp), param4 yaw (deg, NaN keep),
         param5/6 lat/lon (deg; degE7 in COMMAND_INT; NaN: here), param7 altitude (AMSL, or
         relative in a relative frame; NaN: keep). PX4 (Commander.cpp, navigator_main.cpp)
         switches to Hold at the new point (param2 bit MAV_DO_REPOSITION_FLAGS_CHANGE_MODE is
@@ -144,5 +145,6 @@ class Commands:
         if math.isfinite(alt):
             rel = alt if frame in _RELATIVE_FRAMES else alt - self.home_altitude()
         yaw = math.radians(p[3]) if finite(p[3]) else None
+        speed = p[0] if finite(p[0]) and p[0] > 0 else None
         return reposition(lat if math.isfinite(lat) else None,
-                          lon if math.isfinite(lon) else None, rel, yaw)
+                          lon if math.isfinite(lon) else None, rel, yaw, speed)
