@@ -187,8 +187,13 @@ def test_hold_after_an_attitude_climb_brakes_at_minimum_thrust(plant):  # noqa: 
         assert _fly(v, 2.0, attitude(0.34), lambda: v.core.status().mode == FlightMode.OFFBOARD)
         _fly(v, 1.5, attitude(0.7))
         climb0 = -_truth(v)[1][2]
-        _set_mode(v, 4, 3)  # Hold, as MAVSDK's offboard.stop()
+        (pn, pe), (vn, ve) = v.core.estimator.position[:2], v.core.estimator.velocity[:2]
+        _set_mode(v, 4, 3)  # Hold, as MAVSDK's offboard.stop(): handled after the next step
         assert v.run(1.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
+        pn, pe = pn + vn * 0.004, pe + ve * 0.004  # that control step
+        reach = math.hypot(vn, ve) / (2.0 * v.core.params.get("MPC_ACC_HOR")) + 0.6
+        target = v.core.commander.tp
+        assert math.hypot(target[0] - (pn + vn * reach), target[1] - (pe + ve * reach)) < 0.1
         t0, thrust = v.t, []
         v.run(1.0, lambda: thrust.append(v.core.fc.commanded_thrust) and False)
         climb1 = -_truth(v)[1][2]
@@ -213,7 +218,10 @@ def test_hold_entered_faster_than_mpc_xy_vel_max_brakes_to_it_at_once(plant):  #
     constrains the velocity setpoint to MPC_XY_VEL_MAX (ControlMath::constrainXY) whatever
     the trajectory (FlightTaskAuto, started at the vehicle's velocity) holds, so the velocity
     loop brakes to the limit at once; ours kept the entry speed in its reference and braked
-    along MPC_ACC_HOR. Then Hold holds."""
+    along MPC_ACC_HOR. Then Hold holds. Its point is PX4's stop point (navigator_main.cpp
+    preproject_stop_point, Loiter): the estimate plus, along its velocity v,
+    computeBrakingDistanceFromVelocity(v, MPC_JERK_AUTO, MPC_ACC_HOR, 0.6 MPC_JERK_AUTO) =
+    v^2 / (2 MPC_ACC_HOR) + 0.6 s v (lib/mathlib/math/TrajMath.hpp)."""
     crashes = plant.events.count("crash")
     with Live(plant, MPC_XY_VEL_MAX=3.0) as v:
         vmax = v.core.params.get("MPC_XY_VEL_MAX")
@@ -237,8 +245,13 @@ def test_hold_entered_faster_than_mpc_xy_vel_max_brakes_to_it_at_once(plant):  #
                     lambda: v.core.status().mode == FlightMode.OFFBOARD)
         assert _fly(v, 6.0, attitude(-15.0, 0.355), lambda: speed() > vmax + 3.0)
         speed0 = speed()
-        _set_mode(v, 4, 3)  # Hold, as MAVSDK's offboard.stop()
+        (pn, pe), (vn, ve) = v.core.estimator.position[:2], v.core.estimator.velocity[:2]
+        _set_mode(v, 4, 3)  # Hold, as MAVSDK's offboard.stop(): handled after the next step
         assert v.run(1.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
+        pn, pe = pn + vn * 0.004, pe + ve * 0.004  # that control step
+        reach = math.hypot(vn, ve) / (2.0 * v.core.params.get("MPC_ACC_HOR")) + 0.6
+        target = v.core.commander.tp
+        assert math.hypot(target[0] - (pn + vn * reach), target[1] - (pe + ve * reach)) < 0.1
         t0, ref, under = v.t, [], []
 
         def watch() -> bool:
@@ -254,4 +267,6 @@ def test_hold_entered_faster_than_mpc_xy_vel_max_brakes_to_it_at_once(plant):  #
         assert max(ref) <= vmax + 1e-3  # ours: the entry speed, braked at MPC_ACC_HOR
         assert under and under[0] < 1.5
         assert speed() < 0.3
+        p = v.core.estimator.position
+        assert math.hypot(p[0] - target[0], p[1] - target[1]) < 0.5  # held at that point
     assert plant.events.count("crash") == crashes
