@@ -414,3 +414,36 @@ def test_mission_non_nav_items_reached_land_start_and_feasibility(plant):
         assert {4, 5, 6} <= seqs and 3 not in seqs
         p = _pos(v)
         assert math.hypot(p[0], p[1] - 2.0) < 1.0 and p[0] < 10.0
+
+
+def test_mission_and_return_fly_at_mpc_xy_cruise(plant):
+    """PX4 v1.15 FlightTaskAuto.cpp (_evaluateTriplets): an auto leg without a cruising speed
+    of its own flies MPC_XY_CRUISE (5 m/s), not MPC_XY_VEL_MAX (12 m/s); navigator's mission
+    items and RTL set none (mission_block.cpp, rtl_direct.cpp: the navigator's cruising speed,
+    -1 unless DO_CHANGE_SPEED). Here MPC_XY_CRUISE 4: a 30 m leg, then Return from 30 m out."""
+    with Live(plant, MPC_XY_CRUISE=4.0, RTL_RETURN_ALT=3.0, RTL_DESCEND_ALT=3.0) as v:
+        assert v.run(10.0, lambda: v.core.status().armable)
+        x, y = _north_east(v, 30.0, 0.0)
+        items = [mavlink.MAVLink_mission_item_int_message(
+            1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 1, 0.0, 0.0, 0,
+            math.nan, x, y, 3.0, 0)]
+        assert _upload(v, items) == mavlink.MAV_MISSION_ACCEPTED
+        assert v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == ACCEPTED
+        assert v.command(mavlink.MAV_CMD_MISSION_START).result == ACCEPTED
+        fastest = [0.0]
+
+        def track(done):
+            def f() -> bool:
+                u = v.core.estimator.velocity
+                fastest[0] = max(fastest[0], math.hypot(u[0], u[1]))
+                return done()
+            return f
+        assert v.run(40.0, track(lambda: any(m.seq == 0 for m in
+                                             v.gcs.of("MISSION_ITEM_REACHED"))))
+        mission_top = fastest[0]
+        fastest[0] = 0.0
+        assert v.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == ACCEPTED
+        assert v.run(60.0, track(lambda: math.hypot(*_pos(v)[:2]) < 1.0))
+        print(f"\nmission leg fastest {mission_top:.2f} m/s, return {fastest[0]:.2f} m/s")
+        assert 3.5 < mission_top < 4.4
+        assert 3.5 < fastest[0] < 4.4

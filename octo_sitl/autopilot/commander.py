@@ -77,6 +77,7 @@ from octo_sitl.autopilot.navigation.orbit import Orbit, OrbitStatus
 from octo_sitl.autopilot.navigation.rtl import Rtl
 from octo_sitl.autopilot.navigation.takeoff import Takeoff
 from octo_sitl.autopilot.navigation.trajectory import (
+    L_VXY,
     N_L,
     N_R,
     R_PSI,
@@ -388,6 +389,7 @@ class Commander:
         """Switch mode and set up its navigation from the current reference."""
         self.mode = mode
         self.phase = ""
+        self.lim[L_VXY] = self.p.get("MPC_XY_VEL_MAX")  # the auto modes set their cruise
         if self._kind_prev != FlightControl.POSITION and self.armed and not self.landed:
             reference_from_estimate(self)  # the reference was not being flown
         if mode in MODES_AS_HOLD or mode == FlightMode.AUTO_LOITER:

@@ -82,6 +82,15 @@ OVER_LIMIT = 0.5  # m/s over a speed limit from which the reference position fol
 # vehicle on that axis (`fly_reference`)
 
 
+def cruise_speed(ctx: NavContext, speed: float | None = None) -> float:
+    """The horizontal speed an auto leg is flown at, m/s: `speed` where given (> 0), else
+    MPC_XY_CRUISE, at most MPC_XY_VEL_MAX (FlightTaskAuto.cpp: the triplet's cruising speed,
+    or MPC_XY_CRUISE where it has none; navigator's missions, RTL and repositions set none
+    unless a DO_CHANGE_SPEED or param1 asks)."""
+    cruise = speed if speed is not None and speed > 0 else ctx.p.get("MPC_XY_CRUISE")
+    return min(cruise, ctx.p.get("MPC_XY_VEL_MAX"))
+
+
 def reference_from_estimate(ctx: NavContext) -> None:
     """Restart the reference at the estimate (at rest when landed)."""
     r = ctx.r

@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import math
 
-from octo_sitl.autopilot.navigation.base import NavContext, NavigationMode, reference_from_estimate
+from octo_sitl.autopilot.navigation.base import (
+    NavContext,
+    NavigationMode,
+    cruise_speed,
+    reference_from_estimate,
+)
 from octo_sitl.autopilot.navigation.trajectory import (
     BRAKE,
     L_ADN,
@@ -54,8 +59,7 @@ class Loiter(NavigationMode):
         """Hold at (north, east) m from home, `alt` m above home, heading `yaw` rad (None:
         keep each), flown at `speed` m/s horizontally (None or <= 0: MPC_XY_CRUISE), at most
         MPC_XY_VEL_MAX."""
-        cruise = speed if speed is not None and speed > 0 else ctx.p.get("MPC_XY_CRUISE")
-        ctx.lim[L_VXY] = min(cruise, ctx.p.get("MPC_XY_VEL_MAX"))
+        ctx.lim[L_VXY] = cruise_speed(ctx, speed)
         if ne is not None:
             ctx.tp[0], ctx.tp[1] = ne
         if alt is not None:

@@ -22,6 +22,7 @@ from octo_sitl.autopilot.navigation.base import (
     SEV_NOTICE,
     NavigationMode,
     at,
+    cruise_speed,
     reference_from_estimate,
 )
 from octo_sitl.autopilot.navigation.rtl import Rtl, RtlContext
@@ -78,6 +79,7 @@ class Mission(NavigationMode):
         if ctx.mission_current < 0 or ctx.mission_current >= len(ctx.mission_items):
             ctx.mission_current = 0
         self.climb_first = False
+        ctx.lim[L_VXY] = cruise_speed(ctx)  # until a DO_CHANGE_SPEED
         self.load_item(ctx)
 
     def item_target(self, ctx: MissionContext, it: MissionItem) -> NavTarget:

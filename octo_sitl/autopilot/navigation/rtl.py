@@ -13,9 +13,10 @@ from octo_sitl.autopilot.navigation.base import (
     NavContext,
     NavigationMode,
     at,
+    cruise_speed,
     reference_from_estimate,
 )
-from octo_sitl.autopilot.navigation.trajectory import R_P, R_V, T_DESCEND, T_GOTO
+from octo_sitl.autopilot.navigation.trajectory import L_VXY, R_P, R_V, T_DESCEND, T_GOTO
 
 
 class RtlContext(NavContext, Protocol):
@@ -33,6 +34,7 @@ class Rtl(NavigationMode):
     def on_activation(self, ctx: RtlContext) -> None:  # type: ignore[override]
         """Choose the destination and climb (never descend) to the return altitude."""
         ctx.phase = "climb"
+        ctx.lim[L_VXY] = cruise_speed(ctx)
         r = ctx.r
         if ctx.landed or not ctx.armed:
             reference_from_estimate(ctx)
