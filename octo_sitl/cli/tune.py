@@ -99,7 +99,7 @@ def _tune(args: argparse.Namespace) -> int:
         else:
             storage = open_storage(url)
             _mkdir(out)
-        sampler = make_sampler(cfg.sampler, cfg.seed, len(cfg.metrics))
+        sampler = make_sampler(cfg.sampler, cfg.seed, len(cfg.metrics), bool(cfg.constraints))
         study = open_study(storage, cfg.study, ["minimize"] * len(cfg.metrics), sampler)
     except BaseException:
         pool.close()

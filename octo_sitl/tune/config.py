@@ -29,6 +29,9 @@
       sampler: tpe                # tpe | cmaes (one metric) or nsga2 (default for several)
       penalty: {saturation: 0.1}  # per flight, weight x metric added to every objective
                                   # (here 0.1 m per unit of saturated fraction)
+      constraints: {saturation: 0.005}  # a metric's worst over the flights at most the
+                                  # limit: feasible trials rank first, the others by how far
+                                  # over (Optuna constraints_func; tpe and nsga2)
 
 The SPEC's control_rate_hz, motor_lag_s, gain_set and controller inputs are set by the tuner
 (they are what a trial changes or fixes). Every error is a ConfigError naming the key.
@@ -108,6 +111,9 @@ class TuneConfig:
     attitude_rate_input: str | None = None  # None: the base set's (fuzzy.ATTITUDE_RATE_INPUTS)
     physical: tuple[Group, ...] = ()  # tune.physical (tune/space.py)
     penalty: tuple[tuple[str, float], ...] = ()  # objective.penalty: (metric, weight)
+    # objective.constraints: (metric, limit): a trial is feasible when the metric's worst
+    # over its flights is at most the limit
+    constraints: tuple[tuple[str, float], ...] = ()
 
     @property
     def params(self) -> dict[str, tuple[float, float]]:
@@ -228,7 +234,8 @@ def _flights(where: str, base: Path, doc: Any) -> tuple[CampaignSpec, int]:
 
 def _objective(where: str, doc: Any) -> tuple[tuple[str, ...], str, float, str]:
     m = _mapping(where, "objective", doc if doc is not None else {})
-    _known(where, "objective", m, ("metrics", "aggregate", "alpha", "sampler", "penalty"))
+    _known(where, "objective", m, ("metrics", "aggregate", "alpha", "sampler", "penalty",
+                                   "constraints"))
     metrics = m.get("metrics", ["rmse"])
     if isinstance(metrics, str):
         metrics = [metrics]
@@ -267,6 +274,22 @@ def _penalty(where: str, doc: Any) -> tuple[tuple[str, float], ...]:
     return tuple(out)
 
 
+def _constraints(where: str, doc: Any, sampler: str) -> tuple[tuple[str, float], ...]:
+    """objective.constraints: {metric: limit >= 0}; the sampler must take constraints."""
+    if doc is None:
+        return ()
+    out = []
+    for k, limit in _mapping(where, "objective.constraints", doc).items():
+        if k not in METRICS:
+            raise ConfigError(f"{where}: unknown objective.constraints metric {k!r} (metrics: "
+                              f"{', '.join(METRICS)})")
+        out.append((k, _number(where, f"objective.constraints.{k}", limit, 0.0)))
+    if out and sampler == "cmaes":
+        raise ConfigError(f"{where}: objective.constraints needs sampler tpe or nsga2 "
+                          "(Optuna's CMA-ES takes no constraints)")
+    return tuple(out)
+
+
 def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
     """A TuneConfig from a loaded TUNE.yaml (`base`: the folder relative paths start from)."""
     if doc is None:
@@ -294,6 +317,7 @@ def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
     metrics, agg, alpha, sampler = _objective(where, m.get("objective"))
     bounds, physical = _bounds(where, m.get("tune"))
     penalty = _penalty(where, (m.get("objective") or {}).get("penalty"))
+    constraints = _constraints(where, (m.get("objective") or {}).get("constraints"), sampler)
     return TuneConfig(
         study=_name(where, "study", m.get("study", "tune")),
         airframe=airframe,
@@ -303,7 +327,7 @@ def parse_tune(doc: Any, where: str, base: Path) -> TuneConfig:
         motor_lag_s=lag,
         extra_delay_steps=_int(where, "extra_delay_steps", m.get("extra_delay_steps", 0), 0),
         seed=_int(where, "seed", m.get("seed", 0), 0),
-        bounds=bounds, physical=physical, penalty=penalty,
+        bounds=bounds, physical=physical, penalty=penalty, constraints=constraints,
         spec=spec, per_trial=per_trial, metrics=metrics, aggregate=agg, alpha=alpha,
         sampler=sampler, document=dict(m), attitude_rate_input=rate_input)
 

@@ -16,11 +16,17 @@ ratios to Z. The systems of a group share (w, zeta, w_i); each gets its own b, s
 pitch and yaw in one group are the same loop scaled by their inertia. Without `integral` a
 group's ki factors stay the base set's.
 
+`integral_ratio` r instead of `integral` (one or the other) gives the integral rate as a part
+of the bandwidth, w_i = r w: the polynomial is s^3 + 2 zeta w s^2 + w^2 s + r w^3, stable
+for r < 2 zeta whatever w (Routh), so a box in (w, zeta, r) is a box of loops of one shape
+at every bandwidth, where a box in (w, zeta, w_i) holds a strong integral (w_i near w) only
+on a thin diagonal.
+
     tune:
       physical:
         x+y:            {bandwidth: [0.3, 30], damping: [0.05, 5], integral: [0.001, 10]}
         z:              {bandwidth: [0.3, 30], damping: [0.05, 5], integral: [0.001, 10]}
-        roll+pitch+yaw: {bandwidth: [1, 200], damping: [0.05, 20], integral: [0.001, 30]}
+        roll+pitch+yaw: {bandwidth: [1, 200], damping: [0.05, 20], integral_ratio: [0.001, 2]}
 
 Sampled log-uniformly. Trial 0 (the start point) is the base set read in these terms: each
 group's values from its first system, clipped into the bounds (so it is the base set itself
@@ -39,20 +45,21 @@ import numpy as np
 from octo_sitl.control.fuzzy import OUTPUTS, SYSTEMS
 from octo_sitl.errors import ConfigError
 
-QUANTITIES = ("bandwidth", "damping", "integral")  # rad/s, 1, 1/s
+QUANTITIES = ("bandwidth", "damping", "integral", "integral_ratio")  # rad/s, 1, 1/s, 1
 REQUIRED = ("bandwidth", "damping")
 
 
 @dataclass(frozen=True)
 class Group:
     """Systems sharing one (bandwidth, damping, integral rate): each quantity's [lo, hi]
-    (None: not tuned; only `integral` may be None)."""
+    (None: not tuned; only `integral` and `integral_ratio` may be None, and one of them is)."""
 
     key: str  # the TUNE.yaml key, e.g. "x+y"
     systems: tuple[str, ...]
     bandwidth: tuple[float, float]
     damping: tuple[float, float]
     integral: tuple[float, float] | None = None
+    integral_ratio: tuple[float, float] | None = None  # w_i / w
 
     def params(self) -> dict[str, tuple[float, float]]:
         """Optuna parameter name -> bounds."""
@@ -86,9 +93,12 @@ def parse_physical(where: str, doc: Any, pair) -> tuple[Group, ...]:
         for k in REQUIRED:
             if k not in q:
                 raise ConfigError(f"{where}: tune.physical.{key} needs {k}: [lo, hi]")
+        if "integral" in q and "integral_ratio" in q:
+            raise ConfigError(f"{where}: tune.physical.{key} sets both integral and "
+                              "integral_ratio (choose one)")
         b = {k: pair(where, f"tune.physical.{key}.{k}", q[k]) for k in q}
         groups.append(Group(str(key), systems, b["bandwidth"], b["damping"],
-                            b.get("integral")))
+                            b.get("integral"), b.get("integral_ratio")))
     return tuple(groups)
 
 
@@ -112,6 +122,15 @@ def gains(b: float, w: float, zeta: float, wi: float | None) -> tuple[float, flo
     return w * w / b, 2.0 * zeta * w / b, (math.nan if wi is None else w * w * wi / b)
 
 
+def integral_rate(grp: Group, params: Mapping[str, float], w: float) -> float | None:
+    """The group's integral rate w_i (1/s) at `params` (None: its ki is not tuned)."""
+    if grp.integral is not None:
+        return params[f"{grp.key}.integral"]
+    if grp.integral_ratio is not None:
+        return params[f"{grp.key}.integral_ratio"] * w
+    return None
+
+
 def multipliers(groups: tuple[Group, ...], b: np.ndarray, z: np.ndarray, scale: np.ndarray,
                 params: Mapping[str, float]) -> dict[str, float]:
     """The "system.output" multipliers on the base set's factors `scale` (6, 3) that give
@@ -120,7 +139,7 @@ def multipliers(groups: tuple[Group, ...], b: np.ndarray, z: np.ndarray, scale: 
     for grp in groups:
         w = params[f"{grp.key}.bandwidth"]
         zeta = params[f"{grp.key}.damping"]
-        wi = params.get(f"{grp.key}.integral") if grp.integral is not None else None
+        wi = integral_rate(grp, params, w)
         for system in grp.systems:
             s = SYSTEMS.index(system)
             for o, k in enumerate(gains(b[s], w, zeta, wi)):
@@ -138,7 +157,8 @@ def start_point(groups: tuple[Group, ...], b: np.ndarray, z: np.ndarray,
         s = SYSTEMS.index(grp.systems[0])
         kp, kv, ki = z[s] * scale[s]
         w = math.sqrt(b[s] * kp)
-        values = {"bandwidth": w, "damping": b[s] * kv / (2.0 * w), "integral": ki / kp}
+        values = {"bandwidth": w, "damping": b[s] * kv / (2.0 * w), "integral": ki / kp,
+                  "integral_ratio": ki / kp / w}
         for name, (lo, hi) in grp.params().items():
             out[name] = float(min(hi, max(lo, values[name.rsplit(".", 1)[1]])))
     return out

@@ -61,10 +61,20 @@ def complete_trials(study) -> int:
     return len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
 
 
-def make_sampler(kind: str, seed: int, directions: int):
-    """TPE, CMA-ES or NSGA-II, seeded."""
+def trial_constraints(trial) -> list[float]:
+    """The trial's objective.constraints values (<= 0 feasible), set by study.run_study
+    before the trial is told: Optuna < 5's constraints_func (Optuna 5 reads the values the
+    study sets with Trial.set_constraint)."""
+    return list(trial.user_attrs.get("constraints", []))
+
+
+def make_sampler(kind: str, seed: int, directions: int, constrained: bool = False):
+    """TPE, CMA-ES or NSGA-II, seeded; `constrained`: the sampler ranks feasible trials first
+    (objective.constraints; TPE, NSGA-II)."""
     import optuna
 
+    old = constrained and not hasattr(optuna.trial.Trial, "set_constraint")
+    extra = {"constraints_func": trial_constraints} if old else {}
     if kind == "cmaes":
         try:
             import cmaes  # noqa: F401
@@ -73,6 +83,6 @@ def make_sampler(kind: str, seed: int, directions: int):
                               "(pip install cmaes)") from None
         return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
     if kind == "nsga2":
-        return optuna.samplers.NSGAIISampler(seed=seed)
+        return optuna.samplers.NSGAIISampler(seed=seed, **extra)
     return optuna.samplers.TPESampler(seed=seed, n_startup_trials=5,
-                                      multivariate=directions == 1)
+                                      multivariate=directions == 1, **extra)

@@ -286,8 +286,14 @@ def run_study(study, cfg: TuneConfig, base: Base, pool, trials: int,
         values = judge(cfg, rows)
         trial.set_user_attr("outcomes", [r["outcome"] for r in rows])
         # Each metric's worst over the flights (unpenalised), to read a trial on its own terms.
-        trial.set_user_attr("worst", {m: max(flight_value(r, m) for r in rows)
-                                      for m in METRICS})
+        worst = {m: max(flight_value(r, m) for r in rows) for m in METRICS}
+        trial.set_user_attr("worst", worst)
+        if cfg.constraints:  # <= 0 feasible: the sampler ranks feasible trials first
+            over = [worst[m] - lim for m, lim in cfg.constraints]
+            trial.set_user_attr("constraints", over)  # chosen(); Optuna < 5 (storage.py)
+            if hasattr(trial, "set_constraint"):  # Optuna >= 5
+                for (m, _), v in zip(cfg.constraints, over, strict=True):
+                    trial.set_constraint(m, v)
         study.tell(trial, values if len(values) > 1 else values[0],
                    state=optuna.trial.TrialState.COMPLETE)
         flown += 1
@@ -298,17 +304,30 @@ def run_study(study, cfg: TuneConfig, base: Base, pool, trials: int,
     return flown
 
 
+def violation(trial) -> float:
+    """How far a trial is over its objective.constraints (0: feasible or none)."""
+    return float(sum(max(0.0, c) for c in trial.user_attrs.get("constraints", [])))
+
+
 def best_text(study) -> str:
     """The best so far as text: trial and values (the Pareto front's size when several)."""
     if len(study.directions) > 1:
         return f"Pareto front of {len(study.best_trials)} trials"
-    b = study.best_trial
-    return f"{b.value:.4g} (trial {b.number})"
+    b = chosen(study)
+    over = violation(b)
+    return f"{b.value:.4g} (trial {b.number}" + (f", {over:.3g} over its constraints)"
+                                                  if over else ")")
 
 
 def chosen(study):
     """The trial written as the result: the best, or on a Pareto front the one with the
-    lowest first objective."""
+    lowest first objective. With objective.constraints the feasible trials come first
+    (none feasible: the least violation, then the value)."""
+    import optuna
+
+    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     if len(study.directions) > 1:
-        return min(study.best_trials, key=lambda t: (t.values[0], t.number))
-    return study.best_trial
+        front = study.best_trials  # Optuna's front: feasible trials only when constrained
+        pool = front or done
+        return min(pool, key=lambda t: (violation(t), t.values[0], t.number))
+    return min(done, key=lambda t: (violation(t), t.value, t.number))
