@@ -2,19 +2,28 @@
 extra 4 ms steps of delay, searched by `octo-sitl tune`'s study within a wall-time budget.
 
     python tools/tune_250hz.py [--minutes 30] [--per-trial 2] [--workers 2] [--seed 0]
-                               [--out DIR]
+        [--sampler cmaes|tpe] [--space physical|scales] [--integral rate|ratio]
+        [--cap-bandwidth] [--saturation-weight 0.1] [--saturation-limit F]
+        [--stop-at-target] [--judge 20] [--out DIR]
+    python tools/tune_250hz.py --judge-only DIR/best.json [--cap-bandwidth] [--judge 20]
 
-The study (run_study, TPE multivariate, seed `--seed`, worst-case RMSE over `--per-trial`
-flights of the paper's 30 s scenario with mass +-10 % and inertia +-20 %, SPEC seed 1) tunes
-the kp, kv, ki factors of all six systems, log-uniform, starting at trial 0 from the paper's
-sets (every factor 1): attitude kp, kv in [0.005, 1.5] and ki in [0.5, 200]; x, y, z kp in
-[0.3, 3], kv in [0.05, 3], ki in [0.2, 5]. The attitude schedulers read the filtered rate
-error against the setpoint's rate (TUNE.yaml attitude_rate_input, docs/gain_sets.md: with the
-paper's |Omega~| input no scaling holds the delayed loop out of its limit cycle).
-It stops at the first trial that ends after `--minutes`, then flies the best set and
-px4_250hz at the design point (the nominal paper flight: 250 Hz, 20 ms, 2 extra steps) and
-prints RMSE per axis, saturation and the outcome. Wall and CPU time (driver plus workers) are
-printed; the machine may be shared.
+The study (run_study, seed `--seed`, worst-case RMSE plus `--saturation-weight` x saturated
+fraction over `--per-trial` flights of the paper's 30 s scenario with mass +-10 % and
+inertia +-20 %, SPEC seed 1) starts at trial 0 from the paper's sets; nothing comes from
+px4_250hz. `--space physical` (default, tune.physical): per group x+y, z, roll+pitch+yaw a
+Z-level bandwidth, damping and integral, the integral as a rate w_i (`--integral rate`) or
+as a part of the bandwidth r = w_i / w in [1e-4, 3] (`--integral ratio`, TUNE.yaml
+integral_ratio); `--cap-bandwidth` bounds every bandwidth by 1 / (motor lag + delay + half
+a step) = 33 rad/s (the attitude's bound is otherwise 300). `--space scales`: the 18 kp, kv,
+ki factors. `--saturation-limit`: saturation as objective.constraints instead of a weight.
+The attitude schedulers read the filtered rate error against the setpoint's rate (TUNE.yaml
+attitude_rate_input, docs/gain_sets.md). It stops at the first trial that ends after
+`--minutes` (or, `--stop-at-target`, at the first trial whose flights are all within 1 cm
+worst RMSE and under 1 % saturated), then flies the best set, the paper's and px4_250hz at
+the design point (the nominal paper flight) and prints RMSE per axis, saturation and the
+outcome, and the best set and px4_250hz on `--judge` other flights (the same uncertainty,
+seed 0). Wall and CPU time (driver plus workers) and the load average are printed; the
+machine may be shared.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ from octo_sitl.tune.storage import (
     open_study,
 )
 from octo_sitl.tune.study import (
+    chosen,
     fly_trial,
     gain_set_doc,
     multipliers,
@@ -58,25 +68,59 @@ PHYSICAL = {
     "roll+pitch+yaw": {"bandwidth": [1.0, 300.0], "damping": [0.05, 20.0],
                        "integral": [1e-4, 30.0]},
 }
+# --integral ratio: the integral rate as a part of the bandwidth (w_i = r w), from negligible
+# to past the Routh limit r < 2 zeta of a loop damped 1: the same loop shape at every bandwidth.
+RATIO = [1e-4, 3.0]
+
+
+LAG_S, DELAY_S = 0.02, 2 / 250 + 0.5 / 250  # motor lag; 2 extra steps and the sample-hold
+
+
+def delay_bandwidth() -> float:
+    """The loop's time constants' bound on a bandwidth, rad/s: 1 / (motor lag + transport
+    delay + half a control step), where a loop's phase lag from them reaches about a radian
+    (33 rad/s at this design point)."""
+    return 1.0 / (LAG_S + DELAY_S)
+
+
+def physical(integral: str, max_bandwidth: float | None = None) -> dict:
+    """tune.physical for `--integral rate|ratio`, every bandwidth capped at max_bandwidth."""
+    out = {}
+    for k, v in PHYSICAL.items():
+        lo, hi = v["bandwidth"]
+        hi = hi if max_bandwidth is None else min(hi, max_bandwidth)
+        q = {"bandwidth": [lo, hi], "damping": v["damping"]}
+        q.update({"integral": v["integral"]} if integral == "rate"
+                 else {"integral_ratio": RATIO})
+        out[k] = q
+    return out
 
 
 def tune_doc(per_trial: int, seed: int, base: str = "paper", space: str = "physical",
-             sampler: str = "cmaes", saturation_weight: float = 0.1) -> dict:
+             sampler: str = "cmaes", saturation_weight: float = 0.1, integral: str = "rate",
+             saturation_limit: float | None = None,
+             max_bandwidth: float | None = None) -> dict:
     if space == "physical":
-        tune = {"physical": PHYSICAL}
+        tune = {"physical": physical(integral, max_bandwidth)}
     else:
         scales = {s: dict(POSITION) for s in "xyz"}
         scales.update({s: dict(ATTITUDE) for s in ("roll", "pitch", "yaw")})
         tune = {"scales": scales}
-    return {"study": f"lag20_2steps_{space}_{sampler}", "base_gain_set": base,
+    objective = {"metrics": ["rmse"], "aggregate": "worst", "sampler": sampler,
+                 "penalty": {"saturation": saturation_weight}}
+    if saturation_limit is not None:
+        objective["constraints"] = {"saturation": saturation_limit}
+    name = f"lag20_2steps_{space}_{sampler}" + ("_ratio" if integral == "ratio" else "") \
+        + ("_sat" if saturation_limit is not None else "") \
+        + ("_capped" if max_bandwidth is not None else "")
+    return {"study": name, "base_gain_set": base,
             "name": "tuned_250hz", "control_rate_hz": 250, "motor_lag_s": 0.02,
             "extra_delay_steps": 2, "attitude_rate_input": "filtered_setpoint_rate",
             "seed": seed, "tune": tune,
             "flights": {"spec": {"seed": 1, "inputs": {
                 "mass_scale": {"uniform": [0.9, 1.1]},
                 "inertia_scale": {"uniform": [0.8, 1.2]}}}, "per_trial": per_trial},
-            "objective": {"metrics": ["rmse"], "aggregate": "worst", "sampler": sampler,
-                          "penalty": {"saturation": saturation_weight}}}
+            "objective": objective}
 
 
 def design_point(pool, cfg, base, mult: dict) -> str:
@@ -86,6 +130,34 @@ def design_point(pool, cfg, base, mult: dict) -> str:
     return (f"RMSE x {row['rmse_x'] * 100:.2f}, y {row['rmse_y'] * 100:.2f}, "
             f"z {row['rmse_z'] * 100:.2f} cm; saturated {row['saturated_fraction'] * 100:.2f} %; "
             f"{row['outcome']}")
+
+
+def judge(pool, cfg, base, mult: dict, n: int) -> str:
+    """Flights 0..n-1 of the tuning flights' uncertainty drawn with seed 0 (the study's are
+    seed 1): mean and worst RMSE (cm), worst saturation, outcomes."""
+    c = replace(cfg, spec=replace(cfg.spec, seed=0), per_trial=n)
+    rows = fly_trial(pool, c, trial_spec(c, base, mult))
+    rmse = [max(r["rmse_x"], r["rmse_y"], r["rmse_z"]) * 100 for r in rows]
+    sat = max(r["saturated_fraction"] for r in rows) * 100
+    return (f"flights 0..{n - 1} (seed 0): RMSE mean {sum(rmse) / n:.2f}, worst {max(rmse):.2f}"
+            f" cm; saturated worst {sat:.2f} %; {', '.join(sorted({r['outcome'] for r in rows}))}")
+
+
+def judge_only(path: Path, n: int, workers: int, cap: bool) -> None:
+    """--judge-only: the best.json of a finished study (--integral ratio) and px4_250hz."""
+    best = json.loads(path.read_text())
+    cfg = parse_tune(tune_doc(n, 0, integral="ratio",
+                              max_bandwidth=delay_bandwidth() if cap else None),
+                     "tune_250hz", Path("."))
+    base = resolve_base(cfg)
+    hand = parse_tune(tune_doc(n, 0, "px4_250hz", "scales"), "px4_250hz", Path("."))
+    pool = LocalPool(workers)
+    try:
+        mult = multipliers(cfg, base, best["params"])
+        print(f"tuned ({path}): {judge(pool, cfg, base, mult, n)}")
+        print(f"px4_250hz: {judge(pool, hand, resolve_base(hand), {}, n)}")
+    finally:
+        pool.close()
 
 
 def main() -> None:
@@ -99,27 +171,45 @@ def main() -> None:
     ap.add_argument("--saturation-weight", type=float, default=0.1,
                     help="objective.penalty: metres added per unit of a flight's saturated "
                          "fraction (0: RMSE alone)")
+    ap.add_argument("--integral", choices=("rate", "ratio"), default="rate",
+                    help="tune.physical's integral: a rate w_i in [1e-4, 10|30] 1/s, or "
+                         "integral_ratio w_i / w in [1e-4, 3]")
+    ap.add_argument("--saturation-limit", type=float, default=None,
+                    help="objective.constraints: every flight's saturated fraction at most "
+                         "this (TPE: feasible trials first)")
+    ap.add_argument("--cap-bandwidth", action="store_true",
+                    help="every group's bandwidth at most 1 / (motor lag + delay + half a "
+                         "step), 33 rad/s here (the attitude's bound is 300 without it)")
     ap.add_argument("--stop-at-target", action="store_true",
                     help="stop at the first trial whose every flight is within 1 cm worst "
                          "RMSE and under 1 %% saturation")
+    ap.add_argument("--judge", type=int, default=20,
+                    help="then fly the best set and px4_250hz on this many other flights")
+    ap.add_argument("--judge-only", metavar="BEST_JSON",
+                    help="only judge a finished study's DIR/best.json (--integral ratio)")
     ap.add_argument("--out", default="tune250")
     a = ap.parse_args()
+    if a.judge_only:
+        judge_only(Path(a.judge_only), a.judge, a.workers, a.cap_bandwidth)
+        return
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
     t0, c0 = time.perf_counter(), os.times()
     cfg = parse_tune(tune_doc(a.per_trial, a.seed, "paper", a.space, a.sampler,
-                              a.saturation_weight), "tune_250hz", Path("."))
+                              a.saturation_weight, a.integral, a.saturation_limit,
+                              delay_bandwidth() if a.cap_bandwidth else None),
+                     "tune_250hz", Path("."))
     base = resolve_base(cfg)
     study = open_study(open_storage(default_url(out)), cfg.study, ["minimize"],
-                       make_sampler(a.sampler, a.seed, 1))
+                       make_sampler(a.sampler, a.seed, 1, bool(cfg.constraints)))
     pool = LocalPool(a.workers)
     found = None
     try:
         while time.perf_counter() - t0 < a.minutes * 60.0:
             run_study(study, cfg, base, pool, complete_trials(study) + 1)
             t = study.trials[-1]
-            b = study.best_trial
+            b = chosen(study)
             now = time.perf_counter() - t0
             w = t.user_attrs["worst"]
             print(f"trial {t.number}: {t.value:.4g} (worst RMSE {w['rmse']:.4g} m, saturated "
@@ -131,7 +221,7 @@ def main() -> None:
                 if a.stop_at_target:
                     break
         wall = time.perf_counter() - t0
-        best = study.best_trial
+        best = chosen(study)
         first = next(t for t in study.trials if t.value is not None)  # the start (enqueued)
         print(f"study: {complete_trials(study)} trials x {a.per_trial} flights in {wall:.0f} s; "
               f"worst RMSE start {first.value:.4g} m -> {best.value:.4g} m "
@@ -152,6 +242,9 @@ def main() -> None:
         hand = parse_tune(tune_doc(1, a.seed, "px4_250hz", "scales"), "px4_250hz", Path("."))
         hb = resolve_base(hand)
         print(f"  design point, px4_250hz: {design_point(pool, hand, hb, {})}")
+        if a.judge:
+            print(f"  tuned:     {judge(pool, cfg, base, mult, a.judge)}")
+            print(f"  px4_250hz: {judge(pool, hand, hb, {}, a.judge)}")
     finally:
         pool.close()
     c1 = os.times()

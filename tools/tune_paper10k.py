@@ -1,7 +1,7 @@
 """Benchmark (issue 16): the paper's scenario at 10 kHz, a tuned set against the paper's.
 
-    python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--flights 200] [--workers 2]
-                                  [--out DIR]
+    python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--rotor-loss 0] [--flights 200]
+                                  [--workers 2] [--out DIR]
 
 1. Tunes the x/y/z kp, kv, ki factors of the paper's sets (10 kHz, TPE seed 0, multipliers
    log-uniform in [0.4, 2.5], trial 0 = the paper's sets) on `--per-trial` flights of the
@@ -12,7 +12,11 @@
    worst RMSE over the paper's, plus 10 per crash (so the paper's sets score 1). The worst-RMSE
    term is there because the issue asks for a worst RMSE no larger than the paper's: a study
    without it (mean RMSE only) found a set that flew one rotor-loss flight of the judging
-   campaign at 2.04 cm against the paper's 0.98.
+   campaign at 2.04 cm against the paper's 0.98. `--rotor-loss N` adds to every trial N
+   flights that each lose a rotor (1-8, drawn) late, at 18-24 s, near the scenario's last
+   reference changes (seed 12, the same uncertainty otherwise), and the worst-RMSE term is
+   the worst over all the trial's flights: the robust objective over rotor failures, without
+   flying any of the judging flights.
 2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
    (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
    overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
@@ -67,6 +71,13 @@ def spec_for(cfg, base, mult: dict, seed: int) -> CampaignSpec:
     return replace(out, seed=seed, overrides=spec.overrides)
 
 
+def rotor_loss_spec(spec: CampaignSpec) -> CampaignSpec:
+    """`spec` (a trial's) with a rotor always lost, late (18-24 s), seed 12."""
+    out = with_inputs(spec, failure_rotor={"choice": list(range(1, 9))},
+                      failure_time_s={"uniform": [18.0, 24.0]})
+    return replace(out, seed=12, overrides=spec.overrides)
+
+
 def fly(pool, spec: CampaignSpec, n: int) -> list[dict]:
     rows: list[dict] = []
     pool.run(spec.payload(), range(n), rows.append)
@@ -82,12 +93,18 @@ def summary(v: dict[str, np.ndarray]) -> dict[str, float]:
     return {**{m: float(v[m].mean()) for m in METRICS}, "rmse_worst": float(v["rmse"].max())}
 
 
-def score(v: dict[str, np.ndarray], ref: dict[str, float]) -> float:
+def score(v: dict[str, np.ndarray], ref: dict[str, float],
+          stress: dict[str, np.ndarray] | None = None) -> float:
+    """The trial's value on its flights v (the paper's means ref score 1); `stress`: the
+    rotor-loss flights, in the worst RMSE and the crashes only."""
     s = float(v["overshoot"].mean() / ref["overshoot"])
     mine = summary(v)
+    if stress is not None and len(stress["rmse"]):
+        mine["rmse_worst"] = max(mine["rmse_worst"], float(stress["rmse"].max()))
     for m in ("settling", "rmse", "rmse_worst"):
         s += 10.0 * max(0.0, mine[m] / ref.get(m, mine[m]) - 1.0)
-    return s + 10.0 * float(v["crashes"].sum())
+    crashes = float(v["crashes"].sum()) + (float(stress["crashes"].sum()) if stress else 0.0)
+    return s + 10.0 * crashes
 
 
 def table_row(name: str, rows: list[dict]) -> str:
@@ -115,6 +132,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--per-trial", type=int, default=8)
+    ap.add_argument("--rotor-loss", type=int, default=0,
+                    help="rotor-loss flights added to every trial (worst RMSE, crashes)")
     ap.add_argument("--flights", type=int, default=200)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="paper10k")
@@ -141,11 +160,17 @@ def main() -> None:
             trial = study.ask()
             mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
                     for b in cfg.bounds}
-            v = per_flight(fly(pool, spec_for(cfg, base, mult, 11), a.per_trial))
+            spec = spec_for(cfg, base, mult, 11)
+            v = per_flight(fly(pool, spec, a.per_trial))
+            stress = per_flight(fly(pool, rotor_loss_spec(spec), a.rotor_loss)) \
+                if a.rotor_loss else None
             means = summary(v)
+            if stress is not None:
+                means["rmse_worst"] = max(means["rmse_worst"], float(stress["rmse"].max()))
+                means["crashes"] += float(stress["crashes"].sum()) / a.per_trial
             trial.set_user_attr("means", means)
             ref = study.trials[0].user_attrs.get("means", means)
-            value = score(v, ref)
+            value = score(v, ref, stress)
             study.tell(trial, value)
             best = study.best_trial
             print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
