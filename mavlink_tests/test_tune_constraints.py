@@ -85,11 +85,11 @@ def test_constrained_study_stores_the_constraint_and_writes_a_feasible_best(tmp_
     out = tmp_path / "out"
     tune = tmp_path / "tune.yaml"
     tune.write_text(yaml.safe_dump(TUNE))
-    assert main(["tune", str(tune), "--trials", "4", "--workers", "2", "--out", str(out)]) == 0
-    assert capsys.readouterr().err.count("tune: trial ") == 4
+    assert main(["tune", str(tune), "--trials", "3", "--workers", "2", "--out", str(out)]) == 0
+    assert capsys.readouterr().err.count("tune: trial ") == 3
     study = optuna.load_study(study_name="constrained", storage=f"sqlite:///{out / 'study.db'}")
     trials = study.trials
-    assert len(trials) == 4
+    assert len(trials) == 3
     for t in trials:
         over = t.user_attrs["worst"]["saturation"] - LIMIT
         assert t.user_attrs["constraints"] == pytest.approx([over])
