@@ -1,7 +1,7 @@
 """Benchmark (issue 16): the paper's scenario at 10 kHz, a tuned set against the paper's.
 
-    python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--rotor-loss 0] [--flights 200]
-                                  [--workers 2] [--out DIR]
+    python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--rotor-loss 0] [--corner 0]
+                                  [--flights 200] [--workers 2] [--out DIR]
 
 1. Tunes the x/y/z kp, kv, ki factors of the paper's sets (10 kHz, TPE seed 0, multipliers
    log-uniform in [0.4, 2.5], trial 0 = the paper's sets) on `--per-trial` flights of the
@@ -16,7 +16,13 @@
    flights that each lose a rotor (1-8, drawn) late, at 18-24 s, near the scenario's last
    reference changes (seed 12, the same uncertainty otherwise), and the worst-RMSE term is
    the worst over all the trial's flights: the robust objective over rotor failures, without
-   flying any of the judging flights.
+   flying any of the judging flights. `--corner N` adds N flights at the default SPEC's
+   hard corner instead (disturbance 5-6 N m, motor lag 4-5 ms, mass +5-10 %, a rotor lost
+   at 18-24 s; seed 13): the judging campaign's worst flight for a set with a stiffer z loop
+   is the large disturbance with the longer motor lag, not the rotor loss (flight 80).
+   `--paired` adds 10 x the excess over 1 of the largest ratio, over the trial's flights, of
+   its RMSE to the paper's sets' RMSE on the same flight (trial 0): a trial is then judged
+   flight by flight against the paper, not only by its worst against the paper's worst.
 2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
    (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
    overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
@@ -78,6 +84,17 @@ def rotor_loss_spec(spec: CampaignSpec) -> CampaignSpec:
     return replace(out, seed=12, overrides=spec.overrides)
 
 
+def corner_spec(spec: CampaignSpec) -> CampaignSpec:
+    """`spec` (a trial's) at the default SPEC's hard corner: disturbance 5-6 N m, motor lag
+    4-5 ms, mass +5-10 %, a rotor (1-8) lost at 18-24 s; seed 13."""
+    out = with_inputs(spec, disturbance_amplitude_N_m={"uniform": [5.0, 6.0]},
+                      motor_lag_s={"uniform": [0.004, 0.005]},
+                      mass_scale={"uniform": [1.05, 1.1]},
+                      failure_rotor={"choice": list(range(1, 9))},
+                      failure_time_s={"uniform": [18.0, 24.0]})
+    return replace(out, seed=13, overrides=spec.overrides)
+
+
 def fly(pool, spec: CampaignSpec, n: int) -> list[dict]:
     rows: list[dict] = []
     pool.run(spec.payload(), range(n), rows.append)
@@ -134,6 +151,12 @@ def main() -> None:
     ap.add_argument("--per-trial", type=int, default=8)
     ap.add_argument("--rotor-loss", type=int, default=0,
                     help="rotor-loss flights added to every trial (worst RMSE, crashes)")
+    ap.add_argument("--corner", type=int, default=0,
+                    help="flights at the SPEC's hard corner added to every trial (worst "
+                         "RMSE, crashes): disturbance 5-6 N m, lag 4-5 ms, mass +5-10 %%")
+    ap.add_argument("--paired", action="store_true",
+                    help="add 10 x the excess of the largest per-flight RMSE ratio to the "
+                         "paper's sets on the same flight (no flight worse than the paper's)")
     ap.add_argument("--flights", type=int, default=200)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="paper10k")
@@ -162,15 +185,25 @@ def main() -> None:
                     for b in cfg.bounds}
             spec = spec_for(cfg, base, mult, 11)
             v = per_flight(fly(pool, spec, a.per_trial))
-            stress = per_flight(fly(pool, rotor_loss_spec(spec), a.rotor_loss)) \
-                if a.rotor_loss else None
+            stress_rows = (fly(pool, rotor_loss_spec(spec), a.rotor_loss) if a.rotor_loss
+                           else []) + (fly(pool, corner_spec(spec), a.corner) if a.corner
+                                       else [])
+            stress = per_flight(stress_rows) if stress_rows else None
             means = summary(v)
             if stress is not None:
                 means["rmse_worst"] = max(means["rmse_worst"], float(stress["rmse"].max()))
                 means["crashes"] += float(stress["crashes"].sum()) / a.per_trial
+                means["stress_rmse_worst"] = float(stress["rmse"].max())
             trial.set_user_attr("means", means)
             ref = study.trials[0].user_attrs.get("means", means)
+            flights = list(v["rmse"]) + (list(stress["rmse"]) if stress is not None else [])
+            trial.set_user_attr("rmse_flights", [float(x) for x in flights])
             value = score(v, ref, stress)
+            if a.paired:  # no flight worse than the paper's on that same flight
+                paper = study.trials[0].user_attrs.get("rmse_flights", flights)
+                worst = max(x / p for x, p in zip(flights, paper, strict=True))
+                value += 10.0 * max(0.0, worst - 1.0)
+                trial.set_user_attr("paired_worst", worst)
             study.tell(trial, value)
             best = study.best_trial
             print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
