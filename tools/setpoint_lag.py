@@ -46,10 +46,15 @@ def lags(run: Path) -> tuple[np.ndarray, np.ndarray, FlightLog]:
 
 
 def main() -> int:
-    if len(sys.argv) != 2:
-        print(__doc__.strip().splitlines()[-1], file=sys.stderr)
+    if len(sys.argv) != 2 or sys.argv[1] in ("-h", "--help"):
+        print(__doc__.strip(), file=sys.stderr)
+        return 0 if sys.argv[1:] in (["-h"], ["--help"]) else 2
+    run = Path(sys.argv[1])
+    if not (run / "companion" / "log.csv").is_file():
+        print(f"setpoint_lag: {run} is not a stack run folder (no companion/log.csv)",
+              file=sys.stderr)
         return 2
-    t, lag, comp = lags(Path(sys.argv[1]))
+    t, lag, comp = lags(run)
     ms = lag * 1e3
     ok = ms[np.isfinite(ms)]
     print(f"{len(ms)} steps, {len(ok)} matched; lag ms: median {np.median(ok):.1f}, p90 "
