@@ -90,7 +90,9 @@ def px4_status(px4_build, tmp_path_factory):
         try:
             assert conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
             sitl.wait_console("Ready for takeoff", timeout=180)
-            api, gcs = _collect(conn, 18570 + n, N_MESSAGES, ready=True)
+            # not ready=True: the API socket still holds the messages PX4 sent before it
+            # was ready (flags 228, before GPS fusion); SYS_STATUS's pre-arm bit orders them
+            api, gcs = _collect(conn, 18570 + n, N_MESSAGES)
         finally:
             conn.close()
         sitl.stop()
