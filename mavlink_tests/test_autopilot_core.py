@@ -705,8 +705,10 @@ def test_gps_loss_in_flight_lands(plant):
             f.take_off()
             sensors.config = replace(good, gps_fix_type=0)
             t_lost = f.t
-            assert f.run(2.0, lambda: f.core.status().mode == FlightMode.AUTO_LAND)
-            assert f.t - t_lost < 1.5
+            # EKF2 dead-reckons EKF2_NOAID_TOUT (5 s) before the position is invalid
+            # (ekf_helper.cpp; PX4 v1.15.4 measured 5.0 s: docs/mavsdk_examples.md)
+            assert f.run(8.0, lambda: f.core.status().mode == FlightMode.AUTO_LAND)
+            assert 4.9 < f.t - t_lost < 6.0, f.t - t_lost
             assert any("GPS lost" in t for t in f.texts())
             assert f.run(20.0, lambda: not f.core.armed) and not f.crashed()
     finally:

@@ -101,7 +101,10 @@ def test_gps_off_in_flight_lands_blind(clean_plant):
         assert core.inject_failure(4, 2, 0)[0] == CommandResult.UNSUPPORTED  # stuck
         start = f.truth()[0]
         assert core.inject_failure(4, OFF, 0) == (CommandResult.ACCEPTED, "")
-        assert f.run(3.0, lambda: core.status().mode == FlightMode.AUTO_LAND)
+        t_off = f.t
+        # the position stays valid EKF2_NOAID_TOUT (5 s; PX4 v1.15.4's ULog: 18.1 -> 23.1 s)
+        assert f.run(8.0, lambda: core.status().mode == FlightMode.AUTO_LAND)
+        assert 4.9 < f.t - t_off < 6.0, f.t - t_off
         assert any("GPS lost" in t for t in f.texts())
         sink = []
         f.run(4.0, lambda: sink.append(f.truth()[1][2]) and False)

@@ -396,9 +396,10 @@ class Estimator:
 
     @property
     def position_valid(self) -> bool:
-        """A local position exists: GPS (home set, a good fix within 1 s), external vision
-        or optical flow (fused within EKF2_NOAID_TOUT: EKF2 dead-reckons that long on the
-        IMU)."""
+        """A local position exists: GPS (home set), external vision or optical flow, each
+        fused within EKF2_NOAID_TOUT (5 s: EKF2 dead-reckons that long on the IMU after its
+        last horizontal aiding, ekf_helper.cpp; measured on PX4 v1.15.4's ULog of MAVSDK's
+        failure_injection: GPS off at 18.1 s, position valid until 23.1 s)."""
         t = self.time_usec
         if self.flow.aiding(t):
             return True
@@ -407,7 +408,7 @@ class Estimator:
             return True
         return (self.gps_fused and not self.origin_set and self.home is not None
                 and self.last_good_gps_usec is not None
-                and (t - self.last_good_gps_usec) * 1e-6 <= 1.0)
+                and (t - self.last_good_gps_usec) * 1e-6 <= self.aiding.noaid_tout_s)
 
     @property
     def vision_recent(self) -> bool:

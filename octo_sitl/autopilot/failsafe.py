@@ -144,8 +144,8 @@ def geofence_breach(c: Commander) -> None:
 
 
 def position_loss(c: Commander) -> None:
-    """Flying a position mode without a position estimate (no good GPS fix for 1 s, or no
-    vision pose or flow fusion for EKF2_NOAID_TOUT): AUTO.LAND, flown as PX4's Descend while
+    """Flying a position mode without a position estimate (no good GPS fix, vision pose or
+    flow fusion for EKF2_NOAID_TOUT, 5 s): AUTO.LAND, flown as PX4's Descend while
     the position is invalid (MPC_LAND_SPEED, level; the barometer keeps the height)."""
     if not c.landed and not c.est.position_valid and c.mode != FlightMode.AUTO_LAND:
         lost = "vision" if c.est.ev_started else "flow" if c.est.flow.starts else "GPS"
