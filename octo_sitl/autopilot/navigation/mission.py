@@ -115,7 +115,7 @@ class Mission(NavigationMode):
             it = items[ctx.mission_current]
             if it.command == DO_CHANGE_SPEED:
                 if math.isfinite(it.param2) and it.param2 > 0:
-                    ctx.lim[L_VXY] = min(it.param2, ctx.p.get("MPC_XY_VEL_MAX"))
+                    ctx.lim[L_VXY] = cruise_speed(ctx, it.param2)
             elif it.command != DO_LAND_START:
                 ctx.emit(StatusText(SEV_NOTICE, f"Mission item {it.seq}: command "
                                                 f"{it.command} not supported, skipped"))
