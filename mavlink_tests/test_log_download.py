@@ -329,15 +329,7 @@ def test_px4_log_download_by_pymavlink_mavproxy_and_mavsdk(px4_build, tmp_path):
             assert v.conn.wait_heartbeat(timeout=TIMEOUT) is not None, sitl.tail()
             sitl.wait_console("Ready for takeoff", timeout=TIMEOUT)
             v.wait(lambda: v.t > 0.0, "telemetry")
-            last = -10.0
-
-            def armed() -> bool:
-                nonlocal last
-                if not v.armed and v.t - last > 1.0:
-                    v.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                    last = v.t
-                return v.armed
-            v.wait(armed, "arming")
+            v.arm()
             t1 = v.t + 2.0
             v.wait(lambda: v.t > t1, "2 s armed")
             v.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)

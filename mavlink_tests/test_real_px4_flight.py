@@ -104,6 +104,20 @@ class Vehicle:
                                      f"PX4 said {self.texts[-6:]}")
             self.pump()
 
+    def arm(self) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM once a second of PX4 time until PX4 reports armed
+        (it refuses while its checks are still settling)."""
+        last = -10.0
+
+        def armed() -> bool:
+            nonlocal last
+            if not self.armed and self.t - last > 1.0:
+                self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                last = self.t
+            return self.armed
+
+        self.wait(armed, "arming")
+
     def close(self) -> None:
         self.conn.close()
 
@@ -119,16 +133,7 @@ def test_px4_takes_off_hovers_tight_and_lands(px4_build, tmp_path):
             assert v.conn.wait_heartbeat(timeout=120) is not None, sitl.tail()
             sitl.wait_console("Ready for takeoff", timeout=120)
             v.wait(lambda: v.t > 0.0, "telemetry")
-            last = -10.0
-
-            def armed() -> bool:
-                nonlocal last
-                if not v.armed and v.t - last > 1.0:
-                    v.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                    last = v.t
-                return v.armed
-
-            v.wait(armed, "arming")
+            v.arm()
             v.altitude_target = TAKEOFF_ALT
             v.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
                       math.nan, math.nan)
