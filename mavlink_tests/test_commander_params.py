@@ -44,6 +44,10 @@ PX4_V1_15_4: dict[str, tuple[float, str]] = {
     "COM_SPOOLUP_TIME": (1.0, CMD),
     "MPC_TKO_RAMP_T": (3.0, TKO_LAND),
     "MPC_Z_VEL_P_ACC": (12.1, AIRFRAME),
+    "MPC_XY_VEL_P_ACC": (2.52, AIRFRAME),
+    "MPC_THR_MIN": (0.12, LIMITS),
+    "MPC_THR_MAX": (1.0, LIMITS),
+    "MPC_TILTMAX_AIR": (45.0, LIMITS),
     "SYS_FAILURE_EN": (1, SITL_RCS),
     "COM_OF_LOSS_T": (1.0, CMD),
     "COM_OBL_RC_ACT": (0, CMD),  # Position mode; without manual control: Hold

@@ -42,7 +42,17 @@ TABLE: tuple[tuple, ...] = (
      "take-off ramp: the climb-rate limit ramps to MPC_TKO_SPEED in this time, s"),
     ("MPC_Z_VEL_P_ACC", 12.1, REAL, 2.0, 15.0, ("z_vel_p_acc", float),
      "here only the take-off ramp's start, -g / this value, m/s (PX4's vertical velocity gain, "
-     "12.1 in the project's PX4 airframe)"),
+     "12.1 in the project's PX4 airframe; also the offboard velocity response, 1/s)"),
+    ("MPC_XY_VEL_P_ACC", 2.52, REAL, 1.2, 5.0, ("xy_vel_p_acc", float),
+     "here only the offboard velocity response, 1/s (PX4's horizontal velocity gain, 2.52 in "
+     "the project's PX4 airframe)"),
+    ("MPC_THR_MIN", 0.12, REAL, 0.05, 0.5, ("thr_min", float),
+     "minimum collective thrust in flight (normalised): bounds the offboard velocity "
+     "response's downward acceleration"),
+    ("MPC_THR_MAX", 1.0, REAL, 0.0, 1.0, ("thr_max", float),
+     "maximum collective thrust (normalised): bounds its upward acceleration"),
+    ("MPC_TILTMAX_AIR", 45.0, REAL, 20.0, 89.0, ("tiltmax_air", float),
+     "tilt limit in flight, deg: bounds its horizontal acceleration (with OCT_TILT_MAX)"),
     ("SYS_FAILURE_EN", 1, INT, 0, 1, None,
      "accept MAV_CMD_INJECT_FAILURE (failure injection for testing; PX4's SITL rcS sets 1)"),
     ("COM_OF_LOSS_T", 1.0, REAL, 0.0, 60.0, ("of_loss_t", float),

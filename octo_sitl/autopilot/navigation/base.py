@@ -19,7 +19,12 @@ from octo_sitl.autopilot.estimator import Estimator
 from octo_sitl.autopilot.flight_control import FlightControl
 from octo_sitl.autopilot.interface import FlightMode, MissionReached, ParamStore, StatusText
 from octo_sitl.autopilot.navigation.trajectory import (
+    L_ADN,
+    L_AUP,
     L_AXY,
+    L_JERK,
+    L_KXY,
+    L_KZ,
     L_VDN,
     L_VUP,
     L_VXY,
@@ -34,6 +39,7 @@ from octo_sitl.autopilot.navigation.trajectory import (
     traj_step,
 )
 
+G = 9.81  # m/s^2
 LAND_LEAD = 0.5  # m: the descending reference stays at most this far below the estimate
 
 # MAV_SEVERITY
@@ -117,6 +123,28 @@ class ReferenceContext(NavContext, Protocol):
     land_alt2: float  # m, MPC_LAND_ALT2
     _yaw_rate_sp: float | None  # rad/s, an offboard yaw rate being flown
     climb_limit: float  # m/s, the take-off ramp's climb-rate limit (inf: none)
+    xy_vel_p_acc: float  # 1/s, MPC_XY_VEL_P_ACC
+    z_vel_p_acc: float  # 1/s, MPC_Z_VEL_P_ACC
+    thr_min: float  # MPC_THR_MIN, normalised
+    thr_max: float  # MPC_THR_MAX, normalised
+    tiltmax_air: float  # deg, MPC_TILTMAX_AIR
+
+
+def offboard_velocity_limits(ctx: ReferenceContext, lim: np.ndarray) -> None:
+    """The reference limits under an offboard velocity setpoint, written into `lim`: PX4 v1.15
+    hands it raw to its velocity loop (mavlink_receiver.cpp publishes trajectory_setpoint,
+    MulticopterPositionControl.cpp feeds it to PositionControl, no flight task, no jerk or
+    acceleration limit), so the reference velocity closes on it at PX4's velocity gains
+    (MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC, 1/s) with no jerk limit, its acceleration bounded
+    where PX4's output is: the thrust limits MPC_THR_MIN / MPC_THR_MAX about the hover thrust
+    (vertically, g (1 - THR_MIN / hover) down, g (THR_MAX / hover - 1) up) and the tilt limit
+    MPC_TILTMAX_AIR (horizontally g tan, at most our cascade's OCT_TILT_MAX)."""
+    hover = ctx.fc.hover_thrust / ctx.fc.thrust_max  # normalised, PX4's MPC_THR_HOVER
+    lim[L_KXY], lim[L_KZ] = ctx.xy_vel_p_acc, ctx.z_vel_p_acc
+    lim[L_JERK] = math.inf
+    lim[L_ADN] = G * max(1.0 - ctx.thr_min / hover, 0.1)
+    lim[L_AUP] = G * max(ctx.thr_max / hover - 1.0, 0.1)
+    lim[L_AXY] = min(G * math.tan(math.radians(min(ctx.tiltmax_air, 80.0))), ctx.acc_tilt)
 
 
 def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
@@ -126,7 +154,7 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
     at the start of the step."""
     # vertical speed limits of the phase
     lim = ctx.lim
-    vup, vdn, yawrate, axy = lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY]
+    saved = lim.copy()
     if offboard and ctx._yaw_rate_sp is not None:
         lim[L_YAWRATE] = abs(ctx._yaw_rate_sp)  # the companion's rate, not the slew's
     if ctx.tmode == T_TRACK or (offboard and ctx.tmode == T_VELOCITY):
@@ -134,16 +162,18 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
         # follow-target, FlightTaskAutoFollowTarget deriving from FlightTask) are flown by its
         # velocity loop, bounded by the tilt limit, not by MPC_ACC_HOR (which shapes its auto
         # trajectories)
-        lim[L_AXY] = max(axy, ctx.acc_tilt)
+        lim[L_AXY] = max(lim[L_AXY], ctx.acc_tilt)
+    if offboard and ctx.tmode == T_VELOCITY:
+        offboard_velocity_limits(ctx, lim)
     if ctx.phase == "takeoff":
-        lim[L_VUP] = min(vup, ctx.takeoff_speed)
+        lim[L_VUP] = min(lim[L_VUP], ctx.takeoff_speed)
     lim[L_VUP] = min(lim[L_VUP], ctx.climb_limit)
     descending = ctx.tmode == T_DESCEND
     # no horizontal position: PX4's failsafe flies Descend (FlightTaskDescend.cpp) instead
     blind = descending and not ctx.est.position_valid
     if descending:
         height = -ctx.est.position[2]
-        ctx.tv[2] = ctx.land_speed if blind or height < ctx.land_alt2 else vdn
+        ctx.tv[2] = ctx.land_speed if blind or height < ctx.land_alt2 else lim[L_VDN]
         ctx.z_floor = ctx.est.position[2] + LAND_LEAD
     elif ctx.mode != FlightMode.OFFBOARD:
         ctx.z_floor = math.nan
@@ -169,4 +199,4 @@ def fly_reference(ctx: ReferenceContext, dt: float, offboard: bool) -> None:
         p = ctx.est.position
         ctx.r[R_P], ctx.r[R_P + 1] = p[0], p[1]
         ctx.fc.ref[0], ctx.fc.ref[1] = p[0], p[1]
-    lim[L_VUP], lim[L_VDN], lim[L_YAWRATE], lim[L_AXY] = vup, vdn, yawrate, axy
+    lim[:] = saved

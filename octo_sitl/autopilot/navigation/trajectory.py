@@ -17,9 +17,10 @@ T_GOTO, T_VELOCITY, T_TRACK, T_DESCEND = 0, 1, 2, 3
 # trajectory state r: position (3), velocity (3), acceleration (3), yaw
 R_P, R_V, R_A, R_PSI = 0, 3, 6, 9
 N_R = 10
-# limits
-L_VXY, L_VUP, L_VDN, L_AXY, L_AUP, L_ADN, L_JERK, L_YAWRATE = range(8)
-N_L = 8
+# limits; L_KXY / L_KZ: the gains (1/s) with which the reference velocity closes on the
+# desired one (0: K_VEL)
+L_VXY, L_VUP, L_VDN, L_AXY, L_AUP, L_ADN, L_JERK, L_YAWRATE, L_KXY, L_KZ = range(10)
+N_L = 10
 K_POS = 1.0  # 1/s, position gain of the reference near its target
 K_VEL = 3.0  # 1/s, velocity gain of the reference
 PX4_XY_P = 0.95  # 1/s, PX4 MPC_XY_P (default): offboard position + velocity setpoints
@@ -158,8 +159,10 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
     # take back before the velocity reaches vd (sqrt(2 J |dv|)), so the reference velocity
     # does not overshoot its limits (PX4's jerk-limited setpoints stay within MPC_*_VEL_MAX)
     jerk = lim[L_JERK]
+    kxy = lim[L_KXY] if lim[L_KXY] > 0.0 else K_VEL
+    kz = lim[L_KZ] if lim[L_KZ] > 0.0 else K_VEL
     en, ee = vd[0] - r[R_V], vd[1] - r[R_V + 1]
-    an, ae = K_VEL * en, K_VEL * ee
+    an, ae = kxy * en, kxy * ee
     h = math.sqrt(an * an + ae * ae)
     axy = min(lim[L_AXY], math.sqrt(2.0 * jerk * math.sqrt(en * en + ee * ee)))
     if h > axy:
@@ -167,7 +170,7 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
         ae *= axy / h
     ez = vd[2] - r[R_V + 2]
     az = math.sqrt(2.0 * jerk * abs(ez))
-    ad = _clamp(_clamp(K_VEL * ez, -az, az), -lim[L_AUP], lim[L_ADN])
+    ad = _clamp(_clamp(kz * ez, -az, az), -lim[L_AUP], lim[L_ADN])
     dj = jerk * dt
     r[R_A] += _clamp(an - r[R_A], -dj, dj)
     r[R_A + 1] += _clamp(ae - r[R_A + 1], -dj, dj)
