@@ -107,6 +107,73 @@ def test_body_velocity_with_yaw_rate_flies_a_circle(plant):  # noqa: F811
         assert 4.0 < speed.mean() < 5.5
 
 
+MASK_VELOCITY_YAW = 0x1C7 | 0x800  # MAVSDK set_velocity_ned: velocity + yaw
+# MAVSDK's offboard_velocity_ned legs: (north, east, down m/s, yaw deg), seconds
+VELOCITY_NED_LEGS = [((0.0, 0.0, -2.0, 0.0), 4.0), ((2.0, 0.0, 0.0, 90.0), 4.0),
+                     ((-2.0, 0.0, 0.0, 270.0), 4.0), ((0.0, -2.0, 0.0, 90.0), 4.0),
+                     ((0.0, 2.0, 0.0, 90.0), 4.0), ((0.0, 0.0, 0.0, 180.0), 2.0),
+                     ((0.0, 0.0, 1.0, 0.0), 4.0)]
+
+
+def climb_stop(t: np.ndarray, up: np.ndarray) -> tuple[float, int, int]:
+    """Where a ~2 m/s climb ends: from the last sample at >= 1.9 m/s before the climb rate
+    `up` (m/s) first falls to <= 0.05 m/s, the time to that fall (s) and both indices."""
+    first = int(np.argmax(up >= 1.9))
+    stop = first + int(np.argmax(up[first:] <= 0.05))
+    last = first + int(np.flatnonzero(up[first:stop] >= 1.9)[-1])
+    return float(t[stop] - t[last]), last, stop
+
+
+def test_velocity_ned_example_stops_its_climb_as_px4_and_ends_on_the_ground(plant):  # noqa: F811
+    """MAVSDK's offboard_velocity_ned, its setpoints at its times (sim time here): arm on the
+    ground, velocity 0, OFFBOARD, 2 m/s up for 4 s, the four 2 m/s horizontal legs with
+    vz 0, a turn, 1 m/s down for 4 s, then Hold.
+
+    PX4 v1.15 flies an offboard velocity setpoint raw: mavlink_receiver.cpp
+    (handle_message_set_position_target_local_ned) publishes it as trajectory_setpoint, which
+    MulticopterPositionControl.cpp hands to PositionControl with no flight task (no jerk or
+    acceleration limit), clamped to MPC_Z_VEL_MAX_UP/DN and MPC_XY_VEL_MAX
+    (PositionControl.cpp _positionControl); its velocity loop (MPC_Z_VEL_P_ACC 12.1 on our
+    airframe) then brakes the climb at the thrust limit MPC_THR_MIN. Measured on real PX4
+    v1.15.4 with our plant (`python tools/mavsdk_examples.py --only offboard_velocity_ned
+    --against px4 --instance auto`, then `python tools/climb_stop.py` on the plant's
+    log.csv): the climb rate falls from 1.9 to 0.05 m/s in 0.33 s, +0.29 m; the descent ends
+    on the ground and PX4 holds there, armed (its land detector needs a descent setpoint).
+    Ours smoothed the reference (MPC_ACC_DOWN_MAX, MPC_JERK_AUTO): 1.24 s, +1.46 m, and the
+    descent ended 0.9 m up."""
+    crashes = plant.events.count("crash")
+    with Live(plant) as v:
+        assert v.run(10.0, lambda: v.core.status().armable)
+        assert v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == ACCEPTED
+        hold = _target(v, mavlink.MAV_FRAME_LOCAL_NED, MASK_VELOCITY_YAW)
+        _fly(v, 0.3, hold)
+        _set_mode(v, 6)  # OFFBOARD
+        assert _fly(v, 2.0, hold, lambda: v.core.status().mode == FlightMode.OFFBOARD)
+        rec: list[tuple[float, float, float]] = []
+
+        def record() -> None:
+            p, vel, _ = _truth(v)
+            rec.append((v.t, -p[2], -vel[2]))
+        for (n, e, d, yaw), seconds in VELOCITY_NED_LEGS:
+            _fly(v, seconds, _target(v, mavlink.MAV_FRAME_LOCAL_NED, MASK_VELOCITY_YAW,
+                                     vel=(n, e, d), yaw=math.radians(yaw)), record)
+        t, h, up = (np.array(c) for c in zip(*rec, strict=True))
+        took, last, stop = climb_stop(t, up)
+        rise = h[stop] - h[last]
+        end_h = h[-1]
+        _set_mode(v, 4, 3)  # Hold, as the example's offboard.stop()
+        assert v.run(2.0, lambda: v.core.status().mode == FlightMode.AUTO_LOITER)
+        v.run(3.0)
+        st = v.core.status()
+        print(f"\nvelocity_ned: climb stopped in {took:.2f} s, +{rise:.2f} m (PX4 0.33 s, "
+              f"+0.29 m); top {h.max():.2f} m; after the descent {end_h:.2f} m; Hold: armed "
+              f"{st.armed}, {-_truth(v)[0][2]:.2f} m")
+        assert took < 0.6 and rise < 0.6
+        assert end_h < 0.3  # the 4 s at 1 m/s down reach (about) the ground, as on PX4
+        assert st.armed and st.mode == FlightMode.AUTO_LOITER and -_truth(v)[0][2] < 0.15
+    assert plant.events.count("crash") == crashes
+
+
 def test_position_velocity_setpoint_50_m_away_flies_limited_and_holds(plant):  # noqa: F811
     """MAVSDK's offboard_position_velocity_ned: climb to 10 m with 1 m/s up as feedforward
     (PX4 settles 1 m higher: 1 m/s / MPC_Z_P), then position (50, 0, -10) with 1 m/s north
