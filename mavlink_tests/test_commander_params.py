@@ -45,6 +45,8 @@ PX4_V1_15_4: dict[str, tuple[float, str]] = {
     "MPC_TKO_RAMP_T": (3.0, TKO_LAND),
     "MPC_Z_VEL_P_ACC": (12.1, AIRFRAME),
     "MPC_XY_VEL_P_ACC": (2.52, AIRFRAME),
+    "MPC_XY_P": (0.835, AIRFRAME),
+    "MPC_Z_P": (1.5, AIRFRAME),
     "MPC_THR_MIN": (0.12, LIMITS),
     "MPC_THR_MAX": (1.0, LIMITS),
     "MPC_TILTMAX_AIR": (45.0, LIMITS),

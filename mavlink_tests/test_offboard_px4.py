@@ -197,11 +197,13 @@ def test_position_velocity_setpoint_50_m_away_flies_limited_and_holds(plant):  #
             peak["h"] = max(peak["h"], math.hypot(vel[0], vel[1]))
             peak["up"] = max(peak["up"], -vel[2])
         _fly(v, 10.0, climb, watch_speed)
-        # PX4 settles where the 1 m/s up feedforward balances MPC_Z_P 1.0: 1 m above -10 m
-        assert abs(v.core.status().position[2] + 11.0) < 0.3
+        # PX4 settles where the 1 m/s up feedforward balances MPC_Z_P (1.5 on our airframe:
+        # 0.67 m above -10 m; real PX4 v1.15.4, tools/mavsdk_examples.py: 10.67 m up)
+        z_p, xy_p = v.core.params.get("MPC_Z_P"), v.core.params.get("MPC_XY_P")
+        assert abs(v.core.status().position[2] + 10.0 + 1.0 / z_p) < 0.3
         go = _target(v, mavlink.MAV_FRAME_LOCAL_NED, MASK_POSITION_VELOCITY_YAW,
                      pos=(50.0, 0.0, -10.0), vel=(1.0, 0.0, 0.0))
-        settle_x = 50.0 + 1.0 / 0.95  # PX4: 1 m/s feedforward against MPC_XY_P 0.95
+        settle_x = 50.0 + 1.0 / xy_p  # PX4: 1 m/s against MPC_XY_P (0.835: 51.2 m)
 
         def arrived() -> bool:
             watch_speed()

@@ -15,6 +15,8 @@ from octo_sitl.autopilot.navigation.trajectory import (
     L_AUP,
     L_AXY,
     L_JERK,
+    L_PXY,
+    L_PZ,
     L_VDN,
     L_VUP,
     L_VXY,
@@ -46,6 +48,12 @@ TABLE: tuple[tuple, ...] = (
     ("MPC_XY_VEL_P_ACC", 2.52, REAL, 1.2, 5.0, ("xy_vel_p_acc", float),
      "here only the offboard velocity response, 1/s (PX4's horizontal velocity gain, 2.52 in "
      "the project's PX4 airframe)"),
+    ("MPC_XY_P", 0.835, REAL, 0.0, 2.0, None,
+     "horizontal position gain of offboard position + velocity setpoints, 1/s (0.835 in the "
+     "project's PX4 airframe)"),
+    ("MPC_Z_P", 1.5, REAL, 0.1, 1.5, None,
+     "vertical position gain of offboard position + velocity setpoints, 1/s (1.5 in the "
+     "project's PX4 airframe)"),
     ("MPC_THR_MIN", 0.12, REAL, 0.05, 0.5, ("thr_min", float),
      "minimum collective thrust in flight (normalised): bounds the offboard velocity "
      "response's downward acceleration"),
@@ -177,6 +185,7 @@ def read(c: Commander) -> None:
     lim[L_ADN] = g("MPC_ACC_DOWN_MAX")
     lim[L_JERK] = g("MPC_JERK_AUTO")
     lim[L_YAWRATE] = math.radians(g("MPC_YAWRAUTO_MAX"))
+    lim[L_PXY], lim[L_PZ] = g("MPC_XY_P"), g("MPC_Z_P")
     # horizontal acceleration at the tilt limit (OCT_TILT_MAX), m/s^2
     tilt = g("OCT_TILT_MAX") if "OCT_TILT_MAX" in c.p.params else 35.0
     c.acc_tilt = 9.81 * math.tan(math.radians(min(tilt, 60.0)))

@@ -18,13 +18,14 @@ T_GOTO, T_VELOCITY, T_TRACK, T_DESCEND = 0, 1, 2, 3
 R_P, R_V, R_A, R_PSI = 0, 3, 6, 9
 N_R = 10
 # limits; L_KXY / L_KZ: the gains (1/s) with which the reference velocity closes on the
-# desired one (0: K_VEL)
-L_VXY, L_VUP, L_VDN, L_AXY, L_AUP, L_ADN, L_JERK, L_YAWRATE, L_KXY, L_KZ = range(10)
-N_L = 10
+# desired one (0: K_VEL); L_PXY / L_PZ: PX4's position gains MPC_XY_P / MPC_Z_P (1/s) for
+# T_TRACK (0: PX4's defaults)
+L_VXY, L_VUP, L_VDN, L_AXY, L_AUP, L_ADN, L_JERK, L_YAWRATE, L_KXY, L_KZ, L_PXY, L_PZ = range(12)
+N_L = 12
 K_POS = 1.0  # 1/s, position gain of the reference near its target
 K_VEL = 3.0  # 1/s, velocity gain of the reference
-PX4_XY_P = 0.95  # 1/s, PX4 MPC_XY_P (default): offboard position + velocity setpoints
-PX4_Z_P = 1.0  # 1/s, PX4 MPC_Z_P (default)
+PX4_XY_P = 0.95  # 1/s, PX4 MPC_XY_P default (offboard position + velocity setpoints)
+PX4_Z_P = 1.0  # 1/s, PX4 MPC_Z_P default
 BRAKE = 0.8  # fraction of the acceleration limit used by the braking curve
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -49,12 +50,13 @@ def _brake_extra(v: float, a_now: float, a: float, jerk: float) -> float:
 
 
 @nb.njit(**_JIT)
-def _brake_speed(d: float, v: float, a_now: float, a: float, jerk: float) -> float:
+def _brake_speed(d: float, v: float, a_now: float, a: float, jerk: float, k: float
+                 ) -> float:
     """The speed toward a target d m away from which the reference still stops there: the
     braking curve sqrt(2 A d'), A = BRAKE a, where d' = d less `_brake_extra`; linear
-    (K_POS d) near the target."""
+    (k d, k in 1/s) near the target."""
     de = max(d - _brake_extra(v, a_now, a, jerk), 0.0)
-    return min(math.sqrt(2.0 * BRAKE * a * de), K_POS * d)
+    return min(math.sqrt(2.0 * BRAKE * a * de), k * d)
 
 
 @nb.njit(**_JIT)
@@ -115,22 +117,22 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
         # than MPC_ACC_HOR and does not overshoot). The curve is that of the setpoint's
         # frame: the closing speed is the reference's velocity less the feedforward (a
         # setpoint moving at tv, a followed target, is caught up with, not braked for)
+        pxy = lim[L_PXY] if lim[L_PXY] > 0.0 else PX4_XY_P
+        pz = lim[L_PZ] if lim[L_PZ] > 0.0 else PX4_Z_P
         dn, de = tp[0] - r[R_P], tp[1] - r[R_P + 1]
         d = math.sqrt(dn * dn + de * de)
         pn = pe = 0.0
         if d > 1e-9:
             a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
             closing = ((r[R_V] - tv[0]) * dn + (r[R_V + 1] - tv[1]) * de) / d
-            s = min(PX4_XY_P * d, _brake_speed(d, max(closing, 0.0), a_now, lim[L_AXY],
-                                               lim[L_JERK]))
+            s = _brake_speed(d, max(closing, 0.0), a_now, lim[L_AXY], lim[L_JERK], pxy)
             pn, pe = dn / d * s, de / d * s
         vd[0], vd[1] = _constrain_xy(pn, pe, tv[0], tv[1], lim[L_VXY])
         dz = tp[2] - r[R_P + 2]
         a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]
         a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
         closing = (r[R_V + 2] - tv[2]) if dz > 0.0 else (tv[2] - r[R_V + 2])
-        s = min(PX4_Z_P * abs(dz), _brake_speed(abs(dz), max(closing, 0.0), a_now, a_brake,
-                                                lim[L_JERK]))
+        s = _brake_speed(abs(dz), max(closing, 0.0), a_now, a_brake, lim[L_JERK], pz)
         vd[2] = _clamp(tv[2] + (s if dz > 0.0 else -s), -lim[L_VUP], lim[L_VDN])
     elif mode == T_VELOCITY:
         vd[0], vd[1] = tv[0], tv[1]
@@ -145,7 +147,7 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
         if d > 1e-9:
             a_now = (r[R_A] * dn + r[R_A + 1] * de) / d
             s = min(lim[L_VXY], _brake_speed(d, math.hypot(r[R_V], r[R_V + 1]), a_now,
-                                             lim[L_AXY], lim[L_JERK]))
+                                             lim[L_AXY], lim[L_JERK], K_POS))
             vd[0], vd[1] = dn / d * s, de / d * s
         if mode == T_DESCEND:
             vd[2] = _clamp(tv[2], -lim[L_VUP], lim[L_VDN])
@@ -153,7 +155,7 @@ def traj_step(r, mode, tp, tv, tpsi, lim, dt, z_floor, ref, acc):
             dz = tp[2] - r[R_P + 2]
             a_brake = lim[L_ADN] if dz < 0.0 else lim[L_AUP]  # decelerating a climb: down
             a_now = r[R_A + 2] if dz > 0.0 else -r[R_A + 2]
-            s = _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake, lim[L_JERK])
+            s = _brake_speed(abs(dz), abs(r[R_V + 2]), a_now, a_brake, lim[L_JERK], K_POS)
             vd[2] = _clamp(s if dz > 0.0 else -s, -lim[L_VUP], lim[L_VDN])
     # desired acceleration, limited, then jerk-limited; never more than the jerk limit can
     # take back before the velocity reaches vd (sqrt(2 J |dv|)), so the reference velocity
