@@ -16,6 +16,7 @@ any more); the session ends when every vehicle has left, a stall ends it with --
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import threading
@@ -31,6 +32,7 @@ from octo_sitl.mavlink.simulator_link import SimulatorConnection
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm
 from octo_sitl.physics.sensors import SensorConfig
+from octo_sitl.sim.lockstep_timing import LockstepTiming
 from octo_sitl.sim.pacing import Pacer
 from octo_sitl.sim.plant_runner import (
     EXIT_OK,
@@ -160,6 +162,7 @@ class SwarmPlant:
         self.crashes = 0  # vehicle-vehicle crashes (pairs) so far
         self.contacts = 0  # slower vehicle-vehicle contacts (pairs) so far
         self._states: list[_Lockstep | None] = []  # the running session's vehicles (None: left)
+        self.timing: LockstepTiming | None = None  # the last session's step timing
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -265,16 +268,18 @@ class SwarmPlant:
         if pacer is not None:
             pacer.start()
         n = 0
+        timing = self.timing = LockstepTiming(dt, len(runners))
+        clock = time.perf_counter
         try:
             while any(s is not None for s in states):
+                timing.start(clock())
                 live = [i for i, s in enumerate(states) if s is not None]
                 for i in live:
                     self._guard(i, states, reasons, walls, runners[i]._send_step)
-                cmds = {}
-                for i in live:
-                    if states[i] is not None:
-                        cmds[i] = self._guard(i, states, reasons, walls,
-                                              runners[i]._receive_step)
+                    timing.sent(i, clock())
+                timing.all_sent(clock())
+                cmds = self._receive_all(live, states, reasons, walls, timing)
+                timing.all_answered(clock())
                 if "stall" in reasons or "stopped" in reasons:
                     break
                 live = [i for i in live if states[i] is not None]
@@ -282,20 +287,24 @@ class SwarmPlant:
                     self._downwash(live)
                 codes = {i: runners[i]._advance(cmds[i]) for i in live}
                 self._contacts(live, (n + 1) * dt)
+                timing.stepped(clock())
                 for i in live:
                     st = states[i]
                     if st is not None:
                         self._guard(i, states, reasons, walls, runners[i]._finish_step, cmds[i],
                                     codes[i], st=st)
+                timing.finished(clock())
                 n += 1
+                armed = any(cmds[i].armed for i in live)
                 if pacer is not None:
-                    armed = any(cmds[i].armed for i in live)
                     slow = pacer.pace(n, judge=armed)
                     if slow:
                         self.events.emit("realtime", slow, n * dt)
+                timing.paced(clock(), armed)
         finally:
             if pacer is not None:
                 self.events.emit("realtime", pacer.summary(), n * dt)
+            self._report_timing(timing, n * dt)
             end = next((r for r in reasons if r in ("stall", "stopped")), "stopped")
             for i, st in enumerate(states):
                 if st is not None:
@@ -306,6 +315,27 @@ class SwarmPlant:
                          + f"; vehicle crashes {self.crashes}, contacts {self.contacts}",
                          n * dt)
         return reasons
+
+    def _receive_all(self, live: list[int], states: list, reasons: list[str], walls: float,
+                     timing: LockstepTiming) -> dict:
+        """Every live vehicle's answer to its HIL_SENSOR of this step (vehicle order)."""
+        cmds = {}
+        for i in live:
+            if states[i] is not None:
+                cmds[i] = self._guard(i, states, reasons, walls, self.runners[i]._receive_step)
+                timing.answered(i, time.perf_counter())
+        return cmds
+
+    def _report_timing(self, timing: LockstepTiming, sim_t: float) -> None:
+        """The session's lockstep timing: one event line, and lockstep_timing.json in the
+        log folder."""
+        self.events.emit("timing", timing.summary(), sim_t)
+        if self.config.log_dir is not None:
+            try:
+                (self.config.log_dir / "lockstep_timing.json").write_text(
+                    json.dumps(timing.as_dict()))
+            except OSError as e:
+                self.events.emit("warning", f"lockstep_timing.json not written: {e}", sim_t)
 
     def _guard(self, i: int, states: list, reasons: list[str], walls: float, fn, *args,
                st: _Lockstep | None = None):
