@@ -150,6 +150,10 @@ def run_once(out: Path, vehicles: int, autopilot: str, extra: list[str],
         sampler.join()
         fig["cpu_s"] = sampler.by_role()
         fig["flight_cpu"] = sampler.flight()
+    fig["timing"] = [line.split(" timing: ", 1)[1].strip()
+                     for ev in sorted(out.glob("**/events.log"))
+                     for line in ev.read_text(errors="replace").splitlines()
+                     if " timing: " in line]
     try:
         sw = json.loads((out / "swarm.json").read_text())
     except (OSError, ValueError):
@@ -227,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{f['flight_rt'] if f['flight_rt'] is None else round(f['flight_rt'], 2)}"
               f"x real time; load average "
               f"{f['load'][0]:.2f} before, {f['load'][1]:.2f} after", flush=True)
+        for line in f.get("timing", []):
+            print(f"  plant: {line}")
         if "cpu_s" in f:
             print_budget(f)
     if a.autopilot == "octo" and len(outs) >= 2:

@@ -52,10 +52,6 @@ class _Stat:
                 return (k + 1) * BIN_S
         return N_BINS * BIN_S
 
-    def over(self, limit: float) -> int:
-        """Steps longer than `limit` s (bin resolution)."""
-        return sum(self.hist[_bin(limit) + 1:]) if self.n else 0
-
     def as_dict(self) -> dict:
         return {"mean_ms": self.mean() * 1e3, "p50_ms": self.quantile(0.5) * 1e3,
                 "p90_ms": self.quantile(0.9) * 1e3, "p99_ms": self.quantile(0.99) * 1e3,
@@ -72,6 +68,8 @@ class LockstepTiming:
     answers: list[_Stat] = field(default_factory=list)  # per vehicle: its send to its answer
     last_answer: list[int] = field(default_factory=list)  # times vehicle i answered last
     steps: int = 0  # every step, flight or not
+    late: int = 0  # flight steps whose work took longer than dt
+    late_s: float = 0.0  # wall s of work beyond dt, summed over the late steps
     _t: list[float] = field(default_factory=lambda: [0.0] * 5, repr=False)
     _sent: list[float] = field(default_factory=list, repr=False)
     _got: list[float] = field(default_factory=list, repr=False)
@@ -123,6 +121,9 @@ class LockstepTiming:
         ph["physics"].add(t3 - t2)
         ph["finish"].add(t4 - t3)
         ph["work"].add(t4 - t0)
+        if t4 - t0 > self.dt:
+            self.late += 1
+            self.late_s += t4 - t0 - self.dt
         ph["step"].add(t - t0)
         last, worst = -1, -1.0
         for i in range(self.vehicles):
@@ -148,8 +149,9 @@ class LockstepTiming:
         return (f"lockstep timing of {w.n} flight steps ({self.dt * ms:g} ms of sim each): "
                 f"work per step mean {w.mean() * ms:.2f} ms, p50 {w.quantile(0.5) * ms:.2f}, "
                 f"p90 {w.quantile(0.9) * ms:.2f}, p99 {w.quantile(0.99) * ms:.2f}, max "
-                f"{w.worst * ms:.1f}; over the {self.dt * ms:g} ms budget "
-                f"{w.over(self.dt)} ({100 * w.over(self.dt) / w.n:.1f}%); mean ms {parts}; "
+                f"{w.worst * ms:.1f}; over the {self.dt * ms:g} ms budget {self.late} "
+                f"({100 * self.late / w.n:.1f}%, by {self.late_s / max(1, self.late) * ms:.2f} "
+                f"ms on average); mean ms {parts}; "
                 f"answer latency per vehicle mean/p99 ms {ans}; last to answer "
                 f"{self.last_answer}")
 
@@ -157,7 +159,7 @@ class LockstepTiming:
         w = self.phases["work"]
         return {"dt_s": self.dt, "vehicles": self.vehicles, "steps": self.steps,
                 "flight_steps": w.n, "bin_s": BIN_S,
-                "over_budget": w.over(self.dt),
+                "late": self.late, "late_s": self.late_s,
                 "phases": {p: s.as_dict() for p, s in self.phases.items()},
                 "answer_latency": [a.as_dict() for a in self.answers],
                 "last_to_answer": self.last_answer}
