@@ -318,6 +318,7 @@ class SimulatorConnection:
         self._partial_since: float | None = None
         self.closed = False
         self._last_event: LinkEvent | None = None
+        self._held: list[bytes] | None = None  # sent data kept by `hold`
 
     @property
     def last_received_name(self) -> str:
@@ -382,14 +383,40 @@ class SimulatorConnection:
         self.send(self.pack(mavlink.MAVLink_command_ack_message(
             command, result, 0, 0, target_system, target_component)))
 
+    def hold(self) -> None:
+        """Keep what is sent from now on until `flush` (several links' steps are then
+        written back to back: the first autopilot woken by its data cannot delay the
+        sampling of the others)."""
+        if self._held is None:
+            self._held = []
+
+    def flush(self) -> None:
+        """Write what `hold` kept (LinkClosed as `send`)."""
+        held, self._held = self._held, None
+        if held:
+            self.send(b"".join(held))
+
     def send(self, data: bytes, timeout: float = 5.0) -> None:
-        """Write all of `data`; LinkClosed when the peer is gone or stops reading."""
+        """Write all of `data` (kept while held); LinkClosed when the peer is gone or stops
+        reading."""
         if self.closed:
             raise LinkClosed("connection already closed")
+        if self._held is not None:
+            self._held.append(data)
+            return
         self.stats.bytes_sent += send_all(self._sock, data, timeout=timeout, peer=_PEER,
                                           close=self.close)
 
     # -- receiving
+
+    def fileno(self) -> int:
+        """The socket's descriptor (-1 once closed), for waiting on several links at once."""
+        return -1 if self.closed else self._sock.fileno()
+
+    @property
+    def has_events(self) -> bool:
+        """Events already received and not yet taken by `next_event`."""
+        return bool(self._events)
 
     def next_event(self, timeout: float) -> LinkEvent | None:
         """The next event, waiting up to `timeout` s; None on timeout. LinkClosed when the

@@ -255,6 +255,10 @@ class Px4Launcher:
             events.emit("px4", f"EKF2 positioning {self.positioning} (from the world; "
                                f"the airframe's .post file in {etc})")
         forwards = []
+        sched = px4_sched(self.vehicles)
+        if sched != "px4":
+            events.emit("px4", f"PX4 scheduled {sched} (SCHED_{sched.upper()}, no real-time "
+                               f"priorities; {PX4_SCHED_ENV}=px4 for PX4's own)")
         for i in range(self.vehicles):
             fs = rootfs if i == 0 else self.run_dir / f"rootfs-{i}"
             console = log_path if i == 0 else self.run_dir / f"px4-{i}.log"
@@ -265,7 +269,7 @@ class Px4Launcher:
                 p = subprocess.Popen(
                     argv, cwd=fs, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                     stderr=subprocess.STDOUT, start_new_session=True,
-                    preexec_fn=_die_with_parent())
+                    preexec_fn=_px4_preexec(sched))
             except OSError as e:
                 for q in self.procs:
                     self._stop_px4(q)
@@ -386,6 +390,50 @@ def _kill_leftovers(proc: subprocess.Popen) -> None:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass
+
+
+PX4_SCHED_ENV = "OCTO_SITL_PX4_SCHED"  # PX4's Linux scheduling: "batch", "normal" or "px4"
+_PR_CAPBSET_DROP, _CAP_SYS_NICE = 24, 23  # linux/prctl.h, linux/capability.h
+
+
+def px4_sched(vehicles: int) -> str:
+    """How PX4 is scheduled: "px4" (as PX4 chooses: run as root, its threads take SCHED_FIFO
+    real-time priorities), "normal" or "batch" (PX4 without CAP_SYS_NICE, as for an
+    unprivileged user: its threads fall back to the inherited policy, SCHED_OTHER or
+    SCHED_BATCH). Default "px4" (on a loaded host PX4's real-time threads win the CPU
+    from other jobs; with them demoted 4 PX4 flew slower: docs/swarm.md); the environment
+    variable OCTO_SITL_PX4_SCHED chooses another (`vehicles`: for a future default)."""
+    del vehicles
+    choice = os.environ.get(PX4_SCHED_ENV, "").strip().lower()
+    return choice if choice in ("batch", "normal", "px4") else "px4"
+
+
+def _px4_preexec(sched: str):
+    """PX4's preexec_fn: `_die_with_parent`'s; unless `sched` is "px4", CAP_SYS_NICE
+    dropped from the capability bounding set (so PX4's SCHED_FIFO threads are refused and
+    PX4 creates them with the inherited policy: platforms/posix/src/px4/common/tasks.cpp,
+    px4_task_spawn_cmd retries pthread_create without attributes on EPERM) and the policy
+    set: SCHED_BATCH (a woken batch task does not preempt the running one) or SCHED_OTHER.
+    Linux only; the libc function is looked up before the fork."""
+    die = _die_with_parent()
+    if sched == "px4" or not sys.platform.startswith("linux"):
+        return die
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return die
+    policy = os.SCHED_BATCH if sched == "batch" else os.SCHED_OTHER
+    param = os.sched_param(0)
+
+    def preexec() -> None:
+        if die is not None:
+            die()
+        prctl(_PR_CAPBSET_DROP, _CAP_SYS_NICE, 0, 0, 0)  # fails harmlessly unprivileged
+        os.sched_setscheduler(0, policy, param)
+
+    return preexec
 
 
 def _die_with_parent():

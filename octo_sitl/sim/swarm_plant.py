@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import select
 import sys
 import threading
 import time
@@ -28,7 +30,7 @@ from typing import TextIO
 import numpy as np
 
 from octo_sitl.errors import ConfigError
-from octo_sitl.mavlink.simulator_link import SimulatorConnection
+from octo_sitl.mavlink.simulator_link import LinkClosed, SimulatorConnection
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm
 from octo_sitl.physics.sensors import SensorConfig
@@ -48,6 +50,8 @@ from octo_sitl.vehicle.airframe import Airframe
 MAX_VEHICLES = 64
 DEFAULT_SPACING_HULLS = 8.0  # default grid spacing, in hull radii (1.43 m for octo_mini)
 AIR_DENSITY = 1.225  # kg/m^3, ISA sea level (the downwash model)
+PLANT_SCHED_ENV = "OCTO_SITL_PLANT_SCHED"  # "fifo" or "normal": the paced world's policy
+POLL_S = 0.05  # s: a lockstep wait on every link at once before waiting on one alone
 
 
 def parse_vehicle_count(text: str) -> int:
@@ -163,6 +167,7 @@ class SwarmPlant:
         self.contacts = 0  # slower vehicle-vehicle contacts (pairs) so far
         self._states: list[_Lockstep | None] = []  # the running session's vehicles (None: left)
         self.timing: LockstepTiming | None = None  # the last session's step timing
+        self._poller = select.poll()  # the links waited on at once
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -265,6 +270,7 @@ class SwarmPlant:
         reasons: list[str] = [""] * len(runners)
         c, dt = self.config, runners[0].step
         pacer = Pacer(dt, c.speed) if c.speed > 0 else None
+        restore = self._realtime() if pacer is not None and len(runners) > 1 else None
         if pacer is not None:
             pacer.start()
         n = 0
@@ -274,9 +280,13 @@ class SwarmPlant:
             while any(s is not None for s in states):
                 timing.start(clock())
                 live = [i for i, s in enumerate(states) if s is not None]
-                for i in live:
+                for i in live:  # sample every vehicle, then write all HIL_SENSOR at once
+                    states[i].conn.hold()
                     self._guard(i, states, reasons, walls, runners[i]._send_step)
-                    timing.sent(i, clock())
+                for i in live:
+                    if states[i] is not None:
+                        self._guard(i, states, reasons, walls, self._flush, i)
+                        timing.sent(i, clock())
                 timing.all_sent(clock())
                 cmds = self._receive_all(live, states, reasons, walls, timing)
                 timing.all_answered(clock())
@@ -305,6 +315,8 @@ class SwarmPlant:
             if pacer is not None:
                 self.events.emit("realtime", pacer.summary(), n * dt)
             self._report_timing(timing, n * dt)
+            if restore is not None:
+                restore()
             end = next((r for r in reasons if r in ("stall", "stopped")), "stopped")
             for i, st in enumerate(states):
                 if st is not None:
@@ -318,13 +330,86 @@ class SwarmPlant:
 
     def _receive_all(self, live: list[int], states: list, reasons: list[str], walls: float,
                      timing: LockstepTiming) -> dict:
-        """Every live vehicle's answer to its HIL_SENSOR of this step (vehicle order)."""
-        cmds = {}
-        for i in live:
-            if states[i] is not None:
-                cmds[i] = self._guard(i, states, reasons, walls, self.runners[i]._receive_step)
-                timing.answered(i, time.perf_counter())
+        """Every live vehicle's answer to its HIL_SENSOR of this step, taken in the order
+        they come: one poll over every link that has not answered yet, then the readable
+        vehicles in vehicle order (each vehicle's messages are its own: the order changes
+        no log). While a vehicle boots (no answer yet: its wait is bounded by boot_wait),
+        or when no link has anything for POLL_S, the first one left is waited on alone
+        (its stall and stop handling)."""
+        runners = self.runners
+        cmds: dict = {}
+        left = [i for i in live if states[i] is not None]
+        if not all(states[i].ss.lockstep for i in left):
+            for i in left:
+                if states[i] is not None:
+                    cmds[i] = self._guard(i, states, reasons, walls, runners[i]._receive_step)
+                    timing.answered(i, time.perf_counter())
+            return cmds
+        poller = self._poller
+        fds: dict[int, int] = {}  # registered descriptor -> vehicle
+        for i in left:
+            fd = states[i].conn.fileno()
+            if fd >= 0:
+                poller.register(fd, select.POLLIN)
+                fds[fd] = i
+        try:
+            while left:
+                ready = [i for i in left if states[i].conn.has_events
+                         or states[i].conn.fileno() < 0]
+                if not ready:
+                    got = {fds[fd] for fd, _ in poller.poll(POLL_S * 1e3) if fd in fds}
+                    ready = [i for i in left if i in got] or left[:1]
+                for i in ready:
+                    fd = states[i].conn.fileno()
+                    cmds[i] = self._guard(i, states, reasons, walls, runners[i]._receive_step)
+                    timing.answered(i, time.perf_counter())
+                    left.remove(i)
+                    if fds.pop(fd, None) is not None:
+                        poller.unregister(fd)
+                if "stall" in reasons or "stopped" in reasons:
+                    break
+        finally:
+            for fd in fds:
+                poller.unregister(fd)
         return cmds
+
+    def _realtime(self):
+        """Run this (the world's) thread at SCHED_FIFO priority 99 where the host allows it
+        (root; PX4 SITL then runs its own threads SCHED_FIFO, its simulator receiver at 99:
+        SimulatorMavlink.cpp, simulator_mavlink_main spawns it at SCHED_PRIORITY_MAX): a
+        PX4 woken by its HIL_SENSOR then waits until the plant has written every
+        vehicle's and blocks, instead of preempting it between two writes (measured,
+        docs/swarm.md). OCTO_SITL_PLANT_SCHED=normal keeps the normal policy. Returns the
+        function that restores the thread's policy (None: unchanged)."""
+        want = os.environ.get(PLANT_SCHED_ENV, "fifo").strip().lower()
+        if want != "fifo" or not hasattr(os, "SCHED_FIFO"):
+            return None
+        try:
+            old = os.sched_getscheduler(0), os.sched_getparam(0)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(
+                os.sched_get_priority_max(os.SCHED_FIFO)))
+        except OSError as e:
+            self.events.emit("realtime", f"world thread not real-time ({e.strerror or e}): "
+                                         f"normal scheduling")
+            return None
+        self.events.emit("realtime", "world thread SCHED_FIFO "
+                                     f"{os.sched_get_priority_max(os.SCHED_FIFO)} (the paced "
+                                     f"lockstep; {PLANT_SCHED_ENV}=normal to keep it normal)")
+
+        def restore() -> None:
+            try:
+                os.sched_setscheduler(0, *old)
+            except OSError:
+                pass
+        return restore
+
+    def _flush(self, st: _Lockstep, i: int) -> None:
+        """Write vehicle i's held HIL_SENSOR (a drop ends its session)."""
+        try:
+            st.conn.flush()
+        except LinkClosed as e:
+            raise self.runners[i]._dropped(
+                str(e), st.sim_t, st.t_us, "sending HIL_SENSOR") from None
 
     def _report_timing(self, timing: LockstepTiming, sim_t: float) -> None:
         """The session's lockstep timing: one event line, and lockstep_timing.json in the
