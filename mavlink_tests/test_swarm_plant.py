@@ -11,6 +11,7 @@ station sees every vehicle.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import shutil
@@ -397,7 +398,8 @@ def test_px4_vehicles_2_starts_two_real_px4_instances_on_one_plant(px4_build, tm
     """`octo-sitl px4 --vehicles 2 --instance a`: one plant serving TCP 4560+a and 4561+a and
     two real PX4 v1.15.4 instances a and a+1 (rcS: MAV_SYS_ID = instance + 1; px4-rc.mavlink:
     the API link sends to 14540+N), each booting on its own vehicle: HEARTBEATs from system
-    a+1 on 14540+a and a+2 on 14541+a, and the plant's per-vehicle logs after a clean stop."""
+    a+1 on 14540+a and a+2 on 14541+a, and the plant's per-vehicle logs after a clean stop;
+    the world's thread real-time (or why not) and its step timing (lockstep_timing.json)."""
     from real_px4 import Px4Sitl
 
     with two_instances() as a:
@@ -431,6 +433,12 @@ def test_px4_vehicles_2_starts_two_real_px4_instances_on_one_plant(px4_build, tm
             for s in socks:
                 s.close()
     assert (run / "px4-1.log").is_file() and (run / "rootfs-1").is_dir()
+    events = (run / "events.log").read_text()
+    # the paced world's thread: SCHED_FIFO 99 where allowed (root), else a one-line refusal
+    assert "realtime: world thread" in events, events[-2000:]
+    assert " timing: lockstep timing" in events, events[-2000:]
+    timing = json.loads((run / "lockstep_timing.json").read_text())
+    assert timing["vehicles"] == 2 and timing["steps"] > 0, timing["steps"]
     for i in (0, 1):
         d = run / f"vehicle-{i}"
         assert (d / "log.csv").stat().st_size > 1000, sorted(run.iterdir())
