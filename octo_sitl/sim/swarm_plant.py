@@ -51,6 +51,7 @@ MAX_VEHICLES = 64
 DEFAULT_SPACING_HULLS = 8.0  # default grid spacing, in hull radii (1.43 m for octo_mini)
 AIR_DENSITY = 1.225  # kg/m^3, ISA sea level (the downwash model)
 PLANT_SCHED_ENV = "OCTO_SITL_PLANT_SCHED"  # "fifo" or "normal": the paced world's policy
+LOG_SPREAD_STEPS = 10  # paced: one vehicle's pending log rows written every this many steps
 POLL_S = 0.05  # s: a lockstep wait on every link at once before waiting on one alone
 
 
@@ -303,6 +304,8 @@ class SwarmPlant:
                     if st is not None:
                         self._guard(i, states, reasons, walls, runners[i]._finish_step, cmds[i],
                                     codes[i], st=st)
+                if pacer is not None and n % LOG_SPREAD_STEPS == 0:
+                    self._flush_log(live, n // LOG_SPREAD_STEPS)
                 timing.finished(clock())
                 n += 1
                 armed = any(cmds[i].armed for i in live)
@@ -372,6 +375,17 @@ class SwarmPlant:
             for fd in fds:
                 poller.unregister(fd)
         return cmds
+
+    def _flush_log(self, live: list[int], k: int) -> None:
+        """Write the pending log.csv rows of one vehicle (the k-th of the live ones, in turn).
+        Left to their 1000-row chunks, the vehicles (stepped together) format theirs in the
+        same step: 140 ms of one 4 ms step with 4 vehicles at 250 rows/s (measured), a lag
+        the pacer drops as lost sim time. The rows and files are the same."""
+        if not live:
+            return
+        st = self._states[live[k % len(live)]]
+        if st is not None and st.log is not None:
+            st.log.flush()
 
     def _realtime(self):
         """Run this (the world's) thread at SCHED_FIFO priority 99 where the host allows it
