@@ -113,3 +113,41 @@ def test_timing_counts_flight_steps_only_late_ones_and_the_last_to_answer():
     assert d["late"] == 2 and d["flight_steps"] == 8 and sum(
         d["phases"]["work"]["hist_0p25ms"]) == 8
     assert "no flight steps" in LockstepTiming(0.004, 1).summary()
+
+
+def test_realtime_thread_is_fifo_where_allowed_one_event_either_way_and_restored(monkeypatch):
+    """The paced world's thread (sim/pacing.realtime_thread), in a thread of its own."""
+    import os
+    import threading
+
+    from octo_sitl.sim.event_log import EventLog
+    from octo_sitl.sim.pacing import PLANT_SCHED_ENV, realtime_thread
+
+    seen: dict = {}
+
+    def run() -> None:
+        ev = EventLog(None, echo=None)
+        before = os.sched_getscheduler(0)
+        restore = realtime_thread(ev)
+        seen["during"] = os.sched_getscheduler(0)
+        if restore is not None:
+            restore()
+        seen.update(before=before, after=os.sched_getscheduler(0), restored=restore is not None,
+                    events=[(k, t) for k, t, _ in ev.records])
+
+    for want in ("fifo", "normal"):
+        monkeypatch.setenv(PLANT_SCHED_ENV, want)
+        th = threading.Thread(target=run)
+        th.start()
+        th.join(10.0)
+        assert seen["after"] == seen["before"]
+        if want == "normal":
+            assert not seen["restored"] and seen["events"] == []
+            assert seen["during"] == seen["before"]
+        elif seen["restored"]:
+            assert seen["during"] == os.SCHED_FIFO
+            assert [k for k, _ in seen["events"]] == ["realtime"]
+            assert "SCHED_FIFO" in seen["events"][0][1]
+        else:  # unprivileged: one line saying why
+            assert [k for k, _ in seen["events"]] == ["realtime"]
+            assert "not real-time" in seen["events"][0][1]

@@ -9,10 +9,12 @@ the asked speed over a `window_s` of wall time, `pace` says so once, and again o
 after the host has kept up for a window.
 
 The clock and the sleep are injectable, so the accounting is tested without timing.
+`realtime_thread` gives the paced thread a real-time policy where the host allows it.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -98,3 +100,37 @@ class Pacer:
                 f"{self.worst_lag_s * 1e3:.0f} ms; {self.rebased} lags over "
                 f"{self.max_lag_s * 1e3:.0f} ms dropped ({self.dropped_s:.2f} s); "
                 f"host too slow {self.too_slow_reports} times")
+
+
+PLANT_SCHED_ENV = "OCTO_SITL_PLANT_SCHED"  # "fifo" (default) or "normal": a paced world's policy
+
+
+def realtime_thread(events) -> Callable[[], None] | None:
+    """Run the calling thread at SCHED_FIFO priority 99 where the host allows it (root; PX4
+    SITL then runs its own threads SCHED_FIFO, its simulator receiver at 99:
+    SimulatorMavlink.cpp, simulator_mavlink_main spawns it at SCHED_PRIORITY_MAX): a PX4
+    woken by its HIL_SENSOR then waits until the plant has written every vehicle's and
+    blocks, instead of preempting it between two writes (measured, docs/swarm.md).
+    OCTO_SITL_PLANT_SCHED=normal keeps the normal policy. One `realtime` event on
+    `events` (an EventLog) either way; returns the function that restores the thread's
+    policy (None: unchanged)."""
+    want = os.environ.get(PLANT_SCHED_ENV, "fifo").strip().lower()
+    if want != "fifo" or not hasattr(os, "SCHED_FIFO"):
+        return None
+    top = os.sched_get_priority_max(os.SCHED_FIFO)
+    try:
+        old = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(top))
+    except OSError as e:
+        events.emit("realtime", f"world thread not real-time ({e.strerror or e}): normal "
+                                f"scheduling")
+        return None
+    events.emit("realtime", f"world thread SCHED_FIFO {top} (the paced lockstep; "
+                            f"{PLANT_SCHED_ENV}=normal to keep it normal)")
+
+    def restore() -> None:
+        try:
+            os.sched_setscheduler(0, *old)
+        except OSError:
+            pass
+    return restore

@@ -5,20 +5,23 @@ plant_readout and plant_session: its sensors, logs and lockstep session code)
 listening on the base port + i (PX4's multi-instance simulator ports 4560+i with --instance 0),
 with the sensor-noise seed `seed + i` and its own run subfolder `vehicle-<i>/` (log.csv,
 log.ulg, events.log as a single plant writes them). The world starts when all N autopilots are
-connected and then steps in lockstep: every vehicle's HIL_SENSOR of step n is sent, every
-vehicle's answer is awaited (in vehicle order: deterministic), all vehicles are stepped
-together, and then the hull contacts between vehicles (physics/swarm.py) and, with --downwash,
+connected and then steps in lockstep: every vehicle's HIL_SENSOR of step n is sampled, then
+all are written, the answers are taken as they come (each vehicle's messages touch only its
+own state: still deterministic), all vehicles are stepped together, and then the hull
+contacts between vehicles (physics/swarm.py) and, with --downwash,
 the wake forces for the next step are applied. A vehicle-vehicle crash is a `crash` event of
 both vehicles (and of the swarm's events.log); the simulation goes on. A vehicle whose link
 drops, or whose --duration is over, leaves the world (its logs are written; it is no obstacle
 any more); the session ends when every vehicle has left, a stall ends it with --on-stall exit.
+Paced (`--speed`, real time with PX4), the world's thread runs SCHED_FIFO where allowed and
+the vehicles' log rows are written in turn (docs/swarm.md: what limited 4 PX4); every
+session's step timing goes to a `timing` event and lockstep_timing.json.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import select
 import sys
 import threading
@@ -35,7 +38,7 @@ from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm
 from octo_sitl.physics.sensors import SensorConfig
 from octo_sitl.sim.lockstep_timing import LockstepTiming
-from octo_sitl.sim.pacing import Pacer
+from octo_sitl.sim.pacing import Pacer, realtime_thread
 from octo_sitl.sim.plant_runner import (
     EXIT_OK,
     EXIT_STALL,
@@ -50,7 +53,6 @@ from octo_sitl.vehicle.airframe import Airframe
 MAX_VEHICLES = 64
 DEFAULT_SPACING_HULLS = 8.0  # default grid spacing, in hull radii (1.43 m for octo_mini)
 AIR_DENSITY = 1.225  # kg/m^3, ISA sea level (the downwash model)
-PLANT_SCHED_ENV = "OCTO_SITL_PLANT_SCHED"  # "fifo" or "normal": the paced world's policy
 LOG_SPREAD_STEPS = 10  # paced: one vehicle's pending log rows written every this many steps
 POLL_S = 0.05  # s: a lockstep wait on every link at once before waiting on one alone
 
@@ -271,7 +273,8 @@ class SwarmPlant:
         reasons: list[str] = [""] * len(runners)
         c, dt = self.config, runners[0].step
         pacer = Pacer(dt, c.speed) if c.speed > 0 else None
-        restore = self._realtime() if pacer is not None and len(runners) > 1 else None
+        restore = (realtime_thread(self.events) if pacer is not None and len(runners) > 1
+                   else None)
         if pacer is not None:
             pacer.start()
         n = 0
@@ -386,36 +389,6 @@ class SwarmPlant:
         st = self._states[live[k % len(live)]]
         if st is not None and st.log is not None:
             st.log.flush()
-
-    def _realtime(self):
-        """Run this (the world's) thread at SCHED_FIFO priority 99 where the host allows it
-        (root; PX4 SITL then runs its own threads SCHED_FIFO, its simulator receiver at 99:
-        SimulatorMavlink.cpp, simulator_mavlink_main spawns it at SCHED_PRIORITY_MAX): a
-        PX4 woken by its HIL_SENSOR then waits until the plant has written every
-        vehicle's and blocks, instead of preempting it between two writes (measured,
-        docs/swarm.md). OCTO_SITL_PLANT_SCHED=normal keeps the normal policy. Returns the
-        function that restores the thread's policy (None: unchanged)."""
-        want = os.environ.get(PLANT_SCHED_ENV, "fifo").strip().lower()
-        if want != "fifo" or not hasattr(os, "SCHED_FIFO"):
-            return None
-        try:
-            old = os.sched_getscheduler(0), os.sched_getparam(0)
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(
-                os.sched_get_priority_max(os.SCHED_FIFO)))
-        except OSError as e:
-            self.events.emit("realtime", f"world thread not real-time ({e.strerror or e}): "
-                                         f"normal scheduling")
-            return None
-        self.events.emit("realtime", "world thread SCHED_FIFO "
-                                     f"{os.sched_get_priority_max(os.SCHED_FIFO)} (the paced "
-                                     f"lockstep; {PLANT_SCHED_ENV}=normal to keep it normal)")
-
-        def restore() -> None:
-            try:
-                os.sched_setscheduler(0, *old)
-            except OSError:
-                pass
-        return restore
 
     def _flush(self, st: _Lockstep, i: int) -> None:
         """Write vehicle i's held HIL_SENSOR (a drop ends its session)."""
