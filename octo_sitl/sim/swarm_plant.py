@@ -5,18 +5,24 @@ plant_readout and plant_session: its sensors, logs and lockstep session code)
 listening on the base port + i (PX4's multi-instance simulator ports 4560+i with --instance 0),
 with the sensor-noise seed `seed + i` and its own run subfolder `vehicle-<i>/` (log.csv,
 log.ulg, events.log as a single plant writes them). The world starts when all N autopilots are
-connected and then steps in lockstep: every vehicle's HIL_SENSOR of step n is sent, every
-vehicle's answer is awaited (in vehicle order: deterministic), all vehicles are stepped
-together, and then the hull contacts between vehicles (physics/swarm.py) and, with --downwash,
+connected and then steps in lockstep: every vehicle's HIL_SENSOR of step n is sampled, then
+all are written, the answers are taken as they come (each vehicle's messages touch only its
+own state: still deterministic), all vehicles are stepped together, and then the hull
+contacts between vehicles (physics/swarm.py) and, with --downwash,
 the wake forces for the next step are applied. A vehicle-vehicle crash is a `crash` event of
 both vehicles (and of the swarm's events.log); the simulation goes on. A vehicle whose link
 drops, or whose --duration is over, leaves the world (its logs are written; it is no obstacle
 any more); the session ends when every vehicle has left, a stall ends it with --on-stall exit.
+Paced (`--speed`, real time with PX4), the world's thread runs SCHED_FIFO where allowed and
+the vehicles' log rows are written in turn (docs/swarm.md: what limited 4 PX4); every
+session's step timing goes to a `timing` event and lockstep_timing.json.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import select
 import sys
 import threading
 import time
@@ -27,11 +33,12 @@ from typing import TextIO
 import numpy as np
 
 from octo_sitl.errors import ConfigError
-from octo_sitl.mavlink.simulator_link import SimulatorConnection
+from octo_sitl.mavlink.simulator_link import LinkClosed, SimulatorConnection
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm
 from octo_sitl.physics.sensors import SensorConfig
-from octo_sitl.sim.pacing import Pacer
+from octo_sitl.sim.lockstep_timing import LockstepTiming
+from octo_sitl.sim.pacing import Pacer, realtime_thread
 from octo_sitl.sim.plant_runner import (
     EXIT_OK,
     EXIT_STALL,
@@ -46,6 +53,8 @@ from octo_sitl.vehicle.airframe import Airframe
 MAX_VEHICLES = 64
 DEFAULT_SPACING_HULLS = 8.0  # default grid spacing, in hull radii (1.43 m for octo_mini)
 AIR_DENSITY = 1.225  # kg/m^3, ISA sea level (the downwash model)
+LOG_SPREAD_STEPS = 10  # paced: one vehicle's pending log rows written every this many steps
+POLL_S = 0.05  # s: a lockstep wait on every link at once before waiting on one alone
 
 
 def parse_vehicle_count(text: str) -> int:
@@ -160,6 +169,8 @@ class SwarmPlant:
         self.crashes = 0  # vehicle-vehicle crashes (pairs) so far
         self.contacts = 0  # slower vehicle-vehicle contacts (pairs) so far
         self._states: list[_Lockstep | None] = []  # the running session's vehicles (None: left)
+        self.timing: LockstepTiming | None = None  # the last session's step timing
+        self._poller = select.poll()  # the links waited on at once
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -262,19 +273,27 @@ class SwarmPlant:
         reasons: list[str] = [""] * len(runners)
         c, dt = self.config, runners[0].step
         pacer = Pacer(dt, c.speed) if c.speed > 0 else None
+        restore = (realtime_thread(self.events) if pacer is not None and len(runners) > 1
+                   else None)
         if pacer is not None:
             pacer.start()
         n = 0
+        timing = self.timing = LockstepTiming(dt, len(runners))
+        clock = time.perf_counter
         try:
             while any(s is not None for s in states):
+                timing.start(clock())
                 live = [i for i, s in enumerate(states) if s is not None]
-                for i in live:
+                for i in live:  # sample every vehicle, then write all HIL_SENSOR at once
+                    states[i].conn.hold()
                     self._guard(i, states, reasons, walls, runners[i]._send_step)
-                cmds = {}
                 for i in live:
                     if states[i] is not None:
-                        cmds[i] = self._guard(i, states, reasons, walls,
-                                              runners[i]._receive_step)
+                        self._guard(i, states, reasons, walls, self._flush, i)
+                        timing.sent(i, clock())
+                timing.all_sent(clock())
+                cmds = self._receive_all(live, states, reasons, walls, timing)
+                timing.all_answered(clock())
                 if "stall" in reasons or "stopped" in reasons:
                     break
                 live = [i for i in live if states[i] is not None]
@@ -282,20 +301,28 @@ class SwarmPlant:
                     self._downwash(live)
                 codes = {i: runners[i]._advance(cmds[i]) for i in live}
                 self._contacts(live, (n + 1) * dt)
+                timing.stepped(clock())
                 for i in live:
                     st = states[i]
                     if st is not None:
                         self._guard(i, states, reasons, walls, runners[i]._finish_step, cmds[i],
                                     codes[i], st=st)
+                if pacer is not None and n % LOG_SPREAD_STEPS == 0:
+                    self._flush_log(live, n // LOG_SPREAD_STEPS)
+                timing.finished(clock())
                 n += 1
+                armed = any(cmds[i].armed for i in live)
                 if pacer is not None:
-                    armed = any(cmds[i].armed for i in live)
                     slow = pacer.pace(n, judge=armed)
                     if slow:
                         self.events.emit("realtime", slow, n * dt)
+                timing.paced(clock(), armed)
         finally:
             if pacer is not None:
                 self.events.emit("realtime", pacer.summary(), n * dt)
+            self._report_timing(timing, n * dt)
+            if restore is not None:
+                restore()
             end = next((r for r in reasons if r in ("stall", "stopped")), "stopped")
             for i, st in enumerate(states):
                 if st is not None:
@@ -306,6 +333,81 @@ class SwarmPlant:
                          + f"; vehicle crashes {self.crashes}, contacts {self.contacts}",
                          n * dt)
         return reasons
+
+    def _receive_all(self, live: list[int], states: list, reasons: list[str], walls: float,
+                     timing: LockstepTiming) -> dict:
+        """Every live vehicle's answer to its HIL_SENSOR of this step, taken in the order
+        they come: one poll over every link that has not answered yet, then the readable
+        vehicles in vehicle order (each vehicle's messages are its own: the order changes
+        no log). While a vehicle boots (no answer yet: its wait is bounded by boot_wait),
+        or when no link has anything for POLL_S, the first one left is waited on alone
+        (its stall and stop handling)."""
+        runners = self.runners
+        cmds: dict = {}
+        left = [i for i in live if states[i] is not None]
+        if not all(states[i].ss.lockstep for i in left):
+            for i in left:
+                if states[i] is not None:
+                    cmds[i] = self._guard(i, states, reasons, walls, runners[i]._receive_step)
+                    timing.answered(i, time.perf_counter())
+            return cmds
+        poller = self._poller
+        fds: dict[int, int] = {}  # registered descriptor -> vehicle
+        for i in left:
+            fd = states[i].conn.fileno()
+            if fd >= 0:
+                poller.register(fd, select.POLLIN)
+                fds[fd] = i
+        try:
+            while left:
+                ready = [i for i in left if states[i].conn.has_events
+                         or states[i].conn.fileno() < 0]
+                if not ready:
+                    got = {fds[fd] for fd, _ in poller.poll(POLL_S * 1e3) if fd in fds}
+                    ready = [i for i in left if i in got] or left[:1]
+                for i in ready:
+                    fd = states[i].conn.fileno()
+                    cmds[i] = self._guard(i, states, reasons, walls, runners[i]._receive_step)
+                    timing.answered(i, time.perf_counter())
+                    left.remove(i)
+                    if fds.pop(fd, None) is not None:
+                        poller.unregister(fd)
+                if "stall" in reasons or "stopped" in reasons:
+                    break
+        finally:
+            for fd in fds:
+                poller.unregister(fd)
+        return cmds
+
+    def _flush_log(self, live: list[int], k: int) -> None:
+        """Write the pending log.csv rows of one vehicle (the k-th of the live ones, in turn).
+        Left to their 1000-row chunks, the vehicles (stepped together) format theirs in the
+        same step: 140 ms of one 4 ms step with 4 vehicles at 250 rows/s (measured), a lag
+        the pacer drops as lost sim time. The rows and files are the same."""
+        if not live:
+            return
+        st = self._states[live[k % len(live)]]
+        if st is not None and st.log is not None:
+            st.log.flush()
+
+    def _flush(self, st: _Lockstep, i: int) -> None:
+        """Write vehicle i's held HIL_SENSOR (a drop ends its session)."""
+        try:
+            st.conn.flush()
+        except LinkClosed as e:
+            raise self.runners[i]._dropped(
+                str(e), st.sim_t, st.t_us, "sending HIL_SENSOR") from None
+
+    def _report_timing(self, timing: LockstepTiming, sim_t: float) -> None:
+        """The session's lockstep timing: one event line, and lockstep_timing.json in the
+        log folder."""
+        self.events.emit("timing", timing.summary(), sim_t)
+        if self.config.log_dir is not None:
+            try:
+                (self.config.log_dir / "lockstep_timing.json").write_text(
+                    json.dumps(timing.as_dict()))
+            except OSError as e:
+                self.events.emit("warning", f"lockstep_timing.json not written: {e}", sim_t)
 
     def _guard(self, i: int, states: list, reasons: list[str], walls: float, fn, *args,
                st: _Lockstep | None = None):
