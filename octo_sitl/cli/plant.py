@@ -96,7 +96,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     from octo_sitl.run_dir import absolute
     from octo_sitl.sim.plant_runner import EventLog, PlantRunner, default_log_dir
     from octo_sitl.sim.px4_launcher import ignore_stop_requests, install_sigterm_as_interrupt
-    from octo_sitl.sim.swarm_plant import parse_vehicle_count
+    from octo_sitl.sim.swarm_config import parse_vehicle_count
 
     vehicles = parse_vehicle_count(args.vehicles)
     cfg = plant_config(args)

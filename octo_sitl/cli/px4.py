@@ -46,7 +46,7 @@ def cmd_px4(args: argparse.Namespace) -> int:
     """`octo-sitl px4 --px4-build PATH`."""
     from octo_sitl.run_dir import absolute
     from octo_sitl.sim.px4_launcher import Px4Build, Px4Launcher, install_sigterm_as_interrupt
-    from octo_sitl.sim.swarm_plant import SwarmConfig, parse_vehicle_count
+    from octo_sitl.sim.swarm_config import SwarmConfig, parse_vehicle_count
 
     vehicles = parse_vehicle_count(args.vehicles)
     cfg = plant_config(args)  # options, airframe and world first: their errors need no build
