@@ -93,3 +93,35 @@ def test_local_engine_batches_write_the_same_results(tmp_path):
         run_campaign(spec, 2, tmp_path / "dask", engine="dask", batch=2, plots=False,
                      progress=False)
     assert not (tmp_path / "dask").exists()
+
+
+def test_kept_columns_are_the_full_logs_columns():
+    """sim/batch.py `fly_batch(columns=...)`, the campaign's path (the kernel logs each 0.5 s
+    chunk into one reused block, the kept columns copied out): every flight's kept log is
+    bitwise the full log's columns over the same rows, with its events; one flight loses
+    four rotors and crashes within a chunk (its log stops there, the others fly on)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from octo_sitl.campaign.runner import METRIC_COLUMNS, flight_setup
+    from octo_sitl.physics.faults import RotorFault
+    from octo_sitl.sim.batch import batch_key
+    from octo_sitl.sim.batch import fly_batch as fly_together
+
+    spec = CampaignSpec.from_doc(SPEC).with_files(Path.cwd())
+    setups = [flight_setup(spec, {**spec.sample(f), "_flight": f}) for f in range(FLIGHTS)]
+    group = [s for s in setups if batch_key(s) == batch_key(setups[0])]
+    a, p, sc, cfg = group[0]
+    lost = tuple(RotorFault(r, 1.1, "loss", 0.0) for r in (1, 2, 3, 4))
+    group = [(a, p, sc, replace(cfg, rotor_faults=lost)), *group]
+    assert len(group) >= 3
+    full = fly_together(group)
+    kept = fly_together(group, columns=METRIC_COLUMNS)
+    assert full[0].crash_time is not None and len(full[0].log) < len(full[1].log)
+    for f, k in zip(full, kept, strict=True):
+        assert k.log.columns == METRIC_COLUMNS and len(k.log) == len(f.log)
+        for c in METRIC_COLUMNS:
+            assert np.array_equal(k.log[c], f.log[c], equal_nan=True), c
+        assert (k.crash_time, k.flip_time, k.saturated_fraction, k.detections) == \
+            (f.crash_time, f.flip_time, f.saturated_fraction, f.detections)

@@ -5,7 +5,8 @@ worker (MAX_ATTEMPTS losses: an error row). With `batch` > 1 a worker gets up to
 flights at a time and flies them together in the batched kernel (runner.fly_batch, rows
 identical to one by one); a worker lost then costs all the flights of its batch. Workers
 die with the driver (PR_SET_PDEATHSIG, and end of file on their pipe) and ignore Ctrl-C (the
-driver stops them)."""
+driver stops them). Before it forks its workers the driver loads the flight kernels
+(runner.load_kernels), once per process: the workers inherit them."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from octo_sitl.campaign.engines import MAX_ATTEMPTS, OnResult, lost_row
-from octo_sitl.campaign.runner import fly_batch, fly_one
+from octo_sitl.campaign.runner import fly_batch, fly_one, load_kernels
 
 PR_SET_PDEATHSIG = 1
 
@@ -87,6 +88,8 @@ class LocalPool:
     def run(self, payload: str, flights: Sequence[int], on_result: OnResult) -> None:
         queue = deque(flights)
         attempts: Counter[int] = Counter()
+        if self._ctx.get_start_method() == "fork" and not self._pool:
+            load_kernels(payload, self.batch > 1)  # the forked workers inherit them
         while len(self._pool) < min(self.workers, len(queue)):
             self._pool.append(_Worker(self._ctx))
         while queue or any(w.flights for w in self._pool):

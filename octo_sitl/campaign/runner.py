@@ -42,6 +42,9 @@ METRICS = ("rmse_x", "rmse_y", "rmse_z", "max_tilt_deg", "saturated_fraction",
 COLUMNS = ("flight", *INPUTS, "outcome", *METRICS, "error")
 
 
+# The log columns `_metrics` reads (rmse, tilt, touchdown, step_metrics): a batch keeps
+# only these (sim/batch.py `columns`), the same floats as the full log's.
+METRIC_COLUMNS = ("t", "x", "y", "z", "x_ref", "y_ref", "z_ref", "vz", "phi", "theta", "psi")
 MAX_LOG_BYTES = 2 << 30  # one flight's log (and wind) arrays must fit in 2 GiB
 TRACE_ENV = "OCTO_SITL_CAMPAIGN_TRACE"
 
@@ -285,7 +288,7 @@ def fly_batch(payload: str, flights: list[int]) -> list[dict[str, Any]]:
     for group in groups.values():
         start = time.perf_counter()
         try:
-            results = fly_together([setup for _, setup, _ in group])
+            results = fly_together([setup for _, setup, _ in group], columns=METRIC_COLUMNS)
         except Exception:  # noqa: BLE001 - each flight flies alone and reports its own error
             for f, _, _ in group:
                 rows[f] = _fly(payload, f)
@@ -303,6 +306,34 @@ def fly_batch(payload: str, flights: list[int]) -> list[dict[str, Any]]:
     for f in flights:
         _trace("end", f)
     return [rows[f] for f in flights]
+
+
+_LOADED: set[tuple[str, bool]] = set()  # (a kind of flight, batched) loaded in this process
+
+
+def load_kernels(payload: str, batched: bool) -> None:
+    """Load (from numba's cache, or compile) the compiled flight kernels flight 0 of the SPEC
+    flies (and the batched kernel's if `batched`), by flying it for two log rows in this
+    process; nothing is returned or written. The local pool calls it before it forks its
+    workers, so they inherit the kernels instead of each loading them (about 0.5-0.7 s of
+    CPU per worker and campaign, docs/campaigns.md 'Throughput'). A flight that cannot be
+    set up is skipped: its workers load the kernels themselves, as before."""
+    from octo_sitl.sim.batch import fly_batch as fly_together
+    from octo_sitl.sim.loop import fly
+
+    spec = _spec(payload)
+    try:
+        airframe, plant, scenario, config = flight_setup(spec, {**spec.sample(0), "_flight": 0})
+        kind = repr((config.world, config.wind_model, config.gyro_noise_density > 0.0))
+        scenario = scenario.with_options(duration=2.0 / config.log_rate)
+        if (kind, False) not in _LOADED:
+            fly(airframe, scenario, config, plant_airframe=plant)
+            _LOADED.add((kind, False))
+        if batched and (kind, True) not in _LOADED:
+            fly_together([(airframe, plant, scenario, config)] * 2, columns=METRIC_COLUMNS)
+            _LOADED.add((kind, True))
+    except Exception:  # noqa: BLE001, S110 - the workers load what they need themselves
+        pass
 
 
 def _metrics(spec: CampaignSpec, scenario, config, res) -> dict[str, Any]:

@@ -4,12 +4,20 @@ scenario's references, the wind model, the world and the link delay (`batch_key`
 its own plant (mass, inertia, motor lag, rotor faults, payload, disturbance), gusts and gyro
 noise. Each flight's FlightResult is bitwise what `loop.fly` gives for it (the kernel runs the
 same per-vehicle step); `wall_time` is the batch's loop time, shared by its flights.
+
+With `columns` the batch keeps only those log columns (a campaign's metrics need a few of the
+64): the kernel logs each 0.5 s chunk into one small reused block and the chosen columns are
+copied out, the same floats. A batch of eight 30 s flights then touches about 20 MB of
+memory instead of 128 MB; fresh memory is what costs in a newly forked worker (about 6 ms
+of system time per MB measured on this machine's VM, docs/campaigns.md 'Throughput').
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Hashable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -17,14 +25,16 @@ from octo_sitl.control import cascade as ctl
 from octo_sitl.control import failsafe
 from octo_sitl.control import failure_detector as fd
 from octo_sitl.errors import ConfigError
+from octo_sitl.log import FlightLog
 from octo_sitl.physics import dynamics as dyn
 from octo_sitl.physics import swarm as sw
 from octo_sitl.physics.plant import PhysicsModel, initial_state
 from octo_sitl.physics.turbulence import air_velocity
 from octo_sitl.scenario import Scenario
 from octo_sitl.sim import loop
+from octo_sitl.sim.loop import COLUMNS as LOG_COLUMNS
 from octo_sitl.sim.loop import N_COLUMNS, FlightConfig, FlightResult
-from octo_sitl.sim.swarm_loop import _stack, _vehicle_result, run_chunks
+from octo_sitl.sim.swarm_loop import _stack, _vehicle_result, run_chunks, swarm_rows
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
@@ -51,10 +61,11 @@ def batch_key(flight: Flight) -> Hashable:
 
 
 def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
-              lanes: bool = True) -> list[FlightResult]:
+              lanes: bool = True, columns: Sequence[str] | None = None) -> list[FlightResult]:
     """Fly `flights` (equal `batch_key`s, else ConfigError) together; their FlightResults in
     order, each as `loop.fly(airframe, scenario, config, plant_airframe=plant)` gives it.
-    `lanes`: as swarm_loop.fly_swarm's (the control laws over lanes of flights)."""
+    `lanes`: as swarm_loop.fly_swarm's (the control laws over lanes of flights). `columns`:
+    keep only these log columns (in this order; None: all), the same values."""
     if not flights:
         return []
     keys = {batch_key(f) for f in flights}
@@ -64,6 +75,7 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
     n = len(flights)
     airframe0, _, scenario0, config0 = flights[0]
     phys_per_ctrl, per_row, sched_every = config0.ratios()
+    keep = None if columns is None else [_column_index(c) for c in columns]
     if config0.wind_model not in loop.WIND_MODELS:
         raise ConfigError(f"wind model must be one of {loop.WIND_MODELS}, "
                           f"got {config0.wind_model!r}")
@@ -97,25 +109,83 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
     cm0 = cms[0]
     pp = _stack([pm.params for pm in pms])
     ds = _stack([dm.state() for dm in dms])
-    log = np.full((n, n_rows, N_COLUMNS), np.nan)
+    chunk = max(1, int(round(chunk_seconds * config0.log_rate)))
+    log = np.full((n, n_rows if keep is None else min(chunk, n_rows), N_COLUMNS), np.nan)
     events = _stack([np.array([np.nan, np.nan, 0.0, 0.0]) for _ in range(n)])
     rows_done = np.zeros(n, dtype=np.int64)
     hull = np.zeros((n, 3))
-    wall = run_chunks(
-        n_rows, per_row, phys_per_ctrl, sched_every, config0, chunk_seconds, None,
-        scenario0.duration, rngs, sigma,
-        (_stack(starts), pp, _stack([pm.inertia for pm in pms]),
-         _stack([pm.inertia_inv for pm in pms]), _stack([pm.torque_map for pm in pms]),
-         _stack([cm.params for cm in cms]), _stack([cm.pinv for cm in cms]),
-         cm0.fuzzy_inputs, cm0.fuzzy_outputs, cm0.fuzzy_rules, cm0.fuzzy_input_max,
-         np.zeros((n, ctl.N_INTEG)), _stack([cm.initial_gains() for cm in cms]),
-         *(_stack([c[i] for c in changes]) for i in range(4)),
-         scenario0.transition_duration, log, events, rows_done,
-         _stack([np.ascontiguousarray(effectiveness(f[0])) for f in flights]),
-         _stack([dm.params for dm in dms]), ds, config0.reallocation,
-         _stack([failsafe.failsafe_state() for _ in range(n)]), air,
-         np.full((n, config0.extra_delay_steps, 8), airframe0.rotor_speed_min)),
-        (pms[0].world, hull, np.zeros((n, n), dtype=np.uint8), sw.event_buffer(1),
-         np.zeros((1, sw.EV_FIELDS)), np.zeros(1, dtype=np.int64), False, 0.0, False), lanes)
+    vehicles = [
+        _stack(starts), pp, _stack([pm.inertia for pm in pms]),
+        _stack([pm.inertia_inv for pm in pms]), _stack([pm.torque_map for pm in pms]),
+        _stack([cm.params for cm in cms]), _stack([cm.pinv for cm in cms]),
+        cm0.fuzzy_inputs, cm0.fuzzy_outputs, cm0.fuzzy_rules, cm0.fuzzy_input_max,
+        np.zeros((n, ctl.N_INTEG)), _stack([cm.initial_gains() for cm in cms]),
+        *(_stack([c[i] for c in changes]) for i in range(4)),
+        scenario0.transition_duration, log, events, rows_done,
+        _stack([np.ascontiguousarray(effectiveness(f[0])) for f in flights]),
+        _stack([dm.params for dm in dms]), ds, config0.reallocation,
+        _stack([failsafe.failsafe_state() for _ in range(n)]), air,
+        np.full((n, config0.extra_delay_steps, 8), airframe0.rotor_speed_min)]
+    world = (pms[0].world, hull, np.zeros((n, n), dtype=np.uint8), sw.event_buffer(1),
+             np.zeros((1, sw.EV_FIELDS)), np.zeros(1, dtype=np.int64), False, 0.0, False)
+    if keep is None:
+        wall = run_chunks(n_rows, per_row, phys_per_ctrl, sched_every, config0, chunk_seconds,
+                          None, scenario0.duration, rngs, sigma, tuple(vehicles), world, lanes)
+    else:
+        at = {id(a): i for i, a in enumerate(vehicles)}
+        kept, wall = _fly_chunked(n_rows, chunk, per_row, phys_per_ctrl, sched_every,
+                                  config0, rngs, sigma, vehicles, world, lanes, keep,
+                                  (at[id(log)], at[id(rows_done)], at[id(air)]))
+        none = np.empty((0, N_COLUMNS))
+        return [replace(_vehicle_result(none, events[v], pp[v], ds[v], pms[v].world_names,
+                                        wall, v, ()),
+                        log=FlightLog(tuple(columns or ()), kept[v, : rows_done[v]]))
+                for v in range(n)]
     return [_vehicle_result(log[v, : rows_done[v]], events[v], pp[v], ds[v],
                             pms[v].world_names, wall, v, ()) for v in range(n)]
+
+
+def _fly_chunked(n_rows: int, chunk: int, per_row: int, phys_per_ctrl: int, sched_every: int,
+                 config: FlightConfig, rngs: list | None, sigma: float, vehicles: list,
+                 world: tuple, lanes: bool, keep: list[int],
+                 where: tuple[int, int, int]) -> tuple[np.ndarray, float]:
+    """run_chunks' loop with the kernel's log (N x chunk x N_COLUMNS) a block reused per
+    chunk (`where`: the positions in `vehicles` of the log, rows_done and the wind): rows
+    row .. row + m - 1 fly as rows 0 .. m - 1 of the block (the kernel takes the time from
+    the step index, the row only to index the log and the wind) and the `keep` columns are
+    copied out. Returns the kept log (N, n_rows, len(keep)) and the loop's wall time, s;
+    rows_done counts the rows of the whole flight."""
+    i_log, i_done, i_air = where
+    block, rows_done, air = vehicles[i_log], vehicles[i_done], vehicles[i_air]
+    n = block.shape[0]
+    kept = np.full((n, n_rows, len(keep)), np.nan)
+    chunk_done = np.zeros(n, dtype=np.int64)
+    vehicles[i_done] = chunk_done
+    dt_c = 1.0 / config.control_rate
+    bound = np.zeros((n + 1, 3))
+    bound[n, 0] = -math.inf  # the first physics step runs the full pair test (run_chunks')
+    start = time.perf_counter()
+    row = 0
+    while row < n_rows:
+        m = min(chunk, n_rows - row)
+        noise = (np.zeros((n, 0, 3)) if rngs is None
+                 else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
+        vehicles[i_air] = np.ascontiguousarray(air[:, row: row + m + 1])
+        block.fill(np.nan)
+        chunk_done[:] = 0
+        flying = swarm_rows(row * per_row, 0, m, per_row, phys_per_ctrl, sched_every, dt_c,
+                            *vehicles, noise, *world, bound, lanes)
+        for v in range(n):
+            if chunk_done[v]:
+                rows_done[v] = row + chunk_done[v]
+                kept[v, row: rows_done[v]] = block[v, : chunk_done[v]][:, keep]
+        row += m
+        if flying == 0:
+            break
+    return kept, time.perf_counter() - start
+
+
+def _column_index(name: str) -> int:
+    if name not in LOG_COLUMNS:
+        raise ConfigError(f"the flight log has no column {name!r}")
+    return LOG_COLUMNS.index(name)
