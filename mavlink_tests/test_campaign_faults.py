@@ -223,9 +223,15 @@ def test_second_campaign_into_a_busy_folder_is_refused(tmp_path, spec):
     args = (str(spec), "--flights", "60", "--workers", "1", "--out", str(out), "--no-plots")
     first = Run(tmp_path, *args)
     first.wait_for(lambda: first.events(), what="the first flight")
-    second = Run(tmp_path, *args)
-    code, _, err = second.finish()
-    assert first.proc.poll() is None, "the first campaign ended before the second tried"
+    # The first driver stopped (SIGSTOP) while the second tries: still mid-campaign, however
+    # fast its flights are (its pool loads the kernels before its first flight starts).
+    os.kill(first.proc.pid, signal.SIGSTOP)
+    try:
+        second = Run(tmp_path, *args)
+        code, _, err = second.finish()
+        assert first.proc.poll() is None, "the first campaign ended before the second tried"
+    finally:
+        os.kill(first.proc.pid, signal.SIGCONT)
     assert code == 2 and "another campaign" in _one_line(err), err
     assert second.events() == []
     code, stdout, err = first.finish()

@@ -66,10 +66,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 8])
     ap.add_argument("--warm-parent", action="store_true",
-                    help="load the flight kernels in this process first, so that the pool's "
-                    "forked workers inherit them: the figures then leave out each worker's "
-                    "kernel loading (once per worker per campaign; it weighs on a run of a few "
-                    "flights, the batched path's more)")
+                    help="load the flight kernels in this process first (the local pool now "
+                    "does it itself before it forks its workers, runner.load_kernels: this "
+                    "only matters for an older version)")
     args = ap.parse_args()
     print(f"cores available: {len(os.sched_getaffinity(0))}; load average before: "
           f"{'/'.join(f'{x:.2f}' for x in os.getloadavg())}")
@@ -85,7 +84,8 @@ def main() -> None:
             cpus[w, b] = cpu
             print(f"{w} worker(s), batch {b}, {args.flights} paper flights: {overall:,.0f} "
                   f"flights/h overall (start-up included), {steady:,.0f} flights/h steady "
-                  f"state, {cpu:,.0f} flights per CPU-hour (load now "
+                  f"state, {cpu:,.0f} flights per CPU-hour ({3600 / cpu:.3f} s of CPU per "
+                  f"flight; load now "
                   f"{os.getloadavg()[0]:.2f})")
     b0 = args.batch[0]
     if (1, b0) in rates and (2, b0) in rates:

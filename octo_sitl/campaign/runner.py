@@ -316,7 +316,7 @@ def load_kernels(payload: str, batched: bool) -> None:
     flies (and the batched kernel's if `batched`), by flying it for two log rows in this
     process; nothing is returned or written. The local pool calls it before it forks its
     workers, so they inherit the kernels instead of each loading them (about 0.5-0.7 s of
-    CPU per worker and campaign, docs/campaigns.md 'Throughput'). A flight that cannot be
+    CPU per worker and campaign, docs/swarm.md 'Speed'). A flight that cannot be
     set up is skipped: its workers load the kernels themselves, as before."""
     from octo_sitl.sim.batch import fly_batch as fly_together
     from octo_sitl.sim.loop import fly

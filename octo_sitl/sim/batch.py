@@ -9,7 +9,7 @@ With `columns` the batch keeps only those log columns (a campaign's metrics need
 64): the kernel logs each 0.5 s chunk into one small reused block and the chosen columns are
 copied out, the same floats. A batch of eight 30 s flights then touches about 20 MB of
 memory instead of 128 MB; fresh memory is what costs in a newly forked worker (about 6 ms
-of system time per MB measured on this machine's VM, docs/campaigns.md 'Throughput').
+of system time per MB measured on this machine's VM, docs/swarm.md 'Speed').
 """
 
 from __future__ import annotations
