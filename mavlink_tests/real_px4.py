@@ -31,6 +31,7 @@ from pathlib import Path
 import pytest
 
 from octo_sitl.sim.px4_launcher import instance_free
+from octo_sitl.sim.px4_leftovers import kill_leftovers
 
 REPO = Path(__file__).resolve().parents[1]
 ARCHIVE_GLOB = "px4-sitl-*.tar.gz"
@@ -173,6 +174,7 @@ class Px4Sitl:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.proc.pid, signal.SIGKILL)  # anything left in the group
         code = self.proc.wait(10.0)
+        kill_leftovers([self.instance])  # PX4's start-up clients, if the command was killed
         self._stderr.close()
         return code
 

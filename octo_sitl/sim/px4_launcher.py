@@ -32,6 +32,7 @@ from octo_sitl.errors import ConfigError
 from octo_sitl.px4.airframe_files import Px4Ids, airframe_files, positioning_for_world
 from octo_sitl.run_dir import absolute
 from octo_sitl.sim.plant_runner import EventLog, PlantConfig, PlantRunner
+from octo_sitl.sim.px4_leftovers import kill_leftovers
 
 # Environment variables that would make PX4 start another simulator or look elsewhere.
 _CLEARED_ENV_PREFIXES = ("PX4_SIM_MODEL", "PX4_SIMULATOR", "PX4_GZ_", "PX4_SIM_HOSTNAME",
@@ -259,6 +260,10 @@ class Px4Launcher:
         if sched != "px4":
             events.emit("px4", f"PX4 scheduled {sched} (SCHED_{sched.upper()}, no real-time "
                                f"priorities; {PX4_SCHED_ENV}=px4 for PX4's own)")
+        stale = kill_leftovers(range(self.instance, self.instance + self.vehicles))
+        if stale:
+            events.emit("warning", f"killed what an earlier PX4 of these instances left "
+                                   f"running (process groups {stale}: sim/px4_leftovers.py)")
         for i in range(self.vehicles):
             fs = rootfs if i == 0 else self.run_dir / f"rootfs-{i}"
             console = log_path if i == 0 else self.run_dir / f"px4-{i}.log"
