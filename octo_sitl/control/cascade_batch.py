@@ -24,6 +24,7 @@ import math
 import numba as nb
 
 from octo_sitl.control import cascade as ctl
+from octo_sitl.control import fuzzy_batch as fzb
 
 LANES = 8  # one AVX-512 register of float64
 
@@ -34,11 +35,11 @@ K_INTEG = 19  # ctl.N_INTEG: the controller state `integ` (in and out)
 K_GAIN = K_INTEG + ctl.N_INTEG  # 18: gains (6, 3) row-major
 K_CP = K_GAIN + 18  # the controller parameters the laws read, in CP_* order
 CP_MASS, CP_G, CP_FZ_LO, CP_FZ_HI, CP_TAU_LO, CP_TAU_HI, CP_TILT, CP_MIN_COS = range(8)
-CP_U_MIN, CP_U_MAX, CP_NAV_SIGN, CP_SCHED_TAU = 8, 9, 10, 11
-N_CP = 12
+CP_U_MIN, CP_U_MAX, CP_NAV_SIGN, CP_SCHED_TAU, CP_FUZZY, CP_SCHED_INPUT = 8, 9, 10, 11, 12, 13
+N_CP = 14
 _CP_FROM = (ctl.C_MASS, ctl.C_G, ctl.C_FZ_LO, ctl.C_FZ_HI, ctl.C_TAU_LO, ctl.C_TAU_HI,
             ctl.C_TILT_MAX, ctl.C_MIN_COS, ctl.C_U_MIN, ctl.C_U_MAX, ctl.C_NAV_SIGN,
-            ctl.C_SCHED_TAU)
+            ctl.C_SCHED_TAU, ctl.C_FUZZY, ctl.C_SCHED_INPUT)
 K_PINV = K_CP + N_CP  # 32: pinv (8, 4) row-major
 K_TRIG = K_PINV + 32  # the per-vehicle libm results, in T_* order
 T_SIN_PSI, T_COS_PSI, T_COS_PHI, T_COS_THETA = 0, 1, 2, 3
@@ -58,7 +59,13 @@ K_DP = K_CA + 32  # its parameters in DP_* order
 DP_BLEND, DP_MASS, DP_MIN_ALT, DP_GAIN, DP_G = range(5)
 N_DP = 5
 K_J = K_DP + N_DP  # 9: the inertia (3, 3) row-major, kg m^2
-N_ROWS = K_J + 9
+# Scheduling steps (`control_lanes_sched`): the six systems' signed inputs in fuzzy.SYSTEMS
+# order (errors, then rate errors), and the attitude setpoint of the position law (out: the
+# log's phi_d, theta_d; f_T).
+K_FZ_E = K_J + 9  # 6
+K_FZ_R = K_FZ_E + 6  # 6
+K_PHI_D, K_THETA_D, K_FT = K_FZ_R + 6, K_FZ_R + 7, K_FZ_R + 8
+N_ROWS = K_FT + 1
 BLOCK = N_ROWS * LANES
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
@@ -86,104 +93,156 @@ _C, _P, _T = K_CP * LANES, K_PINV * LANES, K_TRIG * LANES
 _W, _GM, _NS = K_W * LANES, K_GAMMA * LANES, K_NSAT * LANES
 
 
+_FE, _FR = K_FZ_E * LANES, K_FZ_R * LANES
+
+
+@nb.njit(inline="always", **_JIT)
+def _position_lane(b, c, dt):
+    """cascade.position_control (gains as they are) and cascade._schedule_rates (rates_only
+    False) of lane c: updates its x, y, z integrators and scheduler rate state; returns
+    (phi_d, theta_d, f_T)."""
+    L = LANES
+    x, y, z = b[_M + c], b[_M + L + c], b[_M + 2 * L + c]
+    vx, vy, vz = b[_M + 3 * L + c], b[_M + 4 * L + c], b[_M + 5 * L + c]
+    ex, ey, ez = b[_R + c] - x, b[_R + L + c] - y, b[_R + 2 * L + c] - z
+    evx = b[_R + 4 * L + c] - vx
+    evy = b[_R + 5 * L + c] - vy
+    evz = b[_R + 6 * L + c] - vz
+    i_x, i_y, i_z = b[_I + c], b[_I + L + c], b[_I + 2 * L + c]
+    fx = b[_G + c] * ex + b[_G + L + c] * evx + i_x
+    fy = b[_G + 3 * L + c] * ey + b[_G + 4 * L + c] * evy + i_y
+    fz = b[_G + 6 * L + c] * ez + b[_G + 7 * L + c] * evz + i_z
+    sg = b[_C + CP_NAV_SIGN * L + c]
+    s_psi, c_psi = b[_T + T_SIN_PSI * L + c], b[_T + T_COS_PSI * L + c]
+    phi_d_raw = sg * (-fx * s_psi + fy * c_psi)
+    theta_d_raw = sg * (-fx * c_psi - fy * s_psi)
+    tilt = b[_C + CP_TILT * L + c]
+    phi_d = _sat(phi_d_raw, -tilt, tilt)
+    theta_d = _sat(theta_d_raw, -tilt, tilt)
+    tilt_limited = (phi_d != phi_d_raw) | (theta_d != theta_d_raw)
+    fz_sat = _sat(fz, b[_C + CP_FZ_LO * L + c], b[_C + CP_FZ_HI * L + c])
+    cc = max(b[_T + T_COS_PHI * L + c] * b[_T + T_COS_THETA * L + c],
+             b[_C + CP_MIN_COS * L + c])
+    f_t = max((b[_C + CP_MASS * L + c] * b[_C + CP_G * L + c] - fz_sat) / cc, 0.0)
+    rotors_sat = b[_I + ctl.I_ROTOR_SAT * L + c] > 0.0
+    hold_x = tilt_limited & (ex * fx > 0.0)
+    b[_I + c] = i_x if hold_x else i_x + b[_G + 2 * L + c] * ex * dt
+    hold_y = tilt_limited & (ey * fy > 0.0)
+    b[_I + L + c] = i_y if hold_y else i_y + b[_G + 5 * L + c] * ey * dt
+    hold_z = ((fz_sat != fz) & (ez * fz > 0.0)) | (rotors_sat & (ez * fz > 0.0))
+    b[_I + 2 * L + c] = i_z if hold_z else i_z + b[_G + 8 * L + c] * ez * dt
+    psi_d = b[_R + 3 * L + c]
+
+    # cascade._schedule_rates (rates_only False).
+    tau = b[_C + CP_SCHED_TAU * L + c]
+    a = dt / (tau + dt) if tau > 0.0 else 1.0
+    r_init = b[_I + ctl.I_RATE_INIT * L + c]
+    first = r_init == 0.0
+    no_prev = r_init != 1.0
+    for i in range(3):
+        sp = phi_d if i == 0 else (theta_d if i == 1 else psi_d)
+        d = sp - b[_I + (ctl.I_PREV_SP + i) * L + c]
+        d = b[_T + T_WRAP_DPSI * L + c] if i == 2 else d
+        ref = 0.0 if no_prev else d / dt
+        b[_I + (ctl.I_PREV_SP + i) * L + c] = sp
+        e_rate = ref - b[_M + (9 + i) * L + c]
+        old = b[_I + (ctl.I_SCHED_RATE + i) * L + c]
+        b[_I + (ctl.I_SCHED_RATE + i) * L + c] = (e_rate if first
+                                                  else old + a * (e_rate - old))
+    b[_I + ctl.I_RATE_INIT * L + c] = 1.0
+    return phi_d, theta_d, f_t
+
+
+@nb.njit(inline="always", **_JIT)
+def _attitude_lane(b, c, dt, phi_d, theta_d, f_t):
+    """cascade.attitude_control after _schedule_rates (gains as they are, the full
+    allocation) of lane c: writes its W, GAMMA, NSAT rows and attitude integrators."""
+    L = LANES
+    phi, theta = b[_M + 6 * L + c], b[_M + 7 * L + c]
+    ep = 0.0 - b[_M + 9 * L + c]
+    eq = 0.0 - b[_M + 10 * L + c]
+    er = 0.0 - b[_M + 11 * L + c]
+    e_phi = phi_d - phi
+    e_theta = theta_d - theta
+    e_psi = b[_T + T_E_PSI * L + c]
+    t_lo, t_hi = b[_C + CP_TAU_LO * L + c], b[_C + CP_TAU_HI * L + c]
+    i_r, i_p, i_w = b[_I + 3 * L + c], b[_I + 4 * L + c], b[_I + 5 * L + c]
+    tau_phi = b[_G + 9 * L + c] * e_phi + b[_G + 10 * L + c] * ep + 1.0 * i_r
+    tau_theta = b[_G + 12 * L + c] * e_theta + b[_G + 13 * L + c] * eq + 1.0 * i_p
+    tau_psi = b[_G + 15 * L + c] * e_psi + b[_G + 16 * L + c] * er + 1.0 * i_w
+    tau_phi_sat = _sat(tau_phi, t_lo, t_hi)
+    tau_theta_sat = _sat(tau_theta, t_lo, t_hi)
+    tau_psi_sat = _sat(tau_psi, t_lo, t_hi)
+    g0 = f_t
+    g1 = _sat(tau_phi_sat + b[_T + T_DIST * L + c], t_lo, t_hi)
+    g2 = tau_theta_sat
+    g3 = tau_psi_sat
+    b[_GM + c] = g0
+    b[_GM + L + c] = g1
+    b[_GM + 2 * L + c] = g2
+    b[_GM + 3 * L + c] = g3
+
+    # cascade.allocate (the full allocation).
+    u_lo, u_hi = b[_C + CP_U_MIN * L + c], b[_C + CP_U_MAX * L + c]
+    n_sat = 0.0
+    for k in range(8):
+        p0 = _P + 4 * k * L + c
+        u = (b[p0] * g0 + b[p0 + L] * g1 + b[p0 + 2 * L] * g2 + b[p0 + 3 * L] * g3)
+        lo = u <= u_lo
+        hi = (not lo) & (u >= u_hi)
+        u = u_lo if lo else (u_hi if hi else u)
+        n_sat += 1.0 if lo | hi else 0.0
+        b[_W + k * L + c] = math.sqrt(u)
+    rotors_sat2 = n_sat > 0.0
+    hold_r = ((tau_phi_sat != tau_phi) | rotors_sat2) & (e_phi * tau_phi > 0.0)
+    b[_I + 3 * L + c] = i_r if hold_r else i_r + b[_G + 11 * L + c] * e_phi * dt
+    hold_p = ((tau_theta_sat != tau_theta) | rotors_sat2) & (e_theta * tau_theta > 0.0)
+    b[_I + 4 * L + c] = i_p if hold_p else i_p + b[_G + 14 * L + c] * e_theta * dt
+    hold_w = ((tau_psi_sat != tau_psi) | rotors_sat2) & (e_psi * tau_psi > 0.0)
+    b[_I + 5 * L + c] = i_w if hold_w else i_w + b[_G + 17 * L + c] * e_psi * dt
+    b[_I + ctl.I_ROTOR_SAT * L + c] = n_sat
+    b[_NS + c] = n_sat
+
+
 @nb.njit(**_JIT)
 def control_lanes(b, dt):
     """cascade.position_control then cascade.attitude_control (do_schedule False, no
     reallocation, attitude setpoint mode) of every lane of block b with control period dt (s):
     updates the INTEG rows, writes the W (w_cmd), GAMMA and NSAT rows."""
+    for c in range(LANES):
+        phi_d, theta_d, f_t = _position_lane(b, c, dt)
+        _attitude_lane(b, c, dt, phi_d, theta_d, f_t)
+
+
+@nb.njit(**_JIT)
+def control_lanes_sched(b, dt, n_lanes, fz_in, fz_out, rules, in_max, wk):
+    """As `control_lanes` on a scheduling step (do_schedule True): the lanes whose CP_FUZZY
+    row is not 0 re-schedule their gains with the six systems of control/fuzzy.py (over the
+    lanes: control/fuzzy_batch.py) from this step's errors, where cascade.py does: x, y, z
+    before the position law, roll, pitch, yaw after _schedule_rates. Also writes the
+    PHI_D, THETA_D rows (the log's attitude setpoint). `wk`: fuzzy_batch.N_WORK scratch."""
     L = LANES
     for c in range(LANES):
-        x, y, z = b[_M + c], b[_M + L + c], b[_M + 2 * L + c]
-        vx, vy, vz = b[_M + 3 * L + c], b[_M + 4 * L + c], b[_M + 5 * L + c]
-        phi, theta = b[_M + 6 * L + c], b[_M + 7 * L + c]
-        ex, ey, ez = b[_R + c] - x, b[_R + L + c] - y, b[_R + 2 * L + c] - z
-        evx = b[_R + 4 * L + c] - vx
-        evy = b[_R + 5 * L + c] - vy
-        evz = b[_R + 6 * L + c] - vz
-        i_x, i_y, i_z = b[_I + c], b[_I + L + c], b[_I + 2 * L + c]
-        fx = b[_G + c] * ex + b[_G + L + c] * evx + i_x
-        fy = b[_G + 3 * L + c] * ey + b[_G + 4 * L + c] * evy + i_y
-        fz = b[_G + 6 * L + c] * ez + b[_G + 7 * L + c] * evz + i_z
-        sg = b[_C + CP_NAV_SIGN * L + c]
-        s_psi, c_psi = b[_T + T_SIN_PSI * L + c], b[_T + T_COS_PSI * L + c]
-        phi_d_raw = sg * (-fx * s_psi + fy * c_psi)
-        theta_d_raw = sg * (-fx * c_psi - fy * s_psi)
-        tilt = b[_C + CP_TILT * L + c]
-        phi_d = _sat(phi_d_raw, -tilt, tilt)
-        theta_d = _sat(theta_d_raw, -tilt, tilt)
-        tilt_limited = (phi_d != phi_d_raw) | (theta_d != theta_d_raw)
-        fz_sat = _sat(fz, b[_C + CP_FZ_LO * L + c], b[_C + CP_FZ_HI * L + c])
-        cc = max(b[_T + T_COS_PHI * L + c] * b[_T + T_COS_THETA * L + c],
-                 b[_C + CP_MIN_COS * L + c])
-        f_t = max((b[_C + CP_MASS * L + c] * b[_C + CP_G * L + c] - fz_sat) / cc, 0.0)
-        rotors_sat = b[_I + ctl.I_ROTOR_SAT * L + c] > 0.0
-        hold_x = tilt_limited & (ex * fx > 0.0)
-        b[_I + c] = i_x if hold_x else i_x + b[_G + 2 * L + c] * ex * dt
-        hold_y = tilt_limited & (ey * fy > 0.0)
-        b[_I + L + c] = i_y if hold_y else i_y + b[_G + 5 * L + c] * ey * dt
-        hold_z = ((fz_sat != fz) & (ez * fz > 0.0)) | (rotors_sat & (ez * fz > 0.0))
-        b[_I + 2 * L + c] = i_z if hold_z else i_z + b[_G + 8 * L + c] * ez * dt
-        psi_d = b[_R + 3 * L + c]
-
-        # cascade._schedule_rates (rates_only False).
-        tau = b[_C + CP_SCHED_TAU * L + c]
-        a = dt / (tau + dt) if tau > 0.0 else 1.0
-        r_init = b[_I + ctl.I_RATE_INIT * L + c]
-        first = r_init == 0.0
-        no_prev = r_init != 1.0
+        for a in range(3):
+            b[_FE + a * L + c] = b[_R + a * L + c] - b[_M + a * L + c]
+            b[_FR + a * L + c] = b[_R + (4 + a) * L + c] - b[_M + (3 + a) * L + c]
+    for a in range(3):
+        fzb.schedule_lanes(fz_in[a], fz_out[a], rules, in_max[a], b, K_FZ_E + a, K_FZ_R + a,
+                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk)
+    for c in range(LANES):
+        phi_d, theta_d, f_t = _position_lane(b, c, dt)
+        b[K_PHI_D * L + c] = phi_d
+        b[K_THETA_D * L + c] = theta_d
+        b[K_FT * L + c] = f_t
+        b[_FE + 3 * L + c] = phi_d - b[_M + 6 * L + c]
+        b[_FE + 4 * L + c] = theta_d - b[_M + 7 * L + c]
+        b[_FE + 5 * L + c] = b[_T + T_E_PSI * L + c]
+        paper = b[_C + CP_SCHED_INPUT * L + c] == ctl.SCHED_RATE_ERROR
         for i in range(3):
-            sp = phi_d if i == 0 else (theta_d if i == 1 else psi_d)
-            d = sp - b[_I + (ctl.I_PREV_SP + i) * L + c]
-            d = b[_T + T_WRAP_DPSI * L + c] if i == 2 else d
-            ref = 0.0 if no_prev else d / dt
-            b[_I + (ctl.I_PREV_SP + i) * L + c] = sp
-            e_rate = ref - b[_M + (9 + i) * L + c]
-            old = b[_I + (ctl.I_SCHED_RATE + i) * L + c]
-            b[_I + (ctl.I_SCHED_RATE + i) * L + c] = (e_rate if first
-                                                      else old + a * (e_rate - old))
-        b[_I + ctl.I_RATE_INIT * L + c] = 1.0
-
-        # cascade.attitude_control.
-        ep = 0.0 - b[_M + 9 * L + c]
-        eq = 0.0 - b[_M + 10 * L + c]
-        er = 0.0 - b[_M + 11 * L + c]
-        e_phi = phi_d - phi
-        e_theta = theta_d - theta
-        e_psi = b[_T + T_E_PSI * L + c]
-        t_lo, t_hi = b[_C + CP_TAU_LO * L + c], b[_C + CP_TAU_HI * L + c]
-        i_r, i_p, i_w = b[_I + 3 * L + c], b[_I + 4 * L + c], b[_I + 5 * L + c]
-        tau_phi = b[_G + 9 * L + c] * e_phi + b[_G + 10 * L + c] * ep + 1.0 * i_r
-        tau_theta = b[_G + 12 * L + c] * e_theta + b[_G + 13 * L + c] * eq + 1.0 * i_p
-        tau_psi = b[_G + 15 * L + c] * e_psi + b[_G + 16 * L + c] * er + 1.0 * i_w
-        tau_phi_sat = _sat(tau_phi, t_lo, t_hi)
-        tau_theta_sat = _sat(tau_theta, t_lo, t_hi)
-        tau_psi_sat = _sat(tau_psi, t_lo, t_hi)
-        g0 = f_t
-        g1 = _sat(tau_phi_sat + b[_T + T_DIST * L + c], t_lo, t_hi)
-        g2 = tau_theta_sat
-        g3 = tau_psi_sat
-        b[_GM + c] = g0
-        b[_GM + L + c] = g1
-        b[_GM + 2 * L + c] = g2
-        b[_GM + 3 * L + c] = g3
-
-        # cascade.allocate (the full allocation).
-        u_lo, u_hi = b[_C + CP_U_MIN * L + c], b[_C + CP_U_MAX * L + c]
-        n_sat = 0.0
-        for k in range(8):
-            p0 = _P + 4 * k * L + c
-            u = (b[p0] * g0 + b[p0 + L] * g1 + b[p0 + 2 * L] * g2 + b[p0 + 3 * L] * g3)
-            lo = u <= u_lo
-            hi = (not lo) & (u >= u_hi)
-            u = u_lo if lo else (u_hi if hi else u)
-            n_sat += 1.0 if lo | hi else 0.0
-            b[_W + k * L + c] = math.sqrt(u)
-        rotors_sat2 = n_sat > 0.0
-        hold_r = ((tau_phi_sat != tau_phi) | rotors_sat2) & (e_phi * tau_phi > 0.0)
-        b[_I + 3 * L + c] = i_r if hold_r else i_r + b[_G + 11 * L + c] * e_phi * dt
-        hold_p = ((tau_theta_sat != tau_theta) | rotors_sat2) & (e_theta * tau_theta > 0.0)
-        b[_I + 4 * L + c] = i_p if hold_p else i_p + b[_G + 14 * L + c] * e_theta * dt
-        hold_w = ((tau_psi_sat != tau_psi) | rotors_sat2) & (e_psi * tau_psi > 0.0)
-        b[_I + 5 * L + c] = i_w if hold_w else i_w + b[_G + 17 * L + c] * e_psi * dt
-        b[_I + ctl.I_ROTOR_SAT * L + c] = n_sat
-        b[_NS + c] = n_sat
+            b[_FR + (3 + i) * L + c] = (0.0 - b[_M + (9 + i) * L + c] if paper
+                                        else b[_I + (ctl.I_SCHED_RATE + i) * L + c])
+    for a in range(3, 6):
+        fzb.schedule_lanes(fz_in[a], fz_out[a], rules, in_max[a], b, K_FZ_E + a, K_FZ_R + a,
+                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk)
+    for c in range(LANES):
+        _attitude_lane(b, c, dt, b[K_PHI_D * L + c], b[K_THETA_D * L + c], b[K_FT * L + c])

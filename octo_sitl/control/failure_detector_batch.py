@@ -41,6 +41,13 @@ def pack(b, c, ds, c_a, dp):
 
 
 @nb.njit(inline="always", **_JIT)
+def pack_ds(b, c, ds):
+    """Lane c of block b's detector state := one vehicle's ds (after its `detect`)."""
+    for i in range(cb.N_DS):
+        b[(cb.K_DS + i) * LANES + c] = ds[_DS_FROM[i]]
+
+
+@nb.njit(inline="always", **_JIT)
 def unpack(b, c, ds):
     """One vehicle's ds := lane c's detector state."""
     for i in range(cb.N_DS):

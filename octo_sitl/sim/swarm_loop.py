@@ -21,6 +21,7 @@ import numpy as np
 from octo_sitl.control import cascade as ctl
 from octo_sitl.control import failsafe
 from octo_sitl.control import failure_detector as fd
+from octo_sitl.control import fuzzy_batch as fzb
 from octo_sitl.errors import ConfigError
 from octo_sitl.log import FlightLog
 from octo_sitl.physics import dynamics as dyn
@@ -104,7 +105,9 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     use = np.zeros(nv, dtype=np.bool_)
     n_sat_v = np.zeros(nv)
     lane_blocks = np.zeros(((nv + ss.LANES - 1) // ss.LANES, ss.BLOCK))
-    packed = False  # the lanes hold the integ of the vehicles in `use`
+    packed = False  # the lanes hold the integ, gains and detector of the vehicles in `use`
+    ds_save = np.zeros(fd.N_DSTATE)
+    fz_work = np.zeros(fzb.N_WORK)
     for v in range(nv):
         flying[v] = math.isnan(events[v, E_CRASH])
         for m in range(8):
@@ -124,27 +127,32 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             k = step0 + i * per_row + j
             t = k * dt_c
             sched = k % sched_every == 0
-            if lanes and not sched:
+            if lanes:
                 if not packed:
                     ss.uses_lanes(flying, cp, use)
                     ss.pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, lane_blocks)
                     packed = True
                 for v in range(nv):
                     if use[v] and not flying[v]:  # crashed: its state as it was then
-                        ss.unpack_vehicle(v, integ, ds, lane_blocks)
+                        ss.unpack_vehicle(v, integ, gains, ds, lane_blocks)
                         use[v] = False
-                ss.vector_step(k, dt_c, i * per_row + j, use, s, cp, r_axis, r_t0, r_delta,
-                               r_base, r_duration, events, c_a, inertia, dp, ds, realloc, fs,
-                               gyro_noise, w_delay, w_cmd, w_apply, g_sum, n_sat_v, meas, ref,
-                               lane_blocks)
+                if sched:
+                    ss.sched_vector_step(k, j == 0, row, dt_c, i * per_row + j, use, s, pp, cp,
+                                         fuzzy, (r_axis, r_t0, r_delta, r_base, r_duration),
+                                         log, events, (c_a, inertia, dp, ds), realloc, fs,
+                                         gyro_noise, w_delay, w_cmd, w_apply, g_sum, n_sat_v,
+                                         detected, integ, gains, meas, ref, ds_save, fz_work,
+                                         lane_blocks)
+                else:
+                    ss.vector_step(k, dt_c, i * per_row + j, use, s, cp, r_axis, r_t0, r_delta,
+                                   r_base, r_duration, events, c_a, inertia, dp, ds, realloc,
+                                   fs, gyro_noise, w_delay, w_cmd, w_apply, g_sum, n_sat_v,
+                                   meas, ref, lane_blocks)
                 for v in range(nv):
                     if use[v] and n_sat_v[v] > n_sat_max[v]:
                         n_sat_max[v] = n_sat_v[v]
-            elif packed:
-                ss.unpack_state(use, integ, ds, lane_blocks)
-                packed = False
             for v in range(nv):
-                if not flying[v] or (lanes and not sched and use[v]):
+                if not flying[v] or (lanes and use[v]):
                     continue
                 detected[v], n_sat = loop.vehicle_step(
                     k, row, j == 0, dt_c, sched, s[v], pp[v], cp[v], pinv[v], fuzzy,
@@ -207,7 +215,7 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
         if n_flying == 0:
             break
     if packed:
-        ss.unpack_state(use, integ, ds, lane_blocks)
+        ss.unpack_state(use, integ, gains, ds, lane_blocks)
     n_flying = 0
     for v in range(nv):
         if flying[v]:

@@ -28,7 +28,25 @@ from octo_sitl.control import failsafe
 from octo_sitl.control import failure_detector as fd
 from octo_sitl.control import failure_detector_batch as fdb
 from octo_sitl.physics import dynamics as dyn
-from octo_sitl.sim.loop import E_SAT_STEPS, E_STEPS
+from octo_sitl.sim.loop import (
+    E_SAT_STEPS,
+    E_STEPS,
+    L_DETECTED,
+    L_DIST,
+    L_DIST_CMD,
+    L_EULER,
+    L_GAINS,
+    L_HEALTH,
+    L_PHI_REF,
+    L_POS,
+    L_PSI_REF,
+    L_RATES,
+    L_REF,
+    L_T,
+    L_THETA_REF,
+    L_VEL,
+    L_VREF,
+)
 
 LANES = cb.LANES
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -78,6 +96,63 @@ def _reference(t, r_axis, r_t0, r_delta, r_base, v, duration, ref):
             ref[4 + a] += r_delta[v, i] * dtr
 
 
+@nb.njit(inline="always", **_JIT)
+def _lane_inputs(t, v, s, cp, inertia, meas, ref, blocks):
+    """Vehicle v's lane := its measurement, reference, inertia and the libm results of the
+    laws at t (sin and cos of the Euler angles, the two yaw wraps, the command disturbance)."""
+    b = blocks[v // LANES]
+    c = v % LANES
+    for i in range(12):
+        b[(cb.K_MEAS + i) * LANES + c] = meas[i]
+    for i in range(7):
+        b[(cb.K_REF + i) * LANES + c] = ref[i]
+    q = cb.K_TRIG * LANES + c
+    b[q + cb.T_SIN_PHI * LANES] = math.sin(meas[6])
+    b[q + cb.T_COS_PHI * LANES] = math.cos(meas[6])
+    b[q + cb.T_SIN_THETA * LANES] = math.sin(meas[7])
+    b[q + cb.T_COS_THETA * LANES] = math.cos(meas[7])
+    b[q + cb.T_SIN_PSI * LANES] = math.sin(meas[8])
+    b[q + cb.T_COS_PSI * LANES] = math.cos(meas[8])
+    for i in range(3):
+        for j in range(3):
+            b[(cb.K_J + 3 * i + j) * LANES + c] = inertia[v, i, j]
+    prev_psi = b[(cb.K_INTEG + ctl.I_PREV_SP + 2) * LANES + c]
+    b[q + cb.T_WRAP_DPSI * LANES] = ctl._wrap_pi(ref[3] - prev_psi)
+    b[q + cb.T_E_PSI * LANES] = ctl._wrap_pi(ref[3] - meas[8])
+    dist = 0.0
+    if cp[v, ctl.C_DIST_CMD] != 0.0:
+        dc = t - cp[v, ctl.C_DIST_B]
+        dist = cp[v, ctl.C_DIST_A] * math.exp(-dc * dc / (2.0 * cp[v, ctl.C_DIST_C]
+                                                          * cp[v, ctl.C_DIST_C]))
+    b[q + cb.T_DIST * LANES] = dist
+
+
+@nb.njit(inline="always", **_JIT)
+def _lane_outputs(k, v, blocks, w_cmd, g_sum, n_sat, events, w_delay, w_apply):
+    """Vehicle v's commands, thrust sums, saturation count and step counts := its lane's
+    (loop.vehicle_step's tail at control step k)."""
+    b = blocks[v // LANES]
+    c = v % LANES
+    for m in range(8):
+        w_cmd[v, m] = b[(cb.K_W + m) * LANES + c]
+    for a in range(4):
+        g_sum[v, a] += b[(cb.K_GAMMA + a) * LANES + c]
+    ns = b[cb.K_NSAT * LANES + c]
+    n_sat[v] = ns
+    if ns > 0:
+        events[v, E_SAT_STEPS] += 1.0
+    events[v, E_STEPS] += 1.0
+    n_delay = w_delay.shape[1]
+    if n_delay > 0:
+        slot = k % n_delay
+        for m in range(8):
+            w_apply[v, m] = w_delay[v, slot, m]
+            w_delay[v, slot, m] = w_cmd[v, m]
+    else:
+        for m in range(8):
+            w_apply[v, m] = w_cmd[v, m]
+
+
 @nb.njit(**_JIT)
 def uses_lanes(flying, cp, use):
     """use[v] := vehicle v is flown by `vector_step` on a step without scheduling (flying,
@@ -111,21 +186,24 @@ def pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, blocks):
 
 
 @nb.njit(**_JIT)
-def unpack_vehicle(v, integ, ds, blocks):
-    """integ and ds of vehicle v := its lane's (after vector steps)."""
+def unpack_vehicle(v, integ, gains, ds, blocks):
+    """integ, gains and ds of vehicle v := its lane's (after lane steps)."""
     b = blocks[v // LANES]
     c = v % LANES
     for i in range(ctl.N_INTEG):
         integ[v, i] = b[(cb.K_INTEG + i) * LANES + c]
+    for a in range(6):
+        for g in range(3):
+            gains[v, a, g] = b[(cb.K_GAIN + 3 * a + g) * LANES + c]
     fdb.unpack(b, c, ds[v])
 
 
 @nb.njit(**_JIT)
-def unpack_state(use, integ, ds, blocks):
-    """integ and ds of the vehicles in `use` := their lanes' (after vector steps)."""
+def unpack_state(use, integ, gains, ds, blocks):
+    """integ, gains and ds of the vehicles in `use` := their lanes' (after lane steps)."""
     for v in range(use.shape[0]):
         if use[v]:
-            unpack_vehicle(v, integ, ds, blocks)
+            unpack_vehicle(v, integ, gains, ds, blocks)
 
 
 @nb.njit(**_JIT)
@@ -149,31 +227,7 @@ def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_durati
                 meas[9 + a] += gyro_noise[v, jj, a]
         if realloc:
             failsafe.land_reference(t, ds[v, fd.S_COUNT], meas, ref, fs[v])
-        b = blocks[v // LANES]
-        c = v % LANES
-        for i in range(12):
-            b[(cb.K_MEAS + i) * LANES + c] = meas[i]
-        for i in range(7):
-            b[(cb.K_REF + i) * LANES + c] = ref[i]
-        q = cb.K_TRIG * LANES + c
-        b[q + cb.T_SIN_PHI * LANES] = math.sin(meas[6])
-        b[q + cb.T_COS_PHI * LANES] = math.cos(meas[6])
-        b[q + cb.T_SIN_THETA * LANES] = math.sin(meas[7])
-        b[q + cb.T_COS_THETA * LANES] = math.cos(meas[7])
-        b[q + cb.T_SIN_PSI * LANES] = math.sin(meas[8])
-        b[q + cb.T_COS_PSI * LANES] = math.cos(meas[8])
-        for i in range(3):
-            for j in range(3):
-                b[(cb.K_J + 3 * i + j) * LANES + c] = inertia[v, i, j]
-        prev_psi = b[(cb.K_INTEG + ctl.I_PREV_SP + 2) * LANES + c]
-        b[q + cb.T_WRAP_DPSI * LANES] = ctl._wrap_pi(ref[3] - prev_psi)
-        b[q + cb.T_E_PSI * LANES] = ctl._wrap_pi(ref[3] - meas[8])
-        dist = 0.0
-        if cp[v, ctl.C_DIST_CMD] != 0.0:
-            dc = t - cp[v, ctl.C_DIST_B]
-            dist = cp[v, ctl.C_DIST_A] * math.exp(-dc * dc / (2.0 * cp[v, ctl.C_DIST_C]
-                                                              * cp[v, ctl.C_DIST_C]))
-        b[q + cb.T_DIST * LANES] = dist
+        _lane_inputs(t, v, s, cp, inertia, meas, ref, blocks)
     for i in range(blocks.shape[0]):
         for c in range(LANES):
             v = i * LANES + c
@@ -181,26 +235,92 @@ def vector_step(k, dt_c, jj, use, s, cp, r_axis, r_t0, r_delta, r_base, r_durati
                 fdb.observe_lanes(blocks[i], dt_c)
                 cb.control_lanes(blocks[i], dt_c)
                 break
-    n_delay = w_delay.shape[1]
+    for v in range(nv):
+        if use[v]:
+            _lane_outputs(k, v, blocks, w_cmd, g_sum, n_sat, events, w_delay, w_apply)
+
+
+@nb.njit(**_JIT)
+def sched_vector_step(k, first, row, dt_c, jj, use, s, pp, cp, fuzzy, reference, log, events,
+                      detector, realloc, fs, gyro_noise, w_delay, w_cmd, w_apply, g_sum, n_sat,
+                      detected, integ, gains, meas, ref, ds_save, wk, blocks):
+    """A scheduling step k (t = k dt_c s) of the vehicles in `use` as `vector_step`, each as
+    loop.vehicle_step(k, row, first, dt_c, True, ...): the failure detector with its
+    isolation per vehicle (failure_detector.detect on the lane's state), the PIV laws with the
+    six fuzzy systems over the lanes (cascade_batch.control_lanes_sched), log row `row` of
+    log (N, rows, N_COLUMNS) on the row's `first` step. fuzzy = (inputs, outputs, rules,
+    input_max); reference = (r_axis, r_t0, r_delta, r_base, r_duration); detector = (c_a,
+    inertia, dp, ds); detected (N,) the rotor named so far per vehicle. A vehicle whose
+    detector names a rotor this step with `realloc` leaves `use` (its detector state as it
+    was before, its integ and gains unpacked): the caller flies its step with
+    loop.vehicle_step (the reduced allocation). ds_save (N_DSTATE,), wk
+    (fuzzy_batch.N_WORK,) scratch."""
+    t = k * dt_c
+    fz_in, fz_out, rules, in_max = fuzzy
+    r_axis, r_t0, r_delta, r_base, r_duration = reference
+    c_a, inertia, dp, ds = detector
+    nv = s.shape[0]
     for v in range(nv):
         if not use[v]:
             continue
+        _measurement(s, v, meas)
+        _reference(t, r_axis, r_t0, r_delta, r_base, v, r_duration, ref)
+        if gyro_noise.shape[1] > 0:
+            for a in range(3):
+                meas[9 + a] += gyro_noise[v, jj, a]
         b = blocks[v // LANES]
         c = v % LANES
-        for m in range(8):
-            w_cmd[v, m] = b[(cb.K_W + m) * LANES + c]
-        for a in range(4):
-            g_sum[v, a] += b[(cb.K_GAMMA + a) * LANES + c]
-        ns = b[cb.K_NSAT * LANES + c]
-        n_sat[v] = ns
-        if ns > 0:
-            events[v, E_SAT_STEPS] += 1.0
-        events[v, E_STEPS] += 1.0
-        if n_delay > 0:
-            slot = k % n_delay
+        fdb.unpack(b, c, ds[v])
+        for i in range(fd.N_DSTATE):
+            ds_save[i] = ds[v, i]
+        named = fd.detect(t, meas, w_cmd[v], dt_c, True, c_a[v], inertia[v], dp[v], ds[v])
+        if named > 0:
+            if realloc:
+                for i in range(fd.N_DSTATE):
+                    ds[v, i] = ds_save[i]
+                unpack_vehicle(v, integ, gains, ds, blocks)
+                use[v] = False
+                continue
+            detected[v] = named
+        fdb.pack_ds(b, c, ds[v])
+        if realloc:
+            failsafe.land_reference(t, ds[v, fd.S_COUNT], meas, ref, fs[v])
+        _lane_inputs(t, v, s, cp, inertia, meas, ref, blocks)
+        if first:
+            lg = log[v]
+            lg[row, L_T] = t
+            for a in range(3):
+                lg[row, L_POS + a] = meas[a]
+                lg[row, L_VEL + a] = meas[3 + a]
+                lg[row, L_EULER + a] = meas[6 + a]
+                lg[row, L_RATES + a] = s[v, dyn.OMEGA + a]
+                lg[row, L_REF + a] = ref[a]
+                lg[row, L_VREF + a] = ref[4 + a]
+            lg[row, L_PSI_REF] = ref[3]
+    for i in range(blocks.shape[0]):
+        n_lanes = min(LANES, nv - i * LANES)
+        for c in range(n_lanes):
+            if use[i * LANES + c]:
+                cb.control_lanes_sched(blocks[i], dt_c, n_lanes, fz_in, fz_out, rules, in_max,
+                                       wk)
+                break
+    for v in range(nv):
+        if not use[v]:
+            continue
+        _lane_outputs(k, v, blocks, w_cmd, g_sum, n_sat, events, w_delay, w_apply)
+        if first:
+            b = blocks[v // LANES]
+            c = v % LANES
+            lg = log[v]
+            lg[row, L_PHI_REF] = b[cb.K_PHI_D * LANES + c]
+            lg[row, L_THETA_REF] = b[cb.K_THETA_D * LANES + c]
+            lg[row, L_DIST] = (dyn.disturbance_torque(t, pp[v]) if pp[v, dyn.P_DIST_BODY] != 0.0
+                               else 0.0)
+            lg[row, L_DIST_CMD] = b[(cb.K_TRIG + cb.T_DIST) * LANES + c]
+            for a in range(6):
+                for g in range(3):
+                    lg[row, L_GAINS + 3 * a + g] = b[(cb.K_GAIN + 3 * a + g) * LANES + c]
             for m in range(8):
-                w_apply[v, m] = w_delay[v, slot, m]
-                w_delay[v, slot, m] = w_cmd[v, m]
-        else:
-            for m in range(8):
-                w_apply[v, m] = w_cmd[v, m]
+                stuck = pp[v, dyn.P_STUCK_W + m] >= 0.0
+                lg[row, L_HEALTH + m] = -1.0 if stuck else pp[v, dyn.P_HEALTH + m]
+            lg[row, L_DETECTED] = detected[v]
