@@ -40,8 +40,9 @@ def _inputs(tables, s: int, rng: np.random.Generator, n: int) -> tuple[np.ndarra
     return e, r
 
 
-def _check_tables(tables, rng: np.random.Generator, n: int = 1600) -> int:
-    """Compare every system on n inputs; returns the lanes compared."""
+def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
+    """Compare every system on n inputs, with the centroid per lane and over the lanes
+    (sorting network); returns the lanes compared."""
     rules = np.ascontiguousarray(tables.rules)
     wk = np.zeros(fzb.N_WORK)
     compared = 0
@@ -50,14 +51,17 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 1600) -> int:
         fz_in = np.ascontiguousarray(tables.inputs[s])
         fz_out = np.ascontiguousarray(tables.outputs[s])
         in_max = np.ascontiguousarray(tables.input_max[s])
-        for i0 in range(0, n, L):
+        for j in range(0, 2 * n, L):
+            network = j >= n
+            i0 = j - n if network else j
             b = np.zeros(8 * L)
             b[K_E * L : K_E * L + L] = e[i0 : i0 + L]
             b[K_R * L : K_R * L + L] = r[i0 : i0 + L]
             b[K_ON * L : K_ON * L + L] = 1.0
             b[K_ON * L + 5] = 0.0  # lane 5 scheduling off: its gains stay
             b[K_GAIN * L + 5] = b[(K_GAIN + 1) * L + 5] = b[(K_GAIN + 2) * L + 5] = -7.0
-            fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L, wk)
+            fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L, wk,
+                               network)
             out = np.empty(3)
             for c in range(L):
                 got = b[[(K_GAIN + o) * L + c for o in range(3)]]
@@ -66,15 +70,16 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 1600) -> int:
                     continue
                 schedule(fz_in, fz_out, rules, in_max, abs(e[i0 + c]), abs(r[i0 + c]), out)
                 assert got.tobytes() == out.tobytes(), (
-                    f"system {SYSTEMS[s]}, error {e[i0 + c]!r}, rate {r[i0 + c]!r}: lanes "
+                    f"system {SYSTEMS[s]} (network {network}), error {e[i0 + c]!r}, "
+                    f"rate {r[i0 + c]!r}: lanes "
                     f"{got.tolist()} != scalar {out.tolist()}")
                 compared += 1
     return compared
 
 
 def test_schedule_lanes_is_bitwise_the_scalar_schedule_for_every_table():
-    """The airframe's (paper) tables and every gain set's rescaled ones, 6 systems x 1600
-    inputs each: the same bits as fuzzy.schedule, lane by lane."""
+    """The airframe's (paper) tables and every gain set's rescaled ones, 6 systems x 800
+    inputs each, both centroids: the same bits as fuzzy.schedule, lane by lane."""
     airframe = load_airframe()
     rng = np.random.default_rng(15)
     seen = set()
@@ -86,5 +91,5 @@ def test_schedule_lanes_is_bitwise_the_scalar_schedule_for_every_table():
             continue
         seen.add(key)
         compared += _check_tables(af.fuzzy, rng)
-    assert compared >= 6 * 1400
+    assert compared >= 2 * 6 * 700
 
