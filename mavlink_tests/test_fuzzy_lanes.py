@@ -15,7 +15,7 @@ from octo_sitl.control.fuzzy import SYSTEMS, schedule
 from octo_sitl.control.gain_sets import select_gain_set
 
 L = fzb.LANES
-K_E, K_R, K_ON, K_GAIN = 0, 1, 2, 3  # rows of the test's block
+K_E, K_R, K_ON, K_GAIN, K_LAST = 0, 1, 2, 3, 6  # rows of the test's block
 
 
 def _inputs(tables, s: int, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -41,8 +41,8 @@ def _inputs(tables, s: int, rng: np.random.Generator, n: int) -> tuple[np.ndarra
 
 
 def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
-    """Compare every system on n inputs, with the centroid per lane and over the lanes
-    (sorting network); returns the lanes compared."""
+    """Compare every system on n inputs, with the centroid per lane (and its memory of the
+    last strengths) and over the lanes (sorting network); returns the lanes compared."""
     rules = np.ascontiguousarray(tables.rules)
     wk = np.zeros(fzb.N_WORK)
     compared = 0
@@ -54,14 +54,20 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
         for j in range(0, 2 * n, L):
             network = j >= n
             i0 = j - n if network else j
-            b = np.zeros(8 * L)
+            b = np.zeros(9 * L)
+            b[K_LAST * L :] = np.nan
             b[K_E * L : K_E * L + L] = e[i0 : i0 + L]
             b[K_R * L : K_R * L + L] = r[i0 : i0 + L]
             b[K_ON * L : K_ON * L + L] = 1.0
             b[K_ON * L + 5] = 0.0  # lane 5 scheduling off: its gains stay
             b[K_GAIN * L + 5] = b[(K_GAIN + 1) * L + 5] = b[(K_GAIN + 2) * L + 5] = -7.0
             fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L, wk,
-                               network)
+                               network, -1 if network else K_LAST)
+            if not network:  # the same strengths again: the gains kept are the same bits
+                before = b.copy()
+                fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L,
+                                   wk, False, K_LAST)
+                assert b.tobytes() == before.tobytes()
             out = np.empty(3)
             for c in range(L):
                 got = b[[(K_GAIN + o) * L + c for o in range(3)]]

@@ -65,7 +65,8 @@ K_J = K_DP + N_DP  # 9: the inertia (3, 3) row-major, kg m^2
 K_FZ_E = K_J + 9  # 6
 K_FZ_R = K_FZ_E + 6  # 6
 K_PHI_D, K_THETA_D, K_FT = K_FZ_R + 6, K_FZ_R + 7, K_FZ_R + 8
-N_ROWS = K_FT + 1
+K_FZ_LAST = K_FT + 1  # 18: the rule strengths each system's gains came from (NaN: none)
+N_ROWS = K_FZ_LAST + 18
 BLOCK = N_ROWS * LANES
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
@@ -220,7 +221,9 @@ def control_lanes_sched(b, dt, n_lanes, fz_in, fz_out, rules, in_max, wk):
     row is not 0 re-schedule their gains with the six systems of control/fuzzy.py (over the
     lanes: control/fuzzy_batch.py) from this step's errors, where cascade.py does: x, y, z
     before the position law, roll, pitch, yaw after _schedule_rates. Also writes the
-    PHI_D, THETA_D rows (the log's attitude setpoint). `wk`: fuzzy_batch.N_WORK scratch."""
+    PHI_D, THETA_D rows (the log's attitude setpoint). A system whose rule strengths are
+    bitwise the last ones keeps its gains (fuzzy_batch.schedule_lanes' k_last: FZ_LAST rows,
+    NaN after packing). `wk`: fuzzy_batch.N_WORK scratch."""
     L = LANES
     for c in range(LANES):
         for a in range(3):
@@ -228,7 +231,8 @@ def control_lanes_sched(b, dt, n_lanes, fz_in, fz_out, rules, in_max, wk):
             b[_FR + a * L + c] = b[_R + (4 + a) * L + c] - b[_M + (3 + a) * L + c]
     for a in range(3):
         fzb.schedule_lanes(fz_in[a], fz_out[a], rules, in_max[a], b, K_FZ_E + a, K_FZ_R + a,
-                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk)
+                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk, False,
+                           K_FZ_LAST + 3 * a)
     for c in range(LANES):
         phi_d, theta_d, f_t = _position_lane(b, c, dt)
         b[K_PHI_D * L + c] = phi_d
@@ -243,6 +247,7 @@ def control_lanes_sched(b, dt, n_lanes, fz_in, fz_out, rules, in_max, wk):
                                         else b[_I + (ctl.I_SCHED_RATE + i) * L + c])
     for a in range(3, 6):
         fzb.schedule_lanes(fz_in[a], fz_out[a], rules, in_max[a], b, K_FZ_E + a, K_FZ_R + a,
-                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk)
+                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk, False,
+                           K_FZ_LAST + 3 * a)
     for c in range(LANES):
         _attitude_lane(b, c, dt, b[K_PHI_D * L + c], b[K_THETA_D * L + c], b[K_FT * L + c])

@@ -116,12 +116,16 @@ def firing_lanes(inputs_s, rules, input_max_s, b, k_err, k_rate, wk):
 
 @nb.njit(**_JIT)
 def schedule_lanes(inputs_s, outputs_s, rules, input_max_s, b, k_err, k_rate, k_gain, k_on,
-                   n_lanes, wk, network=False):
+                   n_lanes, wk, network=False, k_last=-1):
     """fuzzy.schedule(inputs_s, outputs_s, rules, input_max_s, |err|, |rate|, gains) for the
     first n_lanes lanes of block b whose row k_on is not 0 (fuzzy scheduling on): error and
     rate error from rows k_err, k_rate; (kp, kv, ki) into rows k_gain .. k_gain + 2. `wk`
     (N_WORK,) scratch. The centroid per lane with fuzzy._defuzz; `network`: over the lanes
-    (`centroid_lanes`, the same bits, slower: docs/swarm.md 'Speed')."""
+    (`centroid_lanes`, the same bits, slower: docs/swarm.md 'Speed'). `k_last` >= 0 (per
+    lane, not with `network`): rows k_last .. k_last + 2 hold the rule strengths the lane's
+    gains rows were last scheduled from (NaN: none); a lane whose strengths are bitwise those
+    keeps its gains (the centroid is a function of the strengths and the tables alone: the
+    same bits), else it schedules and stores them."""
     L = LANES
     firing_lanes(inputs_s, rules, input_max_s, b, k_err, k_rate, wk)
     if network:
@@ -135,6 +139,12 @@ def schedule_lanes(inputs_s, outputs_s, rules, input_max_s, b, k_err, k_rate, k_
             continue
         for k in range(3):
             w[k] = wk[(W_W + k) * L + c]
+        if k_last >= 0:
+            if (w[0] == b[k_last * L + c] and w[1] == b[(k_last + 1) * L + c]
+                    and w[2] == b[(k_last + 2) * L + c]):
+                continue
+            for k in range(3):
+                b[(k_last + k) * L + c] = w[k]
         for o in range(3):
             b[(k_gain + o) * L + c] = fuzzy._defuzz(outputs_s[o], w, bp)
 

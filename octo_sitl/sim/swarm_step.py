@@ -179,6 +179,7 @@ def pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, blocks):
         for a in range(6):
             for g in range(3):
                 b[(cb.K_GAIN + 3 * a + g) * LANES + c] = gains[v, a, g]
+                b[(cb.K_FZ_LAST + 3 * a + g) * LANES + c] = math.nan  # not scheduled here yet
         cb.pack_params(b, c, cp[v], pinv[v])
         for m in range(8):
             b[(cb.K_W + m) * LANES + c] = w_cmd[v, m]
