@@ -133,11 +133,20 @@ def _push(bp: np.ndarray, n: int, x: float, umax: float) -> int:
     return n + 1
 
 
-@numba.njit(cache=True, inline="always")
-def _breakpoints(terms: np.ndarray, w: np.ndarray, bp: np.ndarray, umax: float) -> int:
-    """The breakpoints of max_k min(w[k], mu_k(x)) on [0, umax] into bp, unsorted (term
-    vertices, each sloped edge at each clip level, crossings of sloped edges of different
-    terms); returns their count. Duplicates are harmless: they give zero-width pieces."""
+@numba.njit(cache=True)
+def _clipped_centroid(terms: np.ndarray, w: np.ndarray, bp: np.ndarray) -> tuple[float, float]:
+    """Exact (area, first moment) of the aggregated output max_k min(w[k], mu_k(x)) on [0, max].
+
+    `terms` (3, 4) are the output terms, `w` (3,) the clip levels, `bp` a scratch buffer of at
+    least _MAX_BREAKPOINTS floats. Between consecutive breakpoints (term vertices, each sloped
+    edge at each clip level, crossings of sloped edges of different terms) the membership is
+    linear; it is sampled at 1/3 and 2/3 of each piece (never on a possibly vertical edge) and
+    integrated in closed form.
+    """
+    umax = 0.0
+    for k in range(3):
+        if terms[k, 3] > umax:
+            umax = terms[k, 3]
     n = 0
     n = _push(bp, n, 0.0, umax)
     n = _push(bp, n, umax, umax)
@@ -194,24 +203,6 @@ def _breakpoints(terms: np.ndarray, w: np.ndarray, bp: np.ndarray, umax: float) 
                     # Only a crossing below both clip levels is a kink of the aggregate.
                     if 0.0 <= xc <= umax and 0.0 < yc < min(w[k], w[m]):
                         n = _push(bp, n, xc, umax)
-    return n
-
-
-@numba.njit(cache=True)
-def _clipped_centroid(terms: np.ndarray, w: np.ndarray, bp: np.ndarray) -> tuple[float, float]:
-    """Exact (area, first moment) of the aggregated output max_k min(w[k], mu_k(x)) on [0, max].
-
-    `terms` (3, 4) are the output terms, `w` (3,) the clip levels, `bp` a scratch buffer of at
-    least _MAX_BREAKPOINTS floats. Between consecutive breakpoints (term vertices, each sloped
-    edge at each clip level, crossings of sloped edges of different terms) the membership is
-    linear; it is sampled at 1/3 and 2/3 of each piece (never on a possibly vertical edge) and
-    integrated in closed form.
-    """
-    umax = 0.0
-    for k in range(3):
-        if terms[k, 3] > umax:
-            umax = terms[k, 3]
-    n = _breakpoints(terms, w, bp, umax)
     # Insertion sort: n <= 44 and nearly sorted per term; cheaper than a general sort here.
     for i in range(1, n):
         v = bp[i]

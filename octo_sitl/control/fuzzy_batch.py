@@ -149,6 +149,71 @@ def schedule_lanes(inputs_s, outputs_s, rules, input_max_s, b, k_err, k_rate, k_
             b[(k_gain + o) * L + c] = fuzzy._defuzz(outputs_s[o], w, bp)
 
 
+@nb.njit(inline="always", **_JIT)
+def _breakpoints(terms, w, bp, umax):
+    """The breakpoints of max_k min(w[k], mu_k(x)) on [0, umax] into bp, unsorted: the list
+    fuzzy._clipped_centroid builds (its code, kept here so that the single-vehicle loop's
+    kernel stays as it is; test_fuzzy_lanes checks the two agree bit for bit); returns their
+    count. Duplicates are harmless: they give zero-width pieces."""
+    n = 0
+    n = fuzzy._push(bp, n, 0.0, umax)
+    n = fuzzy._push(bp, n, umax, umax)
+    for k in range(3):
+        if w[k] <= 0.0:
+            continue
+        a = terms[k, 0]
+        b = terms[k, 1]
+        c = terms[k, 2]
+        d = terms[k, 3]
+        for q in range(4):
+            n = fuzzy._push(bp, n, terms[k, q], umax)
+        for m in range(3):
+            lvl = w[m]
+            if lvl <= 0.0 or lvl >= 1.0 or lvl > w[k]:
+                continue  # at level 0 / 1: vertices; above w[k]: this clipped term never gets there
+            if b > a:
+                n = fuzzy._push(bp, n, a + lvl * (b - a), umax)
+            if d > c:
+                n = fuzzy._push(bp, n, d - lvl * (d - c), umax)
+    # Crossings of sloped edges of different terms. Edge: y = s (x - x0), x0 where y = 0.
+    for k in range(3):
+        if w[k] <= 0.0:
+            continue
+        for m in range(k + 1, 3):
+            if w[m] <= 0.0:
+                continue
+            for ek in range(2):
+                if ek == 0:
+                    if not terms[k, 1] > terms[k, 0]:
+                        continue
+                    s1 = 1.0 / (terms[k, 1] - terms[k, 0])
+                    x1 = terms[k, 0]
+                else:
+                    if not terms[k, 3] > terms[k, 2]:
+                        continue
+                    s1 = -1.0 / (terms[k, 3] - terms[k, 2])
+                    x1 = terms[k, 3]
+                for em in range(2):
+                    if em == 0:
+                        if not terms[m, 1] > terms[m, 0]:
+                            continue
+                        s2 = 1.0 / (terms[m, 1] - terms[m, 0])
+                        x2 = terms[m, 0]
+                    else:
+                        if not terms[m, 3] > terms[m, 2]:
+                            continue
+                        s2 = -1.0 / (terms[m, 3] - terms[m, 2])
+                        x2 = terms[m, 3]
+                    if s1 == s2:
+                        continue  # parallel edges: no single crossing
+                    xc = (s1 * x1 - s2 * x2) / (s1 - s2)
+                    yc = s1 * (xc - x1)
+                    # Only a crossing below both clip levels is a kink of the aggregate.
+                    if 0.0 <= xc <= umax and 0.0 < yc < min(w[k], w[m]):
+                        n = fuzzy._push(bp, n, xc, umax)
+    return n
+
+
 @nb.njit(**_JIT)
 def centroid_lanes(terms, b, k_on, k_out, n_lanes, wk):
     """fuzzy._defuzz(terms, w, .) of the first n_lanes lanes whose row k_on is not 0, with the
@@ -175,7 +240,7 @@ def centroid_lanes(terms, b, k_on, k_out, n_lanes, wk):
                 w[k] = wk[(W_W + k) * L + c]
                 if w[k] > 0.0:
                     active |= 1 << k
-            n = fuzzy._breakpoints(terms, w, bp, umax)
+            n = _breakpoints(terms, w, bp, umax)
             for i in range(n):
                 wk[(W_LIST + i) * L + c] = bp[i]
         wk[W_COUNT * L + c] = n
