@@ -76,9 +76,9 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
     mass kg, crash speed m/s; `touching` (N, N) uint8 their state; `ev_buf` a
     physics/swarm.py event buffer; `ev_log` (K, EV_FIELDS) and `n_ev` (1,) the contacts so far
     (a crash stops both vehicles at its time). `downwash`: the wake model on (physics/swarm.py)
-    adds to the constant down force `wind_down` (N). `lanes`: control steps without
-    scheduling run over lanes of vehicles (sim/swarm_step.py, bitwise the same; False: every
-    step per vehicle). Returns the number of vehicles still flying."""
+    adds to the constant down force `wind_down` (N). `lanes`: the control steps (with
+    and without scheduling) run over lanes of vehicles (sim/swarm_step.py, bitwise the same;
+    False: every step per vehicle). Returns the number of vehicles still flying."""
     nv = s.shape[0]
     meas = np.zeros(12)
     ref = np.zeros(N_REF)
@@ -287,8 +287,8 @@ def fly_swarm(
     and its gyro noise from `config.noise_seed + i`; it starts on the ground under its slot's
     first reference. `downwash`: the wake of vehicles above pushes down (physics/swarm.py, a
     model no anchor validates). One vehicle gives bitwise `loop.fly`'s log. `lanes`: the
-    control steps without scheduling run over lanes of vehicles (sim/swarm_step.py; False:
-    per vehicle, the same bits)."""
+    control steps run over lanes of vehicles (sim/swarm_step.py; False: per vehicle, the same
+    bits)."""
     config = config or FlightConfig()
     phys_per_ctrl, per_row, sched_every = config.ratios()
     if config.wind_model not in loop.WIND_MODELS:

@@ -1,19 +1,21 @@
 """The swarm's control step over lanes of vehicles (issue 15's batched kernel, docs/swarm.md
-'Speed'): on a control step without gain scheduling, `vector_step` does for every vehicle
-marked in `use` what `loop.vehicle_step` does, BITWISE, with the PIV laws and the allocation
-of all of them run together by control/cascade_batch.py (SIMD across vehicles).
+'Speed'): `vector_step` (a control step without gain scheduling) and `sched_vector_step` (a
+scheduling step, with the log row on a row's first step) do for every vehicle marked in
+`use` what `loop.vehicle_step` does, BITWISE, with the PIV laws, the allocation and the fuzzy
+systems' firing of all of them run together by control/cascade_batch.py and
+control/fuzzy_batch.py (SIMD across vehicles).
 
 Per vehicle, scalar and with the functions vehicle_step calls: the measurement (the Euler
-angles: atan2, asin), the reference, the gyro noise, the failure detector's observer (no
-isolation on these steps) and the landing failsafe; then the libm calls of the laws (sin and
-cos of the Euler angles, the two yaw wraps, the command disturbance's exp). The controller
-state `integ`, the gains and the parameters stay in the lane blocks between such steps
-(`pack_state` / `unpack_integ` around the scalar steps), so a step copies in only the
-measurement, the reference and those libm results, and copies out the commands.
+angles: atan2, asin), the reference, the gyro noise, the failure detector (its observer over
+the lanes on steps without scheduling; with its isolation per vehicle on scheduling steps),
+the landing failsafe, the fuzzy centroids; then the libm calls of the laws (sin and cos of the
+Euler angles, the two yaw wraps, the command disturbance's exp). The controller state
+`integ`, the gains and the parameters stay in the lane blocks between such steps
+(`pack_state` / `unpack_state`), so a step copies in only the measurement, the reference and
+those libm results, and copies out the commands.
 
-Not covered here, flown by the caller with loop.vehicle_step: scheduling steps (the fuzzy
-systems, the detector's isolation and the log row all happen on them: a log row's first step
-is a scheduling step), and vehicles with a rotor switched off (reduced allocation).
+Not covered here, flown by the caller with loop.vehicle_step: vehicles with a rotor switched
+off (reduced allocation), including on the step their detector names the rotor.
 """
 
 from __future__ import annotations
