@@ -4,7 +4,7 @@ extra 4 ms steps of delay, searched by `octo-sitl tune`'s study within a wall-ti
     python tools/tune_250hz.py [--minutes 30] [--per-trial 2] [--workers 2] [--seed 0]
         [--sampler cmaes|tpe] [--space physical|scales] [--integral rate|ratio]
         [--cap-bandwidth] [--saturation-weight 0.1] [--saturation-limit F]
-        [--stop-at-target] [--judge 20] [--out DIR]
+        [--stop-at-target] [--verify N] [--judge 20] [--out DIR]
     python tools/tune_250hz.py --judge-only DIR/best.json [--cap-bandwidth] [--judge 20]
 
 The study (run_study, seed `--seed`, worst-case RMSE plus `--saturation-weight` x saturated
@@ -22,8 +22,12 @@ attitude_rate_input, docs/gain_sets.md). It stops at the first trial that ends a
 worst RMSE and under 1 % saturated), then flies the best set, the paper's and px4_250hz at
 the design point (the nominal paper flight) and prints RMSE per axis, saturation and the
 outcome, and the best set and px4_250hz on `--judge` other flights (the same uncertainty,
-seed 0). Wall and CPU time (driver plus workers) and the load average are printed; the
-machine may be shared.
+seed 0). `--verify N`: a trial that meets the target on its flights counts as met only when
+it also meets it (no crash, flip or error; every flight within 1 cm and under 1 %) on N
+more flights of the same uncertainty drawn with seed 3 (neither the study's nor the
+judge's); one that fails there is reported and the study goes on (and is not the result).
+Wall and CPU time (driver plus workers) and the load average are printed; the machine may
+be shared.
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from octo_sitl.tune.storage import (
 )
 from octo_sitl.tune.study import (
     chosen,
+    flight_value,
     fly_trial,
     gain_set_doc,
     multipliers,
@@ -58,6 +63,7 @@ from octo_sitl.tune.study import (
 ATTITUDE = {"kp": [0.005, 1.5], "kv": [0.005, 1.5], "ki": [0.5, 200.0]}
 POSITION = {"kp": [0.3, 3.0], "kv": [0.05, 3.0], "ki": [0.2, 5.0]}
 TARGET_RMSE, TARGET_SAT = 0.01, 0.01  # m, fraction: issue 16's target, on every flight
+VERIFY_SEED = 3  # --verify's flights: neither the study's (seed 1) nor the judge's (seed 0)
 # tune.physical (octo_sitl/tune/space.py): Z-level bandwidth rad/s, damping, integral rate 1/s.
 # Wide and generic: bandwidths from well below the scenario's 2 s transitions to above the
 # paper's own (attitude 102 rad/s, x/y 6.6, z 10.3), damping from nearly undamped to the
@@ -143,6 +149,19 @@ def judge(pool, cfg, base, mult: dict, n: int) -> str:
             f" cm; saturated worst {sat:.2f} %; {', '.join(sorted({r['outcome'] for r in rows}))}")
 
 
+def verify(pool, cfg, base, mult: dict, n: int) -> tuple[bool, str]:
+    """`--verify`: the set on flights 0..n-1 of the tuning flights' uncertainty drawn with
+    seed 3: (all within the target and none crashed, worst RMSE / saturation text)."""
+    c = replace(cfg, spec=replace(cfg.spec, seed=VERIFY_SEED), per_trial=n)
+    rows = fly_trial(pool, c, trial_spec(c, base, mult))
+    rmse = max(flight_value(r, "rmse") for r in rows)
+    sat = max(flight_value(r, "saturation") for r in rows)
+    crashed = sum(flight_value(r, "crashes") for r in rows)
+    ok = rmse < TARGET_RMSE and sat < TARGET_SAT and crashed == 0
+    return ok, (f"verify on {n} flights (seed {VERIFY_SEED}): worst RMSE {rmse * 100:.3g} cm, "
+                f"saturated {sat * 100:.3g} %, {crashed:.0f} crashed")
+
+
 def judge_only(path: Path, n: int, workers: int, cap: bool) -> None:
     """--judge-only: the best.json of a finished study (--integral ratio) and px4_250hz."""
     best = json.loads(path.read_text())
@@ -183,6 +202,9 @@ def main() -> None:
     ap.add_argument("--stop-at-target", action="store_true",
                     help="stop at the first trial whose every flight is within 1 cm worst "
                          "RMSE and under 1 %% saturation")
+    ap.add_argument("--verify", type=int, default=0, metavar="N",
+                    help="a trial meeting the target counts only if it also meets it on N "
+                         "more flights (seed 3); else the study goes on")
     ap.add_argument("--judge", type=int, default=20,
                     help="then fly the best set and px4_250hz on this many other flights")
     ap.add_argument("--judge-only", metavar="BEST_JSON",
@@ -216,12 +238,22 @@ def main() -> None:
                   f"{w['saturation'] * 100:.3g} %); best {b.value:.4g} (trial {b.number}); "
                   f"{now:.0f} s; load {os.getloadavg()[0]:.1f}", flush=True)
             if found is None and w["rmse"] < TARGET_RMSE and w["saturation"] < TARGET_SAT:
+                if a.verify:
+                    ok, text = verify(pool, cfg, base, multipliers(cfg, base, dict(t.params)),
+                                      a.verify)
+                    print(f"trial {t.number} meets the target on its flights; {text}: "
+                          f"{'passed' if ok else 'failed'}; "
+                          f"{time.perf_counter() - t0:.0f} s", flush=True)
+                    if not ok:
+                        continue
+                    now = time.perf_counter() - t0
                 found = (t.number, now)
                 print(f"target met by trial {t.number} at {now:.0f} s", flush=True)
                 if a.stop_at_target:
                     break
         wall = time.perf_counter() - t0
-        best = chosen(study)
+        # the result: the (verified) trial that met the target, else the study's best
+        best = study.trials[found[0]] if found else chosen(study)
         first = next(t for t in study.trials if t.value is not None)  # the start (enqueued)
         print(f"study: {complete_trials(study)} trials x {a.per_trial} flights in {wall:.0f} s; "
               f"worst RMSE start {first.value:.4g} m -> {best.value:.4g} m "

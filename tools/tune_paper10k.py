@@ -1,6 +1,7 @@
 """Benchmark (issue 16): the paper's scenario at 10 kHz, a tuned set against the paper's.
 
     python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--rotor-loss 0] [--corner 0]
+                                  [--paired] [--screen M --hardest K [--rounds R]]
                                   [--flights 200] [--workers 2] [--out DIR]
 
 1. Tunes the x/y/z kp, kv, ki factors of the paper's sets (10 kHz, TPE seed 0, multipliers
@@ -23,6 +24,17 @@
    `--paired` adds 10 x the excess over 1 of the largest ratio, over the trial's flights, of
    its RMSE to the paper's sets' RMSE on the same flight (trial 0): a trial is then judged
    flight by flight against the paper, not only by its worst against the paper's worst.
+   `--screen M --hardest K`: the paper's sets fly M screening flights of the default SPEC
+   drawn with seed 14 (none of the judging flights; DIR/screen.json keeps them), and every
+   trial also flies the K of them where the paper's RMSE is largest (the campaign's hardest
+   character: a large disturbance with a longer motor lag on a heavier vehicle); the value
+   adds 10 x the excess of its worst RMSE on them over the paper's worst RMSE on the whole
+   screen (the issue's criterion, worst against worst, on flights the paper flies too), plus
+   10 per crash there. `--rounds R` (with --screen): after a round's trials the best set
+   flies the whole screen; the screening flights where its RMSE exceeds the paper's screen
+   worst join the hard flights, and a new study (DIR/study.db, name paper10k_rN) starts from
+   the paper's sets and the last round's best, `--trials` more; it stops early at a round
+   whose best is within the paper's screen worst on every screening flight.
 2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
    (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
    overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
@@ -58,6 +70,7 @@ from octo_sitl.tune.study import flight_value, resolve_base, trial_spec
 
 METRICS = ("overshoot", "settling", "rmse", "crashes")
 LAG = DEFAULT_SPEC["inputs"]["motor_lag_s"]  # the default SPEC's motor lag (the tuner fixes one)
+SCREEN_SEED = 14  # --screen's flights: neither the tuning flights' (11-13) nor the judge's (0)
 
 
 def tune_doc(per_trial: int) -> dict:
@@ -95,10 +108,38 @@ def corner_spec(spec: CampaignSpec) -> CampaignSpec:
     return replace(out, seed=13, overrides=spec.overrides)
 
 
-def fly(pool, spec: CampaignSpec, n: int) -> list[dict]:
+def fly(pool, spec: CampaignSpec, n: int | list[int]) -> list[dict]:
+    """Flights 0..n-1 of `spec` (or the flights listed), in flight order."""
     rows: list[dict] = []
-    pool.run(spec.payload(), range(n), rows.append)
+    pool.run(spec.payload(), range(n) if isinstance(n, int) else list(n), rows.append)
     return sorted(rows, key=lambda r: r["flight"])
+
+
+def screen_rows(pool, cfg, base, out: Path, m: int) -> list[dict]:
+    """--screen: the paper's sets on flights 0..m-1 of the default SPEC, seed 14 (cached
+    in DIR/screen.json)."""
+    path = out / "screen.json"
+    if path.exists():
+        rows = json.loads(path.read_text())
+        if len(rows) == m:
+            return rows
+    rows = fly(pool, spec_for(cfg, base, {}, SCREEN_SEED), m)
+    path.write_text(json.dumps(rows, default=str))
+    return rows
+
+
+def hardest(rows: list[dict], k: int) -> list[int]:
+    """The k flights of `rows` (not crashed) with the largest RMSE, largest first."""
+    flown = [r for r in rows if flight_value(r, "crashes") == 0.0]
+    return [r["flight"] for r in sorted(flown, key=lambda r: -flight_value(r, "rmse"))[:k]]
+
+
+def hard_term(rows: list[dict], limit: float) -> tuple[float, float]:
+    """The hard flights' part of a trial's value: 10 x the excess of their worst RMSE over
+    `limit` (the paper's screen worst, m) plus 10 per crash; and that worst RMSE."""
+    worst = max(flight_value(r, "rmse") for r in rows)
+    crashes = sum(flight_value(r, "crashes") for r in rows)
+    return 10.0 * max(0.0, worst / limit - 1.0) + 10.0 * crashes, worst
 
 
 def per_flight(rows: list[dict]) -> dict[str, np.ndarray]:
@@ -145,6 +186,56 @@ def print_table(judged: dict[str, list[dict]], flights: int) -> None:
         print(table_row(name, rows))
 
 
+def run_round(a, study, cfg, base, pool, hard: list[int], limit: float,
+              start: dict | None, t0: float):
+    """One study's trials (trial 0 the paper's sets; `start`, a previous round's best, trial
+    1); the best trial."""
+    if not study.trials:
+        study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
+        if start is not None:
+            study.enqueue_trial(start)
+    while complete_trials(study) < a.trials:
+        trial = study.ask()
+        mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
+                for b in cfg.bounds}
+        spec = spec_for(cfg, base, mult, 11)
+        v = per_flight(fly(pool, spec, a.per_trial))
+        stress_rows = (fly(pool, rotor_loss_spec(spec), a.rotor_loss) if a.rotor_loss
+                       else []) + (fly(pool, corner_spec(spec), a.corner) if a.corner
+                                   else [])
+        stress = per_flight(stress_rows) if stress_rows else None
+        means = summary(v)
+        if stress is not None:
+            means["rmse_worst"] = max(means["rmse_worst"], float(stress["rmse"].max()))
+            means["crashes"] += float(stress["crashes"].sum()) / a.per_trial
+            means["stress_rmse_worst"] = float(stress["rmse"].max())
+        trial.set_user_attr("means", means)
+        ref = study.trials[0].user_attrs.get("means", means)
+        flights = list(v["rmse"]) + (list(stress["rmse"]) if stress is not None else [])
+        trial.set_user_attr("rmse_flights", [float(x) for x in flights])
+        value = score(v, ref, stress)
+        if a.paired:  # no flight worse than the paper's on that same flight
+            paper = study.trials[0].user_attrs.get("rmse_flights", flights)
+            worst = max(x / p for x, p in zip(flights, paper, strict=True))
+            value += 10.0 * max(0.0, worst - 1.0)
+            trial.set_user_attr("paired_worst", worst)
+        hard_text = ""
+        if hard:  # the screen's hardest flights against the paper's screen worst
+            extra, hard_worst = hard_term(fly(pool, spec_for(cfg, base, mult, SCREEN_SEED),
+                                              hard), limit)
+            value += extra
+            trial.set_user_attr("hard_rmse_worst", hard_worst)
+            hard_text = f", hard {hard_worst * 100:.2f}"
+        study.tell(trial, value)
+        best = study.best_trial
+        print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
+              f"settling {means['settling']:.2f} s, rmse {means['rmse'] * 100:.2f} cm "
+              f"(worst {means['rmse_worst'] * 100:.2f}{hard_text}), "
+              f"crashes {means['crashes'] * a.per_trial:.0f}); best {best.value:.3f} "
+              f"(trial {best.number}); {time.perf_counter() - t0:.0f} s", flush=True)
+    return study.best_trial
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=30)
@@ -157,12 +248,22 @@ def main() -> None:
     ap.add_argument("--paired", action="store_true",
                     help="add 10 x the excess of the largest per-flight RMSE ratio to the "
                          "paper's sets on the same flight (no flight worse than the paper's)")
+    ap.add_argument("--screen", type=int, default=0, metavar="M",
+                    help="the paper's sets on M screening flights (seed 14): --hardest's pool")
+    ap.add_argument("--hardest", type=int, default=0, metavar="K",
+                    help="every trial also flies the K screening flights hardest for the paper "
+                         "(worst RMSE against the paper's screen worst, crashes)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="with --screen: rounds of --trials, the best's screen flights over the "
+                         "paper's screen worst added to the hard flights after each")
     ap.add_argument("--flights", type=int, default=200)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="paper10k")
     ap.add_argument("--table", action="store_true",
                     help="only print the table of DIR/judge.json (a finished run)")
     a = ap.parse_args()
+    if a.hardest and not a.screen or a.hardest > a.screen:
+        ap.error("--hardest K needs --screen M with K <= M")
     out = Path(a.out)
     if a.table:
         judged = json.loads((out / "judge.json").read_text())["rows"]
@@ -173,45 +274,36 @@ def main() -> None:
     t0, c0 = time.perf_counter(), os.times()
     cfg = parse_tune(tune_doc(a.per_trial), "paper10k", Path("."))
     base = resolve_base(cfg)
-    study = open_study(open_storage(default_url(out)), cfg.study, ["minimize"],
-                       make_sampler("tpe", 0, 1))
+    storage = open_storage(default_url(out))
     pool = LocalPool(a.workers)
     try:
-        if not study.trials:
-            study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
-        while complete_trials(study) < a.trials:
-            trial = study.ask()
-            mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
-                    for b in cfg.bounds}
-            spec = spec_for(cfg, base, mult, 11)
-            v = per_flight(fly(pool, spec, a.per_trial))
-            stress_rows = (fly(pool, rotor_loss_spec(spec), a.rotor_loss) if a.rotor_loss
-                           else []) + (fly(pool, corner_spec(spec), a.corner) if a.corner
-                                       else [])
-            stress = per_flight(stress_rows) if stress_rows else None
-            means = summary(v)
-            if stress is not None:
-                means["rmse_worst"] = max(means["rmse_worst"], float(stress["rmse"].max()))
-                means["crashes"] += float(stress["crashes"].sum()) / a.per_trial
-                means["stress_rmse_worst"] = float(stress["rmse"].max())
-            trial.set_user_attr("means", means)
-            ref = study.trials[0].user_attrs.get("means", means)
-            flights = list(v["rmse"]) + (list(stress["rmse"]) if stress is not None else [])
-            trial.set_user_attr("rmse_flights", [float(x) for x in flights])
-            value = score(v, ref, stress)
-            if a.paired:  # no flight worse than the paper's on that same flight
-                paper = study.trials[0].user_attrs.get("rmse_flights", flights)
-                worst = max(x / p for x, p in zip(flights, paper, strict=True))
-                value += 10.0 * max(0.0, worst - 1.0)
-                trial.set_user_attr("paired_worst", worst)
-            study.tell(trial, value)
-            best = study.best_trial
-            print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
-                  f"settling {means['settling']:.2f} s, rmse {means['rmse'] * 100:.2f} cm "
-                  f"(worst {means['rmse_worst'] * 100:.2f}), "
-                  f"crashes {means['crashes'] * a.per_trial:.0f}); best {best.value:.3f} "
-                  f"(trial {best.number}); {time.perf_counter() - t0:.0f} s", flush=True)
-        best = study.best_trial
+        hard: list[int] = []
+        limit = 0.0
+        if a.screen:
+            screen = screen_rows(pool, cfg, base, out, a.screen)
+            limit = max(flight_value(r, "rmse") for r in screen
+                        if flight_value(r, "crashes") == 0.0)
+            hard = hardest(screen, a.hardest)
+            print(f"screen: the paper's sets on {a.screen} flights (seed {SCREEN_SEED}): worst "
+                  f"RMSE {limit * 100:.3f} cm; hardest {hard}; "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+        start: dict | None = None
+        for rnd in range(max(1, a.rounds)):
+            name = cfg.study if rnd == 0 else f"{cfg.study}_r{rnd}"
+            study = open_study(storage, name, ["minimize"], make_sampler("tpe", rnd, 1))
+            best = run_round(a, study, cfg, base, pool, hard, limit, start, t0)
+            start = dict(best.params)
+            if not (a.screen and a.rounds > 1):
+                break
+            rows = fly(pool, spec_for(cfg, base, start, SCREEN_SEED), a.screen)
+            over = [r["flight"] for r in rows if flight_value(r, "rmse") > limit]
+            worst = max(flight_value(r, "rmse") for r in rows)
+            print(f"round {rnd}: best trial {best.number} on the screen: worst RMSE "
+                  f"{worst * 100:.3f} cm (paper {limit * 100:.3f}); over: {over}; "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+            if not over:
+                break
+            hard = sorted(set(hard) | set(over))
         tuned_s = time.perf_counter() - t0
         print(f"tuned: {a.trials} trials x {a.per_trial} flights in {tuned_s:.0f} s; best trial "
               f"{best.number}: " + ", ".join(f"{k} {v:.3g}" for k, v in

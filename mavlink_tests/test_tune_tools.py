@@ -1,0 +1,89 @@
+"""The issue-16 benchmarks' robustness options, on tiny runs: tools/tune_paper10k.py's
+`--screen M --hardest K` (every trial also flies the screening flights hardest for the
+paper's sets, judged against the paper's worst on the screen) and tools/tune_250hz.py's
+`--verify N` (a set meeting the target on its tuning flights must meet it on N more).
+
+What is asserted: the screen is the paper's sets on M flights of seed 14, kept in
+DIR/screen.json; the hardest flight is the screen's largest RMSE, and trial 0 (the paper's
+sets) re-flies it to the same RMSE, so its hard-flight term is 0 and its value is exactly 1;
+`--hardest` without `--screen` is one error line, exit 2. `verify` fails the paper's sets at
+250 Hz with 20 ms lag and 2 steps of delay (they saturate) and names the figures.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+
+
+def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(TOOLS / "tune_paper10k.py"), *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_hardest_screen_flight_is_reflown_by_trial_0_and_scores_the_paper_1(tmp_path):
+    sys.path.insert(0, str(TOOLS))
+    from tune_paper10k import hardest
+
+    from octo_sitl.tune.study import flight_value
+
+    out = tmp_path / "p10k"
+    p = _run("--trials", "1", "--per-trial", "1", "--screen", "2", "--hardest", "1",
+             "--flights", "1", "--workers", "1", "--out", str(out), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    screen = json.loads((out / "screen.json").read_text())
+    assert [r["flight"] for r in screen] == [0, 1]
+    worst = max(flight_value(r, "rmse") for r in screen)
+    top = hardest(screen, 1)
+    assert flight_value(next(r for r in screen if r["flight"] == top[0]), "rmse") == worst
+    assert f"worst RMSE {worst * 100:.3f} cm; hardest {top}" in p.stdout
+    m = re.search(r"^trial 0: ([0-9.]+) .*hard ([0-9.]+)\)", p.stdout, re.M)
+    assert m, p.stdout
+    assert m.group(1) == "1.000"  # the paper's sets: no excess over themselves
+    assert m.group(2) == f"{worst * 100:.2f}"  # the same flight, the same set, the same RMSE
+    assert (out / "judge.json").exists()
+
+
+def test_hardest_without_screen_is_an_error_exit_2_nothing_written(tmp_path, monkeypatch,
+                                                                    capsys):
+    sys.path.insert(0, str(TOOLS))
+    import tune_paper10k
+
+    monkeypatch.setattr(sys, "argv", ["tune_paper10k.py", "--hardest", "2", "--out",
+                                      str(tmp_path / "x")])
+    with pytest.raises(SystemExit) as e:
+        tune_paper10k.main()
+    assert e.value.code == 2
+    assert "--hardest K needs --screen M" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "x").exists()
+
+
+def test_verify_fails_the_paper_sets_at_250hz_and_names_the_figures():
+    sys.path.insert(0, str(TOOLS))
+    import tune_250hz as t
+
+    from octo_sitl.campaign.pool import LocalPool
+    from octo_sitl.tune.config import parse_tune
+    from octo_sitl.tune.study import multipliers, resolve_base, start_params
+
+    cfg = parse_tune(t.tune_doc(2, 0, integral="ratio", max_bandwidth=t.delay_bandwidth()),
+                     "test", Path("."))
+    base = resolve_base(cfg)
+    pool = LocalPool(1)
+    try:
+        ok, text = t.verify(pool, cfg, base, multipliers(cfg, base, start_params(cfg, base)), 1)
+    finally:
+        pool.close()
+    assert not ok
+    m = re.fullmatch(r"verify on 1 flights \(seed 3\): worst RMSE ([0-9.]+) cm, saturated "
+                     r"([0-9.]+) %, ([01]) crashed", text)
+    assert m, text
+    # the paper's sets at this design point: far off the 1 cm / 1 % target, or crashed
+    assert float(m.group(1)) > 1.0 or float(m.group(2)) > 1.0 or m.group(3) == "1"
