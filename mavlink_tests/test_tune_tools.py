@@ -87,3 +87,35 @@ def test_verify_fails_the_paper_sets_at_250hz_and_names_the_figures():
     assert m, text
     # the paper's sets at this design point: far off the 1 cm / 1 % target, or crashed
     assert float(m.group(1)) > 1.0 or float(m.group(2)) > 1.0 or m.group(3) == "1"
+
+
+def test_each_flight_set_draws_with_its_own_seed_in_the_workers():
+    """The workers rebuild a SPEC from its payload (its document): the screen (14), the
+    judge (0), the tuning (11), corner (13) and rotor-loss (12) flights of tune_paper10k and
+    tune_250hz's judge (0) and --verify (3) flights must carry their seed there, not the
+    tuning flights' (a seed set on the dataclass alone flew the tuning flights' draws)."""
+    sys.path.insert(0, str(TOOLS))
+    from dataclasses import replace
+
+    import tune_250hz
+    import tune_paper10k as t
+
+    from octo_sitl.campaign.spec import CampaignSpec
+    from octo_sitl.tune.config import parse_tune
+    from octo_sitl.tune.study import resolve_base, trial_spec
+
+    def seed(spec) -> int:
+        return CampaignSpec.from_payload(spec.payload()).seed
+
+    cfg = parse_tune(t.tune_doc(2), "test", Path("."))
+    base = resolve_base(cfg)
+    for s in (0, 11, t.SCREEN_SEED):
+        assert seed(t.spec_for(cfg, base, {}, s)) == s
+    trial = t.spec_for(cfg, base, {}, 11)
+    assert seed(t.corner_spec(trial)) == 13 and seed(t.rotor_loss_spec(trial)) == 12
+    assert t.corner_spec(trial).overrides == trial.overrides  # still the trial's gain set
+    c250 = parse_tune(tune_250hz.tune_doc(2, 0), "test", Path("."))
+    b250 = resolve_base(c250)
+    for s in (0, tune_250hz.VERIFY_SEED):
+        c = replace(c250, spec=replace(c250.spec, seed=s))
+        assert seed(trial_spec(c, b250, {})) == s

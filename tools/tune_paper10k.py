@@ -2,6 +2,7 @@
 
     python tools/tune_paper10k.py [--trials 30] [--per-trial 8] [--rotor-loss 0] [--corner 0]
                                   [--paired] [--screen M --hardest K [--rounds R]]
+                                  [--warm JSON]
                                   [--flights 200] [--workers 2] [--out DIR]
 
 1. Tunes the x/y/z kp, kv, ki factors of the paper's sets (10 kHz, TPE seed 0, multipliers
@@ -34,7 +35,10 @@
    flies the whole screen; the screening flights where its RMSE exceeds the paper's screen
    worst join the hard flights, and a new study (DIR/study.db, name paper10k_rN) starts from
    the paper's sets and the last round's best, `--trials` more; it stops early at a round
-   whose best is within the paper's screen worst on every screening flight.
+   whose best is within the paper's screen worst on every screening flight. `--trials N0,N1`:
+   N0 trials in round 0, N1 in the rounds after.
+   `--warm JSON`: trial 1 of a new study is the set whose "params" JSON (a previous run's
+   DIR/judge.json) holds (Optuna enqueue_trial), after the paper's sets at trial 0.
 2. Judges the paper's sets and the best trial on flights 0..`--flights`-1 of the default SPEC
    (seed 0) in one run, and prints per set the mean and worst of the per-flight worst
    overshoot (%), worst 2 % settling time (s; the window when it never settles) and largest
@@ -86,26 +90,27 @@ def tune_doc(per_trial: int) -> dict:
 def spec_for(cfg, base, mult: dict, seed: int) -> CampaignSpec:
     """The trial's SPEC with the default SPEC's motor-lag distribution and seed `seed`."""
     spec = trial_spec(replace(cfg, spec=replace(cfg.spec, seed=seed)), base, mult)
-    out = with_inputs(spec, motor_lag_s=LAG)
-    return replace(out, seed=seed, overrides=spec.overrides)
+    out = with_inputs(spec, motor_lag_s=LAG)  # the seed as spec's (in its document too)
+    return replace(out, overrides=spec.overrides)
 
 
 def rotor_loss_spec(spec: CampaignSpec) -> CampaignSpec:
     """`spec` (a trial's) with a rotor always lost, late (18-24 s), seed 12."""
-    out = with_inputs(spec, failure_rotor={"choice": list(range(1, 9))},
+    out = with_inputs(replace(spec, seed=12), failure_rotor={"choice": list(range(1, 9))},
                       failure_time_s={"uniform": [18.0, 24.0]})
-    return replace(out, seed=12, overrides=spec.overrides)
+    return replace(out, overrides=spec.overrides)
 
 
 def corner_spec(spec: CampaignSpec) -> CampaignSpec:
     """`spec` (a trial's) at the default SPEC's hard corner: disturbance 5-6 N m, motor lag
     4-5 ms, mass +5-10 %, a rotor (1-8) lost at 18-24 s; seed 13."""
-    out = with_inputs(spec, disturbance_amplitude_N_m={"uniform": [5.0, 6.0]},
+    out = with_inputs(replace(spec, seed=13),
+                      disturbance_amplitude_N_m={"uniform": [5.0, 6.0]},
                       motor_lag_s={"uniform": [0.004, 0.005]},
                       mass_scale={"uniform": [1.05, 1.1]},
                       failure_rotor={"choice": list(range(1, 9))},
                       failure_time_s={"uniform": [18.0, 24.0]})
-    return replace(out, seed=13, overrides=spec.overrides)
+    return replace(out, overrides=spec.overrides)
 
 
 def fly(pool, spec: CampaignSpec, n: int | list[int]) -> list[dict]:
@@ -187,14 +192,14 @@ def print_table(judged: dict[str, list[dict]], flights: int) -> None:
 
 
 def run_round(a, study, cfg, base, pool, hard: list[int], limit: float,
-              start: dict | None, t0: float):
-    """One study's trials (trial 0 the paper's sets; `start`, a previous round's best, trial
-    1); the best trial."""
+              start: dict | None, t0: float, trials: int):
+    """One study's trials, `trials` in all (trial 0 the paper's sets; `start`, a previous
+    round's best or --warm, trial 1); the best trial."""
     if not study.trials:
         study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
         if start is not None:
             study.enqueue_trial(start)
-    while complete_trials(study) < a.trials:
+    while complete_trials(study) < trials:
         trial = study.ask()
         mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
                 for b in cfg.bounds}
@@ -238,7 +243,9 @@ def run_round(a, study, cfg, base, pool, hard: list[int], limit: float,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=30)
+    ap.add_argument("--trials", type=lambda v: [int(x) for x in v.split(",")], default=[30],
+                    help="trials per round: N, or N0,N1,... (round r the r-th, the last "
+                         "for the rounds after)")
     ap.add_argument("--per-trial", type=int, default=8)
     ap.add_argument("--rotor-loss", type=int, default=0,
                     help="rotor-loss flights added to every trial (worst RMSE, crashes)")
@@ -256,6 +263,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1,
                     help="with --screen: rounds of --trials, the best's screen flights over the "
                          "paper's screen worst added to the hard flights after each")
+    ap.add_argument("--warm", metavar="JSON",
+                    help="enqueue the set of this JSON's params (a judge.json) as trial 1")
     ap.add_argument("--flights", type=int, default=200)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="paper10k")
@@ -267,7 +276,7 @@ def main() -> None:
     out = Path(a.out)
     if a.table:
         judged = json.loads((out / "judge.json").read_text())["rows"]
-        print_table(judged, len(judged["paper"]))
+        print_table(judged, len(next(iter(judged.values()))))
         return
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
@@ -287,11 +296,13 @@ def main() -> None:
             print(f"screen: the paper's sets on {a.screen} flights (seed {SCREEN_SEED}): worst "
                   f"RMSE {limit * 100:.3f} cm; hardest {hard}; "
                   f"{time.perf_counter() - t0:.0f} s", flush=True)
-        start: dict | None = None
+        start: dict | None = (json.loads(Path(a.warm).read_text())["params"] if a.warm
+                              else None)
         for rnd in range(max(1, a.rounds)):
             name = cfg.study if rnd == 0 else f"{cfg.study}_r{rnd}"
             study = open_study(storage, name, ["minimize"], make_sampler("tpe", rnd, 1))
-            best = run_round(a, study, cfg, base, pool, hard, limit, start, t0)
+            best = run_round(a, study, cfg, base, pool, hard, limit, start, t0,
+                             a.trials[min(rnd, len(a.trials) - 1)])
             start = dict(best.params)
             if not (a.screen and a.rounds > 1):
                 break
@@ -305,17 +316,17 @@ def main() -> None:
                 break
             hard = sorted(set(hard) | set(over))
         tuned_s = time.perf_counter() - t0
-        print(f"tuned: {a.trials} trials x {a.per_trial} flights in {tuned_s:.0f} s; best trial "
-              f"{best.number}: " + ", ".join(f"{k} {v:.3g}" for k, v in
-                                             sorted(best.params.items())), flush=True)
+        print(f"tuned in {tuned_s:.0f} s; best trial {best.number} of study "
+              f"{study.study_name}: " + ", ".join(f"{k} {v:.3g}" for k, v in
+                                                  sorted(best.params.items())), flush=True)
         judged: dict[str, list[dict]] = {}
-        for name, mult in (("paper", {}), ("tuned", dict(best.params))):
+        for name, mult in (("tuned", dict(best.params)), ("paper", {})):
             judged[name] = fly(pool, spec_for(cfg, base, mult, 0), a.flights)
             print(f"judged {name}: {time.perf_counter() - t0:.0f} s", flush=True)
+            (out / "judge.json").write_text(json.dumps(  # after each set: a partial run keeps it
+                {"params": best.params, "trial": best.number, "rows": judged}, default=str))
     finally:
         pool.close()
-    (out / "judge.json").write_text(json.dumps(
-        {"params": best.params, "trial": best.number, "rows": judged}, default=str))
     c1 = os.times()
     print_table(judged, a.flights)
     cpu = (c1.children_user + c1.children_system + c1.user + c1.system

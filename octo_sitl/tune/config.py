@@ -353,8 +353,11 @@ def aggregate(values: list[float], how: str, alpha: float) -> float:
 
 
 def with_inputs(spec: CampaignSpec, **inputs: Any) -> CampaignSpec:
-    """`spec` with constant inputs set (the tuner's fixed ones)."""
+    """`spec` with constant inputs set (the tuner's fixed ones). The seed is `spec.seed`,
+    written into the document too: a worker rebuilds the SPEC from the document (payload),
+    so a seed set with dataclasses.replace alone would not reach the flights' draws."""
     doc = dict(spec.document)
+    doc["seed"] = spec.seed
     doc["inputs"] = {**(doc.get("inputs") or {}), **inputs}
     new = CampaignSpec.from_doc(doc)
     return replace(new, scenario_file=spec.scenario_file, scenario_text=spec.scenario_text)
