@@ -82,8 +82,9 @@ def test_verify_fails_the_paper_sets_at_250hz_and_names_the_figures():
     finally:
         pool.close()
     assert not ok
-    m = re.fullmatch(r"verify on 1 flights \(seed 3\): worst RMSE ([0-9.]+) cm, saturated "
-                     r"([0-9.]+) %, ([01]) crashed", text)
+    num = r"([0-9.]+(?:e[+-][0-9]+)?)"  # %.3g: 0.854, 4.96e+03
+    m = re.fullmatch(rf"verify on 1 flights \(seed 3\): worst RMSE {num} cm, saturated "
+                     rf"{num} %, ([01]) crashed", text)
     assert m, text
     # the paper's sets at this design point: far off the 1 cm / 1 % target, or crashed
     assert float(m.group(1)) > 1.0 or float(m.group(2)) > 1.0 or m.group(3) == "1"
