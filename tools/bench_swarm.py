@@ -7,14 +7,16 @@ one compiled kernel with vehicle contacts) at N = 1, 8, 64, and today's single-v
 
 A vehicle-step is one control step of one vehicle (with its physics steps). Prints the best
 of --repeat runs for each and the ratio to the single-vehicle loop's steps/s (issue 15's goal:
->= 3x at N = 64), by wall time of the flight loop and by this process's CPU time over the
-whole call (set-up included; the kernel runs in one thread, so on a loaded machine the CPU
-figure is the steadier one). Kernels are loaded (or compiled) by a short flight first.
-Then, to show where a step's time goes, the CPU time of the physics part alone (one RK4
-step of `dyn.physics_steps` at the control rate, 100,000 steps hovering 1 m up, best of 5):
-the rest of a single-loop step is the control step (detector, PIV laws, fuzzy scheduling,
-reference, log row), and of the swarm's batched physics (physics/dynamics_batch.py, the RK4
-vectorised across the vehicles, N = the largest -n) per vehicle-step.
+>= 3x at N = 64), by wall time and by this process's CPU time of the flight loop (the kernel
+runs in one thread, so on a loaded machine the CPU figure is the steadier one), and the CPU
+ratio of each swarm to the single loop flown in the same round (rounds interleave the single
+loop and the swarms: this machine's speed drifts over minutes). Kernels are loaded (or
+compiled) by a short flight first. Then, to show where a step's time goes, the CPU time of
+the physics part alone (one RK4 step of `dyn.physics_steps` at the control rate, 100,000
+steps hovering 1 m up, best of 5): the rest of a single-loop step is the control step
+(detector, PIV laws, fuzzy scheduling, reference, log row), and of the swarm's batched
+physics (physics/dynamics_batch.py, the RK4 vectorised across the vehicles, N = the largest
+-n) per vehicle-step.
 """
 
 from __future__ import annotations
@@ -55,36 +57,41 @@ def main() -> None:
     fly_swarm(airframe, short, formations[args.n[0]], config)
     print(f"kernel load/compile: {time.perf_counter() - t0:.2f} s")
     print(f"{args.duration:g} s of the paper's scenario, control {config.control_rate:g} Hz, "
-          f"physics {config.physics_rate:g} Hz, best of {args.repeat}")
+          f"physics {config.physics_rate:g} Hz, {args.repeat} interleaved rounds")
 
-    def timed(run):
-        """(result, best wall s, best CPU s) over --repeat runs."""
-        best = None
-        cpu = float("inf")
-        for _ in range(args.repeat):
-            c0 = time.process_time()
-            r = run()
-            cpu = min(cpu, time.process_time() - c0)
-            if best is None or r.wall_time < best.wall_time:
-                best = r
-        return best, best.wall_time, cpu
-
-    res, wall, cpu = timed(lambda: fly(airframe, scenario, config))
-    single, single_cpu = res.control_steps / wall, res.control_steps / cpu
-    print(f"single-vehicle loop (sim/loop.py fly): {res.control_steps:,} steps in "
-          f"{wall:.3f} s wall = {single:,.0f} steps/s; {cpu:.3f} s CPU = "
-          f"{single_cpu:,.0f} steps/s")
-    variants = [(True, "")] + ([(False, " per vehicle")] if args.per_vehicle else [])
-    for n in args.n:
-        for lanes, label in variants:
-            res, wall, cpu = timed(lambda n=n, lanes=lanes: fly_swarm(
-                airframe, scenario, formations[n], config, lanes=lanes))
-            steps = sum(v.control_steps for v in res.vehicles)
-            crashed = sum(v.crash_time is not None for v in res.vehicles)
-            print(f"swarm N = {n:3d}{label}: {steps:,} vehicle-steps in {wall:.3f} s wall = "
-                  f"{steps / wall:,.0f}/s = {steps / wall / single:.2f}x; {cpu:.3f} s CPU = "
-                  f"{steps / cpu:,.0f}/s = {steps / cpu / single_cpu:.2f}x the single loop"
-                  + (f" ({crashed} crashed)" if crashed else ""))
+    # Interleaved rounds: each round flies the single loop, then every swarm, so that each
+    # swarm's ratio is taken against the single loop flown next to it (this machine's speed
+    # drifts over minutes); the best of the rounds is printed too. Both figures are the
+    # flight loop's own (FlightResult/SwarmResult wall_time and cpu_time: the set-up and the
+    # results, e.g. 64 vehicles' logs allocated and cut, are counted in neither).
+    variants = [(n, lanes, label) for n in args.n
+                for lanes, label in [(True, "")] + ([(False, " per vehicle")]
+                                                    if args.per_vehicle else [])]
+    rounds = []
+    for _ in range(args.repeat):
+        single_r = fly(airframe, scenario, config)
+        rounds.append((single_r, [fly_swarm(airframe, scenario, formations[n], config,
+                                            lanes=lanes) for n, lanes, _ in variants]))
+    steps1 = rounds[0][0].control_steps
+    wall1 = min(r[0].wall_time for r in rounds)
+    cpu1 = min(r[0].cpu_time for r in rounds)
+    single, single_cpu = steps1 / wall1, steps1 / cpu1
+    print(f"single-vehicle loop (sim/loop.py fly): {steps1:,} steps in {wall1:.3f} s wall = "
+          f"{single:,.0f} steps/s; {cpu1:.3f} s CPU = {single_cpu:,.0f} steps/s (best)")
+    for k, (n, _, label) in enumerate(variants):
+        res = rounds[0][1][k]
+        steps = sum(v.control_steps for v in res.vehicles)
+        wall = min(r[1][k].wall_time for r in rounds)
+        cpu = min(r[1][k].cpu_time for r in rounds)
+        per_round = sorted((r[0].cpu_time / r[0].control_steps) / (r[1][k].cpu_time / steps)
+                           for r in rounds)
+        crashed = sum(v.crash_time is not None for v in res.vehicles)
+        print(f"swarm N = {n:3d}{label}: {steps:,} vehicle-steps in {wall:.3f} s wall = "
+              f"{steps / wall:,.0f}/s = {steps / wall / single:.2f}x; {cpu:.3f} s CPU = "
+              f"{steps / cpu:,.0f}/s = {steps / cpu / single_cpu:.2f}x the single loop (best "
+              f"of each); CPU ratio to the single loop of the same round: median "
+              f"{per_round[len(per_round) // 2]:.2f}x, range {per_round[0]:.2f}-"
+              f"{per_round[-1]:.2f}x" + (f" ({crashed} crashed)" if crashed else ""))
     physics = physics_step_cpu(airframe, scenario, 1.0 / config.physics_rate)
     print(f"physics alone (one RK4 step): {physics * 1e9:,.0f} ns CPU per step = "
           f"{physics * single_cpu:.0%} of a single-loop step ({1e9 / single_cpu:,.0f} ns)")

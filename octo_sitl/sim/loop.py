@@ -141,6 +141,7 @@ class FlightResult:
     max_contact_speed: float = 0.0  # m/s into the surface, the fastest contact
     last_contact: str = ""  # the primitive of the last contact, e.g. "wall 'north'"
     payload_time: float | None = None  # s, when the payload was picked up or dropped
+    cpu_time: float = math.nan  # s of this process's CPU over the flight loop (benchmarks)
 
 
 # inline="always": numba pastes the body into each caller (a plain call with ~40 array
@@ -369,7 +370,7 @@ def fly(
     sigma = config.gyro_noise_density * math.sqrt(config.control_rate)
     rng = np.random.default_rng(config.noise_seed) if sigma > 0.0 else None
     no_noise = np.zeros((0, 3))
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), time.process_time()
     row = 0
     while row < n_rows:
         n = min(chunk, n_rows - row)
@@ -386,7 +387,7 @@ def fly(
             progress(row / config.log_rate, scenario.duration)
         if done < n:
             break
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     crash_t = None if math.isnan(events[E_CRASH]) else float(events[E_CRASH])
     flip_t = None if math.isnan(events[E_FLIP]) else float(events[E_FLIP])
     pp = pm.params
@@ -408,4 +409,5 @@ def fly(
         max_contact_speed=float(pp[dyn.P_MAX_HIT_SPEED]),
         last_contact=last_hit,
         payload_time=applied_time(pp),
+        cpu_time=cpu,
     )

@@ -247,6 +247,7 @@ class SwarmResult:
     n_contacts: int  # all of them (contacts keeps the first MAX_EVENTS)
     wall_time: float  # s
     control_steps: int  # per vehicle flown to the end (the longest)
+    cpu_time: float = math.nan  # s of this process's CPU over the flight loop (benchmarks)
 
     @property
     def collisions(self) -> tuple[VehicleContact, ...]:
@@ -339,6 +340,7 @@ def fly_swarm(
     ev_log = np.zeros((MAX_EVENTS, sw.EV_FIELDS))
     n_ev = np.zeros(1, dtype=np.int64)
     wind_down = float(pm.params[dyn.P_WIND + 2])
+    cpu0 = time.process_time()
     wall = run_chunks(
         n_rows, per_row, phys_per_ctrl, sched_every, config, chunk_seconds, progress,
         scenario.duration, rngs, sigma,
@@ -350,6 +352,7 @@ def fly_swarm(
          log, events, rows_done, c_a, _stack([dm.params for _ in range(n)]), ds,
          config.reallocation, fs, air, w_delay),
         (pm.world, hull, touching, ev_buf, ev_log, n_ev, downwash, wind_down, True), lanes)
+    cpu = time.process_time() - cpu0
     contacts = tuple(VehicleContact(float(e[sw.EV_T]), int(e[sw.EV_I]), int(e[sw.EV_J]),
                                     float(e[sw.EV_SPEED]), int(e[sw.EV_KIND]) == sw.HIT_CRASH,
                                     int(e[sw.EV_STRIKER]))
@@ -357,7 +360,7 @@ def fly_swarm(
     results = tuple(_vehicle_result(log[v, : rows_done[v]], events[v], pp[v], ds[v],
                                     pm.world_names, wall, v, contacts) for v in range(n))
     return SwarmResult(results, tuple(refs), contacts, int(n_ev[0]), wall,
-                       max(r.control_steps for r in results))
+                       max(r.control_steps for r in results), cpu)
 
 
 def run_chunks(n_rows: int, per_row: int, phys_per_ctrl: int, sched_every: int,
