@@ -120,3 +120,59 @@ def test_each_flight_set_draws_with_its_own_seed_in_the_workers():
     for s in (0, tune_250hz.VERIFY_SEED):
         c = replace(c250, spec=replace(c250.spec, seed=s))
         assert seed(trial_spec(c, b250, {})) == s
+
+
+def test_late_flights_and_inertia_corners_reach_the_workers():
+    """tune_paper10k's --late flights (seed 15: 5-6 N m at 15-19 s, lag 3-4 ms, flight 69's
+    character) and tune_250hz's --inertia-corners (the study's flights at inertia 1.2 and
+    0.8) as a worker draws them; the 250 Hz verify and judge flights keep the whole spread
+    (seed 0's flights 3 and 11 at 0.813 and 0.815, the two a set tuned without the corner
+    failed)."""
+    sys.path.insert(0, str(TOOLS))
+    import tune_250hz
+    import tune_paper10k as t
+
+    from octo_sitl.campaign.spec import CampaignSpec
+    from octo_sitl.tune.config import parse_tune
+    from octo_sitl.tune.study import resolve_base, trial_spec
+
+    def worker(spec) -> CampaignSpec:
+        return CampaignSpec.from_payload(spec.payload())
+
+    cfg = parse_tune(t.tune_doc(2), "test", Path("."))
+    base = resolve_base(cfg)
+    trial = t.spec_for(cfg, base, {"x.kp": 1.5}, 11)
+    late = worker(t.late_spec(trial))
+    assert late.seed == t.LATE_SEED == 15
+    assert t.late_spec(trial).overrides == trial.overrides  # still the trial's gain set
+    for f in range(5):
+        d = late.sample(f)
+        assert 5.0 <= d["disturbance_amplitude_N_m"] <= 6.0
+        assert 15.0 <= d["disturbance_time_s"] <= 19.0
+        assert 0.003 <= d["motor_lag_s"] <= 0.004
+    c = parse_tune(tune_250hz.tune_doc(2, 0, integral="ratio", inertia_corners=True), "test",
+                   Path("."))
+    b = resolve_base(c)
+    study = worker(trial_spec(c, b, {}))
+    assert [study.sample(f)["inertia_scale"] for f in range(2)] == [1.2, 0.8]
+    judge = worker(tune_250hz.spread(c.spec, 0))
+    assert judge.seed == 0
+    assert [round(judge.sample(f)["inertia_scale"], 3) for f in (3, 11)] == [0.813, 0.815]
+
+
+def test_box_bounds_and_box_without_warm_is_an_error_exit_2(tmp_path, monkeypatch, capsys):
+    sys.path.insert(0, str(TOOLS))
+    import tune_paper10k
+
+    from octo_sitl.tune.config import Bound
+
+    b = Bound("y", "kp", 0.4, 2.5)
+    assert tune_paper10k.bounds(b, {"y.kp": 2.4}, 1.2) == pytest.approx((2.0, 2.88))
+    assert tune_paper10k.bounds(b, {"y.kp": 2.4}, None) == (0.4, 2.5)
+    monkeypatch.setattr(sys, "argv", ["tune_paper10k.py", "--box", "1.3", "--out",
+                                      str(tmp_path / "x")])
+    with pytest.raises(SystemExit) as e:
+        tune_paper10k.main()
+    assert e.value.code == 2
+    assert "--box F needs --warm JSON" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "x").exists()

@@ -4,7 +4,7 @@ extra 4 ms steps of delay, searched by `octo-sitl tune`'s study within a wall-ti
     python tools/tune_250hz.py [--minutes 30] [--per-trial 2] [--workers 2] [--seed 0]
         [--sampler cmaes|tpe] [--space physical|scales] [--integral rate|ratio]
         [--cap-bandwidth] [--saturation-weight 0.1] [--saturation-limit F]
-        [--stop-at-target] [--verify N] [--judge 20] [--out DIR]
+        [--stop-at-target] [--verify N] [--inertia-corners] [--judge 20] [--out DIR]
     python tools/tune_250hz.py --judge-only DIR/best.json [--cap-bandwidth] [--judge 20]
 
 The study (run_study, seed `--seed`, worst-case RMSE plus `--saturation-weight` x saturated
@@ -41,7 +41,7 @@ from pathlib import Path
 
 from octo_sitl.campaign.pool import LocalPool
 from octo_sitl.campaign.spec import CampaignSpec
-from octo_sitl.tune.config import parse_tune
+from octo_sitl.tune.config import parse_tune, with_inputs
 from octo_sitl.tune.storage import (
     complete_trials,
     default_url,
@@ -77,6 +77,12 @@ PHYSICAL = {
 # --integral ratio: the integral rate as a part of the bandwidth (w_i = r w), from negligible
 # to past the Routh limit r < 2 zeta of a loop damped 1: the same loop shape at every bandwidth.
 RATIO = [1e-4, 3.0]
+INERTIA = {"uniform": [0.8, 1.2]}  # the tuning, verify and judge flights' inertia scale
+# --inertia-corners: the study's flights at the ends of that spread instead (seed 1: flight 0
+# at 1.2, flight 1 at 0.8): the lowest inertia makes the attitude loop fastest against the same
+# lag and delay (seed 0's judge flights 3 and 11, inertia 0.813 and 0.815, failed a set tuned
+# on seed-1 flights at 1.08 and 1.12).
+INERTIA_CORNERS = {"choice": [0.8, 1.2]}
 
 
 LAG_S, DELAY_S = 0.02, 2 / 250 + 0.5 / 250  # motor lag; 2 extra steps and the sample-hold
@@ -105,7 +111,7 @@ def physical(integral: str, max_bandwidth: float | None = None) -> dict:
 def tune_doc(per_trial: int, seed: int, base: str = "paper", space: str = "physical",
              sampler: str = "cmaes", saturation_weight: float = 0.1, integral: str = "rate",
              saturation_limit: float | None = None,
-             max_bandwidth: float | None = None) -> dict:
+             max_bandwidth: float | None = None, inertia_corners: bool = False) -> dict:
     if space == "physical":
         tune = {"physical": physical(integral, max_bandwidth)}
     else:
@@ -125,8 +131,15 @@ def tune_doc(per_trial: int, seed: int, base: str = "paper", space: str = "physi
             "seed": seed, "tune": tune,
             "flights": {"spec": {"seed": 1, "inputs": {
                 "mass_scale": {"uniform": [0.9, 1.1]},
-                "inertia_scale": {"uniform": [0.8, 1.2]}}}, "per_trial": per_trial},
+                "inertia_scale": INERTIA_CORNERS if inertia_corners else INERTIA}},
+                "per_trial": per_trial},
             "objective": objective}
+
+
+def spread(spec: CampaignSpec, seed: int) -> CampaignSpec:
+    """The tuning flights' SPEC drawn with `seed` and the whole inertia spread (INERTIA,
+    also after --inertia-corners), the seed in its document too (with_inputs)."""
+    return with_inputs(replace(spec, seed=seed), inertia_scale=INERTIA)
 
 
 def design_point(pool, cfg, base, mult: dict) -> str:
@@ -141,7 +154,7 @@ def design_point(pool, cfg, base, mult: dict) -> str:
 def judge(pool, cfg, base, mult: dict, n: int) -> str:
     """Flights 0..n-1 of the tuning flights' uncertainty drawn with seed 0 (the study's are
     seed 1): mean and worst RMSE (cm), worst saturation, outcomes."""
-    c = replace(cfg, spec=replace(cfg.spec, seed=0), per_trial=n)
+    c = replace(cfg, spec=spread(cfg.spec, 0), per_trial=n)
     rows = fly_trial(pool, c, trial_spec(c, base, mult))
     rmse = [max(r["rmse_x"], r["rmse_y"], r["rmse_z"]) * 100 for r in rows]
     sat = max(r["saturated_fraction"] for r in rows) * 100
@@ -152,7 +165,7 @@ def judge(pool, cfg, base, mult: dict, n: int) -> str:
 def verify(pool, cfg, base, mult: dict, n: int) -> tuple[bool, str]:
     """`--verify`: the set on flights 0..n-1 of the tuning flights' uncertainty drawn with
     seed 3: (all within the target and none crashed, worst RMSE / saturation text)."""
-    c = replace(cfg, spec=replace(cfg.spec, seed=VERIFY_SEED), per_trial=n)
+    c = replace(cfg, spec=spread(cfg.spec, VERIFY_SEED), per_trial=n)
     rows = fly_trial(pool, c, trial_spec(c, base, mult))
     rmse = max(flight_value(r, "rmse") for r in rows)
     sat = max(flight_value(r, "saturation") for r in rows)
@@ -205,6 +218,9 @@ def main() -> None:
     ap.add_argument("--verify", type=int, default=0, metavar="N",
                     help="a trial meeting the target counts only if it also meets it on N "
                          "more flights (seed 3); else the study goes on")
+    ap.add_argument("--inertia-corners", action="store_true",
+                    help="the study's flights at inertia 1.2 and 0.8 of nominal (the spread's "
+                         "ends; verify and judge flights keep the spread)")
     ap.add_argument("--judge", type=int, default=20,
                     help="then fly the best set and px4_250hz on this many other flights")
     ap.add_argument("--judge-only", metavar="BEST_JSON",
@@ -220,7 +236,8 @@ def main() -> None:
     t0, c0 = time.perf_counter(), os.times()
     cfg = parse_tune(tune_doc(a.per_trial, a.seed, "paper", a.space, a.sampler,
                               a.saturation_weight, a.integral, a.saturation_limit,
-                              delay_bandwidth() if a.cap_bandwidth else None),
+                              delay_bandwidth() if a.cap_bandwidth else None,
+                              a.inertia_corners),
                      "tune_250hz", Path("."))
     base = resolve_base(cfg)
     study = open_study(open_storage(default_url(out)), cfg.study, ["minimize"],

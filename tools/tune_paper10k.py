@@ -75,6 +75,7 @@ from octo_sitl.tune.study import flight_value, resolve_base, trial_spec
 METRICS = ("overshoot", "settling", "rmse", "crashes")
 LAG = DEFAULT_SPEC["inputs"]["motor_lag_s"]  # the default SPEC's motor lag (the tuner fixes one)
 SCREEN_SEED = 14  # --screen's flights: neither the tuning flights' (11-13) nor the judge's (0)
+LATE_SEED = 15  # --late's flights
 
 
 def tune_doc(per_trial: int) -> dict:
@@ -110,6 +111,17 @@ def corner_spec(spec: CampaignSpec) -> CampaignSpec:
                       mass_scale={"uniform": [1.05, 1.1]},
                       failure_rotor={"choice": list(range(1, 9))},
                       failure_time_s={"uniform": [18.0, 24.0]})
+    return replace(out, overrides=spec.overrides)
+
+
+def late_spec(spec: CampaignSpec) -> CampaignSpec:
+    """`spec` (a trial's) with a large disturbance late and a long motor lag (5-6 N m at
+    15-19 s, lag 3-4 ms; mass, inertia and the rotor loss as the default SPEC's), seed 15:
+    the character of seed 0's flight 69 (5.77 N m at 17.0 s, 3.45 ms), none of its flights."""
+    out = with_inputs(replace(spec, seed=LATE_SEED),
+                      disturbance_amplitude_N_m={"uniform": [5.0, 6.0]},
+                      disturbance_time_s={"uniform": [15.0, 19.0]},
+                      motor_lag_s={"uniform": [0.003, 0.004]})
     return replace(out, overrides=spec.overrides)
 
 
@@ -191,46 +203,76 @@ def print_table(judged: dict[str, list[dict]], flights: int) -> None:
         print(table_row(name, rows))
 
 
+def bounds(b, start: dict | None, box: float | None) -> tuple[float, float]:
+    """A multiplier's bounds: [0.4, 2.5] (TUNE doc), or with `--box F` [w / F, w x F]
+    around the warm set's w."""
+    if box is None or start is None:
+        return b.lo, b.hi
+    w = float(start[b.param])
+    return w / box, w * box
+
+
+def evaluate(a, cfg, base, pool, mult: dict):
+    """A set's flights: the --per-trial ones (seed 11) and the stress ones (--rotor-loss,
+    --corner, --late); their per-flight metrics, the means and every flight's RMSE."""
+    spec = spec_for(cfg, base, mult, 11)
+    v = per_flight(fly(pool, spec, a.per_trial))
+    stress_rows = ((fly(pool, rotor_loss_spec(spec), a.rotor_loss) if a.rotor_loss else [])
+                   + (fly(pool, corner_spec(spec), a.corner) if a.corner else [])
+                   + (fly(pool, late_spec(spec), a.late) if a.late else []))
+    stress = per_flight(stress_rows) if stress_rows else None
+    means = summary(v)
+    if stress is not None:
+        means["rmse_worst"] = max(means["rmse_worst"], float(stress["rmse"].max()))
+        means["crashes"] += float(stress["crashes"].sum()) / a.per_trial
+        means["stress_rmse_worst"] = float(stress["rmse"].max())
+    flights = list(v["rmse"]) + (list(stress["rmse"]) if stress is not None else [])
+    return v, stress, means, [float(x) for x in flights]
+
+
 def run_round(a, study, cfg, base, pool, hard: list[int], limit: float,
-              start: dict | None, t0: float, trials: int):
+              start: dict | None, t0: float, trials: int, box: float | None = None):
     """One study's trials, `trials` in all (trial 0 the paper's sets; `start`, a previous
-    round's best or --warm, trial 1); the best trial."""
+    round's best or --warm, trial 1); the best trial. `box` (--box, with a start): every
+    multiplier within a factor `box` of the start's, trial 0 the start, and the paper's sets
+    flown once outside the study as the reference (study user attr "paper")."""
     if not study.trials:
-        study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
+        if box is None or start is None:
+            study.enqueue_trial({b.param: 1.0 for b in cfg.bounds})
         if start is not None:
             study.enqueue_trial(start)
+    paper = study.user_attrs.get("paper")  # --box: the paper's sets flown outside the box
+    if box and paper is None:
+        _, _, means, flights = evaluate(a, cfg, base, pool, {})
+        paper = {"means": means, "rmse_flights": flights}
+        study.set_user_attr("paper", paper)
+        print(f"paper's sets on the trial's flights: overshoot {means['overshoot']:.2f} %, "
+              f"rmse worst {means['rmse_worst'] * 100:.2f} cm; "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
     while complete_trials(study) < trials:
         trial = study.ask()
-        mult = {b.param: trial.suggest_float(b.param, b.lo, b.hi, log=True)
+        mult = {b.param: trial.suggest_float(b.param, *bounds(b, start, box), log=True)
                 for b in cfg.bounds}
-        spec = spec_for(cfg, base, mult, 11)
-        v = per_flight(fly(pool, spec, a.per_trial))
-        stress_rows = (fly(pool, rotor_loss_spec(spec), a.rotor_loss) if a.rotor_loss
-                       else []) + (fly(pool, corner_spec(spec), a.corner) if a.corner
-                                   else [])
-        stress = per_flight(stress_rows) if stress_rows else None
-        means = summary(v)
-        if stress is not None:
-            means["rmse_worst"] = max(means["rmse_worst"], float(stress["rmse"].max()))
-            means["crashes"] += float(stress["crashes"].sum()) / a.per_trial
-            means["stress_rmse_worst"] = float(stress["rmse"].max())
+        v, stress, means, flights = evaluate(a, cfg, base, pool, mult)
         trial.set_user_attr("means", means)
-        ref = study.trials[0].user_attrs.get("means", means)
-        flights = list(v["rmse"]) + (list(stress["rmse"]) if stress is not None else [])
         trial.set_user_attr("rmse_flights", [float(x) for x in flights])
+        ref = paper["means"] if paper else study.trials[0].user_attrs.get("means", means)
         value = score(v, ref, stress)
+        if a.overshoot_limit is not None:  # overshoot at most the limit x the paper's, margin
+            value += 10.0 * max(0.0, means["overshoot"] / ref["overshoot"] - a.overshoot_limit)
         if a.paired:  # no flight worse than the paper's on that same flight
-            paper = study.trials[0].user_attrs.get("rmse_flights", flights)
-            worst = max(x / p for x, p in zip(flights, paper, strict=True))
+            ref_flights = (paper["rmse_flights"] if paper else
+                           study.trials[0].user_attrs.get("rmse_flights", flights))
+            worst = max(x / p for x, p in zip(flights, ref_flights, strict=True))
             value += 10.0 * max(0.0, worst - 1.0)
             trial.set_user_attr("paired_worst", worst)
-        hard_text = ""
+        hard_text = (f", paired {trial.user_attrs['paired_worst']:.3f}" if a.paired else "")
         if hard:  # the screen's hardest flights against the paper's screen worst
             extra, hard_worst = hard_term(fly(pool, spec_for(cfg, base, mult, SCREEN_SEED),
                                               hard), limit)
             value += extra
             trial.set_user_attr("hard_rmse_worst", hard_worst)
-            hard_text = f", hard {hard_worst * 100:.2f}"
+            hard_text += f", hard {hard_worst * 100:.2f}"
         study.tell(trial, value)
         best = study.best_trial
         print(f"trial {trial.number}: {value:.3f} (overshoot {means['overshoot']:.2f} %, "
@@ -252,6 +294,14 @@ def main() -> None:
     ap.add_argument("--corner", type=int, default=0,
                     help="flights at the SPEC's hard corner added to every trial (worst "
                          "RMSE, crashes): disturbance 5-6 N m, lag 4-5 ms, mass +5-10 %%")
+    ap.add_argument("--late", type=int, default=0,
+                    help="flights with a large late disturbance and a long lag added to every "
+                         "trial (5-6 N m at 15-19 s, lag 3-4 ms; seed 15)")
+    ap.add_argument("--box", type=float, default=None, metavar="F",
+                    help="with --warm: every multiplier within a factor F of the warm set's "
+                         "(trial 0 the warm set; the paper's sets flown once as reference)")
+    ap.add_argument("--overshoot-limit", type=float, default=None, metavar="R",
+                    help="add 10 x the excess of the mean overshoot over R x the paper's")
     ap.add_argument("--paired", action="store_true",
                     help="add 10 x the excess of the largest per-flight RMSE ratio to the "
                          "paper's sets on the same flight (no flight worse than the paper's)")
@@ -271,6 +321,8 @@ def main() -> None:
     ap.add_argument("--table", action="store_true",
                     help="only print the table of DIR/judge.json (a finished run)")
     a = ap.parse_args()
+    if a.box is not None and (not a.warm or a.box <= 1.0):
+        ap.error("--box F needs --warm JSON and F > 1")
     if a.hardest and not a.screen or a.hardest > a.screen:
         ap.error("--hardest K needs --screen M with K <= M")
     out = Path(a.out)
@@ -302,7 +354,8 @@ def main() -> None:
             name = cfg.study if rnd == 0 else f"{cfg.study}_r{rnd}"
             study = open_study(storage, name, ["minimize"], make_sampler("tpe", rnd, 1))
             best = run_round(a, study, cfg, base, pool, hard, limit, start, t0,
-                             a.trials[min(rnd, len(a.trials) - 1)])
+                             a.trials[min(rnd, len(a.trials) - 1)],
+                             a.box if rnd == 0 else None)
             start = dict(best.params)
             if not (a.screen and a.rounds > 1):
                 break
