@@ -224,3 +224,24 @@ gain_sets:
       roll:  {kp: 0.0405, kv: 0.0337, ki: 58.8}
       pitch: {kp: 0.0430, kv: 0.0358, ki: 62.4}
       yaw:   {kp: 0.0480, kv: 0.0136, ki: 69.8}
+  # paper10k_tuned: tools/tune_paper10k.py (issue 16), study paper10k in runs/p10k_box/study.db,
+  # trial 23 of 40 (TPE seed 0, value 0.363; the 60-trial set of docs/tuning.md as trial 0,
+  # every x/y/z factor within 1.3x of it); judged on flights 0-199 of the default SPEC
+  # (seed 0), none of them flown in the study (docs/tuning.md, "Paper scenario at 10 kHz").
+  paper10k_tuned:
+    description: >-
+      The paper's sets at 10 kHz with the x, y, z kp/kv/ki factors tuned by octo-sitl tune's
+      study (tools/tune_paper10k.py --box 1.3 --late 4 --corner 3 --paired, runs/p10k_box,
+      trial 23) on 13 flights of seeds 11, 13 and 15 of the default SPEC's uncertainty; on
+      flights 0-199 of seed 0 against the paper's: mean overshoot 0.87 against 2.66 %, mean
+      settling 1.71 against 2.14 s, RMSE mean 0.57 against 0.80 cm, worst 0.84 against 0.96 cm,
+      no crash (docs/tuning.md).
+    control_rate_hz: 10000         # the paper's loop rate
+    motor_time_constant_s: 0.0     # judged over the default SPEC's 0-5 ms motor lag
+    scale:                         # factors on the paper's output universes (Tables 2-5)
+      x:     {kp: 1.83520, kv: 0.674178, ki: 0.632770}
+      y:     {kp: 2.50102, kv: 1.25330,  ki: 0.609990}
+      z:     {kp: 1.49938, kv: 1.44809,  ki: 0.511682}
+      roll:  {kp: 1.0,     kv: 1.0,      ki: 1.0}
+      pitch: {kp: 1.0,     kv: 1.0,      ki: 1.0}
+      yaw:   {kp: 1.0,     kv: 1.0,      ki: 1.0}

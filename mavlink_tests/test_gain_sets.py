@@ -157,7 +157,7 @@ def test_select_requested(airframe):
     assert name == SET
     assert any("motor lag" in n for n in notes)  # designed for 20 ms, flown with ideal motors
     with pytest.raises(ConfigError, match=r"unknown gain set .nope. \(choices: paper, px4_250hz, "
-                                          r"px4_attitude\)"):
+                                          r"px4_attitude, paper10k_tuned\)"):
         select_gain_set(airframe, 250.0, 0.02, "nope")
     # A requested set flown below its stability limit is returned with a warning.
     name, _, notes = select_gain_set(airframe, 50.0, 0.02, SET)
@@ -218,7 +218,8 @@ def test_apply_uses_the_set_tilt_limit(airframe):
 
 def test_shipped_set(airframe):
     sets = load_gain_sets(airframe)
-    assert list(sets) == [SET, "px4_attitude"]  # px4_250hz first: it wins rate ties
+    # px4_250hz first: it wins rate ties; paper10k_tuned: issue 16's tuned 10 kHz set
+    assert list(sets) == [SET, "px4_attitude", "paper10k_tuned"]
     assert sets[SET].layer == "actuators" and sets["px4_attitude"].layer == "attitude"
     gs = sets[SET]
     assert gs.control_rate == 250.0 and gs.motor_time_constant == 0.02 and gs.description
