@@ -176,3 +176,31 @@ def test_box_bounds_and_box_without_warm_is_an_error_exit_2(tmp_path, monkeypatc
     assert e.value.code == 2
     assert "--box F needs --warm JSON" in capsys.readouterr().err.strip().splitlines()[-1]
     assert not (tmp_path / "x").exists()
+
+
+def test_shipped_paper10k_tuned_flies_flight_69_within_the_paper_sets():
+    """airframe/octo_mini.yaml's paper10k_tuned (tools/tune_paper10k.py --box 1.3 --late 4,
+    docs/tuning.md) on seed-0 flight 69 of the default SPEC (5.77 N m at 17 s, lag 3.45 ms),
+    where the 60-trial set it was searched from flew 1.18 cm against the paper's 0.80: the
+    named set, read from the airframe as `fly --gain-set` reads it, flies it within the
+    paper's sets' RMSE there (judged 0.561 against 0.796 cm) and neither crashes."""
+    import json as _json
+
+    from octo_sitl.campaign.pool import LocalPool
+    from octo_sitl.campaign.spec import DEFAULT_SPEC, CampaignSpec
+    from octo_sitl.tune.study import flight_value
+
+    rows: dict[str, dict] = {}
+    pool = LocalPool(1)
+    try:
+        for name in ("paper10k_tuned", "paper"):
+            doc = _json.loads(_json.dumps(DEFAULT_SPEC))
+            doc["inputs"]["gain_set"] = {"choice": [name]}
+            spec = CampaignSpec.from_doc(doc)
+            pool.run(spec.payload(), [69], lambda r, n=name: rows.__setitem__(n, r))
+    finally:
+        pool.close()
+    tuned, paper = rows["paper10k_tuned"], rows["paper"]
+    assert tuned["outcome"] == "ok" and paper["outcome"] == "ok"
+    assert flight_value(tuned, "rmse") < 0.8 * flight_value(paper, "rmse")
+    assert flight_value(tuned, "rmse") == pytest.approx(0.00561, abs=5e-5)
