@@ -26,6 +26,8 @@ seed 0). `--verify N`: a trial that meets the target on its flights counts as me
 it also meets it (no crash, flip or error; every flight within 1 cm and under 1 %) on N
 more flights of the same uncertainty drawn with seed 3 (neither the study's nor the
 judge's); one that fails there is reported and the study goes on (and is not the result).
+`--inertia-corners`: the study's flights at the ends of the inertia spread (1.2 and 0.8 of
+nominal) instead of drawn inside it; the verify and judge flights keep the spread.
 Wall and CPU time (driver plus workers) and the load average are printed; the machine may
 be shared.
 """
