@@ -41,8 +41,8 @@ def _inputs(tables, s: int, rng: np.random.Generator, n: int) -> tuple[np.ndarra
 
 
 def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
-    """Compare every system on n inputs, with the centroid per lane (and its memory of the
-    last strengths) and over the lanes (sorting network); returns the lanes compared."""
+    """Compare every system on n inputs, with the centroid per lane and its memory of the
+    last strengths; returns the lanes compared."""
     rules = np.ascontiguousarray(tables.rules)
     wk = np.zeros(fzb.N_WORK)
     compared = 0
@@ -51,9 +51,7 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
         fz_in = np.ascontiguousarray(tables.inputs[s])
         fz_out = np.ascontiguousarray(tables.outputs[s])
         in_max = np.ascontiguousarray(tables.input_max[s])
-        for j in range(0, 2 * n, L):
-            network = j >= n
-            i0 = j - n if network else j
+        for i0 in range(0, n, L):
             b = np.zeros(9 * L)
             b[K_LAST * L :] = np.nan
             b[K_E * L : K_E * L + L] = e[i0 : i0 + L]
@@ -62,12 +60,12 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
             b[K_ON * L + 5] = 0.0  # lane 5 scheduling off: its gains stay
             b[K_GAIN * L + 5] = b[(K_GAIN + 1) * L + 5] = b[(K_GAIN + 2) * L + 5] = -7.0
             fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L, wk,
-                               network, -1 if network else K_LAST)
-            if not network:  # the same strengths again: the gains kept are the same bits
-                before = b.copy()
-                fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L,
-                                   wk, False, K_LAST)
-                assert b.tobytes() == before.tobytes()
+                               K_LAST)
+            # The same strengths again: the gains kept are the same bits.
+            before = b.copy()
+            fzb.schedule_lanes(fz_in, fz_out, rules, in_max, b, K_E, K_R, K_GAIN, K_ON, L, wk,
+                               K_LAST)
+            assert b.tobytes() == before.tobytes()
             out = np.empty(3)
             for c in range(L):
                 got = b[[(K_GAIN + o) * L + c for o in range(3)]]
@@ -76,7 +74,7 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
                     continue
                 schedule(fz_in, fz_out, rules, in_max, abs(e[i0 + c]), abs(r[i0 + c]), out)
                 assert got.tobytes() == out.tobytes(), (
-                    f"system {SYSTEMS[s]} (network {network}), error {e[i0 + c]!r}, "
+                    f"system {SYSTEMS[s]}, error {e[i0 + c]!r}, "
                     f"rate {r[i0 + c]!r}: lanes "
                     f"{got.tolist()} != scalar {out.tolist()}")
                 compared += 1
@@ -85,7 +83,7 @@ def _check_tables(tables, rng: np.random.Generator, n: int = 800) -> int:
 
 def test_schedule_lanes_is_bitwise_the_scalar_schedule_for_every_table():
     """The airframe's (paper) tables and every gain set's rescaled ones, 6 systems x 800
-    inputs each, both centroids: the same bits as fuzzy.schedule, lane by lane."""
+    inputs each: the same bits as fuzzy.schedule, lane by lane."""
     airframe = load_airframe()
     rng = np.random.default_rng(15)
     seen = set()

@@ -231,7 +231,7 @@ def control_lanes_sched(b, dt, n_lanes, fz_in, fz_out, rules, in_max, wk):
             b[_FR + a * L + c] = b[_R + (4 + a) * L + c] - b[_M + (3 + a) * L + c]
     for a in range(3):
         fzb.schedule_lanes(fz_in[a], fz_out[a], rules, in_max[a], b, K_FZ_E + a, K_FZ_R + a,
-                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk, False,
+                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk,
                            K_FZ_LAST + 3 * a)
     for c in range(LANES):
         phi_d, theta_d, f_t = _position_lane(b, c, dt)
@@ -247,7 +247,7 @@ def control_lanes_sched(b, dt, n_lanes, fz_in, fz_out, rules, in_max, wk):
                                         else b[_I + (ctl.I_SCHED_RATE + i) * L + c])
     for a in range(3, 6):
         fzb.schedule_lanes(fz_in[a], fz_out[a], rules, in_max[a], b, K_FZ_E + a, K_FZ_R + a,
-                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk, False,
+                           K_GAIN + 3 * a, K_CP + CP_FUZZY, n_lanes, wk,
                            K_FZ_LAST + 3 * a)
     for c in range(LANES):
         _attitude_lane(b, c, dt, b[K_PHI_D * L + c], b[K_THETA_D * L + c], b[K_FT * L + c])
