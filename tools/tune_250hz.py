@@ -249,7 +249,7 @@ def main() -> None:
     try:
         while time.perf_counter() - t0 < a.minutes * 60.0:
             run_study(study, cfg, base, pool, complete_trials(study) + 1)
-            t = study.trials[-1]
+            t = study.get_trials(deepcopy=False)[-1]  # study.trials copies them all
             b = chosen(study)
             now = time.perf_counter() - t0
             w = t.user_attrs["worst"]
@@ -272,8 +272,9 @@ def main() -> None:
                     break
         wall = time.perf_counter() - t0
         # the result: the (verified) trial that met the target, else the study's best
-        best = study.trials[found[0]] if found else chosen(study)
-        first = next(t for t in study.trials if t.value is not None)  # the start (enqueued)
+        best = study.get_trials(deepcopy=False)[found[0]] if found else chosen(study)
+        # the start (enqueued)
+        first = next(t for t in study.get_trials(deepcopy=False) if t.value is not None)
         print(f"study: {complete_trials(study)} trials x {a.per_trial} flights in {wall:.0f} s; "
               f"worst RMSE start {first.value:.4g} m -> {best.value:.4g} m "
               f"(trial {best.number})" + (f"; target first met by trial {found[0]} at "

@@ -43,6 +43,7 @@ from octo_sitl.control.gain_sets import apply_gain_set, load_gain_sets
 from octo_sitl.scenario import load_scenario
 from octo_sitl.sim.over_px4 import OverPx4Config, fly_over_px4
 from octo_sitl.tune.result import _set_text
+from octo_sitl.tune.storage import complete_trials
 from octo_sitl.vehicle.airframe import DEFAULT_AIRFRAME
 
 REPO = Path(__file__).resolve().parents[1]
@@ -141,7 +142,7 @@ def main() -> None:
     t0 = time.perf_counter()
     cases = (0.0, a.latency)
     with ProcessPoolExecutor(a.workers) as pool:
-        while len([t for t in study.trials if t.state.name == "COMPLETE"]) < a.trials:
+        while complete_trials(study) < a.trials:
             trial = study.ask()
             mult = {p: trial.suggest_float(p, 0.5, 2.0, log=True) for p in params}
             results = list(pool.map(flight, [(mult, lat) for lat in cases]))

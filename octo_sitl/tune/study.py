@@ -276,7 +276,8 @@ def run_study(study, cfg: TuneConfig, base: Base, pool, trials: int,
     from octo_sitl.tune.storage import complete_trials, fail_stale
 
     fail_stale(study)
-    if not study.trials:
+    # not study.trials: that deep-copies every trial (about 1 s at 2,000 trials)
+    if not study.get_trials(deepcopy=False):
         study.enqueue_trial(start_params(cfg, base))
     flown = 0
     while complete_trials(study) < trials:
