@@ -115,7 +115,7 @@ def test_timing_counts_flight_steps_only_late_ones_and_the_last_to_answer():
     assert "no flight steps" in LockstepTiming(0.004, 1).summary()
 
 
-def test_realtime_thread_is_fifo_where_allowed_one_event_either_way_and_restored(monkeypatch):
+def test_realtime_thread_is_fifo_where_allowed_one_event_in_every_case_and_restored(monkeypatch):
     """The paced world's thread (sim/pacing.realtime_thread), in a thread of its own."""
     import os
     import threading
@@ -135,15 +135,18 @@ def test_realtime_thread_is_fifo_where_allowed_one_event_either_way_and_restored
         seen.update(before=before, after=os.sched_getscheduler(0), restored=restore is not None,
                     events=[(k, t) for k, t, _ in ev.records])
 
-    for want in ("fifo", "normal"):
+    for want in ("fifo", "normal", "realtime"):  # the last one unknown
         monkeypatch.setenv(PLANT_SCHED_ENV, want)
         th = threading.Thread(target=run)
         th.start()
         th.join(10.0)
         assert seen["after"] == seen["before"]
-        if want == "normal":
-            assert not seen["restored"] and seen["events"] == []
-            assert seen["during"] == seen["before"]
+        if want != "fifo":
+            assert not seen["restored"] and seen["during"] == seen["before"]
+            assert [k for k, _ in seen["events"]] == ["realtime"]
+            text = seen["events"][0][1]
+            assert ("neither fifo nor normal" in text) == (want == "realtime"), text
+            assert "normal scheduling" in text, text
         elif seen["restored"]:
             assert seen["during"] == os.SCHED_FIFO
             assert [k for k, _ in seen["events"]] == ["realtime"]

@@ -114,8 +114,18 @@ def realtime_thread(events) -> Callable[[], None] | None:
     OCTO_SITL_PLANT_SCHED=normal keeps the normal policy. One `realtime` event on
     `events` (an EventLog) either way; returns the function that restores the thread's
     policy (None: unchanged)."""
-    want = os.environ.get(PLANT_SCHED_ENV, "fifo").strip().lower()
-    if want != "fifo" or not hasattr(os, "SCHED_FIFO"):
+    raw = os.environ.get(PLANT_SCHED_ENV, "fifo")
+    want = raw.strip().lower()
+    if want not in ("fifo", "normal"):
+        events.emit("realtime", f"{PLANT_SCHED_ENV}={raw!r} is neither fifo nor normal: "
+                                f"normal scheduling")
+        return None
+    if want == "normal":
+        events.emit("realtime", f"world thread at normal scheduling ({PLANT_SCHED_ENV}=normal)")
+        return None
+    if not hasattr(os, "SCHED_FIFO"):
+        events.emit("realtime", "world thread not real-time (no SCHED_FIFO on this host): "
+                                "normal scheduling")
         return None
     top = os.sched_get_priority_max(os.SCHED_FIFO)
     try:
