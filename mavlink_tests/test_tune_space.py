@@ -143,7 +143,45 @@ BAD = {
     "unknown_quantity": ({"z": {**PHYSICAL["z"], "stiffness": [1.0, 2.0]}},
                          "tune.physical.z.stiffness"),
     "bad_bounds": ({"z": {"bandwidth": [5.0, 1.0], "damping": [0.2, 2.0]}}, "lo < hi"),
+    # only an integral ratio may start at 0 (no integral); a bandwidth or a rate may not
+    "zero_bandwidth": ({"z": {"bandwidth": [0.0, 5.0], "damping": [0.2, 2.0]}},
+                       "bandwidth[0] must be a finite number > 0"),
+    "zero_rate": ({"z": {**PHYSICAL["z"], "integral": [0.0, 1.0]}},
+                  "integral[0] must be a finite number > 0"),
+    "negative_ratio": ({"z": {**PHYSICAL["z"], "integral_ratio": [-0.1, 1.0]}},
+                       "integral_ratio[0] must be a finite number >= 0"),
 }
+
+
+def test_an_integral_ratio_from_zero_is_sampled_uniformly_and_zero_flies_no_integral():
+    """integral_ratio [0, 2]: Optuna samples it uniformly (the other quantities stay
+    log-uniform); a ratio of 0 gives z a ki factor of RATIO_FLOOR x its bandwidth's, positive,
+    and the trial's gain set loads (factors must be positive)."""
+    import optuna
+
+    from octo_sitl.campaign.runner import flight_setup
+    from octo_sitl.tune.space import RATIO_FLOOR
+    from octo_sitl.tune.study import multipliers, start_params, suggest, trial_spec
+
+    doc = {**TUNE, "tune": {"physical": {
+        "z": {"bandwidth": [2.0, 20.0], "damping": [0.2, 2.0], "integral_ratio": [0.0, 2.0]}}}}
+    cfg, base = _cfg(doc)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    trial = study.ask()
+    suggest(trial, cfg)
+    dists = trial.distributions
+    assert dists["z.integral_ratio"].log is False and dists["z.integral_ratio"].low == 0.0
+    assert dists["z.bandwidth"].log is True and dists["z.damping"].log is True
+    draws = [suggest(study.ask(), cfg)["z.integral_ratio"] for _ in range(400)]
+    assert 0.0 <= min(draws) and max(draws) <= 2.0
+    assert 0.4 < sum(d > 1.0 for d in draws) / len(draws) < 0.6  # uniform, not log
+    assert 0.0 <= start_params(cfg, base)["z.integral_ratio"] < 0.01  # px4_250hz's tiny z ki
+    mult = multipliers(cfg, base, {"z.bandwidth": 6.0, "z.damping": 0.8,
+                                   "z.integral_ratio": 0.0})
+    spec = trial_spec(cfg, base, mult)
+    flown = flight_setup(spec, {**spec.sample(0), "_flight": 0})[0]
+    kp, kv, ki = flown.fuzzy.evaluate("z", 0.0, 0.0)
+    assert ki > 0.0 and ki == pytest.approx(kp * RATIO_FLOOR * 6.0, rel=1e-4)
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

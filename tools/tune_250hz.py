@@ -79,6 +79,10 @@ PHYSICAL = {
 # --integral ratio: the integral rate as a part of the bandwidth (w_i = r w), from negligible
 # to past the Routh limit r < 2 zeta of a loop damped 1: the same loop shape at every bandwidth.
 RATIO = [1e-4, 3.0]
+# --integral ratio-uniform: the same ratio sampled uniformly from 0 (no integral) to the Routh
+# limit of a loop damped 1 (TUNE.yaml integral_ratio: [0, 2]): on the log scale above, half
+# the draws fall below 1 % (no integral), and studies that met a set without one stayed there.
+RATIO_UNIFORM = [0.0, 2.0]
 INERTIA = {"uniform": [0.8, 1.2]}  # the tuning, verify and judge flights' inertia scale
 # --inertia-corners: the study's flights at the ends of that spread instead (seed 1: flight 0
 # at 1.2, flight 1 at 0.8): the lowest inertia makes the attitude loop fastest against the same
@@ -105,7 +109,7 @@ def physical(integral: str, max_bandwidth: float | None = None) -> dict:
         hi = hi if max_bandwidth is None else min(hi, max_bandwidth)
         q = {"bandwidth": [lo, hi], "damping": v["damping"]}
         q.update({"integral": v["integral"]} if integral == "rate"
-                 else {"integral_ratio": RATIO})
+                 else {"integral_ratio": RATIO if integral == "ratio" else RATIO_UNIFORM})
         out[k] = q
     return out
 
@@ -124,7 +128,8 @@ def tune_doc(per_trial: int, seed: int, base: str = "paper", space: str = "physi
                  "penalty": {"saturation": saturation_weight}}
     if saturation_limit is not None:
         objective["constraints"] = {"saturation": saturation_limit}
-    name = f"lag20_2steps_{space}_{sampler}" + ("_ratio" if integral == "ratio" else "") \
+    suffix = {"ratio": "_ratio", "ratio-uniform": "_ratiou"}.get(integral, "")
+    name = f"lag20_2steps_{space}_{sampler}" + suffix \
         + ("_sat" if saturation_limit is not None else "") \
         + ("_capped" if max_bandwidth is not None else "")
     return {"study": name, "base_gain_set": base,
@@ -205,9 +210,9 @@ def main() -> None:
     ap.add_argument("--saturation-weight", type=float, default=0.1,
                     help="objective.penalty: metres added per unit of a flight's saturated "
                          "fraction (0: RMSE alone)")
-    ap.add_argument("--integral", choices=("rate", "ratio"), default="rate",
-                    help="tune.physical's integral: a rate w_i in [1e-4, 10|30] 1/s, or "
-                         "integral_ratio w_i / w in [1e-4, 3]")
+    ap.add_argument("--integral", choices=("rate", "ratio", "ratio-uniform"), default="rate",
+                    help="tune.physical's integral: a rate w_i in [1e-4, 10|30] 1/s, "
+                         "integral_ratio w_i / w in [1e-4, 3] (log), or in [0, 2] (uniform)")
     ap.add_argument("--saturation-limit", type=float, default=None,
                     help="objective.constraints: every flight's saturated fraction at most "
                          "this (TPE: feasible trials first)")

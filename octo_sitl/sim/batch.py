@@ -15,7 +15,6 @@ of system time per MB measured on this machine's VM, docs/swarm.md 'Speed').
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Hashable, Sequence
 from dataclasses import replace
 
@@ -34,7 +33,7 @@ from octo_sitl.scenario import Scenario
 from octo_sitl.sim import loop
 from octo_sitl.sim.loop import COLUMNS as LOG_COLUMNS
 from octo_sitl.sim.loop import N_COLUMNS, FlightConfig, FlightResult
-from octo_sitl.sim.swarm_loop import _stack, _vehicle_result, run_chunks, swarm_rows
+from octo_sitl.sim.swarm_loop import _stack, _vehicle_result, run_chunks
 from octo_sitl.vehicle.airframe import Airframe
 from octo_sitl.vehicle.geometry import effectiveness
 
@@ -133,9 +132,12 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
                           None, scenario0.duration, rngs, sigma, tuple(vehicles), world, lanes)
     else:
         at = {id(a): i for i, a in enumerate(vehicles)}
-        kept, wall = _fly_chunked(n_rows, chunk, per_row, phys_per_ctrl, sched_every,
-                                  config0, rngs, sigma, vehicles, world, lanes, keep,
-                                  (at[id(log)], at[id(rows_done)], at[id(air)]))
+        hook = _KeptColumns(vehicles, n_rows, keep, (at[id(log)], at[id(rows_done)],
+                                                     at[id(air)]))
+        wall = run_chunks(n_rows, per_row, phys_per_ctrl, sched_every, config0, chunk_seconds,
+                          None, scenario0.duration, rngs, sigma, tuple(vehicles), world, lanes,
+                          hook)
+        kept = hook.kept
         none = np.empty((0, N_COLUMNS))
         return [replace(_vehicle_result(none, events[v], pp[v], ds[v], pms[v].world_names,
                                         wall, v, ()),
@@ -145,44 +147,34 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
                             pms[v].world_names, wall, v, ()) for v in range(n)]
 
 
-def _fly_chunked(n_rows: int, chunk: int, per_row: int, phys_per_ctrl: int, sched_every: int,
-                 config: FlightConfig, rngs: list | None, sigma: float, vehicles: list,
-                 world: tuple, lanes: bool, keep: list[int],
-                 where: tuple[int, int, int]) -> tuple[np.ndarray, float]:
-    """run_chunks' loop with the kernel's log (N x chunk x N_COLUMNS) a block reused per
-    chunk (`where`: the positions in `vehicles` of the log, rows_done and the wind): rows
-    row .. row + m - 1 fly as rows 0 .. m - 1 of the block (the kernel takes the time from
-    the step index, the row only to index the log and the wind) and the `keep` columns are
-    copied out. Returns the kept log (N, n_rows, len(keep)) and the loop's wall time, s;
-    rows_done counts the rows of the whole flight."""
-    i_log, i_done, i_air = where
-    block, rows_done, air = vehicles[i_log], vehicles[i_done], vehicles[i_air]
-    n = block.shape[0]
-    kept = np.full((n, n_rows, len(keep)), np.nan)
-    chunk_done = np.zeros(n, dtype=np.int64)
-    vehicles[i_done] = chunk_done
-    dt_c = 1.0 / config.control_rate
-    bound = np.zeros((n + 1, 3))
-    bound[n, 0] = -math.inf  # the first physics step runs the full pair test (run_chunks')
-    start = time.perf_counter()
-    row = 0
-    while row < n_rows:
-        m = min(chunk, n_rows - row)
-        noise = (np.zeros((n, 0, 3)) if rngs is None
-                 else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
-        vehicles[i_air] = np.ascontiguousarray(air[:, row: row + m + 1])
-        block.fill(np.nan)
-        chunk_done[:] = 0
-        flying = swarm_rows(row * per_row, 0, m, per_row, phys_per_ctrl, sched_every, dt_c,
-                            *vehicles, noise, *world, bound, lanes)
-        for v in range(n):
-            if chunk_done[v]:
-                rows_done[v] = row + chunk_done[v]
-                kept[v, row: rows_done[v]] = block[v, : chunk_done[v]][:, keep]
-        row += m
-        if flying == 0:
-            break
-    return kept, time.perf_counter() - start
+class _KeptColumns:
+    """run_chunks' hook that logs each chunk into a block reused per chunk (the kernel's log,
+    N x chunk x N_COLUMNS; `where`: the positions in the kernel's arguments of the log,
+    rows_done and the wind) and copies the `keep` columns out: rows row .. row + m - 1 fly as
+    rows 0 .. m - 1 of the block (the kernel takes the time from the step index, the row only
+    to index the log and the wind). `kept` (N, n_rows, len(keep)); rows_done counts the rows
+    of the whole flight."""
+
+    def __init__(self, vehicles: list, n_rows: int, keep: list[int],
+                 where: tuple[int, int, int]) -> None:
+        self.i_log, self.i_done, self.i_air = where
+        self.block, self.rows_done = vehicles[self.i_log], vehicles[self.i_done]
+        self.air, self.keep = vehicles[self.i_air], keep
+        self.kept = np.full((self.block.shape[0], n_rows, len(keep)), np.nan)
+        self.chunk_done = np.zeros(self.block.shape[0], dtype=np.int64)
+
+    def start(self, row: int, m: int, vehicles: list) -> int:
+        vehicles[self.i_done] = self.chunk_done
+        vehicles[self.i_air] = np.ascontiguousarray(self.air[:, row: row + m + 1])
+        self.block.fill(np.nan)
+        self.chunk_done[:] = 0
+        return 0
+
+    def end(self, row: int, m: int) -> None:
+        for v, done in enumerate(self.chunk_done):
+            if done:
+                self.rows_done[v] = row + done
+                self.kept[v, row: row + done] = self.block[v, :done][:, self.keep]
 
 
 def _column_index(name: str) -> int:

@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 import numba as nb
 import numpy as np
@@ -363,15 +364,30 @@ def fly_swarm(
                        max(r.control_steps for r in results), cpu)
 
 
+class ChunkHook(Protocol):
+    """What a caller of run_chunks does around each chunk (sim/batch.py's kept columns)."""
+
+    def start(self, row: int, m: int, vehicles: list) -> int:
+        """Before rows row .. row + m - 1 fly: may replace entries of `vehicles` (swarm_rows'
+        s .. w_delay); returns the log row the chunk's first row is written to."""
+        ...
+
+    def end(self, row: int, m: int) -> None:
+        """After the chunk has flown."""
+        ...
+
+
 def run_chunks(n_rows: int, per_row: int, phys_per_ctrl: int, sched_every: int,
                config: FlightConfig, chunk_seconds: float,
                progress: Callable[[float, float], None] | None, duration: float,
                rngs: list | None, sigma: float, vehicles: tuple, world: tuple,
-               lanes: bool = True) -> float:
+               lanes: bool = True, hook: ChunkHook | None = None) -> float:
     """Drive `swarm_rows` over the flight in chunks of `chunk_seconds` (gyro noise drawn per
     chunk from each vehicle's generator in `rngs`); `vehicles`: its arguments s .. w_delay,
-    `world`: world .. contacts; `lanes` as swarm_rows'. Returns the wall time of the loop, s."""
-    n = vehicles[0].shape[0]
+    `world`: world .. contacts; `lanes` as swarm_rows'; `hook` around each chunk (without
+    one each chunk is logged at its own rows). Returns the wall time of the loop, s."""
+    args = list(vehicles)
+    n = args[0].shape[0]
     dt_c = 1.0 / config.control_rate
     bound = np.zeros((n + 1, 3))
     bound[n, 0] = -math.inf  # the first physics step runs the full pair test
@@ -382,8 +398,11 @@ def run_chunks(n_rows: int, per_row: int, phys_per_ctrl: int, sched_every: int,
         m = min(chunk, n_rows - row)
         noise = (np.zeros((n, 0, 3)) if rngs is None
                  else _stack([g.normal(0.0, sigma, (m * per_row, 3)) for g in rngs]))
-        flying = swarm_rows(row * per_row, row, m, per_row, phys_per_ctrl, sched_every, dt_c,
-                            *vehicles, noise, *world, bound, lanes)
+        log_row = row if hook is None else hook.start(row, m, args)
+        flying = swarm_rows(row * per_row, log_row, m, per_row, phys_per_ctrl, sched_every,
+                            dt_c, *args, noise, *world, bound, lanes)
+        if hook is not None:
+            hook.end(row, m)
         row += m
         if progress is not None:
             progress(row / config.log_rate, duration)

@@ -18,7 +18,8 @@
         x: {kv: {SP: [0.8, 1.2], BP: [0.9, 1.5]}}   # bounds must keep Z < SP < BP
       physical:                   # per group of systems: Z-level bandwidth (rad/s), damping,
         roll+pitch+yaw: {bandwidth: [1, 200], damping: [0.05, 20], integral: [0.001, 30]}
-                                  # integral rate (1/s) -> kp, kv, ki (tune/space.py)
+                                  # integral rate (1/s) -> kp, kv, ki (tune/space.py);
+                                  # or integral_ratio: [0, 2] (w_i / w; from 0: uniform)
     flights:
       spec: {seed: 1, duration_s: 12, inputs: {...}}   # a campaign SPEC, or its path
       per_trial: 4                # flights 0..N-1 of the SPEC judge every trial
@@ -117,7 +118,8 @@ class TuneConfig:
 
     @property
     def params(self) -> dict[str, tuple[float, float]]:
-        """Every Optuna parameter the study samples -> its [lo, hi] (log-uniform)."""
+        """Every Optuna parameter the study samples -> its [lo, hi] (log-uniform; uniform
+        when lo is 0)."""
         out = {b.param: (b.lo, b.hi) for b in self.bounds}
         for g in self.physical:
             out.update(g.params())
@@ -157,10 +159,11 @@ def _name(where: str, key: str, v: Any) -> str:
     return v
 
 
-def _pair(where: str, key: str, b: Any) -> tuple[float, float]:
+def _pair(where: str, key: str, b: Any, zero_ok: bool = False) -> tuple[float, float]:
+    """[lo, hi] with 0 < lo < hi (`zero_ok`: 0 <= lo; a range from 0 is sampled uniformly)."""
     if not (isinstance(b, list | tuple) and len(b) == 2):
         raise ConfigError(f"{where}: {key} must be [lo, hi], got {b!r}")
-    lo = _number(where, f"{key}[0]", b[0], 0.0, lo_open=True)
+    lo = _number(where, f"{key}[0]", b[0], 0.0, lo_open=not zero_ok)
     hi = _number(where, f"{key}[1]", b[1], 0.0, lo_open=True)
     if not lo < hi:
         raise ConfigError(f"{where}: {key} needs lo < hi, got [{lo:g}, {hi:g}]")

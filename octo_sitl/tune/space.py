@@ -28,7 +28,11 @@ on a thin diagonal.
         z:              {bandwidth: [0.3, 30], damping: [0.05, 5], integral: [0.001, 10]}
         roll+pitch+yaw: {bandwidth: [1, 200], damping: [0.05, 20], integral_ratio: [0.001, 2]}
 
-Sampled log-uniformly. Trial 0 (the start point) is the base set read in these terms: each
+Sampled log-uniformly, but for an `integral_ratio` range from 0 (`[0, 2]`), sampled uniformly:
+there a log scale spends half its draws on ratios below 1 % (no integral to speak of, all
+alike), and the 250 Hz studies (docs/tuning.md) that found sets without an integral first
+never left them; 0 is no integral (a ratio of 1e-6, the gain sets' factors being positive).
+Trial 0 (the start point) is the base set read in these terms: each
 group's values from its first system, clipped into the bounds (so it is the base set itself
 only when those values lie inside the bounds and the group's systems agree).
 """
@@ -47,6 +51,7 @@ from octo_sitl.errors import ConfigError
 
 QUANTITIES = ("bandwidth", "damping", "integral", "integral_ratio")  # rad/s, 1, 1/s, 1
 REQUIRED = ("bandwidth", "damping")
+RATIO_FLOOR = 1e-6  # integral_ratio 0: no integral to within this (ki factors stay > 0)
 
 
 @dataclass(frozen=True)
@@ -68,8 +73,8 @@ class Group:
 
 
 def parse_physical(where: str, doc: Any, pair) -> tuple[Group, ...]:
-    """`tune.physical` as Groups (ConfigError naming the key); `pair(where, key, v)` reads one
-    [lo, hi] > 0."""
+    """`tune.physical` as Groups (ConfigError naming the key); `pair(where, key, v, zero_ok)`
+    reads one [lo, hi] > 0 (integral_ratio: lo >= 0)."""
     if not isinstance(doc, Mapping) or not doc:
         raise ConfigError(f"{where}: tune.physical must be a mapping of system groups "
                           f"(e.g. x+y, z, roll+pitch+yaw), got {doc!r}")
@@ -96,7 +101,8 @@ def parse_physical(where: str, doc: Any, pair) -> tuple[Group, ...]:
         if "integral" in q and "integral_ratio" in q:
             raise ConfigError(f"{where}: tune.physical.{key} sets both integral and "
                               "integral_ratio (choose one)")
-        b = {k: pair(where, f"tune.physical.{key}.{k}", q[k]) for k in q}
+        b = {k: pair(where, f"tune.physical.{key}.{k}", q[k], zero_ok=k == "integral_ratio")
+             for k in q}
         groups.append(Group(str(key), systems, b["bandwidth"], b["damping"],
                             b.get("integral"), b.get("integral_ratio")))
     return tuple(groups)
@@ -127,7 +133,7 @@ def integral_rate(grp: Group, params: Mapping[str, float], w: float) -> float | 
     if grp.integral is not None:
         return params[f"{grp.key}.integral"]
     if grp.integral_ratio is not None:
-        return params[f"{grp.key}.integral_ratio"] * w
+        return max(params[f"{grp.key}.integral_ratio"], RATIO_FLOOR) * w
     return None
 
 

@@ -155,8 +155,10 @@ def start_params(cfg: TuneConfig, base: Base) -> dict[str, float]:
 
 
 def suggest(trial, cfg: TuneConfig) -> dict[str, float]:
-    """Every parameter of the study, log-uniform in its bounds."""
-    return {k: trial.suggest_float(k, lo, hi, log=True) for k, (lo, hi) in cfg.params.items()}
+    """Every parameter of the study, log-uniform in its bounds (uniform when they start at 0:
+    tune.physical's integral_ratio, where 0 is no integral)."""
+    return {k: trial.suggest_float(k, lo, hi, log=lo > 0.0)
+            for k, (lo, hi) in cfg.params.items()}
 
 
 def trial_spec(cfg: TuneConfig, base: Base, multipliers: dict[str, float]) -> CampaignSpec:
