@@ -85,6 +85,31 @@ def test_efficiency_scales_thrust_and_stuck_rotor_holds_its_speed(airframe):
     assert plant.model.params[dyn.P_STUCK_W + 4] == -1.0
 
 
+def test_a_removal_that_leaves_no_allocation_is_refused_and_the_allocation_kept(airframe):
+    """Rotors 1, 2, 3 and 8 switched off leave C_on without rank 4 (one of the octorotor's
+    ten singular sets of four): remove_rotor returned an inverse of a singular matrix
+    (numba raised LinAlgError mid-flight: a tuned 250 Hz set's false detections named four
+    rotors, and the flight became an error row). Now it refuses that rotor and keeps the
+    allocation it had; a fourth rotor that leaves rank 4 (rotor 5) is still taken."""
+    c_a = np.ascontiguousarray(effectiveness(airframe))
+    pinv = np.zeros((8, 4))
+    tail = np.zeros(11)
+    for k in (0, 1, 2):
+        assert alloc.remove_rotor(c_a, tail, pinv, k)
+    kept_pinv, kept_tail = pinv.copy(), tail.copy()
+    assert not alloc.remove_rotor(c_a, tail, pinv, 7)  # rotor 8: (1, 2, 3, 8) is singular
+    np.testing.assert_array_equal(pinv, kept_pinv)
+    np.testing.assert_array_equal(tail, kept_tail)
+    assert np.linalg.matrix_rank(np.delete(c_a, [0, 1, 2, 7], axis=1)) < 4  # it is singular
+    assert alloc.remove_rotor(c_a, tail, pinv, 4)  # rotor 5: (1, 2, 3, 5) keeps rank 4
+    # its layout (P3, d, y) still gives the exact pseudo-inverse on rotors 4, 6, 7, 8
+    gamma = np.array([airframe.mass * 9.81, 0.02, -0.01, 0.005])
+    u = pinv[:, :3] @ gamma[:3] + pinv[:, 3] * (gamma[3] - tail[8:11] @ gamma[:3])
+    keep = [3, 5, 6, 7]
+    np.testing.assert_allclose(u[keep], np.linalg.pinv(c_a[:, keep]) @ gamma, rtol=1e-7)
+    np.testing.assert_allclose(u[[0, 1, 2, 4]], 0.0, atol=1e-6 * float(np.abs(u).max()))
+
+
 def test_reduced_allocation_is_exact_without_the_rotor_and_gives_up_yaw_first(airframe):
     c_a = np.ascontiguousarray(effectiveness(airframe))
     u_lo, u_hi = airframe.rotor_speed_min**2, airframe.rotor_speed_max**2

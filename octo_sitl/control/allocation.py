@@ -18,10 +18,17 @@ import numpy as np
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
+SINGULAR = 1e-9  # det(C_on C_on^T) / det(C_A C_A^T) below this: the rotors left cannot allocate
+
+
 @nb.njit(**_JIT)
 def remove_rotor(c_a, tail, pinv, k):
     """Switch rotor k (0-based) off and rebuild the reduced allocation from C_A (4 x 8) with
-    the columns of every switched-off rotor zeroed (C_on):
+    the columns of every switched-off rotor zeroed (C_on). Returns True; False, with rotor k
+    left on and the allocation unchanged, when the rotors left could not give thrust, roll,
+    pitch and yaw independently (four named rotors in one of the octorotor's ten singular
+    sets: a false detection cascade, or a fifth loss): the inverse would not exist, and the
+    flight goes on with the allocation it has.
 
       pinv[:, 0:3] = P3 = pinv(rows f_T, tau_phi, tau_theta of C_on), 8 x 3 (min-norm, yaw free)
       pinv[:, 3]   = d  = pinv(C_on) e4, the pure-yaw direction (C_on d = (0, 0, 0, 1))
@@ -31,12 +38,15 @@ def remove_rotor(c_a, tail, pinv, k):
     A^T (A A^T)^-1 is the Moore-Penrose inverse of a full-row-rank A (at least four rotors
     with independent effect must remain)."""
     n = c_a.shape[1]
-    tail[k] = 1.0
     c = c_a.copy()
     for j in range(n):
-        if tail[j] != 0.0:
+        if tail[j] != 0.0 or j == k:
             for i in range(c.shape[0]):
                 c[i, j] = 0.0
+    # rank 4 (C_on C_on^T invertible) also gives the three rows of P3 their rank
+    if np.linalg.det(c @ c.T) <= SINGULAR * np.linalg.det(c_a @ c_a.T):
+        return False
+    tail[k] = 1.0
     p4 = c.T @ np.linalg.inv(c @ c.T)
     c3 = np.ascontiguousarray(c[0:3, :])
     p3 = c3.T @ np.linalg.inv(c3 @ c3.T)
@@ -49,6 +59,7 @@ def remove_rotor(c_a, tail, pinv, k):
         for j in range(n):
             y += c[3, j] * p3[j, i]
         tail[n + i] = y
+    return True
 
 
 @nb.njit(**_JIT)

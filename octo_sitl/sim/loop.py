@@ -177,8 +177,7 @@ def vehicle_step(k, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, gain
     named = fd.detect(t, meas, w_cmd, dt_c, sched, c_a, inertia, dp, ds)
     if named > 0:
         detected = named
-        if realloc:
-            alloc.remove_rotor(c_a, cp[ctl.C_ROTOR_OFF :], pinv, named - 1)
+        if realloc and alloc.remove_rotor(c_a, cp[ctl.C_ROTOR_OFF :], pinv, named - 1):
             cp[ctl.C_REALLOC] = 1.0
     if realloc:
         failsafe.land_reference(t, ds[fd.S_COUNT], meas, ref, fs)
