@@ -145,6 +145,20 @@ def test_select_picks_the_set_at_250_hz_and_keeps_the_paper_at_10_khz(airframe):
     assert select_gain_set(airframe, 1000.0, 0.02, None)[0] == SET
 
 
+def test_a_set_with_auto_false_is_flown_by_name_only(airframe):
+    """Two sets for the same rate and lag: the automatic choice takes the first (ties keep
+    the file's order) unless that one says auto: false; by name it flies either way."""
+    shipped = dict(airframe.document["gain_sets"])
+    twin = {**shipped[SET], "description": "a tuned twin"}
+    first = _with_sets(airframe, {"twin": twin, **shipped})
+    assert select_gain_set(first, 250.0, 0.02, None)[0] == "twin"
+    by_name = _with_sets(airframe, {"twin": {**twin, "auto": False}, **shipped})
+    assert select_gain_set(by_name, 250.0, 0.02, None)[0] == SET
+    name, flown, notes = select_gain_set(by_name, 250.0, 0.02, "twin")
+    assert name == "twin" and "requested" in notes[0]
+    assert not load_gain_sets(by_name)["twin"].auto and load_gain_sets(by_name)[SET].auto
+
+
 def test_select_below_every_set_warns_with_the_axis_and_rate(airframe):
     name, flown, notes = select_gain_set(airframe, 100.0, 0.02, None)
     assert name == PAPER and flown is airframe
@@ -263,6 +277,7 @@ def test_the_scheduler_input_is_the_gain_sets(airframe):
          "gain_sets.a.motor_time_constant_s must be >= 0"),
         ({"a": {**_set_doc(), "tilt_max_deg": 95}}, "gain_sets.a.tilt_max_deg must be < 90"),
         ({"a": {**_set_doc(), "gains": 1}}, "gain_sets.a: unknown key(s) gains"),
+        ({"a": {**_set_doc(), "auto": "no"}}, "gain_sets.a.auto must be true or false"),
         ({"a": {**_set_doc(), "layer": "rotors"}},
          "gain_sets.a.layer must be one of actuators, attitude, got 'rotors'"),
         ({"a": {**_set_doc(), "attitude_rate_input": "gyro"}},

@@ -54,7 +54,7 @@ from octo_sitl.vehicle.airframe import Airframe
 PAPER = "paper"  # the unscaled tables of the paper
 SECTION = "gain_sets"
 _KEYS = ("description", "control_rate_hz", "motor_time_constant_s", "tilt_max_deg", "layer",
-         RATE_INPUT_KEY, "scale", "terms")
+         RATE_INPUT_KEY, "scale", "terms", "auto")
 # What a set drives: "actuators", the whole cascade down to the rotors (our attitude loop and
 # allocation); "attitude", only the navigation and altitude layers, whose attitude setpoint and
 # thrust an external attitude controller (PX4's mc_att_control / mc_rate_control) flies.
@@ -68,7 +68,9 @@ class GainSet:
     `scale` (6, 3): factor on kp, kv, ki (columns, `OUTPUTS`) of each system (rows, `SYSTEMS`).
     `control_rate` (Hz) and `motor_time_constant` (s) are what the set was designed for;
     `tilt_max` (rad) is the tilt limit to fly it with, None to keep the airframe's.
-    `layer` is what it drives (`LAYERS`): only "actuators" sets are chosen automatically.
+    `layer` is what it drives (`LAYERS`): only "actuators" sets are chosen automatically,
+    and only those with `auto` (YAML `auto: false`: flown by name only, e.g. a tuned set
+    beside the hand-derived one the automatic choice keeps).
     `attitude_rate_input` is what its attitude schedulers read (fuzzy.ATTITUDE_RATE_INPUTS),
     None to keep the tables' (the paper's `rate_error`).
     """
@@ -84,6 +86,7 @@ class GainSet:
     # Output terms replacing the airframe's (system, output, term) -> [a, b, c, d], before
     # the scale (`octo-sitl tune` writes them); empty: the airframe's.
     terms: tuple[tuple[int, int, int, tuple[float, ...]], ...] = ()
+    auto: bool = True  # select_gain_set may choose it
 
     def __post_init__(self) -> None:
         if self.attitude_rate_input is not None:
@@ -166,8 +169,11 @@ def _parse_set(where: str, name: str, doc: Any) -> GainSet:
                 raise ConfigError(f"{where}: missing key {skey}.{output}")
             scale[s, o] = _number(where, f"{skey}.{output}", sm[output], positive=True)
     terms = _parse_terms(where, key, m.get("terms"))
+    auto = m.get("auto", True)
+    if not isinstance(auto, bool):
+        raise ConfigError(f"{where}: {key}.auto must be true or false, got {auto!r}")
     return GainSet(name, desc.strip(), rate, tau, scale, tilt, layer,
-                   attitude_rate_input=rate_input, terms=terms)
+                   attitude_rate_input=rate_input, terms=terms, auto=auto)
 
 
 def _parse_terms(where: str, key: str, doc: Any) -> tuple:
@@ -271,9 +277,10 @@ def select_gain_set(
     `velocity_loop_margins` at the largest kv each table can produce (`fuzzy`: the fuzzy
     universes, else the fixed gains):
     1. the paper's tables when all six velocity loops are stable at `control_rate`;
-    2. else the "actuators" set designed for the highest rate not above `control_rate` (a set
-       designed at 250 Hz keeps its margins when run faster, but loses them when run slower)
-       whose loops are stable there; ties go to the set whose design motor lag is closest;
+    2. else the "actuators" set (not `auto: false`) designed for the highest rate not above
+       `control_rate` (a set designed at 250 Hz keeps its margins when run faster, but loses
+       them when run slower) whose loops are stable there; ties go to the set whose design
+       motor lag is closest;
     3. else the paper's tables, with a warning naming each unstable axis, its kv T / J and
        the rate it needs.
     The kv T / J check does not see the motor lag: a set used with a motor lag other than its
@@ -318,7 +325,7 @@ def select_gain_set(
         return PAPER, airframe, notes
     candidates = [
         gs for gs in sets.values()
-        if gs.layer == "actuators" and gs.control_rate <= control_rate * (1.0 + 1e-9)
+        if gs.layer == "actuators" and gs.auto and gs.control_rate <= control_rate * (1.0 + 1e-9)
         and not _unstable(velocity_loop_margins(apply_gain_set(airframe, gs), control_rate,
                                                 fuzzy))
     ]
