@@ -130,8 +130,8 @@ BAD = {
         "bandwidth": [1.0, 5.0], "damping": [0.2, 2.0], "integral": [0.01, 1.0],
         "integral_ratio": [0.01, 1.0]}}}}, "sets both integral and integral_ratio"),
     "bad_ratio": ({"tune": {"physical": {"z": {
-        "bandwidth": [1.0, 5.0], "damping": [0.2, 2.0], "integral_ratio": [0.0, 1.0]}}}},
-        "tune.physical.z.integral_ratio[0]"),
+        "bandwidth": [1.0, 5.0], "damping": [0.2, 2.0], "integral_ratio": [-0.5, 1.0]}}}},
+        "tune.physical.z.integral_ratio[0]"),  # 0 is allowed (uniform from no integral)
     "unknown_constraint": ({"objective": {**TUNE["objective"],
                                           "constraints": {"wobble": 0.1}}},
                            "unknown objective.constraints metric 'wobble'"),
