@@ -2,9 +2,10 @@
 extra 4 ms steps of delay, searched by `octo-sitl tune`'s study within a wall-time budget.
 
     python tools/tune_250hz.py [--minutes 30] [--per-trial 2] [--workers 2] [--seed 0]
-        [--sampler cmaes|tpe] [--space physical|scales] [--integral rate|ratio]
-        [--cap-bandwidth] [--saturation-weight 0.1] [--saturation-limit F]
-        [--stop-at-target] [--verify N] [--inertia-corners] [--judge 20] [--out DIR]
+        [--sampler cmaes|tpe] [--space physical|scales]
+        [--integral rate|ratio|ratio-uniform] [--cap-bandwidth] [--saturation-weight 0.1]
+        [--saturation-limit F] [--stop-at-target] [--verify N] [--verify-grid K]
+        [--inertia-corners] [--judge 20] [--out DIR]
     python tools/tune_250hz.py --judge-only DIR/best.json [--cap-bandwidth] [--judge 20]
 
 The study (run_study, seed `--seed`, worst-case RMSE plus `--saturation-weight` x saturated
@@ -26,6 +27,9 @@ seed 0). `--verify N`: a trial that meets the target on its flights counts as me
 it also meets it (no crash, flip or error; every flight within 1 cm and under 1 %) on N
 more flights of the same uncertainty drawn with seed 3 (neither the study's nor the
 judge's); one that fails there is reported and the study goes on (and is not the result).
+`--verify-grid K`: and (once those pass) on the K x K grid of mass and inertia scales over
+the spread, corners included: the flights vary only in those two, and a random draw of 50
+missed the heavy, stiff corner where one set's false failure detections took it to 24.8 cm.
 `--inertia-corners`: the study's flights at the ends of the inertia spread (1.2 and 0.8 of
 nominal) instead of drawn inside it; the verify and judge flights keep the spread.
 Wall and CPU time (driver plus workers) and the load average are printed; the machine may
@@ -182,6 +186,32 @@ def verify(pool, cfg, base, mult: dict, n: int) -> tuple[bool, str]:
                 f"saturated {sat * 100:.3g} %, {crashed:.0f} crashed")
 
 
+def grid(k: int) -> list[tuple[float, float]]:
+    """--verify-grid: k x k (mass, inertia) scales spanning the uncertainty's box, corners
+    included (the study's flights draw only mass and inertia: this box is all they vary)."""
+    mass, inertia = [0.9, 1.1], INERTIA["uniform"]
+    at = [i / (k - 1) for i in range(k)] if k > 1 else [0.5]
+    return [(mass[0] + a * (mass[1] - mass[0]), inertia[0] + b * (inertia[1] - inertia[0]))
+            for a in at for b in at]
+
+
+def verify_grid(pool, cfg, base, mult: dict, k: int) -> tuple[bool, str]:
+    """`--verify-grid`: the set on the k x k grid's flights, one constant SPEC each: (all
+    within the target and none crashed, the worst point)."""
+    worst = (-1.0, 0.0, 0.0, 0.0, "")
+    ok = True
+    for m, j in grid(k):
+        c = replace(cfg, spec=with_inputs(cfg.spec, mass_scale=m, inertia_scale=j), per_trial=1)
+        row = fly_trial(pool, c, trial_spec(c, base, mult))[0]
+        rmse, sat = flight_value(row, "rmse"), flight_value(row, "saturation")
+        ok = ok and rmse < TARGET_RMSE and sat < TARGET_SAT and not flight_value(row, "crashes")
+        if rmse > worst[0]:
+            worst = (rmse, sat, m, j, row["outcome"])
+    rmse, sat, m, j, outcome = worst
+    return ok, (f"verify on the {k} x {k} mass x inertia grid: worst RMSE {rmse * 100:.3g} cm "
+                f"at mass {m:.3g}, inertia {j:.3g} ({outcome}, saturated {sat * 100:.3g} %)")
+
+
 def judge_only(path: Path, n: int, workers: int, cap: bool) -> None:
     """--judge-only: the best.json of a finished study (--integral ratio) and px4_250hz."""
     best = json.loads(path.read_text())
@@ -225,6 +255,9 @@ def main() -> None:
     ap.add_argument("--verify", type=int, default=0, metavar="N",
                     help="a trial meeting the target counts only if it also meets it on N "
                          "more flights (seed 3); else the study goes on")
+    ap.add_argument("--verify-grid", type=int, default=0, metavar="K",
+                    help="and on a K x K grid of mass x inertia scales over the spread, "
+                         "corners included (after --verify passes)")
     ap.add_argument("--inertia-corners", action="store_true",
                     help="the study's flights at inertia 1.2 and 0.8 of nominal (the spread's "
                          "ends; verify and judge flights keep the spread)")
@@ -262,9 +295,13 @@ def main() -> None:
                   f"{w['saturation'] * 100:.3g} %); best {b.value:.4g} (trial {b.number}); "
                   f"{now:.0f} s; load {os.getloadavg()[0]:.1f}", flush=True)
             if found is None and w["rmse"] < TARGET_RMSE and w["saturation"] < TARGET_SAT:
-                if a.verify:
-                    ok, text = verify(pool, cfg, base, multipliers(cfg, base, dict(t.params)),
-                                      a.verify)
+                if a.verify or a.verify_grid:
+                    mult_t = multipliers(cfg, base, dict(t.params))
+                    ok, text = (verify(pool, cfg, base, mult_t, a.verify) if a.verify
+                                else (True, "no random verify flights"))
+                    if ok and a.verify_grid:
+                        ok, more = verify_grid(pool, cfg, base, mult_t, a.verify_grid)
+                        text = f"{text}; {more}"
                     print(f"trial {t.number} meets the target on its flights; {text}: "
                           f"{'passed' if ok else 'failed'}; "
                           f"{time.perf_counter() - t0:.0f} s", flush=True)
