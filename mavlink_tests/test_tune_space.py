@@ -136,6 +136,29 @@ def test_crashes_are_graded_by_flight_time():
     assert flight_value({**ok, "outcome": "error"}, "rmse") == 2 * PENALTY
 
 
+def test_a_rotor_named_that_did_not_fail_is_a_false_detection():
+    """tune's false_detections metric: 1 for a rotor named on a flight where none failed,
+    another rotor than the failed one, or the failed one before it failed; 0 for the right
+    rotor after its failure or none named; a crashed flight counts 1 (like crashes)."""
+    from octo_sitl.tune.config import METRICS
+    from octo_sitl.tune.study import false_detection, flight_value
+
+    assert "false_detections" in METRICS
+    ok = {"outcome": "ok", "rmse_x": 0.005, "rmse_y": 0.004, "rmse_z": 0.002,
+          "saturated_fraction": 0.0, "failure_rotor": 0, "detected_rotor": 0,
+          "detection_latency_s": math.nan}
+    cases = [({}, 0.0), ({"detected_rotor": 4}, 1.0),
+             ({"failure_rotor": 3, "detected_rotor": 3, "detection_latency_s": 0.2}, 0.0),
+             ({"failure_rotor": 3, "detected_rotor": 5, "detection_latency_s": 0.2}, 1.0),
+             ({"failure_rotor": 3, "detected_rotor": 3, "detection_latency_s": -1.0}, 1.0),
+             ({"failure_rotor": 3}, 0.0),
+             ({"outcome": "crash", "crash_time_s": 3.0}, 1.0)]
+    for change, want in cases:
+        row = {**ok, **change}
+        assert flight_value(row, "false_detections") == want, change
+        assert false_detection(row) == (want == 1.0 and row["outcome"] == "ok"), change
+
+
 BAD = {
     "unknown_system": ({"x+w": PHYSICAL["x+y"]}, "unknown system 'w'"),
     "system_twice": ({"x+y": PHYSICAL["x+y"], "x": PHYSICAL["z"]}, "in two groups"),

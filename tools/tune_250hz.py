@@ -32,8 +32,12 @@ the spread, corners included: the flights vary only in those two, and a random d
 missed the heavy, stiff corner where one set's false failure detections took it to 24.8 cm.
 `--inertia-corners`: the study's flights at the ends of the inertia spread (1.2 and 0.8 of
 nominal) instead of drawn inside it; the verify and judge flights keep the spread.
-Wall and CPU time (driver plus workers) and the load average are printed; the machine may
-be shared.
+`--no-false-detections`: a flight whose failure detector names a rotor that did not fail (a
+healthy vehicle's transients read as a rotor loss: the cascade reallocates around a good
+rotor and lands) counts 1 cm more, and the target, on the study's flights and in both
+verifications, needs none (two seed-0 sets that met the target otherwise did this on 1 and
+2 of seed 0's 50 judge flights, one of them then 22.7 cm off). Wall and CPU time (driver
+plus workers) and the load average are printed; the machine may be shared.
 """
 
 from __future__ import annotations
@@ -57,6 +61,7 @@ from octo_sitl.tune.storage import (
 )
 from octo_sitl.tune.study import (
     chosen,
+    false_detection,
     flight_value,
     fly_trial,
     gain_set_doc,
@@ -69,6 +74,9 @@ from octo_sitl.tune.study import (
 ATTITUDE = {"kp": [0.005, 1.5], "kv": [0.005, 1.5], "ki": [0.5, 200.0]}
 POSITION = {"kp": [0.3, 3.0], "kv": [0.05, 3.0], "ki": [0.2, 5.0]}
 TARGET_RMSE, TARGET_SAT = 0.01, 0.01  # m, fraction: issue 16's target, on every flight
+# --no-false-detections: m added per flight whose detector named a rotor that did not fail
+# (the target's 1 cm: such a flight never meets it)
+FALSE_WEIGHT = 0.01
 VERIFY_SEED = 3  # --verify's flights: neither the study's (seed 1) nor the judge's (seed 0)
 # tune.physical (octo_sitl/tune/space.py): Z-level bandwidth rad/s, damping, integral rate 1/s.
 # Wide and generic: bandwidths from well below the scenario's 2 s transitions to above the
@@ -121,7 +129,8 @@ def physical(integral: str, max_bandwidth: float | None = None) -> dict:
 def tune_doc(per_trial: int, seed: int, base: str = "paper", space: str = "physical",
              sampler: str = "cmaes", saturation_weight: float = 0.1, integral: str = "rate",
              saturation_limit: float | None = None,
-             max_bandwidth: float | None = None, inertia_corners: bool = False) -> dict:
+             max_bandwidth: float | None = None, inertia_corners: bool = False,
+             false_detection_weight: float = 0.0) -> dict:
     if space == "physical":
         tune = {"physical": physical(integral, max_bandwidth)}
     else:
@@ -130,6 +139,8 @@ def tune_doc(per_trial: int, seed: int, base: str = "paper", space: str = "physi
         tune = {"scales": scales}
     objective = {"metrics": ["rmse"], "aggregate": "worst", "sampler": sampler,
                  "penalty": {"saturation": saturation_weight}}
+    if false_detection_weight > 0.0:
+        objective["penalty"]["false_detections"] = false_detection_weight
     if saturation_limit is not None:
         objective["constraints"] = {"saturation": saturation_limit}
     suffix = {"ratio": "_ratio", "ratio-uniform": "_ratiou"}.get(integral, "")
@@ -164,16 +175,26 @@ def design_point(pool, cfg, base, mult: dict) -> str:
 
 def judge(pool, cfg, base, mult: dict, n: int) -> str:
     """Flights 0..n-1 of the tuning flights' uncertainty drawn with seed 0 (the study's are
-    seed 1): mean and worst RMSE (cm), worst saturation, outcomes."""
+    seed 1): mean and worst RMSE (cm), worst saturation, false detections, outcomes."""
     c = replace(cfg, spec=spread(cfg.spec, 0), per_trial=n)
     rows = fly_trial(pool, c, trial_spec(c, base, mult))
     rmse = [max(r["rmse_x"], r["rmse_y"], r["rmse_z"]) * 100 for r in rows]
     sat = max(r["saturated_fraction"] for r in rows) * 100
+    false = sum(false_detection(r) for r in rows)
     return (f"flights 0..{n - 1} (seed 0): RMSE mean {sum(rmse) / n:.2f}, worst {max(rmse):.2f}"
-            f" cm; saturated worst {sat:.2f} %; {', '.join(sorted({r['outcome'] for r in rows}))}")
+            f" cm; saturated worst {sat:.2f} %; {false} false detections; "
+            f"{', '.join(sorted({r['outcome'] for r in rows}))}")
 
 
-def verify(pool, cfg, base, mult: dict, n: int) -> tuple[bool, str]:
+def flight_ok(row: dict, strict: bool) -> bool:
+    """One flight within the target: under 1 cm worst RMSE and 1 % saturated, no crash
+    (`strict`, --no-false-detections: and no rotor named that did not fail)."""
+    return (flight_value(row, "rmse") < TARGET_RMSE and flight_value(row, "saturation")
+            < TARGET_SAT and not flight_value(row, "crashes")
+            and not (strict and false_detection(row)))
+
+
+def verify(pool, cfg, base, mult: dict, n: int, strict: bool = False) -> tuple[bool, str]:
     """`--verify`: the set on flights 0..n-1 of the tuning flights' uncertainty drawn with
     seed 3: (all within the target and none crashed, worst RMSE / saturation text)."""
     c = replace(cfg, spec=spread(cfg.spec, VERIFY_SEED), per_trial=n)
@@ -181,9 +202,10 @@ def verify(pool, cfg, base, mult: dict, n: int) -> tuple[bool, str]:
     rmse = max(flight_value(r, "rmse") for r in rows)
     sat = max(flight_value(r, "saturation") for r in rows)
     crashed = sum(flight_value(r, "crashes") for r in rows)
-    ok = rmse < TARGET_RMSE and sat < TARGET_SAT and crashed == 0
+    false = sum(false_detection(r) for r in rows)
+    ok = all(flight_ok(r, strict) for r in rows)
     return ok, (f"verify on {n} flights (seed {VERIFY_SEED}): worst RMSE {rmse * 100:.3g} cm, "
-                f"saturated {sat * 100:.3g} %, {crashed:.0f} crashed")
+                f"saturated {sat * 100:.3g} %, {crashed:.0f} crashed, {false} false detections")
 
 
 def grid(k: int) -> list[tuple[float, float]]:
@@ -195,21 +217,23 @@ def grid(k: int) -> list[tuple[float, float]]:
             for a in at for b in at]
 
 
-def verify_grid(pool, cfg, base, mult: dict, k: int) -> tuple[bool, str]:
+def verify_grid(pool, cfg, base, mult: dict, k: int, strict: bool = False) -> tuple[bool, str]:
     """`--verify-grid`: the set on the k x k grid's flights, one constant SPEC each: (all
     within the target and none crashed, the worst point)."""
     worst = (-1.0, 0.0, 0.0, 0.0, "")
-    ok = True
+    ok, false = True, 0
     for m, j in grid(k):
         c = replace(cfg, spec=with_inputs(cfg.spec, mass_scale=m, inertia_scale=j), per_trial=1)
         row = fly_trial(pool, c, trial_spec(c, base, mult))[0]
         rmse, sat = flight_value(row, "rmse"), flight_value(row, "saturation")
-        ok = ok and rmse < TARGET_RMSE and sat < TARGET_SAT and not flight_value(row, "crashes")
+        ok = ok and flight_ok(row, strict)
+        false += false_detection(row)
         if rmse > worst[0]:
             worst = (rmse, sat, m, j, row["outcome"])
     rmse, sat, m, j, outcome = worst
     return ok, (f"verify on the {k} x {k} mass x inertia grid: worst RMSE {rmse * 100:.3g} cm "
-                f"at mass {m:.3g}, inertia {j:.3g} ({outcome}, saturated {sat * 100:.3g} %)")
+                f"at mass {m:.3g}, inertia {j:.3g} ({outcome}, saturated {sat * 100:.3g} %); "
+                f"{false} false detections")
 
 
 def judge_only(path: Path, n: int, workers: int, cap: bool) -> None:
@@ -258,6 +282,10 @@ def main() -> None:
     ap.add_argument("--verify-grid", type=int, default=0, metavar="K",
                     help="and on a K x K grid of mass x inertia scales over the spread, "
                          "corners included (after --verify passes)")
+    ap.add_argument("--no-false-detections", action="store_true",
+                    help="a flight whose failure detector names a rotor that did not fail "
+                         "counts 1 cm more (objective.penalty false_detections), and the "
+                         "target (study, --verify, --verify-grid) needs none")
     ap.add_argument("--inertia-corners", action="store_true",
                     help="the study's flights at inertia 1.2 and 0.8 of nominal (the spread's "
                          "ends; verify and judge flights keep the spread)")
@@ -277,7 +305,7 @@ def main() -> None:
     cfg = parse_tune(tune_doc(a.per_trial, a.seed, "paper", a.space, a.sampler,
                               a.saturation_weight, a.integral, a.saturation_limit,
                               delay_bandwidth() if a.cap_bandwidth else None,
-                              a.inertia_corners),
+                              a.inertia_corners, FALSE_WEIGHT if a.no_false_detections else 0.0),
                      "tune_250hz", Path("."))
     base = resolve_base(cfg)
     study = open_study(open_storage(default_url(out)), cfg.study, ["minimize"],
@@ -294,13 +322,15 @@ def main() -> None:
             print(f"trial {t.number}: {t.value:.4g} (worst RMSE {w['rmse']:.4g} m, saturated "
                   f"{w['saturation'] * 100:.3g} %); best {b.value:.4g} (trial {b.number}); "
                   f"{now:.0f} s; load {os.getloadavg()[0]:.1f}", flush=True)
-            if found is None and w["rmse"] < TARGET_RMSE and w["saturation"] < TARGET_SAT:
+            strict = a.no_false_detections
+            if (found is None and w["rmse"] < TARGET_RMSE and w["saturation"] < TARGET_SAT
+                    and not (strict and w.get("false_detections", 0.0))):
                 if a.verify or a.verify_grid:
                     mult_t = multipliers(cfg, base, dict(t.params))
-                    ok, text = (verify(pool, cfg, base, mult_t, a.verify) if a.verify
+                    ok, text = (verify(pool, cfg, base, mult_t, a.verify, strict) if a.verify
                                 else (True, "no random verify flights"))
                     if ok and a.verify_grid:
-                        ok, more = verify_grid(pool, cfg, base, mult_t, a.verify_grid)
+                        ok, more = verify_grid(pool, cfg, base, mult_t, a.verify_grid, strict)
                         text = f"{text}; {more}"
                     print(f"trial {t.number} meets the target on its flights; {text}: "
                           f"{'passed' if ok else 'failed'}; "

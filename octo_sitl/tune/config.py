@@ -60,6 +60,8 @@ METRICS = {
     "settling": "worst 2 % settling time over the reference changes (s)",
     "saturation": "fraction of control steps with a rotor at a limit",
     "crashes": "1 for a crash, flip or error, else 0",
+    "false_detections": "1 when the failure detector named a rotor that did not fail (or "
+                        "before it failed), else 0",
 }
 AGGREGATES = ("worst", "cvar")
 SAMPLERS = ("tpe", "cmaes", "nsga2")

@@ -196,12 +196,27 @@ def failed_value(row: dict[str, Any]) -> float:
     return PENALTY * (1.0 + 1.0 / (1.0 + max(0.0, t))) if math.isfinite(t) else 2.0 * PENALTY
 
 
+def false_detection(row: dict[str, Any]) -> bool:
+    """The failure detector named a rotor on a flight where none failed, another rotor than
+    the one that failed, or the failed one before it failed: the controller's transients
+    looked like a rotor loss (the cascade then reallocates around a good rotor and lands)."""
+    named = int(row.get("detected_rotor") or 0)
+    if named == 0:
+        return False
+    failed = int(row.get("failure_rotor") or 0)
+    latency = row.get("detection_latency_s", math.nan)
+    return failed == 0 or named != failed or (isinstance(latency, int | float)
+                                              and latency < 0.0)
+
+
 def flight_value(row: dict[str, Any], metric: str) -> float:
     """One flight's value of `metric` (lower is better) from its campaign row; a crash, flip
     or error row counts failed_value for every metric but crashes."""
     failed = row["outcome"] in ("crash", "flip", "error")
     if metric == "crashes":
         return 1.0 if failed else 0.0
+    if metric == "false_detections":
+        return 1.0 if failed or false_detection(row) else 0.0
     if failed:
         return failed_value(row)
     v = {"rmse": max(row["rmse_x"], row["rmse_y"], row["rmse_z"]),
