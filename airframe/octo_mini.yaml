@@ -204,6 +204,31 @@ gain_sets:
       roll:  {kp: 0.0405, kv: 0.0337, ki: 58.8}
       pitch: {kp: 0.0430, kv: 0.0358, ki: 62.4}    # roll x Jyy / Jxx
       yaw:   {kp: 0.0480, kv: 0.0136, ki: 69.8}    # roll's Z-level gains x Jzz / Jxx
+  # tuned_250hz: tools/tune_250hz.py (issue 16), study lag20_2steps_physical_tpe_ratiou_capped,
+  # seed 0, trial 667 of 668, 188 s (one worker, beside another study), from the paper's sets
+  # with nothing taken from px4_250hz: worst RMSE 0.80 cm, 0 % saturated on its 2 flights
+  # (inertia 1.2 and 0.8), on 20 verify flights (seed 3) and the 5 x 5 mass x inertia grid,
+  # no rotor falsely named; on seed 0's 50 judge flights mean 0.79, worst 0.80 cm, 0 %
+  # (px4_250hz 1.22 / 1.93 cm). Loops: attitude 26.5 rad/s, damping 1.07, integral ratio
+  # 0.329; x/y 6.77, 0.759, 0.104; z 10.1, 1.76, 0.032 (docs/gain_sets.md, docs/tuning.md).
+  tuned_250hz:
+    description: >-
+      The 250 Hz, 20 ms motor lag, 2 extra steps design point tuned by octo-sitl tune's study
+      from the paper's sets (tools/tune_250hz.py --integral ratio-uniform --cap-bandwidth
+      --inertia-corners --verify 20 --verify-grid 5 --no-false-detections, seed 0, trial 667):
+      within 0.80 cm worst RMSE and 0 % saturated over the mass +-10 %, inertia +-20 % spread
+      (docs/tuning.md). Flown by name only; the automatic choice at 250 Hz stays px4_250hz.
+    auto: false                    # --gain-set tuned_250hz
+    control_rate_hz: 250
+    motor_time_constant_s: 0.02
+    attitude_rate_input: filtered_setpoint_rate
+    scale:                         # factors on the paper's output universes (Tables 2-5)
+      x:     {kp: 1.04421,   kv: 0.763388,  ki: 16.518}
+      y:     {kp: 1.04421,   kv: 0.763388,  ki: 16.518}
+      z:     {kp: 0.965765,  kv: 1.76624,   ki: 689.355}
+      roll:  {kp: 0.0667973, kv: 0.0541703, ki: 62.1145}
+      pitch: {kp: 0.0709722, kv: 0.057556,  ki: 65.9967}
+      yaw:   {kp: 0.0791548, kv: 0.0218304, ki: 73.7534}
   px4_attitude:
     description: >-
       Navigation and altitude layers of the attitude-level companion (SET_ATTITUDE_TARGET) over
@@ -229,6 +254,7 @@ gain_sets:
   # every x/y/z factor within 1.3x of it); judged on flights 0-199 of the default SPEC
   # (seed 0), none of them flown in the study (docs/tuning.md, "Paper scenario at 10 kHz").
   paper10k_tuned:
+    auto: false                    # --gain-set paper10k_tuned (the paper's scenario keeps paper)
     description: >-
       The paper's sets at 10 kHz with the x, y, z kp/kv/ki factors tuned by octo-sitl tune's
       study (tools/tune_paper10k.py --box 1.3 --late 4 --corner 3 --paired, runs/p10k_box,

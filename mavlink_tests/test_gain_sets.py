@@ -128,6 +128,25 @@ def test_two_steps_of_delay_with_gyro_noise(airframe, set_airframe, seed):
     _assert_tracks(r)
 
 
+@pytest.mark.parametrize(("mass", "inertia"), [(1.0, 1.0), (1.1, 0.8), (0.9, 1.2)])
+def test_the_tuned_250hz_set_flies_the_design_point_within_1_cm_at_the_spread(
+        airframe, mass, inertia):
+    """tuned_250hz (airframe/octo_mini.yaml, found by tools/tune_250hz.py from the paper's
+    sets): 250 Hz, 20 ms lag, two extra 4 ms steps, at the nominal vehicle and two corners of
+    the mass x inertia spread it was tuned over: every axis within 1 cm RMSE, under 1 %
+    saturated, no rotor named (the healthy vehicle's transients are not read as a failure).
+    It is never chosen automatically (auto: false)."""
+    assert select_gain_set(airframe, RATE, LAG, None)[0] == SET
+    name, flown, _ = select_gain_set(airframe, RATE, LAG, "tuned_250hz")
+    plant = replace(flown, mass=flown.mass * mass, inertia=flown.inertia * inertia)
+    r = fly(flown, load_scenario(), _config(extra_delay_steps=2), plant_airframe=plant)
+    assert r.crash_time is None and r.flip_time is None
+    for axis in ("x", "y", "z"):
+        assert _rmse(r, axis) < 0.01, axis
+    assert r.saturated_fraction < 0.01
+    assert r.detections == ()
+
+
 # --------------------------------------------------------------------------------------------
 # Selection
 # --------------------------------------------------------------------------------------------
@@ -171,7 +190,7 @@ def test_select_requested(airframe):
     assert name == SET
     assert any("motor lag" in n for n in notes)  # designed for 20 ms, flown with ideal motors
     with pytest.raises(ConfigError, match=r"unknown gain set .nope. \(choices: paper, px4_250hz, "
-                                          r"px4_attitude, paper10k_tuned\)"):
+                                          r"tuned_250hz, px4_attitude, paper10k_tuned\)"):
         select_gain_set(airframe, 250.0, 0.02, "nope")
     # A requested set flown below its stability limit is returned with a warning.
     name, _, notes = select_gain_set(airframe, 50.0, 0.02, SET)
@@ -232,8 +251,9 @@ def test_apply_uses_the_set_tilt_limit(airframe):
 
 def test_shipped_set(airframe):
     sets = load_gain_sets(airframe)
-    # px4_250hz first: it wins rate ties; paper10k_tuned: issue 16's tuned 10 kHz set
-    assert list(sets) == [SET, "px4_attitude", "paper10k_tuned"]
+    # issue 16's tuned sets (250 Hz, 10 kHz) are flown by name only (auto: false)
+    assert list(sets) == [SET, "tuned_250hz", "px4_attitude", "paper10k_tuned"]
+    assert [n for n, g in sets.items() if not g.auto] == ["tuned_250hz", "paper10k_tuned"]
     assert sets[SET].layer == "actuators" and sets["px4_attitude"].layer == "attitude"
     gs = sets[SET]
     assert gs.control_rate == 250.0 and gs.motor_time_constant == 0.02 and gs.description
