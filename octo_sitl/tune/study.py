@@ -211,7 +211,7 @@ def false_detection(row: dict[str, Any]) -> bool:
 
 def flight_value(row: dict[str, Any], metric: str) -> float:
     """One flight's value of `metric` (lower is better) from its campaign row; a crash, flip
-    or error row counts failed_value for every metric but crashes."""
+    or error row counts failed_value for every metric but crashes and false_detections (1)."""
     failed = row["outcome"] in ("crash", "flip", "error")
     if metric == "crashes":
         return 1.0 if failed else 0.0
