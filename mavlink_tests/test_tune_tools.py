@@ -84,10 +84,41 @@ def test_verify_fails_the_paper_sets_at_250hz_and_names_the_figures():
     assert not ok
     num = r"([0-9.]+(?:e[+-][0-9]+)?)"  # %.3g: 0.854, 4.96e+03
     m = re.fullmatch(rf"verify on 1 flights \(seed 3\): worst RMSE {num} cm, saturated "
-                     rf"{num} %, ([01]) crashed", text)
+                     rf"{num} %, ([01]) crashed, ([01]) false detections", text)
     assert m, text
     # the paper's sets at this design point: far off the 1 cm / 1 % target, or crashed
     assert float(m.group(1)) > 1.0 or float(m.group(2)) > 1.0 or m.group(3) == "1"
+
+
+def test_verify_grid_spans_the_spread_and_strict_refuses_a_false_detection():
+    """--verify-grid K: K x K (mass, inertia) points over the spread, corners included; the
+    paper's sets fail it at 250 Hz; --no-false-detections' flight_ok refuses a flight that
+    tracks within the target but named a rotor that did not fail."""
+    sys.path.insert(0, str(TOOLS))
+    import tune_250hz as t
+
+    from octo_sitl.campaign.pool import LocalPool
+    from octo_sitl.tune.config import parse_tune
+    from octo_sitl.tune.study import multipliers, resolve_base, start_params
+
+    points = t.grid(3)
+    assert len(points) == 9 and (0.9, 0.8) in points and (1.1, 1.2) in points
+    assert (1.0, 1.0) in [(round(m, 9), round(j, 9)) for m, j in points]
+    cfg = parse_tune(t.tune_doc(2, 0, integral="ratio-uniform",
+                                max_bandwidth=t.delay_bandwidth()), "test", Path("."))
+    base = resolve_base(cfg)
+    pool = LocalPool(1)
+    try:
+        ok, text = t.verify_grid(pool, cfg, base, multipliers(cfg, base, start_params(cfg, base)),
+                                 2, strict=True)
+    finally:
+        pool.close()
+    assert not ok and text.startswith("verify on the 2 x 2 mass x inertia grid: worst RMSE")
+    row = {"outcome": "ok", "rmse_x": 0.005, "rmse_y": 0.004, "rmse_z": 0.002,
+           "saturated_fraction": 0.0, "failure_rotor": 0, "detected_rotor": 0}
+    assert t.flight_ok(row, strict=True)
+    named = {**row, "detected_rotor": 4}
+    assert t.flight_ok(named, strict=False) and not t.flight_ok(named, strict=True)
 
 
 def test_each_flight_set_draws_with_its_own_seed_in_the_workers():
