@@ -312,6 +312,7 @@ def main() -> None:
                        make_sampler(a.sampler, a.seed, 1, bool(cfg.constraints)))
     pool = LocalPool(a.workers)
     found = None
+    strict = a.no_false_detections
     try:
         while time.perf_counter() - t0 < a.minutes * 60.0:
             run_study(study, cfg, base, pool, complete_trials(study) + 1)
@@ -322,16 +323,18 @@ def main() -> None:
             print(f"trial {t.number}: {t.value:.4g} (worst RMSE {w['rmse']:.4g} m, saturated "
                   f"{w['saturation'] * 100:.3g} %); best {b.value:.4g} (trial {b.number}); "
                   f"{now:.0f} s; load {os.getloadavg()[0]:.1f}", flush=True)
-            strict = a.no_false_detections
             if (found is None and w["rmse"] < TARGET_RMSE and w["saturation"] < TARGET_SAT
                     and not (strict and w.get("false_detections", 0.0))):
                 if a.verify or a.verify_grid:
                     mult_t = multipliers(cfg, base, dict(t.params))
-                    ok, text = (verify(pool, cfg, base, mult_t, a.verify, strict) if a.verify
-                                else (True, "no random verify flights"))
+                    ok, checks = True, []
+                    if a.verify:
+                        ok, line = verify(pool, cfg, base, mult_t, a.verify, strict)
+                        checks.append(line)
                     if ok and a.verify_grid:
-                        ok, more = verify_grid(pool, cfg, base, mult_t, a.verify_grid, strict)
-                        text = f"{text}; {more}"
+                        ok, line = verify_grid(pool, cfg, base, mult_t, a.verify_grid, strict)
+                        checks.append(line)
+                    text = "; ".join(checks)
                     print(f"trial {t.number} meets the target on its flights; {text}: "
                           f"{'passed' if ok else 'failed'}; "
                           f"{time.perf_counter() - t0:.0f} s", flush=True)
