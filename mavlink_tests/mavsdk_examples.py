@@ -41,7 +41,8 @@ from real_px4 import LOCK_DIR, REPO, OurSitl, Px4Sitl
 from octo_sitl._numba_cache import user_cache_dir
 from octo_sitl.autopilot.interface import FlightMode
 
-EXAMPLES = REPO.parent / "shared" / "mavsdk-python-examples"
+# MAVSDK-Python's examples folder: OCTO_SITL_MAVSDK_EXAMPLES, else ../shared beside the clone
+EXAMPLES_ENV = "OCTO_SITL_MAVSDK_EXAMPLES"
 # What the examples import: the gRPC API, anyio (upload_params, offboard_from_csv), tqdm.
 GRPC_PACKAGES = ("mavsdk<4", "anyio", "tqdm")
 GRPC_PACKAGES_LINE = " ".join(GRPC_PACKAGES) + "\n"
@@ -181,6 +182,16 @@ def truth_summary(log: Path, events: Path) -> dict[str, object]:
     return out
 
 
+def find_examples() -> tuple[Path | None, str]:
+    """(MAVSDK-Python's examples folder, '') or (None, why there is none)."""
+    env = os.environ.get(EXAMPLES_ENV)
+    folder = Path(env).expanduser() if env else REPO.parent / "shared" / "mavsdk-python-examples"
+    if (folder / "takeoff_and_land.py").is_file():
+        return folder, ""
+    return None, (f"no MAVSDK-Python examples in {folder} (set {EXAMPLES_ENV} to the examples "
+                  f"folder, or put it at ../shared/mavsdk-python-examples beside the clone)")
+
+
 def example_copy(name: str, instance: int, out: Path) -> Path:
     """The example's folder copied into `out` (examples write files into their working folder,
     and shared/ may be read-only), its connection string moved to `instance`'s API port as the
@@ -189,7 +200,10 @@ def example_copy(name: str, instance: int, out: Path) -> Path:
 
     folder = out / "examples"
     if not folder.is_dir():
-        shutil.copytree(EXAMPLES, folder)
+        examples, why = find_examples()
+        if examples is None:
+            raise FileNotFoundError(why)
+        shutil.copytree(examples, folder)
     script = folder / f"{name}.py"
     if instance != 0:
         text = script.read_text()

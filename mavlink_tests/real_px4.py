@@ -81,14 +81,19 @@ def find_px4_build() -> tuple[Path | None, str]:
     return None, f"{archive} did not unpack to a PX4 build under {UNPACKED}"
 
 
-def require_px4_build() -> Path:
-    """The build, or skip (fail when OCTO_SITL_REQUIRE_PX4=1) with a one-line reason."""
-    build, why = find_px4_build()
-    if build is None:
+def require(found: Path | None, why: str) -> Path:
+    """`found`, or skip (fail when OCTO_SITL_REQUIRE_PX4=1) with the one-line reason `why`:
+    for the third-party parts the PX4 tests run (the PX4 build, MAVSDK's examples)."""
+    if found is None:
         if os.environ.get("OCTO_SITL_REQUIRE_PX4") == "1":
             pytest.fail(f"OCTO_SITL_REQUIRE_PX4=1 but {why}", pytrace=False)
         pytest.skip(why)
-    return build
+    return found
+
+
+def require_px4_build() -> Path:
+    """The build, or skip (fail when OCTO_SITL_REQUIRE_PX4=1) with a one-line reason."""
+    return require(*find_px4_build())
 
 
 @contextlib.contextmanager

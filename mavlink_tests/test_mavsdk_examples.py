@@ -17,14 +17,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mavsdk_examples import fly_one, grpc_python
-from real_px4 import px4_instance
+from mavsdk_examples import find_examples, fly_one, grpc_python
+from real_px4 import px4_instance, require
 
 AGAINST = ("px4", "ours")
 
 
 @pytest.fixture(scope="module")
 def grpc() -> object:
+    require(*find_examples())  # a clone away from ../shared: skip (CI: fail) with the reason
     try:
         return grpc_python()
     except Exception as e:  # noqa: BLE001 - pip could not install mavsdk<4 here

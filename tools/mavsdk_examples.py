@@ -30,7 +30,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "mavlink_tests"))
 
-from mavsdk_examples import APPLICABLE, INSTANCE, fly_one, grpc_python  # noqa: E402
+from mavsdk_examples import (  # noqa: E402
+    APPLICABLE,
+    INSTANCE,
+    find_examples,
+    fly_one,
+    grpc_python,
+)
 from real_px4 import find_px4_build, px4_instance  # noqa: E402
 
 from octo_sitl.sim.px4_launcher import instance_free  # noqa: E402
@@ -72,6 +78,10 @@ def main() -> int:
     unknown = [n for n in names if n not in APPLICABLE]
     if unknown:
         print(f"error: not an applicable example: {', '.join(unknown)}", file=sys.stderr)
+        return 2
+    examples, why = find_examples()
+    if examples is None:
+        print(f"error: {why}", file=sys.stderr)
         return 2
     against = a.against.split(",")
     build = Path(a.px4_build) if a.px4_build else find_px4_build()[0]
