@@ -413,12 +413,22 @@ def test_dask_scheduler_stopped_mid_campaign_ends_within_15_s(tmp_path, spec):
             worker.wait(timeout=30)
 
 
+def _ends_in_memory(key: str, dask_scheduler=None) -> tuple[int, int]:
+    """(times `key` reached memory, times it left memory) in the scheduler's transition log."""
+    story = dask_scheduler.story(key)
+    return (sum(1 for t in story if t[2] == "memory"),
+            sum(1 for t in story if t[1] == "memory"))
+
+
 def test_dask_worker_lost_between_a_flight_end_and_its_fetch_flies_it_again(spec):
     """The window the scheduler cannot close: a flight has ended, its result sits on its
     worker, and that worker dies before the driver fetches it. The future goes back to
     pending and the flight flies again; its row is that second flight, never an error row.
     Made deterministic from inside `on_result`: while the driver holds the first row, wait
-    for another flight to end and SIGKILL the worker holding its result."""
+    for another flight to end and SIGKILL the worker holding its result, then hold the row
+    until the scheduler's transition log shows that result lost. (Polling the future's
+    status for "lost" raced: on an idle surviving worker the 1 s flight flies again within
+    tens of ms, and the status is back at "finished" before a poll sees it.)"""
     pytest.importorskip("distributed")
     from octo_sitl.campaign.dask_engine import DaskEngine
     from octo_sitl.campaign.spec import load_spec
@@ -440,21 +450,22 @@ def test_dask_worker_lost_between_a_flight_end_and_its_fetch_flies_it_again(spec
             for key, addrs in where.items():
                 if addrs:
                     pid = eng.client.run(os.getpid, workers=list(addrs))[addrs[0]]
-                    victim.update(key=key, pid=pid, status=held[key].status)
+                    victim.update(key=key, pid=pid)
                     os.kill(pid, signal.SIGKILL)
                     break
-            time.sleep(0.05)
-        # Hold the row until the client has seen the result lost (the other worker is busy
-        # with the next flights, so the flight cannot have flown again yet).
+            else:
+                time.sleep(0.05)
         lost_by = time.monotonic() + 60
-        while eng.futures[victim["key"]].status not in ("lost", "pending"):
+        while eng.client.run_on_scheduler(_ends_in_memory, victim["key"])[1] < 1:
             assert time.monotonic() < lost_by, "the scheduler never noticed the lost worker"
-            time.sleep(0.005)
+            time.sleep(0.01)
 
     try:
         eng.run(payload, range(8), on_result)
+        reached, left = eng.client.run_on_scheduler(_ends_in_memory, victim["key"])
     finally:
         eng.close()
     assert victim, "no worker was killed"
+    assert reached >= 2 and left >= 1, (reached, left)  # its result lost, and it flew again
     assert sorted(r["flight"] for r in rows) == list(range(8))
     assert all(r["outcome"] != "error" for r in rows), [r.get("error") for r in rows]
