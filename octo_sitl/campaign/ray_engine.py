@@ -35,8 +35,9 @@ LOCAL_START_S = 200.0  # wall s for all attempts to start a local cluster
 def _start_local(ray: Any, workers: int, kw: dict[str, Any]) -> None:
     """`ray.init(address="local")`, tried again when Ray's raylet did not register within
     Ray's fixed 30 s (seen on a heavily loaded 2-core machine); the processes a failed
-    attempt started are stopped first (with psutil, which Dask installs; without it they end
-    with this process, as Ray ties them to it). ClusterError (one line) when it never starts."""
+    attempt started are stopped, and reaped (10 s at most), first (with psutil, which Dask
+    installs; without it they end with this process, as Ray ties them to it). ClusterError
+    (one line) when it never starts."""
     try:
         import psutil
         me = psutil.Process()
@@ -53,12 +54,16 @@ def _start_local(ray: Any, workers: int, kw: dict[str, Any]) -> None:
                 ray.shutdown()
             except Exception:  # noqa: BLE001, S110 - the cluster is half started
                 pass
+            killed = []
             for p in me.children(recursive=True) if me is not None else ():
                 if p.pid not in before:
                     try:
                         p.kill()
+                        killed.append(p)
                     except psutil.Error:
                         pass
+            if killed:  # ended (and reaped) before the next attempt starts its own
+                psutil.wait_procs(killed, timeout=10)
             if "timed out during startup" not in why or attempt == LOCAL_START_ATTEMPTS:
                 raise ClusterError(f"the local Ray cluster did not start ({why})") from None
             print(f"warning: the local Ray cluster did not start within Ray's 30 s (attempt "
