@@ -469,3 +469,29 @@ def test_dask_worker_lost_between_a_flight_end_and_its_fetch_flies_it_again(spec
     assert reached >= 2 and left >= 1, (reached, left)  # its result lost, and it flew again
     assert sorted(r["flight"] for r in rows) == list(range(8))
     assert all(r["outcome"] != "error" for r in rows), [r.get("error") for r in rows]
+
+
+def test_dask_local_cluster_takes_no_fixed_port(recwarn):
+    """The local Dask cluster's scheduler serves HTTP even without a dashboard; on Dask's
+    8787 it warned "Port 8787 is already in use" into the campaign's output whenever another
+    cluster or a user's dashboard had it (seen in the suite). With 8787 taken here, the
+    cluster starts, flies nothing, stops, and warns nothing."""
+    pytest.importorskip("distributed")
+    from octo_sitl.campaign.dask_engine import DaskEngine
+
+    held = socket.socket()
+    try:
+        held.bind(("127.0.0.1", 8787))
+        held.listen()
+    except OSError:  # taken already: the same condition
+        pass
+    try:
+        eng = DaskEngine.connect(1, None)
+        try:
+            assert eng.info()["workers"] == 1
+        finally:
+            eng.close()
+    finally:
+        held.close()
+    assert not [w for w in recwarn if "already in use" in str(w.message)], \
+        [str(w.message) for w in recwarn]

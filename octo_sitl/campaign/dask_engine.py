@@ -53,8 +53,10 @@ class DaskEngine:
         if not address:
             with dask.config.set({"distributed.scheduler.allowed-failures": MAX_ATTEMPTS - 1,
                                   "logging.distributed": "error"}):
+                # The scheduler serves HTTP even with dashboard_address=None, then on 8787,
+                # warning when that is taken (another cluster, a user's dashboard): any free port.
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
+                                       processes=True, dashboard_address=":0")
                 return cls(Client(cluster), cluster, None)
         reachable("Dask scheduler", address, address, 8786)  # a ConfigError for a malformed address
         try:
