@@ -18,7 +18,13 @@ body disturbance) has no thrust part and matches no rotor. Isolation (at the sch
 fits every remaining rotor: lambda_k = -(r . v_k)/|v_k|^2; rotor k is named once its fit
 explains the residual (cos >= MATCH_COS) with lambda_k >= LOSS_MIN for PERSIST_S. After a
 rotor is named the observer keeps running on the others, with the part of the residual the
-named rotors explain removed, so a second failure is named in turn. Below MIN_ALTITUDE_M
+named rotors explain removed, so a second failure is named in turn. The model has the
+airframe's mass, so a vehicle heavier than it (the campaigns' mass spread, cargo) hovers
+with a steady thrust residual (m_actual - m) g d that alone matches no rotor but, added to
+any torque transient along a rotor's direction, made that rotor's loss fit; a lighter one
+hid part of a real loss. Isolation uses r_T minus its bias, learnt (BIAS_TAU_S) while no rotor
+is named, none is a candidate and the torque residual is under BIAS_TORQUE_N_M: a rotor loss
+has a torque part, so it is not learnt. Below MIN_ALTITUDE_M
 the ground holds the vehicle and the observer is reset (it would see the ground's reaction as
 a fault).
 
@@ -50,7 +56,9 @@ D_BLEND = 8  # 1 - exp(-dt / tau_m): the motor model's step at the control perio
 D_MASS = 9  # kg
 D_G = 10  # m/s^2
 D_ARM = 11  # m: weight of the thrust residual against the torques
-N_DPARAMS = 12
+D_BIAS_TAU = 12  # s: time constant of the thrust residual's bias
+D_BIAS_TORQUE = 13  # N m: the torque residual under which the thrust bias adapts
+N_DPARAMS = 14
 
 # State ds.
 S_INTEG = 0  # 0..2: integral of the observer, N m s
@@ -64,7 +72,9 @@ S_NAMED = 18  # 18..25: time rotor k was named, s (NaN: not named)
 S_COUNT = 26  # number of rotors named
 S_LINT = 27  # 27..29: integral of the linear observer, N s (NED)
 S_LR = 30  # 30..32: force residual, N (NED)
-N_DSTATE = 33
+S_TBIAS = 33  # the thrust residual's bias (weighted like rt, N m): the model's mass error
+S_BIAS_T = 34  # time of its last update, s (NaN: none since the observer started)
+N_DSTATE = 35
 
 GAIN = 50.0  # 1/s: 95 % of a step in the residual after 60 ms
 LOSS_MIN = 0.25
@@ -73,6 +83,13 @@ PERSIST_S = 0.02
 MIN_TORQUE_N_M = 0.02  # about 8 % of one rotor's roll/pitch effect at hover
 MIN_ALTITUDE_M = 0.1
 SETTLE_S = 0.1
+# A vehicle heavier than the model (mass uncertainty, cargo) hovers with a thrust residual of
+# (m_actual - m) g d: 0.8 of one rotor's effect at +10 % mass. It is steady and has no torque
+# part, so alone it matches no rotor, but it made any torque transient along a rotor's
+# direction look like that rotor's loss. The isolation removes the bias, which adapts while
+# the torque residual is small (a rotor loss has a torque part: it is never absorbed).
+BIAS_TAU_S = 0.5
+BIAS_TORQUE_N_M = MIN_TORQUE_N_M
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -101,6 +118,8 @@ class DetectorModel:
         d[D_MIN_TORQUE] = MIN_TORQUE_N_M
         d[D_MIN_ALT] = MIN_ALTITUDE_M
         d[D_SETTLE] = SETTLE_S
+        d[D_BIAS_TAU] = BIAS_TAU_S
+        d[D_BIAS_TORQUE] = BIAS_TORQUE_N_M
         tau = motor_time_constant
         d[D_BLEND] = 1.0 - math.exp(-1.0 / (control_rate * tau)) if tau > 0.0 else 1.0
         return cls(params=d)
@@ -109,6 +128,7 @@ class DetectorModel:
         ds = np.zeros(N_DSTATE)
         ds[S_LAST_T] = -math.inf
         ds[S_NAMED : S_NAMED + N_ROTORS] = math.nan
+        ds[S_BIAS_T] = math.nan
         return ds
 
 
@@ -142,6 +162,7 @@ def detect(t, meas, w_cmd_prev, dt, isolate, c_a, inertia, dp, ds):
             ds[S_R + i] = 0.0
             ds[S_LR + i] = 0.0
         ds[S_CAND] = 0.0
+        ds[S_BIAS_T] = math.nan  # the bias is kept (same vehicle), its clock restarts
         ds[S_ON] = 0.0 if -meas[2] < dp[D_MIN_ALT] else 1.0
         return 0
     ft = tp = tq = tr = 0.0
@@ -179,6 +200,14 @@ def detect(t, meas, w_cmd_prev, dt, isolate, c_a, inertia, dp, ds):
         return 0
     arm = dp[D_ARM]
     rt = -(bx * fx + by * fy + bz * fz) * arm  # thrust residual (along -body z), weighted
+    # Its steady bias, learnt while nothing else is seen (no rotor named, no candidate, the
+    # torque residual small), is the model's mass error, not a rotor (BIAS_TAU_S).
+    last = ds[S_BIAS_T]
+    ds[S_BIAS_T] = t
+    if (not math.isnan(last) and ds[S_COUNT] == 0.0 and ds[S_CAND] == 0.0
+            and rx * rx + ry * ry + rz * rz < dp[D_BIAS_TORQUE] ** 2):
+        ds[S_TBIAS] += min(1.0, (t - last) / dp[D_BIAS_TAU]) * (rt - ds[S_TBIAS])
+    rt -= ds[S_TBIAS]
     # What the rotors already named explain (they stay commanded without reallocation).
     for k in range(N_ROTORS):
         if math.isnan(ds[S_NAMED + k]):

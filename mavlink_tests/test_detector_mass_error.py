@@ -1,0 +1,86 @@
+"""The rotor-failure detector on vehicles whose mass is not the one its model has
+(octo_sitl/control/failure_detector.py, BIAS_TAU_S): a campaign's mass spread (+-10 %) or
+cargo. A heavier vehicle hovers with a thrust residual of (m_actual - m) g d, 0.8 of one
+rotor's effect at +10 %; before the detector learnt that bias, any torque transient along a
+rotor's direction on such a vehicle named that rotor (a good one: the cascade then reallocated
+around it and landed), and on a lighter one a real loss was named late or not at all.
+
+Flights through the campaign runner (`fly_one`, the in-process loop), real kernels."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from octo_sitl.campaign.runner import fly_one
+from octo_sitl.campaign.spec import CampaignSpec
+from octo_sitl.tune.config import parse_tune, with_inputs
+from octo_sitl.tune.study import false_detection, resolve_base, trial_spec
+
+# A 250 Hz set the tuner found (tools/tune_250hz.py --integral ratio-uniform --cap-bandwidth
+# --verify-grid 5 --inertia-corners, seed 0, trial 1316): within 0.75 cm on its study, verify
+# and grid flights, but at inertia 0.8 and mass 1.04-1.10 the detector named rotor 4 or 8 on
+# all 9 flights of a probe, and 3 of them ended 22.6-22.8 cm off, reallocated and landed.
+TRIAL_1316 = {"x.kp": 1.1395, "x.kv": 0.65102, "x.ki": 45.245,
+              "y.kp": 1.1395, "y.kv": 0.65102, "y.ki": 45.245,
+              "z.kp": 1.3772, "z.kv": 1.2677, "z.ki": 1830.8,
+              "roll.kp": 0.07388, "roll.kv": 0.053534, "roll.ki": 59.264,
+              "pitch.kp": 0.078497, "pitch.kv": 0.056879, "pitch.ki": 62.968,
+              "yaw.kp": 0.087548, "yaw.kv": 0.021574, "yaw.ki": 70.369}
+TUNE_250HZ = {"base_gain_set": "paper", "name": "tuned_250hz", "control_rate_hz": 250,
+              "motor_lag_s": 0.02, "extra_delay_steps": 2,
+              "attitude_rate_input": "filtered_setpoint_rate",
+              "tune": {"scales": {"x": {"kp": [0.1, 10]}}}, "flights": {"per_trial": 1}}
+
+
+def rmse_cm(row: dict) -> float:
+    return 100.0 * max(row["rmse_x"], row["rmse_y"], row["rmse_z"])
+
+
+@pytest.mark.parametrize("mass", [1.055, 1.0775])
+def test_a_healthy_heavier_vehicle_with_a_tuned_250_hz_set_names_no_rotor(mass):
+    """Mass 1.055 and 1.0775, inertia 0.8: before the bias, rotor 4 named, 22.75 and
+    22.58 cm worst RMSE; now no rotor named and the set's own 0.74 cm."""
+    cfg = parse_tune(TUNE_250HZ, "test", Path("."))
+    cfg = replace(cfg, spec=with_inputs(cfg.spec, mass_scale=mass, inertia_scale=0.8))
+    row = fly_one(trial_spec(cfg, resolve_base(cfg), TRIAL_1316).payload(), 0)
+    assert row["outcome"] == "ok", row
+    assert row["detected_rotor"] == 0 and not false_detection(row), row
+    assert rmse_cm(row) < 1.0, rmse_cm(row)
+
+
+def paper_flight(**inputs) -> dict:
+    """The paper's scenario (10 kHz fuzzy PIV, the 4 N m disturbance at 9 s) to 14 s."""
+    doc = {"seed": 0, "scenario": "paper", "duration_s": 14.0, "inputs": inputs}
+    return fly_one(CampaignSpec.from_doc(doc).payload(), 0)
+
+
+@pytest.mark.parametrize("mass", [0.9, 1.0, 1.1])
+def test_a_rotor_lost_is_named_as_fast_on_a_lighter_or_heavier_vehicle(mass):
+    """Rotor 3 lost at 12 s: named within 27 ms at the nominal mass; before the bias 46 ms at
+    mass 0.9 (the excess thrust hid the loss) and 24 ms at 1.1 (the hair trigger). Now
+    within 30 ms at all three."""
+    row = paper_flight(mass_scale=mass, failure_rotor=3, failure_time_s=12.0)
+    assert row["outcome"] == "ok", row
+    assert row["detected_rotor"] == 3, row
+    assert 0.0 < row["detection_latency_s"] < 0.030, row["detection_latency_s"]
+
+
+def test_a_partial_loss_on_a_lighter_vehicle_is_named():
+    """Rotor 6 at 45 % of its effect from 13.1 s on a vehicle 6 % light (a default-campaign
+    flight): before the bias not named at all; now named within 50 ms."""
+    row = paper_flight(mass_scale=0.937, inertia_scale=1.155, failure_rotor=6,
+                       failure_time_s=13.1, failure_mode="efficiency", failure_efficiency=0.45)
+    assert row["outcome"] == "ok", row
+    assert row["detected_rotor"] == 6, row
+    assert 0.0 < row["detection_latency_s"] < 0.050, row["detection_latency_s"]
+
+
+def test_cargo_picked_up_in_flight_names_no_rotor():
+    """0.5 kg (28 % of the vehicle) picked up at 10 s, right after the disturbance: a thrust
+    step with no torque part, learnt as a mass error, never a rotor."""
+    row = paper_flight(payload_kg=0.5, payload_t_s=10.0)
+    assert row["outcome"] == "ok", row
+    assert row["detected_rotor"] == 0, row
