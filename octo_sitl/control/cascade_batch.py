@@ -48,7 +48,7 @@ T_E_PSI = 5  # _wrap_pi(ref psi - psi): the yaw error
 T_DIST = 6  # the roll disturbance placed in the command at t (0 when not), N m
 T_SIN_PHI, T_SIN_THETA = 7, 8
 N_TRIG = 9
-K_W = K_TRIG + N_TRIG  # 8: rotor speed commands, rad/s (in: the last, for the detector; out)
+K_W = K_TRIG + N_TRIG  # 8: rotor speed commands, rad/s (in: last applied, for the detector; out)
 K_GAMMA = K_W + 8  # 4 out: f_T, tau_phi, tau_theta, tau_psi
 K_NSAT = K_GAMMA + 4  # 1 out: rotors at a limit
 # The failure detector's observer (control/failure_detector_batch.py).

@@ -154,7 +154,8 @@ def vehicle_step(k, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, gain
                  w_delay, meas, ref, att_sp, gamma, aux, w_cmd, w_apply, g_sum):
     """One control step of one vehicle up to its physics, the body every loop shares
     (`fly_rows` for one vehicle, swarm_loop.swarm_rows for each): measure the state s,
-    reference at t = k dt_c (s), failure detector on the last commands w_cmd (8, rad/s) and the
+    reference at t = k dt_c (s), failure detector on the commands applied over the last step
+    (w_apply, 8, rad/s: w_cmd of n steps before with a transport delay of n) and the
     measured rates (a named rotor is taken out of the allocation when `realloc`; two named:
     land, control/failsafe.py), position and attitude control; on the row's `first` control
     step, log row `row` of `log` (rows, N_COLUMNS). gyro_noise (m, 3): added to the measured
@@ -174,7 +175,7 @@ def vehicle_step(k, row, first, dt_c, sched, s, pp, cp, pinv, fuzzy, integ, gain
     if gyro_noise.shape[0] > 0:
         for a in range(3):
             meas[9 + a] += gyro_noise[jj, a]
-    named = fd.detect(t, meas, w_cmd, dt_c, sched, c_a, inertia, dp, ds)
+    named = fd.detect(t, meas, w_apply, dt_c, sched, c_a, inertia, dp, ds)
     if named > 0:
         detected = named
         if realloc and alloc.remove_rotor(c_a, cp[ctl.C_ROTOR_OFF :], pinv, named - 1):

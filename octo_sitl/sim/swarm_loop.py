@@ -131,7 +131,7 @@ def swarm_rows(step0, row0, n_rows, per_row, phys_per_ctrl, sched_every, dt_c,
             if lanes:
                 if not packed:
                     ss.uses_lanes(flying, cp, use)
-                    ss.pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, lane_blocks)
+                    ss.pack_state(use, integ, gains, cp, pinv, w_apply, ds, c_a, dp, lane_blocks)
                     packed = True
                 for v in range(nv):
                     if use[v] and not flying[v]:  # crashed: its state as it was then

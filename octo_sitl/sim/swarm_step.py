@@ -132,7 +132,8 @@ def _lane_inputs(t, v, s, cp, inertia, meas, ref, blocks):
 @nb.njit(inline="always", **_JIT)
 def _lane_outputs(k, v, blocks, w_cmd, g_sum, n_sat, events, w_delay, w_apply):
     """Vehicle v's commands, thrust sums, saturation count and step counts := its lane's
-    (loop.vehicle_step's tail at control step k)."""
+    (loop.vehicle_step's tail at control step k); with a transport delay its lane's command
+    rows := the command applied over step k, which its detector reads at step k + 1."""
     b = blocks[v // LANES]
     c = v % LANES
     for m in range(8):
@@ -150,6 +151,7 @@ def _lane_outputs(k, v, blocks, w_cmd, g_sum, n_sat, events, w_delay, w_apply):
         for m in range(8):
             w_apply[v, m] = w_delay[v, slot, m]
             w_delay[v, slot, m] = w_cmd[v, m]
+            b[(cb.K_W + m) * LANES + c] = w_apply[v, m]  # what the detector sees next step
     else:
         for m in range(8):
             w_apply[v, m] = w_cmd[v, m]
@@ -168,9 +170,9 @@ def uses_lanes(flying, cp, use):
 
 
 @nb.njit(**_JIT)
-def pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, blocks):
-    """The lanes of the vehicles in `use` := their integ, gains, parameters, allocation, last
-    commands and detector."""
+def pack_state(use, integ, gains, cp, pinv, w_apply, ds, c_a, dp, blocks):
+    """The lanes of the vehicles in `use` := their integ, gains, parameters, allocation, the
+    commands applied over the last step (the detector's input) and detector."""
     for v in range(use.shape[0]):
         if not use[v]:
             continue
@@ -184,7 +186,7 @@ def pack_state(use, integ, gains, cp, pinv, w_cmd, ds, c_a, dp, blocks):
                 b[(cb.K_FZ_LAST + 3 * a + g) * LANES + c] = math.nan  # not scheduled here yet
         cb.pack_params(b, c, cp[v], pinv[v])
         for m in range(8):
-            b[(cb.K_W + m) * LANES + c] = w_cmd[v, m]
+            b[(cb.K_W + m) * LANES + c] = w_apply[v, m]
         fdb.pack(b, c, ds[v], c_a[v], dp[v])
 
 
@@ -276,7 +278,7 @@ def sched_vector_step(k, first, row, dt_c, jj, use, s, pp, cp, fuzzy, reference,
         fdb.unpack(b, c, ds[v])
         for i in range(fd.N_DSTATE):
             ds_save[i] = ds[v, i]
-        named = fd.detect(t, meas, w_cmd[v], dt_c, True, c_a[v], inertia[v], dp[v], ds[v])
+        named = fd.detect(t, meas, w_apply[v], dt_c, True, c_a[v], inertia[v], dp[v], ds[v])
         if named > 0:
             if realloc:
                 for i in range(fd.N_DSTATE):

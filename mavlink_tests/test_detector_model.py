@@ -1,9 +1,16 @@
-"""The rotor-failure detector on vehicles whose mass is not the one its model has
-(octo_sitl/control/failure_detector.py, BIAS_TAU_S): a campaign's mass spread (+-10 %) or
-cargo. A heavier vehicle hovers with a thrust residual of (m_actual - m) g d, 0.8 of one
-rotor's effect at +10 %; before the detector learnt that bias, any torque transient along a
-rotor's direction on such a vehicle named that rotor (a good one: the cascade then reallocated
-around it and landed), and on a lighter one a real loss was named late or not at all.
+"""The rotor-failure detector against a plant its model does not match
+(octo_sitl/control/failure_detector.py, sim/loop.py vehicle_step).
+
+Mass (BIAS_TAU_S): a campaign's mass spread (+-10 %) or cargo. A heavier vehicle hovers with a
+thrust residual of (m_actual - m) g d, 0.8 of one rotor's effect at +10 %; before the
+detector learnt that bias, any torque transient along a rotor's direction on such a vehicle
+named that rotor (a good one: the cascade then reallocated around it and landed), and on a
+lighter one a real loss was named late or not at all.
+
+Transport delay (FlightConfig.extra_delay_steps): the detector compared the measured motion
+with the command just issued, which reaches the rotors n steps later, so any fast change of
+command looked, for n steps, like the rotors that were to change not doing it. It now reads
+the command applied over the last step, as its model has the motor lag.
 
 Flights through the campaign runner (`fly_one`, the in-process loop), real kernels."""
 
@@ -35,6 +42,24 @@ TUNE_250HZ = {"base_gain_set": "paper", "name": "tuned_250hz", "control_rate_hz"
               "tune": {"scales": {"x": {"kp": [0.1, 10]}}}, "flights": {"per_trial": 1}}
 
 
+# A 250 Hz set of a seed-1 study (the same tool and flags, --no-false-detections, trial 1102),
+# refused there: on its 20 verify flights the detector named a good rotor on 10 (2 crashed).
+TRIAL_1102 = {"x.kp": 0.92254, "x.kv": 0.64298, "x.ki": 84.388,
+              "y.kp": 0.92254, "y.kv": 0.64298, "y.ki": 84.388,
+              "z.kp": 0.44721, "z.kv": 0.99774, "z.ki": 2168.1,
+              "roll.kp": 0.010154, "roll.kv": 0.0097209, "roll.ki": 3.6168,
+              "pitch.kp": 0.010789, "pitch.kv": 0.010328, "pitch.ki": 3.8428,
+              "yaw.kp": 0.012033, "yaw.kv": 0.0039175, "yaw.ki": 4.2945}
+
+
+def tuned_flight(mult: dict, mass: float, inertia: float) -> dict:
+    """The paper's scenario at 250 Hz with 20 ms motor lag and 2 steps of transport delay
+    (tools/tune_250hz.py's design point) on gain set `mult`, plant mass and inertia scaled."""
+    cfg = parse_tune(TUNE_250HZ, "test", Path("."))
+    cfg = replace(cfg, spec=with_inputs(cfg.spec, mass_scale=mass, inertia_scale=inertia))
+    return fly_one(trial_spec(cfg, resolve_base(cfg), mult).payload(), 0)
+
+
 def rmse_cm(row: dict) -> float:
     return 100.0 * max(row["rmse_x"], row["rmse_y"], row["rmse_z"])
 
@@ -43,12 +68,23 @@ def rmse_cm(row: dict) -> float:
 def test_a_healthy_heavier_vehicle_with_a_tuned_250_hz_set_names_no_rotor(mass):
     """Mass 1.055 and 1.0775, inertia 0.8: before the bias, rotor 4 named, 22.75 and
     22.58 cm worst RMSE; now no rotor named and the set's own 0.74 cm."""
-    cfg = parse_tune(TUNE_250HZ, "test", Path("."))
-    cfg = replace(cfg, spec=with_inputs(cfg.spec, mass_scale=mass, inertia_scale=0.8))
-    row = fly_one(trial_spec(cfg, resolve_base(cfg), TRIAL_1316).payload(), 0)
+    row = tuned_flight(TRIAL_1316, mass, 0.8)
     assert row["outcome"] == "ok", row
     assert row["detected_rotor"] == 0 and not false_detection(row), row
     assert rmse_cm(row) < 1.0, rmse_cm(row)
+
+
+@pytest.mark.parametrize("mass,inertia", [(1.0797, 0.8416), (1.0366, 0.8968),
+                                          (0.9757, 0.8936)])
+def test_a_transport_delay_is_not_read_as_a_rotor_loss(mass, inertia):
+    """Three points of trial 1102's verify flights, low inertia: reading the command 2 steps
+    before it acted, the detector named rotor 3, 4 and 4 (crash at 15.6 cm, degraded at
+    9.96 cm, crash at 5.65 cm); reading the command that acted, it names none and the set
+    flies within 1.04 cm."""
+    row = tuned_flight(TRIAL_1102, mass, inertia)
+    assert row["outcome"] == "ok", row
+    assert row["detected_rotor"] == 0 and not false_detection(row), row
+    assert rmse_cm(row) < 1.5, rmse_cm(row)
 
 
 def paper_flight(**inputs) -> dict:
