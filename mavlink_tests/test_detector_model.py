@@ -120,3 +120,42 @@ def test_cargo_picked_up_in_flight_names_no_rotor():
     row = paper_flight(payload_kg=0.5, payload_t_s=10.0)
     assert row["outcome"] == "ok", row
     assert row["detected_rotor"] == 0, row
+
+
+def test_the_bias_is_learnt_kept_over_a_ground_touch_and_names_nothing():
+    """The detector kernel alone, 1 kHz: a vehicle 10 % heavier than the model hovers level
+    and still (its commands give 1.1 m g). The thrust residual's bias converges to
+    -(0.1 m g) d within 3 % in 2 s, no rotor is named; 5 ms on the ground (the observer reset,
+    no isolation) and the 60 ms of the fresh observer's rise leave the bias as it was, and it
+    stays within 3 % after."""
+    import numpy as np
+
+    from octo_sitl.control import failure_detector as fd
+    from octo_sitl.control.airframe_tables import load_airframe
+    from octo_sitl.vehicle.geometry import effectiveness
+
+    airframe = load_airframe()
+    c_a = np.ascontiguousarray(effectiveness(airframe))
+    dm = fd.DetectorModel.build(airframe, 0.0, 1000.0)
+    ds, dt = dm.state(), 1e-3
+    thrust = 1.1 * airframe.mass * airframe.gravity
+    w = np.full(8, np.sqrt(thrust / c_a[0].sum()))
+    meas = np.zeros(12)
+    meas[2] = -1.0  # 1 m up, NED
+    inertia = np.ascontiguousarray(airframe.inertia)
+    for k in range(2000):
+        assert fd.detect(k * dt, meas, w, dt, True, c_a, inertia, dm.params, ds) == 0
+    expected = -(thrust - airframe.mass * airframe.gravity) * dm.params[fd.D_ARM]
+    assert ds[fd.S_TBIAS] == pytest.approx(expected, rel=0.03), (ds[fd.S_TBIAS], expected)
+    learnt = ds[fd.S_TBIAS]
+    meas[2] = 0.0
+    for k in range(2000, 2005):
+        fd.detect(k * dt, meas, w, dt, False, c_a, inertia, dm.params, ds)
+    meas[2] = -1.0
+    for k in range(2005, 2060):  # the observer's rise after the reset: 3 / K = 60 ms
+        assert fd.detect(k * dt, meas, w, dt, True, c_a, inertia, dm.params, ds) == 0
+    assert ds[fd.S_TBIAS] == learnt
+    for k in range(2060, 2500):
+        assert fd.detect(k * dt, meas, w, dt, True, c_a, inertia, dm.params, ds) == 0
+    assert ds[fd.S_TBIAS] == pytest.approx(expected, rel=0.03)
+    assert fd.named_rotors(ds) == []

@@ -58,7 +58,8 @@ D_G = 10  # m/s^2
 D_ARM = 11  # m: weight of the thrust residual against the torques
 D_BIAS_TAU = 12  # s: time constant of the thrust residual's bias
 D_BIAS_TORQUE = 13  # N m: the torque residual under which the thrust bias adapts
-N_DPARAMS = 14
+D_BIAS_GAP = 14  # s: a longer time since the last isolation (the ground) skips an update
+N_DPARAMS = 15
 
 # State ds.
 S_INTEG = 0  # 0..2: integral of the observer, N m s
@@ -73,8 +74,9 @@ S_COUNT = 26  # number of rotors named
 S_LINT = 27  # 27..29: integral of the linear observer, N s (NED)
 S_LR = 30  # 30..32: force residual, N (NED)
 S_TBIAS = 33  # the thrust residual's bias (weighted like rt, N m): the model's mass error
-S_BIAS_T = 34  # time of its last update, s (NaN: none since the observer started)
-N_DSTATE = 35
+S_BIAS_T = 34  # time of the last isolation, s (NaN: none yet)
+S_BIAS_HOLD = 35  # s: no bias update before (the observer's rise after a start or reset)
+N_DSTATE = 36
 
 GAIN = 50.0  # 1/s: 95 % of a step in the residual after 60 ms
 LOSS_MIN = 0.25
@@ -90,6 +92,7 @@ SETTLE_S = 0.1
 # the torque residual is small (a rotor loss has a torque part: it is never absorbed).
 BIAS_TAU_S = 0.5
 BIAS_TORQUE_N_M = MIN_TORQUE_N_M
+BIAS_GAP_PERIODS = 2.5  # isolation periods: a longer gap means the observer was reset
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -101,10 +104,11 @@ class DetectorModel:
     params: np.ndarray  # (N_DPARAMS,)
 
     @classmethod
-    def build(cls, airframe: Airframe, motor_time_constant: float,
-              control_rate: float) -> DetectorModel:
+    def build(cls, airframe: Airframe, motor_time_constant: float, control_rate: float,
+              schedule_rate: float | None = None) -> DetectorModel:
         """Detector for a controller of `airframe` at `control_rate` Hz that models its motors
-        with `motor_time_constant` s. The observer gain is kept below 0.5 / dt (stable)."""
+        with `motor_time_constant` s and isolates at `schedule_rate` Hz (default: the control
+        rate). The observer gain is kept below 0.5 / dt (stable)."""
         d = np.zeros(N_DPARAMS)
         d[D_MASS] = airframe.mass
         d[D_G] = airframe.gravity
@@ -120,6 +124,7 @@ class DetectorModel:
         d[D_SETTLE] = SETTLE_S
         d[D_BIAS_TAU] = BIAS_TAU_S
         d[D_BIAS_TORQUE] = BIAS_TORQUE_N_M
+        d[D_BIAS_GAP] = BIAS_GAP_PERIODS / (schedule_rate or control_rate)
         tau = motor_time_constant
         d[D_BLEND] = 1.0 - math.exp(-1.0 / (control_rate * tau)) if tau > 0.0 else 1.0
         return cls(params=d)
@@ -162,7 +167,6 @@ def detect(t, meas, w_cmd_prev, dt, isolate, c_a, inertia, dp, ds):
             ds[S_R + i] = 0.0
             ds[S_LR + i] = 0.0
         ds[S_CAND] = 0.0
-        ds[S_BIAS_T] = math.nan  # the bias is kept (same vehicle), its clock restarts
         ds[S_ON] = 0.0 if -meas[2] < dp[D_MIN_ALT] else 1.0
         return 0
     ft = tp = tq = tr = 0.0
@@ -202,11 +206,16 @@ def detect(t, meas, w_cmd_prev, dt, isolate, c_a, inertia, dp, ds):
     rt = -(bx * fx + by * fy + bz * fz) * arm  # thrust residual (along -body z), weighted
     # Its steady bias, learnt while nothing else is seen (no rotor named, no candidate, the
     # torque residual small), is the model's mass error, not a rotor (BIAS_TAU_S).
-    last = ds[S_BIAS_T]
+    # Written here only (not by the reset on the ground, which the lanes' observer runs too):
+    # the first isolation, or the first after a gap (the ground), holds the bias while the
+    # fresh observer rises (3 / K s), so that it is not pulled toward the reset's zero.
+    since = t - ds[S_BIAS_T]
     ds[S_BIAS_T] = t
-    if (not math.isnan(last) and ds[S_COUNT] == 0.0 and ds[S_CAND] == 0.0
+    if not since <= dp[D_BIAS_GAP]:  # NaN: the first
+        ds[S_BIAS_HOLD] = t + 3.0 / dp[D_GAIN]
+    if (t >= ds[S_BIAS_HOLD] and ds[S_COUNT] == 0.0 and ds[S_CAND] == 0.0
             and rx * rx + ry * ry + rz * rz < dp[D_BIAS_TORQUE] ** 2):
-        ds[S_TBIAS] += min(1.0, (t - last) / dp[D_BIAS_TAU]) * (rt - ds[S_TBIAS])
+        ds[S_TBIAS] += min(1.0, since / dp[D_BIAS_TAU]) * (rt - ds[S_TBIAS])
     rt -= ds[S_TBIAS]
     # What the rotors already named explain (they stay commanded without reallocation).
     for k in range(N_ROTORS):

@@ -97,7 +97,7 @@ def fly_batch(flights: Sequence[Flight], chunk_seconds: float = 0.5,
                                              disturbance=scenario.disturbance,
                                              printed_eq26=config.printed_eq26))
         dms.append(fd.DetectorModel.build(airframe, pm.params[dyn.P_MOTOR_TAU],
-                                          config.control_rate))
+                                          config.control_rate, config.schedule_rate))
     configs = [f[3] for f in flights]
     air = (_stack([air_velocity(c.gust_intensity, c.mean_wind, scenario0.duration,
                                 1.0 / c.log_rate, c.seed)[: n_rows + 1] for c in configs])

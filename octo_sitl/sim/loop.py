@@ -358,7 +358,7 @@ def fly(
     gains = cm.initial_gains()
     c_a = np.ascontiguousarray(effectiveness(airframe))
     dm = fd.DetectorModel.build(airframe, pm.params[dyn.P_MOTOR_TAU],
-                                config.control_rate)
+                                config.control_rate, config.schedule_rate)
     ds = dm.state()
     fs = failsafe.failsafe_state()
     r_axis, r_t0, r_delta, r_base = scenario.change_arrays()

@@ -311,7 +311,8 @@ def fly_swarm(
     cm = ctl.ControllerModel.build(airframe, fuzzy=config.fuzzy, tilt_max=config.tilt_max,
                                    disturbance=scenario.disturbance,
                                    printed_eq26=config.printed_eq26)
-    dm = fd.DetectorModel.build(airframe, pm.params[dyn.P_MOTOR_TAU], config.control_rate)
+    dm = fd.DetectorModel.build(airframe, pm.params[dyn.P_MOTOR_TAU], config.control_rate,
+                                config.schedule_rate)
     n_rows = int(round(scenario.duration * config.log_rate))
     configs = [replace(config, seed=config.seed + i, noise_seed=config.noise_seed + i)
                for i in range(n)]
