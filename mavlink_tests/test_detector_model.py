@@ -43,7 +43,8 @@ TUNE_250HZ = {"base_gain_set": "paper", "name": "tuned_250hz", "control_rate_hz"
 
 
 # A 250 Hz set of a seed-1 study (the same tool and flags, --no-false-detections, trial 1102),
-# refused there: on its 20 verify flights the detector named a good rotor on 10 (2 crashed).
+# refused there: on its 20 verify flights the old detector named a good rotor on 7 and 2
+# crashed; with the mass bias learnt it still named one on 10.
 TRIAL_1102 = {"x.kp": 0.92254, "x.kv": 0.64298, "x.ki": 84.388,
               "y.kp": 0.92254, "y.kv": 0.64298, "y.ki": 84.388,
               "z.kp": 0.44721, "z.kv": 0.99774, "z.ki": 2168.1,
