@@ -19,23 +19,32 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from octo_sitl.campaign.runner import fly_one
 from octo_sitl.campaign.spec import CampaignSpec
+from octo_sitl.control import failure_detector as fd
+from octo_sitl.control.airframe_tables import load_airframe
 from octo_sitl.tune.config import parse_tune, with_inputs
 from octo_sitl.tune.study import false_detection, resolve_base, trial_spec
+from octo_sitl.vehicle.geometry import effectiveness
+
+
+def factors(xy: tuple, z: tuple, roll: tuple, pitch: tuple, yaw: tuple) -> dict[str, float]:
+    """A tuned set's (kp, kv, ki) multipliers of the paper's sets per axis, x and y alike."""
+    axes = {"x": xy, "y": xy, "z": z, "roll": roll, "pitch": pitch, "yaw": yaw}
+    return {f"{a}.{g}": v for a, kvi in axes.items() for g, v in zip(("kp", "kv", "ki"), kvi,
+                                                                        strict=True)}
+
 
 # A 250 Hz set the tuner found (tools/tune_250hz.py --integral ratio-uniform --cap-bandwidth
 # --verify-grid 5 --inertia-corners, seed 0, trial 1316): within 0.75 cm on its study, verify
 # and grid flights, but at inertia 0.8 and mass 1.04-1.10 the detector named rotor 4 or 8 on
 # all 9 flights of a probe, and 3 of them ended 22.6-22.8 cm off, reallocated and landed.
-TRIAL_1316 = {"x.kp": 1.1395, "x.kv": 0.65102, "x.ki": 45.245,
-              "y.kp": 1.1395, "y.kv": 0.65102, "y.ki": 45.245,
-              "z.kp": 1.3772, "z.kv": 1.2677, "z.ki": 1830.8,
-              "roll.kp": 0.07388, "roll.kv": 0.053534, "roll.ki": 59.264,
-              "pitch.kp": 0.078497, "pitch.kv": 0.056879, "pitch.ki": 62.968,
-              "yaw.kp": 0.087548, "yaw.kv": 0.021574, "yaw.ki": 70.369}
+TRIAL_1316 = factors(xy=(1.1395, 0.65102, 45.245), z=(1.3772, 1.2677, 1830.8),
+                     roll=(0.07388, 0.053534, 59.264), pitch=(0.078497, 0.056879, 62.968),
+                     yaw=(0.087548, 0.021574, 70.369))
 TUNE_250HZ = {"base_gain_set": "paper", "name": "tuned_250hz", "control_rate_hz": 250,
               "motor_lag_s": 0.02, "extra_delay_steps": 2,
               "attitude_rate_input": "filtered_setpoint_rate",
@@ -45,12 +54,9 @@ TUNE_250HZ = {"base_gain_set": "paper", "name": "tuned_250hz", "control_rate_hz"
 # A 250 Hz set of a seed-1 study (the same tool and flags, --no-false-detections, trial 1102),
 # refused there: on its 20 verify flights the old detector named a good rotor on 7 and 2
 # crashed; with the mass bias learnt it still named one on 10.
-TRIAL_1102 = {"x.kp": 0.92254, "x.kv": 0.64298, "x.ki": 84.388,
-              "y.kp": 0.92254, "y.kv": 0.64298, "y.ki": 84.388,
-              "z.kp": 0.44721, "z.kv": 0.99774, "z.ki": 2168.1,
-              "roll.kp": 0.010154, "roll.kv": 0.0097209, "roll.ki": 3.6168,
-              "pitch.kp": 0.010789, "pitch.kv": 0.010328, "pitch.ki": 3.8428,
-              "yaw.kp": 0.012033, "yaw.kv": 0.0039175, "yaw.ki": 4.2945}
+TRIAL_1102 = factors(xy=(0.92254, 0.64298, 84.388), z=(0.44721, 0.99774, 2168.1),
+                     roll=(0.010154, 0.0097209, 3.6168), pitch=(0.010789, 0.010328, 3.8428),
+                     yaw=(0.012033, 0.0039175, 4.2945))
 
 
 def tuned_flight(mult: dict, mass: float, inertia: float) -> dict:
@@ -65,14 +71,18 @@ def rmse_cm(row: dict) -> float:
     return 100.0 * max(row["rmse_x"], row["rmse_y"], row["rmse_z"])
 
 
+def assert_healthy_and_tracking(row: dict, cm: float) -> None:
+    """A healthy flight: it completes, no rotor named, worst RMSE under `cm`."""
+    assert row["outcome"] == "ok", row
+    assert row["detected_rotor"] == 0 and not false_detection(row), row
+    assert rmse_cm(row) < cm, rmse_cm(row)
+
+
 @pytest.mark.parametrize("mass", [1.055, 1.0775])
 def test_a_healthy_heavier_vehicle_with_a_tuned_250_hz_set_names_no_rotor(mass):
     """Mass 1.055 and 1.0775, inertia 0.8: before the bias, rotor 4 named, 22.75 and
     22.58 cm worst RMSE; now no rotor named and the set's own 0.74 cm."""
-    row = tuned_flight(TRIAL_1316, mass, 0.8)
-    assert row["outcome"] == "ok", row
-    assert row["detected_rotor"] == 0 and not false_detection(row), row
-    assert rmse_cm(row) < 1.0, rmse_cm(row)
+    assert_healthy_and_tracking(tuned_flight(TRIAL_1316, mass, 0.8), 1.0)
 
 
 @pytest.mark.parametrize("mass,inertia", [(1.0797, 0.8416), (1.0366, 0.8968),
@@ -82,10 +92,7 @@ def test_a_transport_delay_is_not_read_as_a_rotor_loss(mass, inertia):
     before it acted, the detector named rotor 3, 4 and 4 (crash at 15.6 cm, degraded at
     9.96 cm, crash at 5.65 cm); reading the command that acted, it names none and the set
     flies within 1.04 cm."""
-    row = tuned_flight(TRIAL_1102, mass, inertia)
-    assert row["outcome"] == "ok", row
-    assert row["detected_rotor"] == 0 and not false_detection(row), row
-    assert rmse_cm(row) < 1.5, rmse_cm(row)
+    assert_healthy_and_tracking(tuned_flight(TRIAL_1102, mass, inertia), 1.5)
 
 
 def paper_flight(**inputs) -> dict:
@@ -129,12 +136,6 @@ def test_the_bias_is_learnt_kept_over_a_ground_touch_and_names_nothing():
     -(0.1 m g) d within 3 % in 2 s, no rotor is named; 5 ms on the ground (the observer reset,
     no isolation) and the 60 ms of the fresh observer's rise leave the bias as it was, and it
     stays within 3 % after."""
-    import numpy as np
-
-    from octo_sitl.control import failure_detector as fd
-    from octo_sitl.control.airframe_tables import load_airframe
-    from octo_sitl.vehicle.geometry import effectiveness
-
     airframe = load_airframe()
     c_a = np.ascontiguousarray(effectiveness(airframe))
     dm = fd.DetectorModel.build(airframe, 0.0, 1000.0)

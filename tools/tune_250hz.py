@@ -38,8 +38,8 @@ rotor and lands) counts 1 cm more, and the target, on the study's flights and in
 verifications, needs none (two seed-0 sets that met the target otherwise did this on 1 and
 2 of seed 0's 50 judge flights, one of them then 22.7 cm off; the detector's model mass and
 its reading of the delayed command, the causes, are fixed since, and those sets name none:
-the flag stays as a guard). Wall and CPU time (driver
-plus workers) and the load average are printed; the machine may be shared.
+the flag stays as a guard). Wall and CPU time (driver plus workers) and the load average
+are printed; the machine may be shared.
 """
 
 from __future__ import annotations

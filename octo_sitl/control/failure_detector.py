@@ -23,7 +23,7 @@ airframe's mass, so a vehicle heavier than it (the campaigns' mass spread, cargo
 with a steady thrust residual (m_actual - m) g d that alone matches no rotor but, added to
 any torque transient along a rotor's direction, made that rotor's loss fit; a lighter one
 hid part of a real loss. Isolation uses r_T minus its bias, learnt (BIAS_TAU_S) while no rotor
-is named, none is a candidate and the torque residual is under BIAS_TORQUE_N_M: a rotor loss
+is named, none is a candidate and the torque residual is under MIN_TORQUE_N_M: a rotor loss
 has a torque part, so it is not learnt. Below MIN_ALTITUDE_M
 the ground holds the vehicle and the observer is reset (it would see the ground's reaction as
 a fault).
@@ -57,9 +57,8 @@ D_MASS = 9  # kg
 D_G = 10  # m/s^2
 D_ARM = 11  # m: weight of the thrust residual against the torques
 D_BIAS_TAU = 12  # s: time constant of the thrust residual's bias
-D_BIAS_TORQUE = 13  # N m: the torque residual under which the thrust bias adapts
-D_BIAS_GAP = 14  # s: a longer time since the last isolation (the ground) skips an update
-N_DPARAMS = 15
+D_BIAS_GAP = 13  # s: a longer time since the last isolation (the ground) skips an update
+N_DPARAMS = 14
 
 # State ds.
 S_INTEG = 0  # 0..2: integral of the observer, N m s
@@ -85,13 +84,7 @@ PERSIST_S = 0.02
 MIN_TORQUE_N_M = 0.02  # about 8 % of one rotor's roll/pitch effect at hover
 MIN_ALTITUDE_M = 0.1
 SETTLE_S = 0.1
-# A vehicle heavier than the model (mass uncertainty, cargo) hovers with a thrust residual of
-# (m_actual - m) g d: 0.8 of one rotor's effect at +10 % mass. It is steady and has no torque
-# part, so alone it matches no rotor, but it made any torque transient along a rotor's
-# direction look like that rotor's loss. The isolation removes the bias, which adapts while
-# the torque residual is small (a rotor loss has a torque part: it is never absorbed).
-BIAS_TAU_S = 0.5
-BIAS_TORQUE_N_M = MIN_TORQUE_N_M
+BIAS_TAU_S = 0.5  # the thrust residual's bias (the model's mass error; module docstring)
 BIAS_GAP_PERIODS = 2.5  # isolation periods: a longer gap means the observer was reset
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -123,7 +116,6 @@ class DetectorModel:
         d[D_MIN_ALT] = MIN_ALTITUDE_M
         d[D_SETTLE] = SETTLE_S
         d[D_BIAS_TAU] = BIAS_TAU_S
-        d[D_BIAS_TORQUE] = BIAS_TORQUE_N_M
         d[D_BIAS_GAP] = BIAS_GAP_PERIODS / (schedule_rate or control_rate)
         tau = motor_time_constant
         d[D_BLEND] = 1.0 - math.exp(-1.0 / (control_rate * tau)) if tau > 0.0 else 1.0
@@ -214,7 +206,7 @@ def detect(t, meas, w_cmd_prev, dt, isolate, c_a, inertia, dp, ds):
     if not since <= dp[D_BIAS_GAP]:  # NaN: the first
         ds[S_BIAS_HOLD] = t + 3.0 / dp[D_GAIN]
     if (t >= ds[S_BIAS_HOLD] and ds[S_COUNT] == 0.0 and ds[S_CAND] == 0.0
-            and rx * rx + ry * ry + rz * rz < dp[D_BIAS_TORQUE] ** 2):
+            and rx * rx + ry * ry + rz * rz < dp[D_MIN_TORQUE] ** 2):
         ds[S_TBIAS] += min(1.0, since / dp[D_BIAS_TAU]) * (rt - ds[S_TBIAS])
     rt -= ds[S_TBIAS]
     # What the rotors already named explain (they stay commanded without reallocation).
